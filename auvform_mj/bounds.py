@@ -1,0 +1,28 @@
+"""Fixed-time convergence bounds, eqs. (24), (38), (39)."""
+
+from __future__ import annotations
+
+import math
+
+from .controller import ControllerParams
+from .observer import ObserverParams
+
+
+def fixed_time_bound(lam_odd: float, lam_even: float, m: int, n: int, p: int, q: int) -> float:
+    """``T < 1/(l_o mu) + ln(1 + l_o / (2^((omega-1)/2) l_e)) / (l_o (1 - omega))`` (eq. 24).
+
+    ``mu = m/n``, ``omega = p/q``; ``(l_o, l_e)`` is the odd/even lambda pair.
+    """
+    mu, om = m / n, p / q
+    return 1.0 / (lam_odd * mu) + math.log1p(lam_odd / (2.0 ** ((om - 1.0) / 2.0) * lam_even)) / (
+        lam_odd * (1.0 - om)
+    )
+
+
+def settling_bounds(obs: ObserverParams, ctl: ControllerParams) -> dict[str, float]:
+    """``T0`` (observer, eq. 24), ``T1`` (reaching, eq. 38), ``T2`` (sliding, eq. 39)
+    and the settling bound ``T = max(T0, T1) + T2``, in seconds."""
+    t0 = fixed_time_bound(obs.lambda1, obs.lambda2, obs.m1, obs.n1, obs.p1, obs.q1)
+    t1 = fixed_time_bound(ctl.lambda5, ctl.lambda6, ctl.m3, ctl.n3, ctl.p3, ctl.q3)
+    t2 = fixed_time_bound(ctl.lambda3, ctl.lambda4, ctl.m2, ctl.n2, ctl.p2, ctl.q2)
+    return {"T0": t0, "T1": t1, "T2": t2, "T": max(t0, t1) + t2}

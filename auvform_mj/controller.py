@@ -1,0 +1,84 @@
+"""Nonsingular fast fixed-time terminal sliding-mode controller, eqs. (32)-(37).
+
+All functions act element by element on earth-frame arrays of shape
+``(n, 3)``; the control ``u`` is in acceleration units (m/s^2, m/s^2, rad/s^2)
+and becomes the body-frame thrust ``tau_A = M_hat R^T u``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .primitives import fast_gain, fast_gain_dx, sig, switch_exponent, terminal_smooth
+
+
+@dataclass(frozen=True)
+class ControllerParams:
+    """Gains of eqs. (32)-(37).
+
+    ``N2, k3`` use ``a2, b2, c2, m2, n2`` and ``k4 = p2/q2`` (surface);
+    ``N3, k5`` use ``a3, b3, c3, m3, n3`` and ``k6 = p3/q3`` (reaching law).
+    """
+
+    lambda3: float
+    lambda4: float
+    lambda5: float
+    lambda6: float
+    phi: float
+    a2: float
+    b2: float
+    c2: int
+    m2: int
+    n2: int
+    p2: int
+    q2: int
+    a3: float
+    b3: float
+    c3: int
+    m3: int
+    n3: int
+    p3: int
+    q3: int
+
+
+def sliding_surface(p: ControllerParams, x1: np.ndarray, x2: np.ndarray) -> np.ndarray:
+    """``S = x2 + (lambda3 sig^k3(x1) + lambda4 Sc(x1)) / N2(x1)`` (eq. 32)."""
+    k3 = switch_exponent(x1, p.m2, p.n2)
+    sc, _ = terminal_smooth(x1, p.p2 / p.q2, p.phi)
+    return x2 + (p.lambda3 * sig(x1, k3) + p.lambda4 * sc) / fast_gain(x1, p.a2, p.b2, p.c2)
+
+
+def nfftsm_control(
+    p: ControllerParams, x1: np.ndarray, x2: np.ndarray, d_hat: np.ndarray, F: np.ndarray, eta_d_ddot: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Control law ``u = u1 + u2`` (eqs. 36-37).
+
+    ``u1`` cancels the known dynamics and the exact time derivative of the
+    surface's second term, so that ``S' = d - d_hat + u2`` (eq. 40):
+
+        u1 = -(d_hat - F - eta_d'' + [N2 (l3 P1 + l4 P2) x2 - N2' (l3 sig^k3 + l4 Sc)] / N2^2)
+        u2 = -(l5 sig^k5(S) + l6 sig^k6(S)) / N3(S)
+
+    Args:
+        x1, x2: position and velocity errors (eq. 19), heading wrapped, ``(n, 3)``.
+        d_hat: observer estimate (eq. 29), ``(n, 3)``.
+        F: ``M_eta^-1 (C_eta + D_eta) eta'`` of the nominal model, ``(n, 3)``.
+        eta_d_ddot: desired acceleration, ``(n, 3)``.
+
+    Returns:
+        ``(u, S)``, each ``(n, 3)``.
+    """
+    k3 = switch_exponent(x1, p.m2, p.n2)
+    sc, p2 = terminal_smooth(x1, p.p2 / p.q2, p.phi)
+    n2 = fast_gain(x1, p.a2, p.b2, p.c2)
+    n2_dot = fast_gain_dx(x1, p.a2, p.b2, p.c2) * x2
+    ax1 = np.abs(x1)
+    g = p.lambda3 * ax1**k3 * np.sign(x1) + p.lambda4 * sc
+    p1 = k3 * ax1 ** (k3 - 1.0)
+    s = x2 + g / n2
+    u1 = -(d_hat - F - eta_d_ddot + (n2 * (p.lambda3 * p1 + p.lambda4 * p2) * x2 - n2_dot * g) / (n2 * n2))
+    k5 = switch_exponent(s, p.m3, p.n3)
+    u2 = -(p.lambda5 * sig(s, k5) + p.lambda6 * sig(s, p.p3 / p.q3)) / fast_gain(s, p.a3, p.b3, p.c3)
+    return u1 + u2, s

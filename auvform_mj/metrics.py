@@ -1,0 +1,75 @@
+"""Run metrics from recorded samples (the ``metrics.json`` contract)."""
+
+from __future__ import annotations
+
+import itertools
+from typing import Optional
+
+import numpy as np
+
+
+def settling_time(t: np.ndarray, x1: np.ndarray, tol: float) -> Optional[float]:
+    """First recorded time after which ``max |x1|`` stays below ``tol`` to the end.
+
+    Args:
+        t: sample times ``(T,)``.
+        x1: one vehicle's position errors ``(T, 3)``.
+
+    Returns:
+        The time in s, or ``None`` if the last sample is not below ``tol``.
+    """
+    above = np.nonzero(np.max(np.abs(x1), axis=1) >= tol)[0]
+    if len(above) == 0:
+        return float(t[0])
+    if above[-1] == len(t) - 1:
+        return None
+    return float(t[above[-1] + 1])
+
+
+def compute(arrays: dict, scenario: dict, bounds: dict, diverged: Optional[dict] = None) -> dict:
+    """The ``metrics.json`` document of a run.
+
+    Args:
+        arrays: the run's series (``t``, ``names``, ``roles``, ``eta``, ``x1``, ...).
+        scenario: the resolved scenario.
+        bounds: ``T0, T1, T2, T`` in s.
+        diverged: ``None`` or the divergence record of the run.
+    """
+    t, eta, x1 = arrays["t"], arrays["eta"], arrays["x1"]
+    names, roles = [str(x) for x in arrays["names"]], [str(x) for x in arrays["roles"]]
+    tol = scenario["output"]["settle_tol"]
+    leader = roles.index("leader")
+    pairs = list(itertools.combinations(range(len(names)), 2))
+    if pairs and len(t):
+        dmin = min(float(np.min(np.linalg.norm(eta[:, i, :2] - eta[:, j, :2], axis=1))) for i, j in pairs)
+    else:
+        dmin = None
+    late = t >= 10.0
+    vehicles = {}
+    for i, (name, role) in enumerate(zip(names, roles)):
+        ts = settling_time(t, x1[:, i], tol) if len(t) else None
+        if ts is not None:
+            after = np.max(np.abs(x1[t >= ts, i]))
+        else:
+            after = None
+        err = arrays["d_hat"][late, i] - arrays["d_true"][late, i]
+        vehicles[name] = {
+            "role": role,
+            "settling_time_s": ts,
+            "final_distance_to_leader_m": (
+                None if role == "leader" or not len(t) else float(np.linalg.norm(eta[-1, i, :2] - eta[-1, leader, :2]))
+            ),
+            "max_abs_x1_after_settling": None if after is None else float(after),
+            "observer_rms": [float(x) for x in np.sqrt(np.mean(err**2, axis=0))] if late.any() else None,
+        }
+    out = {
+        "scenario": scenario["scenario"]["name"],
+        "duration_s": scenario["scenario"]["duration"],
+        "timestep_s": scenario["scenario"]["timestep"],
+        "bounds_s": {k: float(v) for k, v in bounds.items()},
+        "min_pairwise_distance_m": dmin,
+        "vehicles": vehicles,
+    }
+    if diverged is not None:
+        out["diverged"] = diverged
+    return out

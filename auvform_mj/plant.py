@@ -1,0 +1,180 @@
+"""The MuJoCo door: the formation model and its exact hydrodynamic forcing.
+
+This is the only simulation module that imports ``mujoco``. It assembles the
+scene and N vehicle MJCFs with :meth:`mujoco.MjSpec.attach` (name prefix
+``<vehicle>/``), resolves joints and actuators by name once, and steps the
+physics with the hydrodynamics applied exactly (SPEC §10):
+
+1. ``tau_c``: the body-frame wrench the actuators deliver this step;
+2. the true body acceleration ``nu' = M^-1 (tau_c + tau_d - C nu - D nu)``
+   (relative velocity with a current);
+3. ``qfrc_applied = R(psi) (M_RB nu' + C_RB(nu) nu - tau_c)``.
+
+With the planar root (slide x, slide y, yaw hinge, centre of mass on the
+hinge) MuJoCo's joint-space inertia is ``diag(m, m, I_z)`` and its bias force
+zero, so its acceleration equals the model's ``R (nu' + S(r) nu)`` whatever the
+ratio of added to rigid mass.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Sequence
+
+import mujoco
+import numpy as np
+
+from .hydrodynamics import Hydrodynamics, body_acceleration, rigid_coriolis
+from .primitives import rotate, rotate_t, skew_times
+from .resources import VehicleModel, models_dir
+
+JOINTS = ("x", "y", "yaw")
+ACTUATORS = ("surge", "sway", "yaw")
+
+
+@dataclass(frozen=True)
+class VehicleSpec:
+    """What the plant needs to place one vehicle: name, model, limits."""
+
+    name: str
+    model: VehicleModel
+    thrust_limit: Sequence[float] | None = None
+
+
+def build_spec(vehicles: Sequence[VehicleSpec], timestep: float = 0.001, scene: Path | None = None) -> mujoco.MjSpec:
+    """Scene plus one attached copy of each vehicle's MJCF, prefixed ``<name>/``."""
+    spec = mujoco.MjSpec.from_file(str(scene or models_dir() / "scene.xml"))
+    spec.option.timestep = timestep
+    spec.option.integrator = mujoco.mjtIntegrator.mjINT_EULER
+    spec.option.density = 0.0
+    spec.option.viscosity = 0.0
+    spec.option.gravity = [0.0, 0.0, 0.0]
+    for v in vehicles:
+        child = mujoco.MjSpec.from_file(str(v.model.mjcf))
+        frame = spec.worldbody.add_frame()
+        spec.attach(child, prefix=f"{v.name}/", frame=frame)
+        if v.thrust_limit is not None:
+            for act, lim in zip(ACTUATORS, v.thrust_limit):
+                a = spec.actuator(f"{v.name}/{act}")
+                a.ctrllimited = mujoco.mjtLimited.mjLIMITED_TRUE
+                a.ctrlrange = [-lim, lim]
+    return spec
+
+
+class FormationPlant:
+    """N planar vehicles in one MuJoCo model, stepped with exact hydrodynamics.
+
+    Args:
+        vehicles: one :class:`VehicleSpec` per vehicle, in order.
+        timestep: physics step, s.
+        current: constant ocean current, earth frame ``(2,)``, m/s.
+
+    Attributes:
+        model, data: the MuJoCo model and data.
+        hydro: the *true* coefficients, ``(n, 3)`` arrays; rigid inertia is
+            read from MuJoCo's mass matrix.
+        ctrl_lo, ctrl_hi: actuator limits ``(n, 3)`` (``-inf``/``inf`` if none).
+    """
+
+    def __init__(self, vehicles: Sequence[VehicleSpec], timestep: float = 0.001, current=(0.0, 0.0)):
+        self.names = [v.name for v in vehicles]
+        self.spec = build_spec(vehicles, timestep)
+        self.model = self.spec.compile()
+        self.data = mujoco.MjData(self.model)
+        n = len(vehicles)
+        m = self.model
+        self._qadr = np.array(
+            [[m.jnt_qposadr[m.joint(f"{v}/{j}").id] for j in JOINTS] for v in self.names], dtype=np.intp
+        )
+        self._dadr = np.array(
+            [[m.jnt_dofadr[m.joint(f"{v}/{j}").id] for j in JOINTS] for v in self.names], dtype=np.intp
+        )
+        self._act = np.array([[m.actuator(f"{v}/{a}").id for a in ACTUATORS] for v in self.names], dtype=np.intp)
+        self.ctrl_lo = np.where(m.actuator_ctrllimited[self._act] == 1, m.actuator_ctrlrange[self._act, 0], -np.inf)
+        self.ctrl_hi = np.where(m.actuator_ctrllimited[self._act] == 1, m.actuator_ctrlrange[self._act, 1], np.inf)
+        self.hydro = Hydrodynamics(
+            rigid=self.rigid_inertia(),
+            added=np.array([v.model.added for v in vehicles], dtype=float).reshape(n, 3),
+            d_lin=np.array([v.model.d_lin for v in vehicles], dtype=float).reshape(n, 3),
+            d_quad=np.array([v.model.d_quad for v in vehicles], dtype=float).reshape(n, 3),
+        )
+        self.current = np.zeros((n, 3))
+        self.current[:, :2] = np.asarray(current, dtype=float)
+        self._has_current = bool(np.any(self.current))
+        self._applied = np.zeros(m.nv)
+
+    # -------------------------------------------------------------- geometry
+    def rigid_inertia(self) -> np.ndarray:
+        """``(m, m, I_z)`` per vehicle from MuJoCo's joint-space mass matrix, ``(n, 3)``.
+
+        Also checks the planar-root assumptions of SPEC §10: the mass matrix
+        is diagonal on each vehicle's joints and equal in x and y.
+        """
+        mujoco.mj_forward(self.model, self.data)
+        M = np.zeros((self.model.nv, self.model.nv))
+        mujoco.mj_fullM(self.model, self.data, M)
+        diag = np.diag(M)[self._dadr]
+        off = M - np.diag(np.diag(M))
+        if np.max(np.abs(off)) > 1e-9 * np.max(diag) or np.any(np.abs(diag[:, 0] - diag[:, 1]) > 1e-9 * diag[:, 0]):
+            raise ValueError("vehicle MJCF must have a planar root with the centre of mass on the yaw hinge")
+        return diag
+
+    # ----------------------------------------------------------------- state
+    def set_state(self, eta: np.ndarray, eta_dot: np.ndarray) -> None:
+        """Set pose ``(n, 3)`` and earth-frame velocity ``(n, 3)``; time to 0."""
+        mujoco.mj_resetData(self.model, self.data)
+        self.data.qpos[self._qadr] = eta
+        self.data.qvel[self._dadr] = eta_dot
+        mujoco.mj_forward(self.model, self.data)
+
+    def state(self) -> tuple[np.ndarray, np.ndarray]:
+        """Pose ``eta`` (heading unwrapped) and earth-frame velocity ``eta'``, each ``(n, 3)``."""
+        return self.data.qpos[self._qadr], self.data.qvel[self._dadr]
+
+    def acceleration(self) -> np.ndarray:
+        """Earth-frame acceleration of the last step (``qacc``), ``(n, 3)``."""
+        return self.data.qacc[self._dadr]
+
+    def clip(self, tau: np.ndarray) -> np.ndarray:
+        """Apply the actuator limits (``ctrlrange``) to a body-frame wrench ``(n, 3)``."""
+        return np.clip(tau, self.ctrl_lo, self.ctrl_hi)
+
+    # ------------------------------------------------------------------ step
+    def hydro_force(self, psi: np.ndarray, nu: np.ndarray, tau_c: np.ndarray, tau_d: np.ndarray) -> np.ndarray:
+        """Generalised force ``R (M_RB nu' + C_RB(nu) nu - tau_c)`` of SPEC §10, ``(n, 3)``.
+
+        Args:
+            psi: headings ``(n,)``; nu: body velocity ``(n, 3)``;
+            tau_c: delivered actuator wrench, body frame ``(n, 3)``;
+            tau_d: external disturbance wrench, body frame ``(n, 3)``.
+        """
+        if self._has_current:
+            nu_c = rotate_t(psi, self.current)
+            nu_dot = body_acceleration(self.hydro, nu - nu_c, tau_c + tau_d) - skew_times(nu[:, 2], nu_c)
+        else:
+            nu_dot = body_acceleration(self.hydro, nu, tau_c + tau_d)
+        return rotate(psi, self.hydro.rigid * nu_dot + rigid_coriolis(self.hydro.rigid, nu) - tau_c)
+
+    def step(self, tau_c: np.ndarray, tau_d: np.ndarray) -> np.ndarray:
+        """Advance one physics step under the delivered wrench ``tau_c`` and disturbance ``tau_d``.
+
+        ``tau_c`` must already respect the actuator limits (see :meth:`clip`).
+
+        Returns:
+            The force applied on the vehicle joints ``(n, 3)``, earth frame.
+        """
+        d = self.data
+        eta, eta_dot = self.state()
+        psi = eta[:, 2]
+        nu = rotate_t(psi, eta_dot)
+        f = self.hydro_force(psi, nu, tau_c, tau_d)
+        d.ctrl[self._act] = tau_c
+        self._applied[self._dadr] = f
+        d.qfrc_applied[:] = self._applied
+        mujoco.mj_step(self.model, d)
+        return f
+
+    def diverged(self) -> bool:
+        """True when MuJoCo flagged a bad acceleration (it resets the data then)."""
+        return self.data.warning[mujoco.mjtWarning.mjWARN_BADQACC].number > 0

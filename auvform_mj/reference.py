@@ -1,0 +1,203 @@
+"""Formation reference: leader path and APF follower offsets (eqs. 3-9, SPEC §5).
+
+The leader tracks ``eta_l(t)``, per axis a sum of terms
+``c0 + c1 t + cos * cos(omega t + phase) + sin * sin(omega t + phase)``
+with analytic derivatives. Each follower ``i`` carries a planar offset
+``delta_i`` from the leader reference, driven by the APF gradient flow
+
+    delta_i' = -grad J(delta_i),  grad J(e) = a e/|e| - b e exp(-|e|^2/c)   (7)-(9)
+
+optionally with follower-follower repulsion ``-b (delta_i - delta_j)
+exp(-|delta_i - delta_j|^2/c)`` added to the gradient (eq. 8).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class HarmonicSeries:
+    """``f_a(t) = sum_k c0_k + c1_k t + C_k cos(w_k t + p_k) + S_k sin(w_k t + p_k)``
+    for each axis ``a`` of (x, y, psi), all terms flattened.
+
+    Attributes:
+        c0, c1: per-axis sums of the constant and rate terms, ``(3,)``.
+        cos, sin, omega, phase: per-term harmonic coefficients, ``(K,)``.
+        axis: one-hot axis of each term, ``(K, 3)``.
+    """
+
+    c0: np.ndarray
+    c1: np.ndarray
+    cos: np.ndarray
+    sin: np.ndarray
+    omega: np.ndarray
+    phase: np.ndarray
+    axis: np.ndarray
+
+    @classmethod
+    def from_terms(cls, axes: Sequence[Sequence[dict]]) -> "HarmonicSeries":
+        """Build from three lists of term dicts with keys ``c0, c1, cos, sin, omega, phase``."""
+        get = lambda k: [float(t.get(k, 0.0)) for terms in axes for t in terms]  # noqa: E731
+        ax = np.array([a for a, terms in enumerate(axes) for _ in terms], dtype=int)
+        return cls(
+            c0=np.array([sum(float(t.get("c0", 0.0)) for t in terms) for terms in axes]),
+            c1=np.array([sum(float(t.get("c1", 0.0)) for t in terms) for terms in axes]),
+            cos=np.array(get("cos")),
+            sin=np.array(get("sin")),
+            omega=np.array(get("omega")),
+            phase=np.array(get("phase")),
+            axis=np.eye(3)[ax].reshape(len(ax), 3),
+        )
+
+    @property
+    def is_zero(self) -> bool:
+        """True when every coefficient is zero."""
+        return not (self.c0.any() or self.c1.any() or self.cos.any() or self.sin.any())
+
+    def evaluate(self, t: float, order: int = 2) -> np.ndarray:
+        """Value and time derivatives up to ``order`` at time ``t``.
+
+        Uses ``d^j/dt^j [C cos(th) + S sin(th)] = w^j [C cos(th + j pi/2) + S sin(th + j pi/2)]``.
+
+        Returns:
+            Array of shape ``(order + 1, 3)``: row ``j`` is the ``j``-th derivative.
+        """
+        th = self.omega * t + self.phase
+        cth, sth = np.cos(th), np.sin(th)
+        rows = []
+        for j in range(order + 1):
+            cj = (cth, -sth, -cth, sth)[j % 4]
+            sj = (sth, cth, -sth, -cth)[j % 4]
+            rows.append(self.omega**j * (self.cos * cj + self.sin * sj))
+        out = np.array(rows).reshape(order + 1, -1) @ self.axis
+        out[0] += self.c0 + self.c1 * t
+        if order >= 1:
+            out[1] += self.c1
+        return out
+
+
+@dataclass(frozen=True)
+class ApfParams:
+    """APF constants of eqs. (5)-(8) and the repulsion switch.
+
+    Attributes:
+        a: attraction gain (m/s).
+        b: repulsion gain (1/s).
+        c: repulsion width (m^2).
+        follower_repulsion: add follower-follower repulsion (eq. 8 with ``eta_j``).
+    """
+
+    a: float
+    b: float
+    c: float
+    follower_repulsion: bool = False
+
+    def equilibrium_distance(self) -> float:
+        """Stable radius of the leader-follower flow: ``a = b r exp(-r^2/c)``, outer root.
+
+        The outer root is where the repulsion has decayed below the
+        attraction; the flow is stable there. Found by bisection on
+        ``[sqrt(c/2), 10 sqrt(c) + a/b]``, where ``b r exp(-r^2/c)`` decreases.
+        """
+        f = lambda r: self.b * r * np.exp(-r * r / self.c) - self.a  # noqa: E731
+        lo, hi = np.sqrt(self.c / 2.0), 10.0 * np.sqrt(self.c) + self.a / self.b
+        if f(lo) <= 0.0:
+            raise ValueError("APF has no equilibrium: a >= b sqrt(c/2) exp(-1/2)")
+        for _ in range(200):
+            mid = 0.5 * (lo + hi)
+            lo, hi = (mid, hi) if f(mid) > 0.0 else (lo, mid)
+        return 0.5 * (lo + hi)
+
+
+def apf_gradient(delta: np.ndarray, p: ApfParams) -> np.ndarray:
+    """``grad J`` for every follower offset (eqs. 7-9).
+
+    Args:
+        delta: follower offsets from the leader reference, shape ``(nf, 2)``, m.
+
+    Returns:
+        Gradient, shape ``(nf, 2)``, m/s.
+    """
+    r = np.linalg.norm(delta, axis=1, keepdims=True)
+    g = p.a * delta / r - p.b * delta * np.exp(-(r * r) / p.c)
+    if p.follower_repulsion and len(delta) > 1:
+        d = delta[:, None, :] - delta[None, :, :]  # (nf, nf, 2), d_ij = delta_i - delta_j
+        e = np.exp(-np.sum(d * d, axis=2) / p.c)  # diagonal d = 0 contributes 0
+        g = g - p.b * np.sum(d * e[:, :, None], axis=1)
+    return g
+
+
+def apf_jacobian(delta: np.ndarray, p: ApfParams) -> np.ndarray:
+    """Hessian of ``J``: ``H[i, :, j, :] = d grad_i / d delta_j``, shape ``(nf, 2, nf, 2)``.
+
+    Leader terms: ``a (I/|e| - e e^T/|e|^3) - b exp(-|e|^2/c) (I - 2 e e^T/c)``;
+    follower pair terms: ``+-b exp(-|d|^2/c) (I - 2 d d^T/c)``.
+    """
+    nf = len(delta)
+    eye = np.eye(2)
+    r = np.linalg.norm(delta, axis=1)
+    outer = delta[:, :, None] * delta[:, None, :]
+    ex = np.exp(-(r * r) / p.c)
+    block = p.a * (eye / r[:, None, None] - outer / r[:, None, None] ** 3) - p.b * ex[:, None, None] * (
+        eye - 2.0 * outer / p.c
+    )
+    H = np.zeros((nf, 2, nf, 2))
+    for i in range(nf):
+        H[i, :, i, :] = block[i]
+    if p.follower_repulsion:
+        for i in range(nf):
+            for j in range(nf):
+                if i == j:
+                    continue
+                d = delta[i] - delta[j]
+                k = p.b * np.exp(-(d @ d) / p.c) * (eye - 2.0 * np.outer(d, d) / p.c)
+                H[i, :, i, :] -= k
+                H[i, :, j, :] += k
+    return H
+
+
+def apf_flow(delta: np.ndarray, p: ApfParams) -> tuple[np.ndarray, np.ndarray]:
+    """Offset rates of the APF flow (eq. 3): ``delta' = -grad J``, ``delta'' = -H delta'``.
+
+    Returns:
+        ``(delta', delta'')``, each of shape ``(nf, 2)``.
+    """
+    d1 = -apf_gradient(delta, p)
+    if p.follower_repulsion and len(delta) > 1:
+        H = apf_jacobian(delta, p)
+        d2 = -np.einsum("iajb,jb->ia", H, d1)
+    else:
+        # Block-diagonal Hessian: the closed form avoids building H.
+        r = np.linalg.norm(delta, axis=1, keepdims=True)
+        ex = np.exp(-(r * r) / p.c)
+        e_dot_d1 = np.sum(delta * d1, axis=1, keepdims=True)
+        Hd1 = p.a * (d1 / r - delta * e_dot_d1 / r**3) - p.b * ex * (d1 - 2.0 * delta * e_dot_d1 / p.c)
+        d2 = -Hd1
+    return d1, d2
+
+
+def desired_states(
+    leader: np.ndarray, delta: np.ndarray, d1: np.ndarray, d2: np.ndarray, follower_rows: np.ndarray, n: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Desired pose and its derivatives for every vehicle (SPEC §5).
+
+    ``eta_i^d = eta_l + [delta_i, 0]``; the leader's own desired pose is ``eta_l``.
+
+    Args:
+        leader: ``eta_l`` and its first two derivatives, shape ``(3, 3)``.
+        delta, d1, d2: follower offsets and their derivatives, shape ``(nf, 2)``.
+        follower_rows: vehicle index of each follower, shape ``(nf,)``.
+        n: number of vehicles.
+
+    Returns:
+        ``(eta_d, eta_d', eta_d'')``, each of shape ``(n, 3)``, earth frame.
+    """
+    out = np.repeat(leader[:, None, :], n, axis=1)  # (3, n, 3)
+    out[0, follower_rows, :2] += delta
+    out[1, follower_rows, :2] += d1
+    out[2, follower_rows, :2] += d2
+    return out[0], out[1], out[2]

@@ -1,0 +1,114 @@
+"""Where the shipped models and scenarios live, and how a vehicle model file is read.
+
+In a wheel they sit inside the package (``auvform_mj/models``,
+``auvform_mj/scenarios``); in a source checkout or an editable install they
+are the top-level ``models/`` and ``scenarios/`` folders.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+_PKG = Path(__file__).resolve().parent
+
+
+def _find(name: str) -> Path:
+    for cand in (_PKG / name, _PKG.parent / name):
+        if cand.is_dir():
+            return cand
+    raise FileNotFoundError(f"shipped folder '{name}' not found beside {_PKG}")
+
+
+def models_dir() -> Path:
+    """Folder of the shipped MJCF vehicles, their coefficients and the scene."""
+    return _find("models")
+
+
+def scenarios_dir() -> Path:
+    """Folder of the shipped scenario files."""
+    return _find("scenarios")
+
+
+def shipped_scenarios() -> dict[str, Path]:
+    """Shipped scenarios by name (file stem), including ``studies/`` ones as ``studies/<stem>``."""
+    root = scenarios_dir()
+    out = {p.stem: p for p in sorted(root.glob("*.toml"))}
+    out.update({f"studies/{p.stem}": p for p in sorted(root.glob("studies/*.toml"))})
+    return out
+
+
+class ModelError(ValueError):
+    """A vehicle model file is missing or malformed."""
+
+
+@dataclass(frozen=True)
+class VehicleModel:
+    """One vehicle type: its MJCF and the hydrodynamic coefficients kept beside it.
+
+    Attributes:
+        name: model name.
+        mjcf: path of the MJCF file (rigid-body mass and inertia live there).
+        added: added mass ``(-X_u', -Y_v', -N_r')``, positive, shape ``(3,)``.
+        d_lin: ``(-X_u, -Y_v, -N_r)``, shape ``(3,)``.
+        d_quad: ``(-X_u|u|, -Y_v|v|, -N_r|r|)``, shape ``(3,)``.
+        source: provenance of the numbers.
+    """
+
+    name: str
+    mjcf: Path
+    added: np.ndarray
+    d_lin: np.ndarray
+    d_quad: np.ndarray
+    source: str
+
+
+def resolve_model_path(model: str, base_dir: Path | None = None) -> Path:
+    """A shipped model name (``default_auv``) or a path to a vehicle ``.toml``."""
+    shipped = models_dir() / f"{model}.toml"
+    if "/" not in model and "\\" not in model and not model.endswith(".toml"):
+        if shipped.is_file():
+            return shipped
+        names = ", ".join(sorted(p.stem for p in models_dir().glob("*.toml")))
+        raise ModelError(f"unknown vehicle model '{model}' (shipped: {names}; or give a path to a .toml)")
+    path = Path(model)
+    if not path.is_absolute() and base_dir is not None:
+        path = base_dir / path
+    if not path.is_file():
+        raise ModelError(f"vehicle model file not found: {path}")
+    return path.resolve()
+
+
+def load_vehicle_model(path: Path) -> VehicleModel:
+    """Read a vehicle model ``.toml`` (see ``models/default_auv.toml``)."""
+    try:
+        data = tomllib.loads(path.read_text())
+    except (OSError, tomllib.TOMLDecodeError) as exc:
+        raise ModelError(f"{path}: {exc}") from None
+
+    def num(table: str, key: str) -> float:
+        try:
+            val = data[table][key]
+        except (KeyError, TypeError):
+            raise ModelError(f"{path}: missing {table}.{key}") from None
+        if isinstance(val, bool) or not isinstance(val, (int, float)) or not math.isfinite(val):
+            raise ModelError(f"{path}: {table}.{key} = {val!r}: expected a finite number")
+        if val > 0:
+            raise ModelError(f"{path}: {table}.{key} = {val!r}: hydrodynamic derivatives are <= 0")
+        return -float(val)
+
+    mjcf = path.parent / str(data.get("mjcf", f"{path.stem}.xml"))
+    if not mjcf.is_file():
+        raise ModelError(f"{path}: mjcf file not found: {mjcf}")
+    return VehicleModel(
+        name=str(data.get("name", path.stem)),
+        mjcf=mjcf,
+        added=np.array([num("added_mass", k) for k in ("X_udot", "Y_vdot", "N_rdot")]),
+        d_lin=np.array([num("damping", k) for k in ("X_u", "Y_v", "N_r")]),
+        d_quad=np.array([num("damping", k) for k in ("X_uu", "Y_vv", "N_rr")]),
+        source=str(data.get("source", "")),
+    )

@@ -1,0 +1,55 @@
+"""The run folder: ``scenario.toml``, ``timeseries.npz``, ``metrics.json``.
+
+Every file is written whole or not at all: to a temporary name in the same
+folder, then renamed over the target.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from . import scenario as scenario_mod
+
+SCENARIO, TIMESERIES, METRICS = "scenario.toml", "timeseries.npz", "metrics.json"
+
+
+def atomic_write(path: Path, write: Callable[[object], None], binary: bool = False) -> None:
+    """Write ``path`` through ``write(fileobj)`` into a temp file, then rename it into place."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb" if binary else "w") as f:
+            write(f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def write_run(folder: Path, resolved: dict, arrays: dict, metrics: dict) -> Path:
+    """Write the three files of a run folder; returns the folder."""
+    folder = Path(folder)
+    atomic_write(folder / SCENARIO, lambda f: f.write(scenario_mod.dumps(resolved)))
+    atomic_write(folder / TIMESERIES, lambda f: np.savez(f, **arrays), binary=True)
+    atomic_write(folder / METRICS, lambda f: json.dump(metrics, f, indent=2))
+    return folder
+
+
+def read_timeseries(folder: Path) -> dict[str, np.ndarray]:
+    """Load ``timeseries.npz`` of a run folder into a dict of arrays."""
+    with np.load(Path(folder) / TIMESERIES, allow_pickle=False) as z:
+        return {k: z[k] for k in z.files}
+
+
+def read_metrics(folder: Path) -> dict:
+    return json.loads((Path(folder) / METRICS).read_text())
