@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .primitives import fast_gain, fast_gain_dx, sig, switch_exponent, terminal_smooth
+from .primitives import fast_gain, sig, switch_exponent, terminal_smooth
 
 
 @dataclass(frozen=True)
@@ -70,15 +70,19 @@ def nfftsm_control(
     Returns:
         ``(u, S)``, each ``(n, 3)``.
     """
+    ax1, sg1 = np.abs(x1), np.sign(x1)
+    # Shared pieces of N2 (Lemma 1), its slope, k3 and sig^k3.
+    big = ax1 >= 1.0
+    cp = np.where(big, float(p.c2), 1.0)
+    ex = np.exp(-p.b2 * ax1**cp)
+    n2 = p.a2 + (1.0 - p.a2) * ex
+    n2_dot = -(1.0 - p.a2) * p.b2 * cp * ax1 ** (cp - 1.0) * sg1 * ex * x2
     k3 = switch_exponent(x1, p.m2, p.n2)
+    pw = ax1 ** (k3 - 1.0)
     sc, p2 = terminal_smooth(x1, p.p2 / p.q2, p.phi)
-    n2 = fast_gain(x1, p.a2, p.b2, p.c2)
-    n2_dot = fast_gain_dx(x1, p.a2, p.b2, p.c2) * x2
-    ax1 = np.abs(x1)
-    g = p.lambda3 * ax1**k3 * np.sign(x1) + p.lambda4 * sc
-    p1 = k3 * ax1 ** (k3 - 1.0)
-    s = x2 + g / n2
-    u1 = -(d_hat - F - eta_d_ddot + (n2 * (p.lambda3 * p1 + p.lambda4 * p2) * x2 - n2_dot * g) / (n2 * n2))
+    g = p.lambda3 * pw * ax1 * sg1 + p.lambda4 * sc
+    s = x2 + g / n2  # (32)
+    u1 = -(d_hat - F - eta_d_ddot + (n2 * (p.lambda3 * k3 * pw + p.lambda4 * p2) * x2 - n2_dot * g) / (n2 * n2))
     k5 = switch_exponent(s, p.m3, p.n3)
     u2 = -(p.lambda5 * sig(s, k5) + p.lambda6 * sig(s, p.p3 / p.q3)) / fast_gain(s, p.a3, p.b3, p.c3)
     return u1 + u2, s

@@ -176,5 +176,15 @@ class FormationPlant:
         return f
 
     def diverged(self) -> bool:
-        """True when MuJoCo flagged a bad acceleration (it resets the data then)."""
-        return self.data.warning[mujoco.mjtWarning.mjWARN_BADQACC].number > 0
+        """True when MuJoCo flagged a non-finite or huge control, position, velocity or
+        acceleration (it zeroes the control or resets the data then, so the run is void)."""
+        w = self.data.warning
+        return any(w[i].number > 0 for i in _BAD_WARNINGS)
+
+
+_BAD_WARNINGS = (
+    mujoco.mjtWarning.mjWARN_BADCTRL,
+    mujoco.mjtWarning.mjWARN_BADQPOS,
+    mujoco.mjtWarning.mjWARN_BADQVEL,
+    mujoco.mjtWarning.mjWARN_BADQACC,
+)

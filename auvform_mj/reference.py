@@ -13,6 +13,7 @@ exp(-|delta_i - delta_j|^2/c)`` added to the gradient (eq. 8).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Sequence
 
@@ -66,18 +67,28 @@ class HarmonicSeries:
         Returns:
             Array of shape ``(order + 1, 3)``: row ``j`` is the ``j``-th derivative.
         """
-        th = self.omega * t + self.phase
-        cth, sth = np.cos(th), np.sin(th)
-        rows = []
-        for j in range(order + 1):
-            cj = (cth, -sth, -cth, sth)[j % 4]
-            sj = (sth, cth, -sth, -cth)[j % 4]
-            rows.append(self.omega**j * (self.cos * cj + self.sin * sj))
-        out = np.array(rows).reshape(order + 1, -1) @ self.axis
-        out[0] += self.c0 + self.c1 * t
+        out = np.zeros((order + 1, 3))
+        out[0] = self.c0 + self.c1 * t
         if order >= 1:
-            out[1] += self.c1
+            out[1] = self.c1
+        # A handful of terms: scalar math beats NumPy's per-call overhead here.
+        for k, ax in enumerate(self._axes):
+            w = self._omega[k]
+            th = w * t + self._phase[k]
+            ct, st = math.cos(th), math.sin(th)
+            ca, sa = self._cos[k], self._sin[k]
+            wj = 1.0
+            for j in range(order + 1):
+                cj = (ct, -st, -ct, st)[j % 4]
+                sj = (st, ct, -st, -ct)[j % 4]
+                out[j, ax] += wj * (ca * cj + sa * sj)
+                wj *= w
         return out
+
+    def __post_init__(self):
+        object.__setattr__(self, "_axes", [int(np.argmax(r)) for r in self.axis])
+        for name in ("omega", "phase", "cos", "sin"):
+            object.__setattr__(self, f"_{name}", [float(x) for x in getattr(self, name)])
 
 
 @dataclass(frozen=True)

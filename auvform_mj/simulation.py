@@ -186,6 +186,11 @@ class Recording:
 
 
 Sink = Callable[[int, float, dict], None]
+_HUGE = 1e10  # mjMAXVAL
+
+
+def _diverged(t: float, vehicle: str, what: str) -> dict:
+    return {"t": t, "vehicle": vehicle, "message": f"diverged at t = {t:.3f} s: {what} (vehicle {vehicle}); run stopped"}
 
 
 def simulate(
@@ -266,15 +271,16 @@ def simulate(
         else:
             tau_d = np.zeros((n, 3))
         recording = k % le == 0
+        # MuJoCo zeroes a control or resets its state when a value is non-finite
+        # or beyond mjMAXVAL (1e10), so stop before that and name the vehicle.
+        mag = np.nan_to_num(np.abs(tau_applied), nan=np.inf).max(axis=1)
+        if mag.max() > _HUGE:
+            rec.diverged = _diverged(t, S.names[int(np.argmax(mag))], "thrust command is non-finite or huge")
+            break
         force = plant.step(tau_applied, tau_d)
-        if not (np.isfinite(force).all() and np.isfinite(tau_applied).all()) or plant.diverged():
-            bad = ~np.isfinite(force).all(axis=1) | ~np.isfinite(tau_applied).all(axis=1)
-            who = S.names[int(np.argmax(bad))] if bad.any() else "?"
-            rec.diverged = {
-                "t": t,
-                "vehicle": who,
-                "message": f"state became non-finite at t = {t:.3f} s (vehicle {who}); run stopped",
-            }
+        if plant.diverged() or not np.isfinite(force).all():
+            mag = np.nan_to_num(np.abs(force), nan=np.inf).max(axis=1)
+            rec.diverged = _diverged(t, S.names[int(np.argmax(mag))], "state became non-finite")
             break
         if recording:
             j = rec.count

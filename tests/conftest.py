@@ -1,0 +1,21 @@
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+SCENARIOS = ROOT / "scenarios"
+
+
+@pytest.fixture(scope="session")
+def root() -> Path:
+    return ROOT
+
+
+def short(name: str, duration: float) -> dict:
+    """A shipped scenario, resolved, with a shorter duration."""
+    from auvform_mj import scenario
+
+    scn = scenario.load(SCENARIOS / f"{name}.toml")
+    scn["scenario"]["duration"] = duration
+    return scn

@@ -1,0 +1,95 @@
+"""The MuJoCo plant against an independent plain-NumPy integration (SPEC §3, §10).
+
+The twin reads the coefficients straight from the model files (rigid body
+from the MJCF's <inertial>, hydrodynamics from the .toml), writes eq. (11) out
+by hand and integrates it with the same semi-implicit Euler scheme MuJoCo
+uses (velocity first, then position with the new velocity). Agreement to
+1e-9 m over 10 s (10^4 steps) leaves room for round-off only: the two routes
+differ in rotation round-off (~1e-16 relative per step).
+"""
+
+import tomllib
+import xml.etree.ElementTree as ET
+
+import numpy as np
+import pytest
+
+from auvform_mj.plant import FormationPlant, VehicleSpec
+from auvform_mj.resources import load_vehicle_model, models_dir
+
+
+def twin_coefficients(model: str):
+    root = ET.parse(models_dir() / f"{model}.xml").getroot()
+    inertial = root.find(".//body/inertial")
+    m = float(inertial.get("mass"))
+    iz = float(inertial.get("diaginertia").split()[2])
+    t = tomllib.loads((models_dir() / f"{model}.toml").read_text())
+    am, dm = t["added_mass"], t["damping"]
+    M = np.array([m - am["X_udot"], m - am["Y_vdot"], iz - am["N_rdot"]])
+    Dl = -np.array([dm["X_u"], dm["Y_v"], dm["N_r"]])
+    Dq = -np.array([dm["X_uu"], dm["Y_vv"], dm["N_rr"]])
+    return M, Dl, Dq
+
+
+def twin_accel(M, Dl, Dq, psi, eta_dot, tau, current):
+    """Earth-frame acceleration of eq. (11) for one vehicle, written out by hand."""
+    c, s = np.cos(psi), np.sin(psi)
+    R = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
+    nu = R.T @ eta_dot
+    nu_c = R.T @ np.array([current[0], current[1], 0.0])
+    ur, vr, rr = nu - nu_c
+    m11, m22, m33 = M
+    C = np.array([[0, 0, -m22 * vr], [0, 0, m11 * ur], [m22 * vr, -m11 * ur, 0]])
+    D = np.diag(Dl + Dq * np.abs(nu - nu_c))
+    nur_dot = np.linalg.solve(np.diag(M), tau - C @ (nu - nu_c) - D @ (nu - nu_c))
+    r = nu[2]
+    S = np.array([[0, -r, 0], [r, 0, 0], [0, 0, 0]])
+    nu_dot = nur_dot - S @ nu_c  # irrotational constant current
+    return R @ (nu_dot + S @ nu)  # eta'' = R nu' + R S nu
+
+
+def forces(t, scale):
+    tau = scale * np.array([300 * np.sin(0.5 * t) + 50, 200 * np.cos(0.3 * t), 40 * np.sin(0.7 * t + 0.2)])
+    tau_d = scale * np.array([20 * np.sin(0.1 * t), -15 * np.sin(0.2 * t), 5 * np.cos(0.05 * t)])
+    return tau, tau_d
+
+
+@pytest.mark.parametrize(
+    "model, scale, current",
+    [("default_auv", 1.0, (0.0, 0.0)), ("remus100", 0.05, (0.0, 0.0)), ("remus100", 0.05, (0.3, -0.2))],
+)
+def test_mujoco_plant_matches_numpy_twin(model, scale, current):
+    h, steps = 0.001, 10_000
+    vm = load_vehicle_model(models_dir() / f"{model}.toml")
+    plant = FormationPlant([VehicleSpec("a", vm)], h, current)
+    eta0, etad0 = np.array([1.0, -2.0, 0.7]), np.array([0.3, -0.1, 0.05])
+    plant.set_state(eta0[None], etad0[None])
+    M, Dl, Dq = twin_coefficients(model)
+    np.testing.assert_allclose(plant.hydro.mass[0], M, rtol=1e-15)
+    eta, eta_dot = eta0.copy(), etad0.copy()
+    for k in range(steps):
+        tau, tau_d = forces(k * h, scale)
+        plant.step(tau[None], tau_d[None])
+        acc = twin_accel(M, Dl, Dq, eta[2], eta_dot, tau + tau_d, current)
+        np.testing.assert_allclose(plant.acceleration()[0], acc, rtol=0, atol=1e-9 * (1 + np.abs(acc).max()))
+        eta_dot = eta_dot + h * acc
+        eta = eta + h * eta_dot
+    q, qd = plant.state()
+    travelled = np.linalg.norm(q[0, :2] - eta0[:2])
+    assert travelled > 1.0  # the forces really moved it
+    assert np.max(np.abs(q[0] - eta)) < 1e-9
+    assert np.max(np.abs(qd[0] - eta_dot)) < 1e-9
+
+
+def test_lagged_added_mass_would_diverge_for_remus():
+    """Why SPEC §10 solves for nu' exactly: REMUS sway added mass 35.5 kg > rigid 30.48 kg.
+
+    The classic scheme applies -M_A nu' with last step's acceleration; in sway
+    the recursion a_k = (f - M_A a_{k-1}) / m has gain -M_A/m, |gain| > 1.
+    """
+    vm = load_vehicle_model(models_dir() / "remus100.toml")
+    assert vm.added[1] > 30.48
+    a, f, m, ma = 0.0, 1.0, 30.48, vm.added[1]
+    for _ in range(200):
+        a = (f - ma * a) / m
+    assert abs(a) > 1e6 * f / (m + ma)
