@@ -87,11 +87,13 @@ def summary_table(metrics: dict) -> str:
 
 def cmd_run(args) -> int:
     from . import metrics as metrics_mod
+    from .plant import silence_mujoco_warnings
     from .runfolder import write_run
     from .simulation import simulate
 
     scn = _load(args.scenario)
     out = Path(args.out) if args.out else Path("renders") / scn["scenario"]["name"]
+    silence_mujoco_warnings()
     bar = ProgressBar(scn["scenario"]["name"])
     t0 = time.perf_counter()
     rec, setup = simulate(scn, progress=bar)

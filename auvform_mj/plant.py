@@ -182,6 +182,16 @@ class FormationPlant:
         return any(w[i].number > 0 for i in _BAD_WARNINGS)
 
 
+def silence_mujoco_warnings() -> None:
+    """Stop MuJoCo printing warnings and writing MUJOCO_LOG.TXT into the working folder.
+
+    The loop reads ``data.warning`` itself and reports divergence with the
+    time and vehicle (:meth:`FormationPlant.diverged`), so the command line
+    calls this once; library users keep MuJoCo's default.
+    """
+    mujoco.set_mju_user_warning(lambda msg: None)
+
+
 _BAD_WARNINGS = (
     mujoco.mjtWarning.mjWARN_BADCTRL,
     mujoco.mjtWarning.mjWARN_BADQPOS,

@@ -49,12 +49,13 @@ def test_formation_spacing_and_isosceles_triangle(runs, case):
     assert abs(d1 - SPACING) < 1e-4 and abs(d2 - SPACING) < 1e-4
     # Isosceles: the two legs agree far better than the tracking error (< 1e-4).
     assert abs(d1 - d2) < 1e-5
-    # And the followers sit symmetrically about the leader's heading.
+    # The APF offsets live in the earth frame (SPEC §5): the followers sit mirror-
+    # symmetric about the earth x axis through the leader, on the rays of their
+    # initial offsets (-4, +-3), at the equilibrium spacing.
     eta = ts["eta"][-1]
     rel = eta[:2, :2] - eta[2, :2]
-    psi = eta[2, 2]
-    ahead = np.array([np.cos(psi), np.sin(psi)])
-    assert rel[0] @ ahead == pytest.approx(rel[1] @ ahead, abs=1e-4)
+    np.testing.assert_allclose(rel[0], [-0.8 * SPACING, 0.6 * SPACING], atol=1e-4)
+    np.testing.assert_allclose(rel[1], [-0.8 * SPACING, -0.6 * SPACING], atol=1e-4)
 
 
 @pytest.mark.parametrize("case", CASES)
