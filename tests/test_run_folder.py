@@ -109,3 +109,18 @@ def test_five_vehicles_on_a_circle_in_a_current():
     # The REMUS model is in use (m22 = 30.48 + 35.5 kg) and the current is felt as disturbance.
     np.testing.assert_allclose(setup.plant.hydro.mass[0, 1], 65.98, rtol=1e-12)
     assert np.max(np.abs(ts["d_true"][-100:])) > 0.01
+
+
+def test_thrust_limits_clip_the_delivered_wrench():
+    scn = short("paper_case2", 1.0)
+    limit = [400.0, 300.0, 100.0]
+    for v in scn["vehicles"]:
+        v["thrust_limit"] = limit
+    scn = scenario.resolve(scn)
+    rec, setup = simulate(scn)
+    ts = rec.arrays()
+    np.testing.assert_array_equal(setup.plant.model.actuator_ctrlrange[:3], [[-400, 400], [-300, 300], [-100, 100]])
+    assert np.all(np.abs(ts["tau_applied"]) <= np.array(limit) + 1e-12)
+    # The unlimited command asks for more than the limit early on, so the clip is active.
+    assert np.any(np.abs(ts["tau_cmd"][:, :2, 1]) > 300.0)
+    assert np.any(np.isclose(np.abs(ts["tau_applied"][:, :2, 1]), 300.0))
