@@ -92,3 +92,67 @@ def observer_update(p: ObserverParams, st: ObserverState, x2: np.ndarray, h: flo
     xh = st.xh + h * (-g32 * st.xh + xfdot + g32 * x_f + corr)  # (23)
     z = st.z + h * zdot
     return d_hat, ObserverState(z, xh, x2.copy(), None)
+
+
+# ---------------------------------------------------------------------------
+# Acceleration-free fixed-time observer (SPEC §12, an extension beyond the paper)
+
+
+@dataclass(frozen=True)
+class AccelFreeParams:
+    """Gains of the homogeneous fixed-time observer family (Menard, Moulay,
+    Perruquetti, Automatica 2017), per component of ``e = x2 - x2_hat``:
+
+        x2_hat' = g + d_hat + k1 sig^alpha(e) + k1b sig^beta(e)
+        d_hat'  = k2 sig^(2 alpha - 1)(e) + k2b sig^(2 beta - 1)(e)
+
+    with ``alpha`` in (1/2, 1) and ``beta > 1``.
+    """
+
+    alpha: float
+    beta: float
+    k1: float
+    k1b: float
+    k2: float
+    k2b: float
+
+    @classmethod
+    def critically_damped(cls, omega: float = 10.0, e_s: float = 0.02, alpha: float = 0.6, beta: float = 1.2):
+        """Gains that act like a critically damped linear observer of bandwidth
+        ``omega`` (rad/s) at ``|e| = e_s`` (SPEC §12 defaults: 4.18, 43.7, 4.37, 478)."""
+        return cls(
+            alpha=alpha,
+            beta=beta,
+            k1=2.0 * omega * e_s ** (1.0 - alpha),
+            k1b=2.0 * omega * e_s ** (1.0 - beta),
+            k2=omega**2 * e_s ** (1.0 - (2.0 * alpha - 1.0)),
+            k2b=omega**2 * e_s ** (1.0 - (2.0 * beta - 1.0)),
+        )
+
+
+class AccelFreeState(NamedTuple):
+    """``x2_hat``, ``d_hat`` and the innovation ``e`` at the last control step, each
+    ``(n, 3)``; ``g_prev`` as in :class:`ObserverState`."""
+
+    x2_hat: np.ndarray
+    d_hat: np.ndarray
+    e: np.ndarray
+    g_prev: Optional[np.ndarray]
+
+
+def accel_free_init(x2: np.ndarray) -> AccelFreeState:
+    """``x2_hat(0)`` = the measured ``x2(0)``, ``d_hat(0) = 0`` (SPEC §12)."""
+    zero = np.zeros_like(x2)
+    return AccelFreeState(x2.copy(), zero, zero.copy(), None)
+
+
+def accel_free_update(p: AccelFreeParams, st: AccelFreeState, x2: np.ndarray, h: float) -> tuple[np.ndarray, AccelFreeState]:
+    """One control step, forward Euler: predict ``x2_hat`` over the last period with
+    the input applied in it, then correct ``d_hat`` with the new innovation.
+
+    Uses only the velocity error ``x2`` (no differentiation of measurements).
+    """
+    x2_hat = st.x2_hat + h * (st.g_prev + st.d_hat + p.k1 * sig(st.e, p.alpha) + p.k1b * sig(st.e, p.beta))
+    e = x2 - x2_hat
+    d_hat = st.d_hat + h * (p.k2 * sig(e, 2.0 * p.alpha - 1.0) + p.k2b * sig(e, 2.0 * p.beta - 1.0))
+    return d_hat, AccelFreeState(x2_hat, d_hat, e, None)

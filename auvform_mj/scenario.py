@@ -127,6 +127,11 @@ class Field:
         return val
 
 
+def _sub(fields: dict[str, "Field"]) -> Callable[[str, Any], dict]:
+    """A nested table as one field (``[controller.pd]``)."""
+    return lambda path, v: _table(path, v, fields)
+
+
 def _table(path: str, data: Any, fields: dict[str, Field]) -> dict:
     if not isinstance(data, dict):
         _fail(path, data, "expected a table")
@@ -237,6 +242,42 @@ VEHICLE_FIELDS = {
     "faults": Field(_faults, None, doc="actuator faults; default: the top-level [faults]"),
 }
 
+def _in_half_open_unit(path: str, v: float) -> None:
+    if not 0.5 < v < 1.0:
+        _fail(path, v, "must lie in (0.5, 1)")
+
+
+def _above_one(path: str, v: float) -> None:
+    if not v > 1.0:
+        _fail(path, v, "must be > 1")
+
+
+_AF = (lambda o, e, a, b: {  # SPEC §12 defaults: critically damped at omega = 10 rad/s, e_s = 0.02
+    "alpha": a, "beta": b,
+    "k1": 2 * o * e ** (1 - a), "k1b": 2 * o * e ** (1 - b),
+    "k2": o * o * e ** (2 - 2 * a), "k2b": o * o * e ** (2 - 2 * b),
+})(10.0, 0.02, 0.6, 1.2)
+ACCEL_FREE_FIELDS = {
+    "alpha": Field(_number, _AF["alpha"], _in_half_open_unit, doc="exponent a1 in (1/2, 1)"),
+    "beta": Field(_number, _AF["beta"], _above_one, doc="exponent b1 > 1"),
+    **{k: Field(_number, _AF[k], positive) for k in ("k1", "k1b", "k2", "k2b")},
+}
+# Baseline gains from the fair protocol (auvform tune-baselines, paper_case1, 10 s):
+# each settles (0.01) in the paper controller's 1.12 s, then stays fixed.
+PD_FIELDS = {"kp": Field(_number, 27.282334, positive), "kd": Field(_number, 10.446499, positive)}
+SMC_FIELDS = {
+    "c": Field(_number, 4.784369, positive),
+    "k": Field(_number, 4.784369, positive, doc="reaching gain, m/s^2"),
+    "eps": Field(_number, 0.1, positive, doc="boundary layer"),
+}
+NTSM_FIELDS = {
+    "beta": Field(_number, 2.741568, positive),
+    "p": Field(_integer, 5, _odd),
+    "q": Field(_integer, 3, _odd),
+    "k": Field(_number, 2.741568, positive, doc="reaching gain, m/s^2"),
+    "eps": Field(_number, 0.05, positive, doc="boundary layer"),
+}
+
 SCHEMA: dict[str, dict[str, Field]] = {
     "scenario": {
         "name": Field(_string, _REQUIRED, doc="run name (run folder renders/<name>/)"),
@@ -265,16 +306,19 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "follower_repulsion": Field(_boolean, False),
     },
     "observer": {
-        "kind": Field(_string, "paper", _one_of("paper")),
+        "kind": Field(_string, "paper", _one_of("paper", "accel_free", "none"),
+                      doc="'paper' (eqs. 20-29), 'accel_free' (SPEC §12) or 'none' (d_hat = 0)"),
         "gamma1": Field(_number, 2.0, positive),
         "gamma2": Field(_number, 6.0, positive),
         "gamma3": Field(_number, 6.0, positive),
         "lambda1": Field(_number, 0.01, positive),
         "lambda2": Field(_number, 2.0, positive),
         **_fast(1),
+        "accel_free": Field(_sub(ACCEL_FREE_FIELDS), _table("observer.accel_free", {}, ACCEL_FREE_FIELDS)),
     },
     "controller": {
-        "kind": Field(_string, "nfftsm", _one_of("nfftsm")),
+        "kind": Field(_string, "nfftsm", _one_of("nfftsm", "pd", "smc", "ntsm"),
+                      doc="'nfftsm' (the paper, eqs. 32-37) or a baseline of SPEC §13"),
         "lambda3": Field(_number, 0.01, positive),
         "lambda4": Field(_number, 2.0, positive),
         "lambda5": Field(_number, 0.01, positive),
@@ -282,6 +326,14 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "phi": Field(_number, 0.001, positive),
         **_fast(2),
         **_fast(3),
+        "pd": Field(_sub(PD_FIELDS), _table("controller.pd", {}, PD_FIELDS)),
+        "smc": Field(_sub(SMC_FIELDS), _table("controller.smc", {}, SMC_FIELDS)),
+        "ntsm": Field(_sub(NTSM_FIELDS), _table("controller.ntsm", {}, NTSM_FIELDS)),
+    },
+    "sensors": {
+        "pose_noise": Field(_vector(3), [0.0, 0.0, 0.0], doc="white-noise density on sensed pose, m/sqrt(Hz), rad/sqrt(Hz)"),
+        "velocity_noise": Field(_vector(3), [0.0, 0.0, 0.0], doc="density on sensed earth-frame velocity, m/s/sqrt(Hz)"),
+        "velocity_rate": Field(_number, 0.0, doc="velocity sensor rate, Hz, held between samples; 0: every control step"),
     },
     "faults": FAULT_FIELDS,
 }
@@ -317,6 +369,21 @@ def resolve(data: dict, base_dir: Path | None = None) -> dict:
             _fail(f"{sec}.m{idx}", t[f"m{idx}"], f"must be > {sec}.n{idx} = {t[f'n{idx}']}")
         if not t[f"p{idx}"] < t[f"q{idx}"]:
             _fail(f"{sec}.p{idx}", t[f"p{idx}"], f"must be < {sec}.q{idx} = {t[f'q{idx}']}")
+    nt = out["controller"]["ntsm"]
+    if not 1.0 < nt["p"] / nt["q"] < 2.0:
+        _fail("controller.ntsm.p", nt["p"], f"p/q must lie in (1, 2) (q = {nt['q']})")
+    sen = out["sensors"]
+    for key in ("pose_noise", "velocity_noise"):
+        for i, x in enumerate(sen[key]):
+            _nonneg(f"sensors.{key}[{i}]", x)
+    if sen["velocity_rate"] < 0:
+        _fail("sensors.velocity_rate", sen["velocity_rate"], "must be >= 0 (0: every control step)")
+    if sen["velocity_rate"] > 0:
+        period = 1.0 / (sen["velocity_rate"] * out["scenario"]["timestep"])
+        ce = out["scenario"]["control_every"]
+        if abs(period - round(period)) > 1e-6 * period or round(period) % ce:
+            _fail("sensors.velocity_rate", sen["velocity_rate"],
+                  f"its period must be a whole number of control periods ({ce} x {out['scenario']['timestep']} s)")
     f = out["formation"]
     if f["a"] >= f["b"] * math.sqrt(f["c"] / 2.0) * math.exp(-0.5):
         _fail("formation.a", f["a"], "too large for formation.b and .c: the APF has no equilibrium distance")

@@ -15,14 +15,22 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Callable, Optional
+from typing import Callable, NamedTuple, Optional
 
 import numpy as np
 
 from .bounds import settling_bounds
 from .controller import ControllerParams, nfftsm_control
 from .hydrodynamics import Hydrodynamics, earth_frame_drift, earth_to_body_force
-from .observer import ObserverParams, observer_init, observer_update
+from .baselines import NTSMParams, PDParams, SMCParams, ntsm_control, pd_control, smc_control
+from .observer import (
+    AccelFreeParams,
+    ObserverParams,
+    accel_free_init,
+    accel_free_update,
+    observer_init,
+    observer_update,
+)
 from .plant import FormationPlant, VehicleSpec
 from .primitives import rotate_t, wrap_angle
 from .reference import ApfParams, HarmonicSeries, apf_flow, desired_states
@@ -37,14 +45,16 @@ SERIES = {
     "eta_d": "desired pose, earth frame",
     "eta_d_dot": "desired velocity, earth frame",
     "eta_d_ddot": "desired acceleration, earth frame",
-    "x1": "position error eta - eta_d, heading wrapped to (-pi, pi] (eq. 19)",
-    "x2": "velocity error eta' - eta_d' (eq. 19)",
-    "s": "sliding variable S (eq. 32)",
+    "x1": "true position error eta - eta_d, heading wrapped to (-pi, pi] (eq. 19)",
+    "x2": "true velocity error eta' - eta_d' (eq. 19)",
+    "s": "sliding variable S (eq. 32; a baseline's own s)",
     "d_hat": "observer estimate of the composite disturbance, m/s^2 (eq. 29)",
-    "d_true": "composite disturbance, qacc - u + F, same step (SPEC §6)",
+    "d_true": "composite disturbance, qacc - u + F (true state), same step (SPEC §6)",
     "u": "control in acceleration units, earth frame (eqs. 36-37)",
     "tau_cmd": "controller command tau_A = M_hat R^T u, body frame, N N N.m",
     "tau_applied": "delivered wrench E tau_A + tau_bar (after limits), body frame",
+    "eta_sensed": "pose the controller sensed (SPEC §11; equals eta without sensor noise)",
+    "eta_dot_sensed": "earth-frame velocity the controller sensed (noise, sample-and-hold)",
 }
 
 
@@ -109,6 +119,7 @@ class Setup:
     plant: FormationPlant
     nominal: Hydrodynamics
     observer: ObserverParams
+    accel_free: AccelFreeParams
     controller: ControllerParams
     apf: ApfParams
     leader_path: HarmonicSeries
@@ -147,6 +158,7 @@ def build(scn: dict) -> Setup:
         plant=plant,
         nominal=plant.hydro.scaled(scn["uncertainty"]["nominal_scale"]),
         observer=_params(ObserverParams, scn["observer"]),
+        accel_free=_params(AccelFreeParams, scn["observer"]["accel_free"]),
         controller=_params(ControllerParams, scn["controller"]),
         apf=ApfParams(fr["a"], fr["b"], fr["c"], fr["follower_repulsion"]),
         leader_path=HarmonicSeries.from_terms([scn["leader_path"][a] for a in AXES]),
@@ -159,6 +171,68 @@ def build(scn: dict) -> Setup:
         h=sc["timestep"],
         n_steps=round(sc["duration"] / sc["timestep"]),
     )
+
+
+class _Observer(NamedTuple):
+    init: Callable[[np.ndarray], tuple]
+    update: Callable[[tuple, np.ndarray, float], tuple[np.ndarray, tuple]]
+
+
+class _NoState(NamedTuple):
+    g_prev: Optional[np.ndarray] = None
+
+
+def make_observer(kind: str, paper: ObserverParams, accel_free: AccelFreeParams) -> _Observer:
+    """The disturbance observer of a scenario: ``paper`` (SPEC §6), ``accel_free``
+    (SPEC §12) or ``none`` (``d_hat = 0``, the paper's controller without observer)."""
+    if kind == "paper":
+        return _Observer(observer_init, lambda st, x2, h: observer_update(paper, st, x2, h))
+    if kind == "accel_free":
+        return _Observer(accel_free_init, lambda st, x2, h: accel_free_update(accel_free, st, x2, h))
+    if kind == "none":
+        return _Observer(lambda x2: _NoState(), lambda st, x2, h: (np.zeros_like(x2), st))
+    raise ValueError(f"unknown observer kind {kind!r}")
+
+
+def make_controller(table: dict, paper: ControllerParams) -> Callable:
+    """``control(x1, x2, d_hat, F, eta_d'') -> (u, s)`` for ``controller.kind``."""
+    kind = table["kind"]
+    if kind == "nfftsm":
+        return lambda *a: nfftsm_control(paper, *a)
+    laws = {"pd": (PDParams, pd_control), "smc": (SMCParams, smc_control), "ntsm": (NTSMParams, ntsm_control)}
+    cls, law = laws[kind]
+    p = _params(cls, table[kind])
+    return lambda *a: law(p, *a)
+
+
+class Sensors:
+    """Sensed pose and velocity (SPEC §11): white noise given as a density
+    (per-sample sigma = density x sqrt(sample rate)) and a velocity sensor
+    that samples at ``sensors.velocity_rate`` and holds in between. Seeded by
+    ``scenario.seed``; inactive (exact state) by default."""
+
+    def __init__(self, scn: dict, n: int):
+        sen, sc = scn["sensors"], scn["scenario"]
+        h, ce = sc["timestep"], sc["control_every"]
+        rate = sen["velocity_rate"]
+        self.vel_every = round(1.0 / (rate * h)) if rate > 0 else ce
+        self.sigma_pose = np.asarray(sen["pose_noise"]) * np.sqrt(1.0 / (h * ce))
+        self.sigma_vel = np.asarray(sen["velocity_noise"]) * np.sqrt(1.0 / (h * self.vel_every))
+        self.pose_on, self.vel_on = bool(self.sigma_pose.any()), bool(self.sigma_vel.any())
+        self.active = self.pose_on or self.vel_on or self.vel_every != ce
+        self.rng = np.random.default_rng(sc["seed"])
+        self.n = n
+        self.held = None
+
+    def read(self, k: int, eta: np.ndarray, eta_dot: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Sensed ``(eta, eta')`` at physics step ``k`` (a control step), each ``(n, 3)``."""
+        if not self.active:
+            return eta, eta_dot
+        eta_s = eta + self.sigma_pose * self.rng.standard_normal((self.n, 3)) if self.pose_on else eta
+        if self.held is None or k % self.vel_every == 0:
+            noise = self.sigma_vel * self.rng.standard_normal((self.n, 3)) if self.vel_on else 0.0
+            self.held = eta_dot + noise
+        return eta_s, self.held
 
 
 @dataclass
@@ -229,6 +303,9 @@ def simulate(
     fidx, fnext = 0, (S.faults.steps[0] if len(S.faults.steps) else None)
     eff, bias = S.faults.effectiveness[0], S.faults.bias[0]
     obs_state = None
+    observer = make_observer(scn["observer"]["kind"], S.observer, S.accel_free)
+    control = make_controller(scn["controller"], S.controller)
+    sensors = Sensors(scn, n)
     tau_cmd = np.zeros((n, 3))
     every = max(1, (n_steps + 1) // 200)
     has_dist = not S.disturbance.is_zero
@@ -242,6 +319,9 @@ def simulate(
         eta, eta_dot = plant.state()
         psi = eta[:, 2]
         if k % ce == 0:
+            # Sensing (SPEC §11): what the controller may use.
+            eta_s, eta_dot_s = sensors.read(k, eta, eta_dot)
+            psi_s = eta_s[:, 2]
             # Formation reference (SPEC §5).
             lead = S.leader_path.evaluate(t, 2)
             if len(delta):
@@ -249,20 +329,19 @@ def simulate(
             else:
                 d1 = d2 = delta
             eta_d, eta_d_dot, eta_d_ddot = desired_states(lead, delta, d1, d2, S.followers, n)
-            x1 = eta - eta_d
+            x1 = eta_s - eta_d
             x1[:, 2] = wrap_angle(x1[:, 2])
-            x2 = eta_dot - eta_d_dot
-            nu = rotate_t(psi, eta_dot)
-            F = earth_frame_drift(nom, psi, nu)
-            # Observer (SPEC §6): d_hat_0 = 0, then the discrete update.
+            x2 = eta_dot_s - eta_d_dot
+            F = earth_frame_drift(nom, psi_s, rotate_t(psi_s, eta_dot_s))
+            # Observer: d_hat_0 = 0, then the discrete update (SPEC §6, §12).
             if obs_state is None:
-                obs_state = observer_init(x2)
+                obs_state = observer.init(x2)
                 d_hat = np.zeros((n, 3))
             else:
-                d_hat, obs_state = observer_update(S.observer, obs_state, x2, hc)
-            u, s = nfftsm_control(S.controller, x1, x2, d_hat, F, eta_d_ddot)
+                d_hat, obs_state = observer.update(obs_state, x2, hc)
+            u, s = control(x1, x2, d_hat, F, eta_d_ddot)
             obs_state = obs_state._replace(g_prev=u - F - eta_d_ddot)
-            tau_cmd = earth_to_body_force(m_hat, psi, u)  # tau_A = M_hat R^T u
+            tau_cmd = earth_to_body_force(m_hat, psi_s, u)  # tau_A = M_hat R^T u
             delta = delta + hc * d1  # APF offsets, forward Euler at the control rate
         tau_applied = plant.clip(eff * tau_cmd + bias)  # eq. (12)
         if has_dist:
@@ -285,6 +364,14 @@ def simulate(
         if recording:
             j = rec.count
             qacc = plant.acceleration()
+            if sensors.active:
+                # Record the true errors; the controller saw the sensed ones.
+                x1_true = eta - eta_d
+                x1_true[:, 2] = wrap_angle(x1_true[:, 2])
+                x2_true = eta_dot - eta_d_dot
+                F_true = earth_frame_drift(nom, psi, rotate_t(psi, eta_dot))
+            else:
+                x1_true, x2_true, F_true = x1, x2, F
             sample = {
                 "eta": eta,  # pre-step state (plant.state() returns copies)
                 "eta_dot": eta_dot,
@@ -292,14 +379,16 @@ def simulate(
                 "eta_d": eta_d,
                 "eta_d_dot": eta_d_dot,
                 "eta_d_ddot": eta_d_ddot,
-                "x1": x1,
-                "x2": x2,
+                "x1": x1_true,
+                "x2": x2_true,
                 "s": s,
                 "d_hat": d_hat,
-                "d_true": qacc - u + F,
+                "d_true": qacc - u + F_true,
                 "u": u,
                 "tau_cmd": tau_cmd,
                 "tau_applied": tau_applied,
+                "eta_sensed": eta_s,
+                "eta_dot_sensed": eta_dot_s,
             }
             rec.t[j] = t
             for key, val in sample.items():
