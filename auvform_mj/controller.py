@@ -73,7 +73,7 @@ def nfftsm_control(
     ax1, sg1 = np.abs(x1), np.sign(x1)
     # Shared pieces of N2 (Lemma 1), its slope, k3 and sig^k3.
     big = ax1 >= 1.0
-    cp = np.where(big, float(p.c2), 1.0)
+    cp = np.where(big, p.c2, 1.0)
     ex = np.exp(-p.b2 * ax1**cp)
     n2 = p.a2 + (1.0 - p.a2) * ex
     n2_dot = -(1.0 - p.a2) * p.b2 * cp * ax1 ** (cp - 1.0) * sg1 * ex * x2

@@ -68,7 +68,8 @@ class FormationPlant:
     Args:
         vehicles: one :class:`VehicleSpec` per vehicle, in order.
         timestep: physics step, s.
-        current: constant ocean current, earth frame ``(2,)``, m/s.
+        current: constant ocean current, earth frame, ``(2,)`` or one row per
+            vehicle ``(n, 2)``, m/s.
 
     Attributes:
         model, data: the MuJoCo model and data.
@@ -100,7 +101,7 @@ class FormationPlant:
             d_quad=np.array([v.model.d_quad for v in vehicles], dtype=float).reshape(n, 3),
         )
         self.current = np.zeros((n, 3))
-        self.current[:, :2] = np.asarray(current, dtype=float)
+        self.current[:, :2] = np.asarray(current, dtype=float)  # (2,) or (n, 2)
         self._has_current = bool(np.any(self.current))
         self._applied = np.zeros(m.nv)
 
@@ -142,19 +143,17 @@ class FormationPlant:
 
     # ------------------------------------------------------------------ step
     def hydro_force(self, psi: np.ndarray, nu: np.ndarray, tau_c: np.ndarray, tau_d: np.ndarray) -> np.ndarray:
-        """Generalised force ``R (M_RB nu' + C_RB(nu) nu - tau_c)`` of SPEC §10, ``(n, 3)``.
+        """:func:`hydro_force` with this plant's coefficients and current."""
+        return hydro_force(self.hydro, self.current if self._has_current else None, psi, nu, tau_c, tau_d)
 
-        Args:
-            psi: headings ``(n,)``; nu: body velocity ``(n, 3)``;
-            tau_c: delivered actuator wrench, body frame ``(n, 3)``;
-            tau_d: external disturbance wrench, body frame ``(n, 3)``.
-        """
-        if self._has_current:
-            nu_c = rotate_t(psi, self.current)
-            nu_dot = body_acceleration(self.hydro, nu - nu_c, tau_c + tau_d) - skew_times(nu[:, 2], nu_c)
-        else:
-            nu_dot = body_acceleration(self.hydro, nu, tau_c + tau_d)
-        return rotate(psi, self.hydro.rigid * nu_dot + rigid_coriolis(self.hydro.rigid, nu) - tau_c)
+    def advance(self, tau_c: np.ndarray, force: np.ndarray) -> None:
+        """Set the actuators to ``tau_c`` ``(n, 3)``, apply ``force`` ``(n, 3)`` on the
+        vehicle joints (from :meth:`hydro_force`) and take one ``mj_step``."""
+        d = self.data
+        d.ctrl[self._act] = tau_c
+        self._applied[self._dadr] = force
+        d.qfrc_applied[:] = self._applied
+        mujoco.mj_step(self.model, d)
 
     def step(self, tau_c: np.ndarray, tau_d: np.ndarray) -> np.ndarray:
         """Advance one physics step under the delivered wrench ``tau_c`` and disturbance ``tau_d``.
@@ -164,15 +163,10 @@ class FormationPlant:
         Returns:
             The force applied on the vehicle joints ``(n, 3)``, earth frame.
         """
-        d = self.data
         eta, eta_dot = self.state()
         psi = eta[:, 2]
-        nu = rotate_t(psi, eta_dot)
-        f = self.hydro_force(psi, nu, tau_c, tau_d)
-        d.ctrl[self._act] = tau_c
-        self._applied[self._dadr] = f
-        d.qfrc_applied[:] = self._applied
-        mujoco.mj_step(self.model, d)
+        f = self.hydro_force(psi, rotate_t(psi, eta_dot), tau_c, tau_d)
+        self.advance(tau_c, f)
         return f
 
     def diverged(self) -> bool:
@@ -180,6 +174,90 @@ class FormationPlant:
         acceleration (it zeroes the control or resets the data then, so the run is void)."""
         w = self.data.warning
         return any(w[i].number > 0 for i in _BAD_WARNINGS)
+
+
+def hydro_force(
+    hyd: Hydrodynamics, current: np.ndarray | None, psi: np.ndarray, nu: np.ndarray, tau_c: np.ndarray, tau_d: np.ndarray
+) -> np.ndarray:
+    """Generalised force ``R (M_RB nu' + C_RB(nu) nu - tau_c)`` of SPEC §10, ``(n, 3)``.
+
+    Args:
+        hyd: the true coefficients ``(n, 3)``.
+        current: earth-frame current per vehicle ``(n, 3)`` (third column 0), or ``None``.
+        psi: headings ``(n,)``; nu: body velocity ``(n, 3)``;
+        tau_c: delivered actuator wrench, body frame ``(n, 3)``;
+        tau_d: external disturbance wrench, body frame ``(n, 3)``.
+    """
+    if current is not None:
+        nu_c = rotate_t(psi, current)
+        nu_dot = body_acceleration(hyd, nu - nu_c, tau_c + tau_d) - skew_times(nu[:, 2], nu_c)
+    else:
+        nu_dot = body_acceleration(hyd, nu, tau_c + tau_d)
+    return rotate(psi, hyd.rigid * nu_dot + rigid_coriolis(hyd.rigid, nu) - tau_c)
+
+
+class PlantGroup:
+    """Several :class:`FormationPlant` models stepped as one, for batched runs.
+
+    MuJoCo's step cost per body grows with model size (about 1 us per planar
+    body up to ~30 bodies, ~6 us at 300), while NumPy's per-call overhead
+    favours big arrays. So the Python side works on all vehicles at once and
+    MuJoCo on chunks. Vehicle order is the concatenation of the plants'.
+    """
+
+    def __init__(self, plants: Sequence[FormationPlant]):
+        self.plants = list(plants)
+        self.names = [nm for p in self.plants for nm in p.names]
+        cat = lambda attr: np.concatenate([getattr(p.hydro, attr) for p in self.plants])  # noqa: E731
+        self.hydro = Hydrodynamics(cat("rigid"), cat("added"), cat("d_lin"), cat("d_quad"))
+        self.current = np.concatenate([p.current for p in self.plants])
+        self._has_current = bool(np.any(self.current))
+        self.ctrl_lo = np.concatenate([p.ctrl_lo for p in self.plants])
+        self.ctrl_hi = np.concatenate([p.ctrl_hi for p in self.plants])
+        bounds = np.cumsum([0] + [len(p.names) for p in self.plants])
+        self._slices = [slice(a, b) for a, b in zip(bounds[:-1], bounds[1:])]
+        self._single = len(self.plants) == 1
+
+    @property
+    def model(self) -> mujoco.MjModel:
+        """The MuJoCo model of a one-model group (a single run)."""
+        if not self._single:
+            raise AttributeError("a batched plant group has one model per chunk: use .plants")
+        return self.plants[0].model
+
+    @property
+    def data(self) -> mujoco.MjData:
+        if not self._single:
+            raise AttributeError("a batched plant group has one data per chunk: use .plants")
+        return self.plants[0].data
+
+    def set_state(self, eta: np.ndarray, eta_dot: np.ndarray) -> None:
+        for p, sl in zip(self.plants, self._slices):
+            p.set_state(eta[sl], eta_dot[sl])
+
+    def state(self) -> tuple[np.ndarray, np.ndarray]:
+        if self._single:
+            return self.plants[0].state()
+        parts = [p.state() for p in self.plants]
+        return np.concatenate([a for a, _ in parts]), np.concatenate([b for _, b in parts])
+
+    def acceleration(self) -> np.ndarray:
+        if self._single:
+            return self.plants[0].acceleration()
+        return np.concatenate([p.acceleration() for p in self.plants])
+
+    def clip(self, tau: np.ndarray) -> np.ndarray:
+        return np.clip(tau, self.ctrl_lo, self.ctrl_hi)
+
+    def hydro_force(self, psi, nu, tau_c, tau_d) -> np.ndarray:
+        return hydro_force(self.hydro, self.current if self._has_current else None, psi, nu, tau_c, tau_d)
+
+    def advance(self, tau_c: np.ndarray, force: np.ndarray) -> None:
+        for p, sl in zip(self.plants, self._slices):
+            p.advance(tau_c[sl], force[sl])
+
+    def diverged(self) -> bool:
+        return any(p.diverged() for p in self.plants)
 
 
 def silence_mujoco_warnings() -> None:

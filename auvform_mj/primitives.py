@@ -1,7 +1,8 @@
 """Element-wise math primitives of the paper (Sec. 2.1, Lemma 1; eqs. 10, 33).
 
 Every function acts element by element on NumPy arrays of any shape, usually
-``(n_vehicles, 3)``. Earth-frame 3-vectors are ``(x, y, psi)``, body-frame
+``(n_vehicles, 3)``; scalar parameters may also be arrays that broadcast
+against them (``(n_vehicles, 1)`` for per-vehicle gains in batched runs). Earth-frame 3-vectors are ``(x, y, psi)``, body-frame
 3-vectors ``(u, v, r)``.
 """
 
@@ -24,14 +25,14 @@ def fast_gain(x: np.ndarray, a: float, b: float, c: int) -> np.ndarray:
     in ``(a, 1]``; it is continuous because both branches give ``exp(-b)`` at 1.
     """
     ax = np.abs(x)
-    cp = np.where(ax >= 1.0, float(c), 1.0)
+    cp = np.where(ax >= 1.0, c, 1.0)  # c may be a per-vehicle array
     return a + (1.0 - a) * np.exp(-b * ax**cp)
 
 
 def fast_gain_dx(x: np.ndarray, a: float, b: float, c: int) -> np.ndarray:
     """``dN/dx = -(1 - a) b c' |x|^(c'-1) sign(x) exp(-b |x|^c')`` (used in eq. 36)."""
     ax = np.abs(x)
-    cp = np.where(ax >= 1.0, float(c), 1.0)
+    cp = np.where(ax >= 1.0, c, 1.0)
     return -(1.0 - a) * b * cp * ax ** (cp - 1.0) * np.sign(x) * np.exp(-b * ax**cp)
 
 

@@ -91,6 +91,54 @@ class HarmonicSeries:
             object.__setattr__(self, f"_{name}", [float(x) for x in getattr(self, name)])
 
 
+class HarmonicBatch:
+    """Several :class:`HarmonicSeries` (one per formation) evaluated together.
+
+    ``evaluate(t, order)`` returns ``(order + 1, F, 3)``. Identical series are
+    evaluated once (a sweep usually varies other things than the path); the
+    distinct ones in one vectorised pass over all their terms, summed into
+    ``(formation, axis)`` with ``bincount``.
+    """
+
+    def __init__(self, series: Sequence[HarmonicSeries]):
+        keys, uniq, self.index = {}, [], []
+        for s in series:
+            key = tuple(np.concatenate([s.c0, s.c1, s.cos, s.sin, s.omega, s.phase, s.axis.ravel()]).tolist())
+            if key not in keys:
+                keys[key] = len(uniq)
+                uniq.append(s)
+            self.index.append(keys[key])
+        self.series, self.F, U = uniq, len(series), len(uniq)
+        self.index = np.array(self.index, dtype=np.intp)
+        self.is_zero = all(s.is_zero for s in uniq)
+        if U > 1:
+            self.c0 = np.array([s.c0 for s in uniq])
+            self.c1 = np.array([s.c1 for s in uniq])
+            cat = lambda a: np.concatenate([getattr(s, a) for s in uniq])  # noqa: E731
+            self.cos, self.sin, self.omega, self.phase = cat("cos"), cat("sin"), cat("omega"), cat("phase")
+            self.target = np.concatenate(
+                [u * 3 + np.argmax(s.axis, axis=1) for u, s in enumerate(uniq)] or [np.zeros(0, dtype=np.intp)]
+            ).astype(np.intp)
+
+    def evaluate(self, t: float, order: int = 2) -> np.ndarray:
+        U = len(self.series)
+        if U == 1:
+            out = self.series[0].evaluate(t, order)[:, None, :]
+        else:
+            th = self.omega * t + self.phase
+            cth, sth = np.cos(th), np.sin(th)
+            out = np.empty((order + 1, U, 3))
+            for j in range(order + 1):
+                cj = (cth, -sth, -cth, sth)[j % 4]
+                sj = (sth, cth, -sth, -cth)[j % 4]
+                vals = self.omega**j * (self.cos * cj + self.sin * sj)
+                out[j] = np.bincount(self.target, weights=vals, minlength=U * 3).reshape(U, 3)
+            out[0] += self.c0 + self.c1 * t
+            if order >= 1:
+                out[1] += self.c1
+        return out if self.F == U == 1 else out[:, self.index]
+
+
 @dataclass(frozen=True)
 class ApfParams:
     """APF constants of eqs. (5)-(8) and the repulsion switch.
@@ -192,22 +240,22 @@ def apf_flow(delta: np.ndarray, p: ApfParams) -> tuple[np.ndarray, np.ndarray]:
 
 
 def desired_states(
-    leader: np.ndarray, delta: np.ndarray, d1: np.ndarray, d2: np.ndarray, follower_rows: np.ndarray, n: int
+    leader: np.ndarray, delta: np.ndarray, d1: np.ndarray, d2: np.ndarray, follower_rows: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Desired pose and its derivatives for every vehicle (SPEC §5).
 
     ``eta_i^d = eta_l + [delta_i, 0]``; the leader's own desired pose is ``eta_l``.
 
     Args:
-        leader: ``eta_l`` and its first two derivatives, shape ``(3, 3)``.
+        leader: each vehicle's leader reference ``eta_l`` and its first two
+            derivatives, shape ``(3, n, 3)`` (a new array; it is modified).
         delta, d1, d2: follower offsets and their derivatives, shape ``(nf, 2)``.
         follower_rows: vehicle index of each follower, shape ``(nf,)``.
-        n: number of vehicles.
 
     Returns:
         ``(eta_d, eta_d', eta_d'')``, each of shape ``(n, 3)``, earth frame.
     """
-    out = np.repeat(leader[:, None, :], n, axis=1)  # (3, n, 3)
+    out = leader
     out[0, follower_rows, :2] += delta
     out[1, follower_rows, :2] += d1
     out[2, follower_rows, :2] += d2
