@@ -57,6 +57,8 @@ class VehicleModel:
         d_lin: ``(-X_u, -Y_v, -N_r)``, shape ``(3,)``.
         d_quad: ``(-X_u|u|, -Y_v|v|, -N_r|r|)``, shape ``(3,)``.
         source: provenance of the numbers.
+        max_thrust: the file's ``[limits] max_thrust`` ``(3,)`` (N, N, N m), or
+            ``None``; used where a scenario asks for ``thrust_limit = "model"``.
     """
 
     name: str
@@ -65,6 +67,7 @@ class VehicleModel:
     d_lin: np.ndarray
     d_quad: np.ndarray
     source: str
+    max_thrust: np.ndarray | None = None
 
 
 def resolve_model_path(model: str, base_dir: Path | None = None) -> Path:
@@ -111,4 +114,18 @@ def load_vehicle_model(path: Path) -> VehicleModel:
         d_lin=np.array([num("damping", k) for k in ("X_u", "Y_v", "N_r")]),
         d_quad=np.array([num("damping", k) for k in ("X_uu", "Y_vv", "N_rr")]),
         source=str(data.get("source", "")),
+        max_thrust=_max_thrust(path, data),
     )
+
+
+def _max_thrust(path: Path, data: dict) -> np.ndarray | None:
+    lim = data.get("limits", {}).get("max_thrust")
+    if lim is None:
+        return None
+    if (
+        not isinstance(lim, list)
+        or len(lim) != 3
+        or not all(isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) and x > 0 for x in lim)
+    ):
+        raise ModelError(f"{path}: limits.max_thrust = {lim!r}: expected three positive numbers")
+    return np.array(lim, dtype=float)

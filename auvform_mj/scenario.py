@@ -223,9 +223,9 @@ def _faults(path: str, v: Any) -> dict:
 
 
 def _thrust_limit(path: str, v: Any):
-    if v == "none":
+    if v in ("none", "model"):
         return v
-    vec = _vector(3)(path, v) if isinstance(v, list) else _fail(path, v, "expected 'none' or [X, Y, N] > 0")
+    vec = _vector(3)(path, v) if isinstance(v, list) else _fail(path, v, "expected 'none', 'model' or [X, Y, N] > 0")
     for i, x in enumerate(vec):
         positive(f"{path}[{i}]", x)
     return vec
@@ -238,7 +238,8 @@ VEHICLE_FIELDS = {
     "offset": Field(_vector(2), None, doc="followers: initial APF offset delta_i(0) from the leader reference, m"),
     "eta0": Field(_vector(3), None, doc="initial pose (x, y, psi), m, m, rad; default: on its desired pose"),
     "eta_dot0": Field(_vector(3), None, doc="initial earth-frame velocity; default: the leader path's"),
-    "thrust_limit": Field(_thrust_limit, "none", doc="'none' or |tau| limits [X, Y, N] (ctrlrange)"),
+    "thrust_limit": Field(_thrust_limit, "none",
+                          doc="'none', 'model' (the vehicle file's max_thrust) or |tau| limits [X, Y, N] (ctrlrange)"),
     "faults": Field(_faults, None, doc="actuator faults; default: the top-level [faults]"),
 }
 
@@ -432,6 +433,13 @@ def _vehicles(raw: Any, out: dict, base_dir: Path | None) -> list[dict]:
             path = resolve_model_path(veh["model"], base_dir)
         except ModelError as exc:
             _fail(f"{vp}.model", veh["model"], str(exc))
+        if veh["thrust_limit"] == "model":
+            from .resources import load_vehicle_model
+
+            lim = load_vehicle_model(path).max_thrust
+            if lim is None:
+                _fail(f"{vp}.thrust_limit", "model", f"vehicle model {veh['model']!r} gives no [limits] max_thrust")
+            veh["thrust_limit"] = [float(x) for x in lim]  # resolved: the numbers themselves
         if path.parent != resolve_model_path("default_auv").parent:
             veh["model"] = str(path)  # keep custom models findable from the run folder
         if veh["eta0"] is None:
