@@ -7,6 +7,7 @@ A run that diverges prints where, writes what it recorded and exits with 1.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
 from pathlib import Path
@@ -59,33 +60,33 @@ def _load(spec: str) -> dict:
         raise UsageError(f"{spec}: {exc}") from None
 
 
-def _fmt(x: Optional[float], unit: str = "", digits: int = 4) -> str:
-    return "-" if x is None else f"{x:.{digits}g}{unit}"
+def _rerun_output(args, scn: dict):
+    """``--rerun MODE [URL]`` -> a :class:`rerun_log.Output`, or ``None`` (then Rerun is never imported)."""
+    if not getattr(args, "rerun", None):
+        return None
+    from . import rerun_log
+
+    try:
+        mode, url = rerun_log.parse_target(args.rerun)
+        return rerun_log.Output(mode, url, scn)
+    except (ValueError, rerun_log.ViewerError) as exc:  # a bad mode or URL, or no viewer listening
+        raise UsageError(str(exc)) from None
 
 
-def summary_table(metrics: dict) -> str:
-    """Per-vehicle settling time, final distance to the leader and observer RMS."""
-    rows = [("vehicle", "role", "settling", "dist. to leader", "observer RMS (x, y, psi)")]
-    for name, v in metrics["vehicles"].items():
-        rms = v["observer_rms"]
-        rows.append(
-            (
-                name,
-                v["role"],
-                _fmt(v["settling_time_s"], " s"),
-                _fmt(v["final_distance_to_leader_m"], " m", 6),
-                "-" if rms is None else ", ".join(f"{x:.2e}" for x in rms),
-            )
-        )
-    widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
-    lines = ["  ".join(c.ljust(w) for c, w in zip(r, widths)).rstrip() for r in rows]
-    lines.insert(1, "  ".join("-" * w for w in widths))
-    b = metrics["bounds_s"]
-    lines.append(f"fixed-time bound T = {b['T']:.1f} s; min pairwise distance {_fmt(metrics['min_pairwise_distance_m'], ' m')}")
-    return "\n".join(lines)
+def _need_mujoco() -> None:
+    """Import MuJoCo now, so that a broken GL setting (MUJOCO_GL) is one line, not a traceback."""
+    try:
+        import mujoco  # noqa: F401
+    except Exception as exc:  # noqa: BLE001 - mujoco raises RuntimeError, ImportError or OSError here
+        gl = os.environ.get("MUJOCO_GL")
+        hint = f" (MUJOCO_GL = {gl!r}: use egl or osmesa, or unset it)" if gl else ""
+        raise UsageError(f"MuJoCo failed to load: {exc}{hint}") from None
 
 
 def cmd_run(args) -> int:
+    if getattr(args, "video", False):
+        _video_preflight(args)  # before mujoco is imported, and before minutes of simulation
+    _need_mujoco()
     from . import metrics as metrics_mod
     from .plant import silence_mujoco_warnings
     from .runfolder import write_run
@@ -94,17 +95,22 @@ def cmd_run(args) -> int:
     scn = _load(args.scenario)
     out = Path(args.out) if args.out else Path("renders") / scn["scenario"]["name"]
     silence_mujoco_warnings()
+    rr_out = _rerun_output(args, scn)
     bar = ProgressBar(scn["scenario"]["name"])
     t0 = time.perf_counter()
-    rec, setup = simulate(scn, progress=bar)
+    rec, setup = simulate(scn, progress=bar, sinks=rr_out.sinks if rr_out else ())
     wall = time.perf_counter() - t0
     arrays = rec.arrays()
     met = metrics_mod.compute(arrays, scn, setup.bounds, rec.diverged)
     write_run(out, scn, arrays, met)
+    if rr_out is not None:  # before the video, so a live viewer gets the end of the run at once
+        rrd = rr_out.finish(out, arrays, met)
+        print(f"rerun: wrote {rrd} (open it with 'auvform view {out}')" if rrd else "rerun: stream closed")
+    _video_and_figures(args, out)
     if rec.diverged:
         print(f"auvform: {rec.diverged['message']}; wrote what was recorded to {out}/", file=sys.stderr)
         return EXIT_DIVERGED
-    print(summary_table(met))
+    print(metrics_mod.summary_table(met))
     dur = scn["scenario"]["duration"]
     print(f"simulated {dur:g} s in {wall:.1f} s ({dur / wall:.2f}x real time); run folder: {out}/")
     return 0
@@ -132,9 +138,172 @@ def cmd_bounds(args) -> int:
     return 0
 
 
+def cmd_tune_baselines(args) -> int:
+    _need_mujoco()
+    from .tuning import as_toml, tune
+
+    scn_path = str(_locate(args.scenario))
+    result = tune(scn_path, duration=args.duration, log=lambda line: print(line, file=sys.stderr))
+    print(as_toml(result), end="")
+    return 0
+
+
+def _locate(spec: str):
+    try:
+        return scenario_mod.locate(spec)
+    except scenario_mod.ScenarioError as exc:
+        raise UsageError(str(exc)) from None
+
+
 def cmd_check(args) -> int:
     scn = _load(args.scenario)
     print(f"{args.scenario}: ok ({scn['scenario']['name']}, {len(scn['vehicles'])} vehicles)")
+    return 0
+
+
+# ------------------------------------------------------------ video and figures
+def _add_render_options(p: argparse.ArgumentParser) -> None:
+    """The video options shared by ``render`` and ``run --video``."""
+    p.add_argument("--fps", type=float, default=30.0, help="frames per second (default 30)")
+    p.add_argument("--size", default="1280x720", metavar="WxH", help="frame size in pixels, even numbers (default 1280x720)")
+    p.add_argument("--camera", default="top", help="top (follows the formation from above), chase (oblique, behind), or overview")
+    p.add_argument("--start", type=float, default=0.0, help="first frame time, s (default 0)")
+    p.add_argument("--end", type=float, default=None, help="end time, s (default: end of the run)")
+
+
+def _render_options(args):
+    from .render import RenderOptions
+
+    try:
+        w, h = (int(x) for x in args.size.lower().split("x"))
+    except ValueError:
+        raise UsageError(f"--size {args.size}: expected WIDTHxHEIGHT in pixels, e.g. 1280x720") from None
+    return RenderOptions(fps=args.fps, width=w, height=h, camera=args.camera, start=args.start, end=args.end)
+
+
+def _video_preflight(args) -> None:
+    """For ``run --video``: start OpenGL and check the video options before simulating."""
+    from .render import GLUnavailable, RenderError, check_options, open_gl
+
+    try:
+        open_gl()
+        check_options(_render_options(args))
+    except (GLUnavailable, RenderError) as exc:
+        raise UsageError(str(exc)) from None
+
+
+def _render(args, folder: Path) -> None:
+    from .render import GLUnavailable, RenderError, render_video
+
+    opts = _render_options(args)
+    try:
+        res = render_video(folder, opts, progress=ProgressBar("render"))
+    except (FileNotFoundError, RenderError, GLUnavailable, ModelError, scenario_mod.ScenarioError) as exc:
+        raise UsageError(str(exc)) from None
+    print(
+        f"video: {res.path} ({res.frames} frames, {opts.width}x{opts.height}, "
+        f"{res.fps:.1f} frames/s rendered and encoded, {res.wall_s:.1f} s in all, {res.backend})"
+    )
+
+
+def _plot(folders: Sequence[Path], cases_out: Optional[Path]) -> None:
+    from . import plots
+
+    try:
+        per_run, cases = plots.plot_folders(folders, cases_out)
+    except (FileNotFoundError, ValueError, ModelError) as exc:  # ScenarioError is a ValueError
+        raise UsageError(str(exc)) from None
+    for folder in folders:
+        n = sum(1 for p in per_run if p.parent == Path(folder) / plots.FIGURES)
+        print(f"figures: {Path(folder) / plots.FIGURES}/ ({n} PNG)")
+    if cases:
+        print(f"comparison figures: {cases[0].parent}/ ({len(cases)} PNG)")
+
+
+def _video_and_figures(args, out: Path) -> None:
+    """``run --video`` and ``run --plots``, on the run folder just written."""
+    if getattr(args, "video", False):
+        _render(args, out)
+    if getattr(args, "plots", False):
+        _plot([out], None)
+
+
+def cmd_render(args) -> int:
+    _render(args, Path(args.run))
+    return 0
+
+
+def cmd_plot(args) -> int:
+    _plot([Path(r) for r in args.runs], Path(args.out) if args.out else None)
+    return 0
+
+
+def cmd_view(args) -> int:
+    from . import rerun_log
+
+    try:
+        rrd = rerun_log.resolve_recording(Path(args.run), rebuild=args.rebuild)
+    except (FileNotFoundError, ValueError) as exc:
+        raise UsageError(str(exc)) from None
+    if args.screenshot:
+        try:
+            print(f"screenshot: {rerun_log.screenshot(rrd, Path(args.screenshot))}")
+        except RuntimeError as exc:
+            raise UsageError(str(exc)) from None
+    elif args.no_spawn:
+        print(rrd)
+    else:
+        try:
+            rerun_log.open_viewer(rrd)
+        except rerun_log.ViewerError as exc:
+            raise UsageError(str(exc)) from None
+        print(f"opening {rrd} in the Rerun viewer")
+    return 0
+
+
+def cmd_sweep(args) -> int:
+    _need_mujoco()
+    from . import sweep as sweep_mod
+    from .plant import silence_mujoco_warnings
+
+    scn = _load(args.scenario)
+    silence_mujoco_warnings()
+    try:
+        out, summary = sweep_mod.sweep(
+            scn, args.vary, args.grid, args.samples, args.seed, args.out, args.backend, args.workers, args.cluster,
+            progress=True, engine=args.engine,
+        )
+    except sweep_mod.SweepSpecError as exc:
+        raise UsageError(str(exc)) from None
+    print(sweep_mod.summary_text(summary, out))
+    return 0
+
+
+def cmd_study(args) -> int:
+    _need_mujoco()
+    from . import study as study_mod
+    from .plant import silence_mujoco_warnings
+    from .sweep import SweepSpecError
+
+    silence_mujoco_warnings()
+    try:
+        study_mod.run(args.study, args.out, args.workers, args.only or None)
+    except (study_mod.StudyError, SweepSpecError, scenario_mod.ScenarioError) as exc:
+        raise UsageError(str(exc)) from None
+    return 0
+
+
+def cmd_report(args) -> int:
+    from . import report as report_mod
+
+    try:
+        paths, notes = report_mod.report(Path(args.sweep_dir), x=args.x, group=args.group)
+    except report_mod.ReportError as exc:
+        raise UsageError(str(exc)) from None
+    for path in paths:
+        print(path)
+    for note in notes:
+        print(f"left out: {note}")
     return 0
 
 
@@ -144,6 +313,16 @@ def build_parser() -> argparse.ArgumentParser:
     r = sub.add_parser("run", help="run a scenario headless and write its run folder")
     r.add_argument("scenario", help="scenario file, or the name of a shipped scenario")
     r.add_argument("--out", help="run folder (default: renders/<scenario name>/)")
+    r.add_argument(
+        "--rerun",
+        nargs="+",
+        metavar=("MODE", "URL"),
+        help="Rerun viewer output, after the scenario: 'save' writes run.rrd into the run folder, "
+        "'spawn' opens a viewer and streams live, 'connect [URL]' streams to a running viewer",
+    )
+    r.add_argument("--video", action="store_true", help="then render the run to video.mp4 in the run folder")
+    r.add_argument("--plots", action="store_true", help="then write the paper's figures into the run folder's figures/")
+    _add_render_options(r)
     r.set_defaults(func=cmd_run)
     sub.add_parser("list", help="list the shipped scenarios").set_defaults(func=cmd_list)
     b = sub.add_parser("bounds", help="print the fixed-time bounds T0, T1, T2, T")
@@ -152,6 +331,56 @@ def build_parser() -> argparse.ArgumentParser:
     c = sub.add_parser("check", help="validate a scenario only")
     c.add_argument("scenario")
     c.set_defaults(func=cmd_check)
+    rd = sub.add_parser("render", help="render a run folder offscreen to video.mp4 in it")
+    rd.add_argument("run", help="run folder (scenario.toml + timeseries.npz)")
+    _add_render_options(rd)
+    rd.set_defaults(func=cmd_render)
+    pl = sub.add_parser("plot", help="the paper's figures (Figs. 2-12) of run folders, as PNG")
+    pl.add_argument("runs", nargs="+", metavar="RUN", help="run folders; two or more of one formation also get Figs. 4-7")
+    pl.add_argument(
+        "--out",
+        help="folder for the comparison figures (Figs. 4-7) of several runs "
+        "(default: paper_figures/ beside the runs for paper_case1..3, comparison_figures/ otherwise)",
+    )
+    pl.set_defaults(func=cmd_plot)
+    tb = sub.add_parser("tune-baselines", help="fair protocol: tune each baseline to the paper controller's settling time")
+    tb.add_argument("scenario", nargs="?", default="paper_case1")
+    tb.add_argument("--duration", type=float, default=10.0, help="simulated seconds per trial (default 10)")
+    tb.set_defaults(func=cmd_tune_baselines)
+    v = sub.add_parser("view", help="open a run (folder or .rrd) in the Rerun viewer")
+    v.add_argument("run", help="run folder (run.rrd is built from timeseries.npz if missing or older) or .rrd file")
+    v.add_argument("--rebuild", action="store_true", help="rebuild run.rrd from the run folder first")
+    v.add_argument("--no-spawn", action="store_true", help="only build the recording if needed and print its path")
+    v.add_argument("--screenshot", metavar="PNG", help="render the layout headless to PNG (needs a GPU or lavapipe)")
+    v.set_defaults(func=cmd_view)
+    sw = sub.add_parser("sweep", help="Monte-Carlo/grid sweep of a scenario: sweep.parquet, summary.json, samples/")
+    sw.add_argument("scenario", help="base scenario file, or the name of a shipped scenario")
+    sw.add_argument("--samples", type=int, help="random draws per grid point (needed with --vary)")
+    sw.add_argument("--seed", type=int, default=0, help="sweep seed; sample j's values and seed derive from it")
+    sw.add_argument("--vary", action="append", default=[], metavar="KEY=DIST",
+                    help="e.g. controller.lambda4=uniform(1,3); DIST: uniform, normal, loguniform, choice")
+    sw.add_argument("--grid", action="append", default=[], metavar="KEY=VALUES",
+                    help="e.g. controller.kind=nfftsm,pd or vehicles[0].eta0[0]=logspace(0.1,100,7) (real units)")
+    sw.add_argument("--out", help="sweep folder (default: renders/sweeps/<scenario name>/)")
+    sw.add_argument("--workers", type=int, help="worker processes for --backend process (default: all cores)")
+    sw.add_argument("--backend", choices=("serial", "process", "dask"),
+                    help="default: process, or dask when --cluster is given")
+    sw.add_argument("--cluster", metavar="ADDRESS", help="Dask scheduler address, e.g. tcp://host:8786")
+    sw.add_argument("--engine", choices=("batched", "single"), default="batched",
+                    help="batched (default): many formations per vectorised loop; single: one run per sample")
+    sw.set_defaults(func=cmd_sweep)
+    st = sub.add_parser("study", help="run a study (scenarios/studies/*.toml): its sweeps and their figures")
+    st.add_argument("study", help="study file, or a shipped study name (fixed_time, sensor_noise)")
+    st.add_argument("--out", help="study folder (default: renders/studies/<study name>/)")
+    st.add_argument("--workers", type=int, help="worker processes (default: all cores)")
+    st.add_argument("--only", action="append", metavar="SWEEP", help="run only this sweep (repeatable)")
+    st.set_defaults(func=cmd_study)
+    rp = sub.add_parser("report", help="figures of a sweep folder into <SWEEP_DIR>/figures/")
+    rp.add_argument("sweep_dir", metavar="SWEEP_DIR")
+    rp.add_argument("--x", default="init_error_planar_m",
+                    help="abscissa: a follower column suffix (default init_error_planar_m) or a varied key path")
+    rp.add_argument("--group", help="categorical column for colours (default: the first choice(...) key)")
+    rp.set_defaults(func=cmd_report)
     return p
 
 

@@ -73,3 +73,29 @@ def compute(arrays: dict, scenario: dict, bounds: dict, diverged: Optional[dict]
     if diverged is not None:
         out["diverged"] = diverged
     return out
+
+
+def _fmt(x: Optional[float], unit: str = "", digits: int = 4) -> str:
+    return "-" if x is None else f"{x:.{digits}g}{unit}"
+
+
+def summary_table(metrics: dict) -> str:
+    """Per-vehicle settling time, final distance to the leader and observer RMS, as text."""
+    rows = [("vehicle", "role", "settling", "dist. to leader", "observer RMS (x, y, psi)")]
+    for name, v in metrics["vehicles"].items():
+        rms = v["observer_rms"]
+        rows.append(
+            (
+                name,
+                v["role"],
+                _fmt(v["settling_time_s"], " s"),
+                _fmt(v["final_distance_to_leader_m"], " m", 6),
+                "-" if rms is None else ", ".join(f"{x:.2e}" for x in rms),
+            )
+        )
+    widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
+    lines = ["  ".join(c.ljust(w) for c, w in zip(r, widths)).rstrip() for r in rows]
+    lines.insert(1, "  ".join("-" * w for w in widths))
+    b = metrics["bounds_s"]
+    lines.append(f"fixed-time bound T = {b['T']:.1f} s; min pairwise distance {_fmt(metrics['min_pairwise_distance_m'], ' m')}")
+    return "\n".join(lines)

@@ -6,11 +6,12 @@ folder, then renamed over the target.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import tempfile
 from pathlib import Path
-from typing import Callable
+from typing import Callable, Iterator
 
 import numpy as np
 
@@ -19,21 +20,34 @@ from . import scenario as scenario_mod
 SCENARIO, TIMESERIES, METRICS = "scenario.toml", "timeseries.npz", "metrics.json"
 
 
-def atomic_write(path: Path, write: Callable[[object], None], binary: bool = False) -> None:
-    """Write ``path`` through ``write(fileobj)`` into a temp file, then rename it into place."""
+@contextlib.contextmanager
+def atomic_path(path: Path, suffix: str = ".tmp") -> Iterator[str]:
+    """A temporary file name beside ``path``; renamed onto ``path`` if the block
+    succeeds, removed if it raises. For writers that want a file name (ffmpeg,
+    Rerun); :func:`atomic_write` is the file-object form."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix, dir=path.parent)
+    os.close(fd)
+    # mkstemp makes the file 0600; give it the permissions an ordinary open() would.
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(tmp, 0o666 & ~umask)
     try:
-        with os.fdopen(fd, "wb" if binary else "w") as f:
-            write(f)
-            f.flush()
-            os.fsync(f.fileno())
+        yield tmp
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
             os.unlink(tmp)
         raise
+
+
+def atomic_write(path: Path, write: Callable[[object], None], binary: bool = False) -> None:
+    """Write ``path`` through ``write(fileobj)`` into a temp file, then rename it into place."""
+    with atomic_path(path) as tmp, open(tmp, "wb" if binary else "w") as f:
+        write(f)
+        f.flush()
+        os.fsync(f.fileno())
 
 
 def write_run(folder: Path, resolved: dict, arrays: dict, metrics: dict) -> Path:

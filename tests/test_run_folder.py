@@ -1,7 +1,6 @@
 """Run folder contract, determinism, divergence handling and the CLI's plain commands."""
 
 import json
-import os
 import subprocess
 import sys
 

@@ -1,0 +1,300 @@
+"""Rerun output: recordings read back equal the run folder; live = saved; no Rerun without the flag.
+
+Tolerances: Rerun stores ``Scalars`` as float64 and the recording sends the
+run's float64 arrays untouched (distances through the same function from the
+same ``eta``), so series must match the ``timeseries.npz`` values *exactly*.
+Sample times are ``k * h * log_every`` s, sent as nanoseconds rounded from
+seconds; the test rounds the npz times the same way, so times match exactly
+too. Scene geometry (transforms, strips) is float32 in Rerun: compared to
+float32 resolution.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pytest
+import rerun as rr
+from rerun.chunk import RrdReader
+
+from auvform_mj import cli, metrics, rerun_log, runfolder, scenario, simulation
+from auvform_mj.resources import shipped_scenarios
+from auvform_mj.scenario import AXES, CHANNELS
+
+DURATION = 2.0
+
+
+def short_scenario() -> dict:
+    scn = scenario.load(shipped_scenarios()["paper_case1"])
+    scn["scenario"]["duration"] = DURATION
+    return scn
+
+
+@pytest.fixture(scope="module")
+def short_run(tmp_path_factory):
+    """A 2 s paper case 1 run folder: ``(scn, folder, arrays, metrics)``."""
+    scn = short_scenario()
+    rec, setup = simulation.simulate(scn)
+    arrays = rec.arrays()
+    met = metrics.compute(arrays, scn, setup.bounds, rec.diverged)
+    folder = runfolder.write_run(tmp_path_factory.mktemp("run"), scn, arrays, met)
+    return scn, folder, arrays, met
+
+
+def read_rrd(path: Path) -> dict[str, list[pa.RecordBatch]]:
+    """Every chunk of the first recording in ``path``, as record batches by entity path."""
+    out: dict[str, list[pa.RecordBatch]] = {}
+    for chunk in RrdReader(path).stream():
+        out.setdefault(chunk.entity_path.lstrip("/"), []).append(chunk.to_record_batch())
+    return out
+
+
+def column(batches: dict, path: str, component: str) -> tuple[np.ndarray, list]:
+    """``(ns (R,), values per row)`` of one component of one entity over ``sim_time``, sorted by time."""
+    ns, vals = [], []
+    for rb in batches[path]:
+        if component in rb.schema.names and "sim_time" in rb.schema.names:
+            ns.append(rb.column("sim_time").cast(pa.int64()).to_numpy())
+            vals.extend(rb.column(component).to_pylist())
+    ns = np.concatenate(ns)
+    order = np.argsort(ns, kind="stable")
+    return ns[order], [vals[i] for i in order]
+
+
+def scalars(batches: dict, path: str) -> tuple[np.ndarray, np.ndarray]:
+    ns, rows = column(batches, path, "Scalars:scalars")
+    assert all(len(r) == 1 for r in rows), path
+    return ns, np.array([r[0] for r in rows], dtype=np.float64)
+
+
+def expected_ns(t: np.ndarray) -> np.ndarray:
+    return np.round(t * 1e9).astype(np.int64)
+
+
+def assert_series_equal(batches: dict, arrays: dict) -> None:
+    """Distances, x1 and d_hat (and the other plotted series) equal the npz at the same times."""
+    t, eta = arrays["t"], arrays["eta"]
+    names, roles = [str(x) for x in arrays["names"]], [str(x) for x in arrays["roles"]]
+    leader = roles.index("leader")
+    ns = expected_ns(t)
+    for i, v in enumerate(names):
+        if roles[i] == "follower":
+            got_ns, got = scalars(batches, f"plots/distance/{v}")
+            np.testing.assert_array_equal(got_ns, ns)
+            planar = np.hypot(eta[:, i, 0] - eta[:, leader, 0], eta[:, i, 1] - eta[:, leader, 1])
+            np.testing.assert_array_equal(got, planar)
+        for j, c in enumerate(AXES):
+            for path, key in ((f"plots/x1/{v}/{c}", "x1"), (f"plots/x2/{v}/{c}", "x2"), (f"plots/s/{v}/{c}", "s"),
+                              (f"plots/disturbance/{v}/{c}/d_hat", "d_hat"),
+                              (f"plots/disturbance/{v}/{c}/d", "d_true")):
+                got_ns, got = scalars(batches, path)
+                np.testing.assert_array_equal(got_ns, ns, err_msg=path)
+                np.testing.assert_array_equal(got, arrays[key][:, i, j], err_msg=path)
+        for j, ch in enumerate(CHANNELS):
+            for leaf, key in (("cmd", "tau_cmd"), ("applied", "tau_applied")):
+                got_ns, got = scalars(batches, f"plots/tau/{v}/{ch}/{leaf}")
+                np.testing.assert_array_equal(got, arrays[key][:, i, j])
+
+
+def test_times_round_to_nanoseconds():
+    """``k h`` s maps to ``k h`` ns exactly; truncating ``t * 1e9`` (Rerun's float path) misses 1262 of these."""
+    k = np.arange(100_001)
+    np.testing.assert_array_equal(rerun_log._ns(k * 0.001), k * 1_000_000)
+
+
+def test_saved_recording_equals_run_folder(short_run):
+    scn, folder, arrays, met = short_run
+    rrd = rerun_log.save_run(folder, scn, arrays, met)
+    assert rrd == folder / "run.rrd"
+    assert not list(folder.glob(".run.rrd.*")), "temporary file left behind"
+    reader = RrdReader(rrd)
+    assert [r.application_id for r in reader.recordings()] == [rerun_log.APP_ID]
+    assert len(reader.blueprints()) == 1, "the layout travels with the recording"
+    b = read_rrd(rrd)
+    z = runfolder.read_timeseries(folder)  # compare with what is on disk, not with memory
+    assert_series_equal(b, z)
+    assert len(z["t"]) == round(DURATION / (scn["scenario"]["timestep"] * scn["output"]["log_every"])) + 1
+
+
+def test_entity_paths_for_every_vehicle(short_run):
+    scn, folder, arrays, met = short_run
+    b = read_rrd(rerun_log.save_run(folder, scn, arrays, met))
+    names = [v["name"] for v in scn["vehicles"]]
+    followers = [v["name"] for v in scn["vehicles"] if v["role"] == "follower"]
+    expected = {"world", "world/sea_floor", "world/reference_path", "scenario", "summary", "log/summary",
+                "plots/reference/settle_tol/upper", "plots/reference/settle_tol/lower", "plots/reference/apf_spacing"}
+    for v in names:
+        expected |= {f"world/vehicles/{v}", f"world/vehicles/{v}/marker", f"world/trails/{v}"}
+        expected |= {f"world/vehicles/{v}/hull/{s}" for s in ("ellipsoids", "boxes", "cylinders")}
+        for c in AXES:
+            expected |= {f"plots/{g}/{v}/{c}" for g in ("x1", "x2", "s")}
+            expected |= {f"plots/disturbance/{v}/{c}/{k}" for k in ("d_hat", "d")}
+        expected |= {f"plots/tau/{v}/{ch}/{k}" for ch in CHANNELS for k in ("cmd", "applied")}
+    for f in followers:
+        expected |= {f"world/desired/{f}", f"world/desired/{f}/ghost", f"world/formation/{f}", f"plots/distance/{f}"}
+    missing = expected - set(b)
+    assert not missing, sorted(missing)
+
+
+def test_scene_follows_the_poses(short_run):
+    """Vehicle transforms, ghosts and trail ends sit where the run says (float32 in Rerun)."""
+    scn, folder, arrays, met = short_run
+    b = read_rrd(rerun_log.save_run(folder, scn, arrays, met))
+    t, eta, eta_d = arrays["t"], arrays["eta"], arrays["eta_d"]
+    names = [str(x) for x in arrays["names"]]
+    f32 = 4 * np.finfo(np.float32).eps * (1.0 + np.max(np.abs(eta[..., :2])))
+    for i, v in enumerate(names):
+        ns, tr = column(b, f"world/vehicles/{v}", "Transform3D:translation")
+        np.testing.assert_array_equal(ns, expected_ns(t))
+        np.testing.assert_allclose(np.array([r[0] for r in tr])[:, :2], eta[:, i, :2], rtol=0, atol=f32)
+        _, q = column(b, f"world/vehicles/{v}", "Transform3D:quaternion")
+        yaw = 2 * np.arctan2(np.array([r[0][2] for r in q]), np.array([r[0][3] for r in q]))
+        np.testing.assert_allclose(np.cos(yaw - eta[:, i, 2]), 1.0, atol=1e-6)
+        ns, strips = column(b, f"world/trails/{v}", "LineStrips3D:strips")
+        k = np.searchsorted(expected_ns(t), ns)
+        ends = np.array([s[0][-1] for s in strips])
+        np.testing.assert_allclose(ends[:, :2], eta[k, i, :2], rtol=0, atol=f32)
+        if scn["vehicles"][i]["role"] == "follower":
+            _, gd = column(b, f"world/desired/{v}", "Transform3D:translation")
+            np.testing.assert_allclose(np.array([r[0] for r in gd])[:, :2], eta_d[:, i, :2], rtol=0, atol=f32)
+            _, labels = column(b, f"world/formation/{v}", "LineStrips3D:labels")
+            assert labels[-1] == [f"{met['vehicles'][v]['final_distance_to_leader_m']:.3f} m"]
+
+
+def test_reference_lines_and_text_log(short_run, tmp_path):
+    """Settle tolerance, a bound T inside the run, fault onsets and the summary land at their times."""
+    scn, folder, arrays, met = short_run
+    scn2 = scenario.load(shipped_scenarios()["paper_case1"])
+    scn2["scenario"]["duration"] = DURATION
+    for v in scn2["vehicles"]:
+        v["faults"]["events"] = [{"after": 0.5, "channel": "surge", "effectiveness": 1.2},
+                                 {"after": 50.0, "channel": "yaw", "effectiveness": 0.9}]  # beyond the run: left out
+    met2 = dict(met, bounds_s=dict(met["bounds_s"], T=1.25),
+                diverged={"t": 1.5, "vehicle": "auv1", "message": "state became non-finite at t = 1.500 s"})
+    rrd = rerun_log.write_recording(tmp_path / "x.rrd", rerun_log.Scene.from_scenario(scn2, scenario.dumps(scn2)),
+                                    arrays, met2)
+    b = read_rrd(rrd)
+    tol = scn["output"]["settle_tol"]
+    ns, up = scalars(b, "plots/reference/settle_tol/upper")
+    np.testing.assert_array_equal(up, [tol, tol])
+    np.testing.assert_array_equal(ns, expected_ns(np.array([0.0, DURATION])))
+    ns, vert = scalars(b, "plots/reference/bound_T/x1/x")
+    np.testing.assert_array_equal(ns, expected_ns(np.array([1.25, 1.25])))
+    np.testing.assert_array_equal(np.sort(vert), [arrays["x1"][..., 0].min(), arrays["x1"][..., 0].max()])
+    ns, text = column(b, "log/events", "TextLog:text")
+    _, level = column(b, "log/events", "TextLog:level")
+    assert ns.tolist() == expected_ns(np.array([0.5, 1.25, 1.5])).tolist()
+    assert "surge effectiveness -> 1.2 on auv1, auv2, auv3" in text[0][0] and level[0] == ["WARN"]
+    assert "T = 1.25 s" in text[1][0]
+    assert "non-finite" in text[2][0] and level[2] == ["ERROR"]
+    ns, summary = column(b, "log/summary", "TextLog:text")
+    assert ns.tolist() == expected_ns(arrays["t"][-1:]).tolist()
+    assert "fixed-time bound T" in summary[0][0]
+    # Without the bound inside the run, no vertical line (it would stretch the time axis).
+    assert "plots/reference/bound_T/x1/x" not in read_rrd(rerun_log.save_run(folder, scn, arrays, met))
+
+
+def test_live_stream_equals_run_folder(short_run, tmp_path):
+    """The sink path (flushing after every sample, the worst case for chunk seams) sends the same series."""
+    scn, folder, arrays, met = short_run
+    rec = rr.RecordingStream(rerun_log.APP_ID, recording_id="live-test")
+    rec.save(tmp_path / "live.rrd")
+    live = rerun_log.LiveStream(rec, rerun_log.Scene.from_scenario(scn, scenario.dumps(scn)), period_s=0.0,
+                                  budget=None)
+    again, _ = simulation.simulate(scn, sinks=(live,))
+    live.close(met)
+    # The sink did not disturb the loop: the same run, bit for bit.
+    for k in rerun_log.LOGGED:
+        np.testing.assert_array_equal(again.arrays()[k], arrays[k], err_msg=k)
+    b = read_rrd(tmp_path / "live.rrd")
+    assert_series_equal(b, arrays)
+    saved = read_rrd(rerun_log.save_run(folder, scn, arrays, met))
+    for v in [str(x) for x in arrays["names"]]:
+        ns_live, s_live = column(b, f"world/trails/{v}", "LineStrips3D:strips")
+        ns_saved, s_saved = column(saved, f"world/trails/{v}", "LineStrips3D:strips")
+        np.testing.assert_array_equal(ns_live, ns_saved)
+        assert s_live == s_saved
+
+
+def test_view_builds_missing_recording(short_run, tmp_path, capsys):
+    scn, folder, arrays, met = short_run
+    run = tmp_path / "run"
+    run.mkdir()
+    for name in (runfolder.SCENARIO, runfolder.TIMESERIES, runfolder.METRICS):
+        (run / name).write_bytes((folder / name).read_bytes())
+    assert not (run / "run.rrd").exists()
+    assert cli.main(["view", str(run), "--no-spawn"]) == 0
+    assert capsys.readouterr().out.strip() == str(run / "run.rrd")
+    assert_series_equal(read_rrd(run / "run.rrd"), arrays)
+    # An existing, newer run.rrd is opened as is; an .rrd path too.
+    stamp = (run / "run.rrd").stat().st_mtime_ns
+    assert rerun_log.resolve_recording(run) == run / "run.rrd"
+    assert rerun_log.resolve_recording(run / "run.rrd") == run / "run.rrd"
+    assert (run / "run.rrd").stat().st_mtime_ns == stamp
+    # A later run without --rerun save leaves a stale run.rrd: rebuilt.
+    import os
+
+    os.utime(run / runfolder.TIMESERIES, ns=(stamp + 10**9, stamp + 10**9))
+    rerun_log.resolve_recording(run)
+    assert (run / "run.rrd").stat().st_mtime_ns > stamp
+
+
+def test_failed_write_leaves_no_file(short_run, tmp_path, monkeypatch):
+    scn, folder, arrays, met = short_run
+
+    def boom(*a, **k):
+        raise RuntimeError("disk full")
+
+    monkeypatch.setattr(rerun_log, "_send_rows", boom)
+    with pytest.raises(RuntimeError, match="disk full"):
+        rerun_log.save_run(tmp_path, scn, arrays, met)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_cli_bad_input_exits_2(short_run, tmp_path, capsys):
+    scn, folder, arrays, met = short_run
+    spec = tmp_path / "short.toml"
+    spec.write_text(scenario.dumps(short_scenario()))
+    for argv, needle in (
+        (["run", str(spec), "--rerun", "bogus"], "expected one of save, spawn, connect"),
+        (["run", str(spec), "--rerun", "save", "rerun+http://x/proxy"], "takes no URL"),
+        (["run", str(spec), "--rerun", "connect", "http://127.0.0.1:9876"], "expected a URL starting with"),
+        (["view", str(tmp_path / "nothing")], "not a run folder"),
+        (["view", str(tmp_path)], "no timeseries.npz"),
+    ):
+        assert cli.main(argv) == 2, argv
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and needle in err, (argv, err)
+
+
+def run_cli_in_subprocess(argv: list[str]) -> set[str]:
+    """Run ``auvform`` in a fresh interpreter; returns the Rerun-related modules it imported."""
+    code = textwrap.dedent(
+        f"""
+        import sys
+        from auvform_mj import cli
+        rc = cli.main({argv!r})
+        assert rc == 0, rc
+        print("MODULES=" + ",".join(sorted(m for m in sys.modules if m.split(".")[0] in ("rerun", "rerun_bindings")
+                              or m == "auvform_mj.rerun_log")))
+        """
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    line = [x for x in out.stdout.splitlines() if x.startswith("MODULES=")][-1]
+    return set(filter(None, line.removeprefix("MODULES=").split(",")))
+
+
+def test_no_rerun_without_the_flag(tmp_path):
+    spec = tmp_path / "short.toml"
+    spec.write_text(scenario.dumps(short_scenario()))
+    assert run_cli_in_subprocess(["run", str(spec), "--out", str(tmp_path / "plain")]) == set()
+    assert not (tmp_path / "plain" / "run.rrd").exists()
+    # The control: with the flag the same probe sees Rerun, and run.rrd is written.
+    mods = run_cli_in_subprocess(["run", str(spec), "--out", str(tmp_path / "saved"), "--rerun", "save"])
+    assert {"rerun", "auvform_mj.rerun_log"} <= mods
+    assert_series_equal(read_rrd(tmp_path / "saved" / "run.rrd"), runfolder.read_timeseries(tmp_path / "saved"))
