@@ -35,11 +35,8 @@ def scenarios_dir() -> Path:
 
 
 def shipped_scenarios() -> dict[str, Path]:
-    """Shipped scenarios by name (file stem), including ``studies/`` ones as ``studies/<stem>``."""
-    root = scenarios_dir()
-    out = {p.stem: p for p in sorted(root.glob("*.toml"))}
-    out.update({f"studies/{p.stem}": p for p in sorted(root.glob("studies/*.toml"))})
-    return out
+    """Shipped scenarios by name (file stem); study files (``studies/``) are not scenarios."""
+    return {p.stem: p for p in sorted(scenarios_dir().glob("*.toml"))}
 
 
 class ModelError(ValueError):

@@ -1,0 +1,439 @@
+"""Generic figures of a sweep folder: ``auvform report SWEEP_DIR``.
+
+Reads ``sweep.parquet`` and ``summary.json`` (written by
+:mod:`auvform_mj.sweep`), and a sample's scenario file only where its row
+lacks the bound ``T``; it never runs the simulator. matplotlib runs on its Agg
+backend; every PNG is written whole or not at all. Into
+``<SWEEP_DIR>/figures/``:
+
+====================================  =========================================
+``settling_vs_<x>.png``               per-follower settling time against ``x``,
+                                      with the fixed-time bound ``T``
+``thrust_vs_<x>.png``                 peak and RMS ``|tau_cmd|`` per channel
+                                      against ``x``
+``observer_rms_vs_<key>.png``         observer error RMS (``t >= 10 s``)
+                                      against each numeric varied key
+====================================  =========================================
+
+``x`` is a per-follower column suffix (default ``init_error_planar_m``, the
+follower's own ``|x1(0)|`` in the plane; see
+:data:`auvform_mj.sweep.FOLLOWER_COLUMNS`) or any sample-level column such as
+a varied key path. Its axis is logarithmic when every value is positive and
+they span at least a factor of 10 (or the key was drawn from ``loguniform``);
+the same rule sets each y axis. Colours are the groups of a categorical
+column: ``--group``, or by default the first key varied with ``choice(...)``
+or over a grid of strings (``controller.kind``, say). Marker shapes are the
+followers.
+
+Failures stay on the plots: a diverged sample is a red ``x`` at the top of the
+settling-time axes (and at its thrust up to divergence on the thrust axes); a
+run that completed without settling is an orange triangle at the top. Samples
+that raised an exception have no results and are counted in the title.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import math
+import re
+from pathlib import Path
+from typing import Any, Optional
+
+import matplotlib
+
+matplotlib.use("Agg")  # headless; must precede pyplot
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter  # noqa: E402
+from matplotlib.transforms import blended_transform_factory  # noqa: E402
+
+from . import sweep as sweep_mod  # noqa: E402
+from .runfolder import atomic_write  # noqa: E402
+from .scenario import AXES, CHANNELS  # noqa: E402
+
+FIGURES = "figures"
+DEFAULT_X = "init_error_planar_m"
+
+#: Axis labels with units for the per-follower columns used as ``x``.
+X_LABELS = {
+    "init_error_planar_m": "initial position error |x1(0)| in the plane [m]",
+    "init_error_norm": "initial error |x1(0)| over (x, y, psi) [m, rad]",
+}
+_MARKERS = ("o", "s", "D", "v", "P", "*", "h", "<", ">", "p")
+_FAIL = "#d62728"
+_NOT_SETTLED = "#ff7f0e"
+
+
+class ReportError(ValueError):
+    """A sweep folder or option the report cannot use; ``str()`` is one line."""
+
+
+def _save(fig, path: Path) -> Path:
+    """Render to PNG in memory, then write atomically; closes the figure."""
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=120)
+    plt.close(fig)
+    atomic_write(path, lambda f: f.write(buf.getvalue()), binary=True)
+    return path
+
+
+def _slug(col: str) -> str:
+    col = short_key(col)
+    return re.sub(r"[^A-Za-z0-9]+", "_", col).strip("_")
+
+
+def _failed(r: dict) -> bool:
+    return bool(r.get("diverged") or r.get("error"))
+
+
+def load(sweep_dir: Path) -> tuple[list[dict], dict]:
+    """Rows of ``sweep.parquet`` and the ``summary.json`` document."""
+    sweep_dir = Path(sweep_dir)
+    pq, sj = sweep_dir / sweep_mod.PARQUET, sweep_dir / sweep_mod.SUMMARY
+    for p in (pq, sj):
+        if not p.is_file():
+            raise ReportError(f"{sweep_dir}: no {p.name} here; is it a folder written by 'auvform sweep'?")
+    try:
+        return sweep_mod.read_rows(sweep_dir), json.loads(sj.read_text())
+    except (OSError, ValueError) as exc:
+        raise ReportError(f"{sweep_dir}: cannot read the sweep: {exc}") from None
+
+
+def followers(rows: list[dict]) -> list[str]:
+    """Follower names, from the ``<name>.settling_time_s`` columns, in column order."""
+    cols = sweep_mod.columns(rows)
+    return [c[: -len(".settling_time_s")] for c in cols if c.endswith(".settling_time_s")]
+
+
+def default_group(summary: dict, rows: list[dict]) -> Optional[str]:
+    """The first key varied with ``choice(...)``, or over a grid of strings or booleans."""
+    for key, d in summary.get("spec", {}).get("varied", {}).items():
+        vals = d.get("args") if d.get("kind") == "choice" else d.get("values") if d.get("kind") == "grid" else None
+        if vals is None:
+            continue
+        if d["kind"] == "choice" or any(isinstance(v, (str, bool)) for v in vals):
+            if len({r.get(key) for r in rows}) > 1:
+                return key
+    return None
+
+
+def _x_values(rows: list[dict], x: str, vehicle: str) -> list[Optional[float]]:
+    col = f"{vehicle}.{x}" if x in sweep_mod.FOLLOWER_COLUMNS else x
+    out = []
+    for r in rows:
+        v = r.get(col)
+        out.append(float(v) if isinstance(v, (int, float)) and not isinstance(v, bool) else None)
+    return out
+
+
+def _check_x(rows: list[dict], x: str) -> None:
+    if x in sweep_mod.FOLLOWER_COLUMNS:
+        return
+    cols = sweep_mod.columns(rows)
+    if x not in cols:
+        prefixes = tuple(f"{v}." for v in followers(rows))
+        sample_cols = [c for c in cols if not c.startswith(prefixes)]
+        raise ReportError(
+            f"--x {x}: no such column; use a follower column ({', '.join(sweep_mod.FOLLOWER_COLUMNS)}) "
+            f"or a sample column ({', '.join(sample_cols)})"
+        )
+    if not any(isinstance(r.get(x), (int, float)) and not isinstance(r.get(x), bool) for r in rows):
+        raise ReportError(f"--x {x}: not a numeric column")
+
+
+def short_key(key: str) -> str:
+    """A linked key ``a[0]+a[1]+a[2]`` reads as ``a[0..2]``; other keys as they are."""
+    parts = sweep_mod.linked(key)
+    if len(parts) == 1:
+        return key
+    stems = {re.sub(r"\[\d+\]$", "", p) for p in parts}
+    idx = [re.search(r"\[(\d+)\]$", p) for p in parts]
+    if len(stems) == 1 and all(idx):
+        n = [int(m.group(1)) for m in idx]
+        return f"{stems.pop()}[{min(n)}..{max(n)}]"
+    return f"{parts[0]} (+{len(parts) - 1} linked)"
+
+
+def key_label(key: str) -> str:
+    """An axis label for a scenario key path: the path and the schema's description (which carries the unit)."""
+    from . import scenario as scenario_mod
+
+    label = short_key(key)
+    key = sweep_mod.linked(key)[0]
+    try:
+        tokens = [t for t in sweep_mod.parse_path(key) if isinstance(t, str)]
+        if tokens[0] == "vehicles":
+            field = scenario_mod.VEHICLE_FIELDS[tokens[1]]
+        elif len(tokens) == 3 and tokens[0] in ("leader_path", "disturbance"):
+            field = scenario_mod.TERM_FIELDS[tokens[2]]
+        else:
+            field = scenario_mod.SCHEMA[tokens[0]][tokens[1]]
+        doc = field.doc
+    except (KeyError, IndexError, sweep_mod.SweepSpecError):
+        doc = ""
+    return f"{label}\n({doc})" if doc else label
+
+
+def _x_label(x: str) -> str:
+    return X_LABELS.get(x) or key_label(x)
+
+
+def _wants_log(values: list[Optional[float]]) -> bool:
+    """Log scale when every value is positive and they span at least a factor of 10."""
+    v = np.array([a for a in values if a is not None and math.isfinite(a)])
+    return bool(len(v) and (v > 0).all() and v.max() >= 10 * v.min())
+
+
+def _set_xscale(ax, values: list[Optional[float]], log: bool = False) -> None:
+    if not (log or _wants_log(values)):
+        return
+    ax.set_xscale("log")
+    v = [a for a in values if a is not None and a > 0]
+    if v and max(v) < 100 * min(v):
+        # Under two decades matplotlib labels minor ticks as 2x10^0 and they collide: plain 1-2-5 labels.
+        ax.xaxis.set_major_locator(LogLocator(subs=(1.0, 2.0, 5.0)))
+        ax.xaxis.set_major_formatter(FuncFormatter(lambda x, _: f"{x:g}"))
+        ax.xaxis.set_minor_formatter(NullFormatter())
+
+
+def _set_yscale(ax, values: list[Optional[float]]) -> None:
+    if _wants_log(values):
+        ax.set_yscale("log")
+
+
+def _groups(rows: list[dict], group: Optional[str]) -> list[tuple[str, list[int]]]:
+    """``(label, row indices)`` per value of the group column (one group ``"all"`` without one)."""
+    if group is None:
+        return [("all samples", list(range(len(rows))))]
+    order: dict[Any, list[int]] = {}
+    for i, r in enumerate(rows):
+        order.setdefault(r.get(group), []).append(i)
+    return [(f"{group} = {k}", idx) for k, idx in order.items()]
+
+
+def _colour(i: int) -> str:
+    return plt.get_cmap("tab10")(i % 10)
+
+
+def bound_of_sample(sweep_dir: Path, name: str) -> Optional[float]:
+    """Fixed-time bound ``T`` (s) of a saved sample's gains (eqs. 24, 38, 39); ``None`` if it is gone."""
+    import tomllib
+
+    from .bounds import settling_bounds
+    from .controller import ControllerParams
+    from .observer import ObserverParams
+    from .simulation import _params
+
+    path = Path(sweep_dir) / sweep_mod.SAMPLES / f"{name}.toml"
+    try:
+        scn = tomllib.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    return settling_bounds(_params(ObserverParams, scn["observer"]), _params(ControllerParams, scn["controller"]))["T"]
+
+
+def _fill_bounds(sweep_dir: Path, rows: list[dict]) -> None:
+    """Rows without ``bound_T_s`` (an error row, or an engine that leaves it out) get it from their sample file."""
+    for r in rows:
+        if r.get("bound_T_s") is None:
+            r["bound_T_s"] = bound_of_sample(sweep_dir, r["name"])
+
+
+def _bound_line(ax, rows: list[dict], xs_all: list[Optional[float]]) -> None:
+    """The fixed-time bound ``T``: one line if every sample shares it, else one mark per sample."""
+    T = [r.get("bound_T_s") for r in rows]
+    vals = {round(t, 9) for t in T if t is not None}
+    if len(vals) == 1:
+        t = next(iter(vals))
+        ax.axhline(t, color="k", ls="--", lw=1.2, label=f"fixed-time bound T = {t:.4g} s")
+    elif vals:
+        pts = [(x, t) for x, t in zip(xs_all, T) if x is not None and t is not None]
+        if pts:
+            ax.scatter(*zip(*pts), marker="_", s=120, color="k", label="fixed-time bound T (per sample)")
+
+
+def fig_settling(rows: list[dict], summary: dict, x: str, group: Optional[str], path: Path) -> Path:
+    """Settling time of each follower against ``x``; failures at the top; bound ``T``."""
+    fol = followers(rows)
+    fig, ax = plt.subplots(figsize=(9, 5.5), layout="constrained")
+    top = blended_transform_factory(ax.transData, ax.transAxes)
+    settled_all, xs_first = [], None
+    shown = {"diverged": False, "not_settled": False}
+    for gi, (glabel, idx) in enumerate(_groups(rows, group)):
+        for vi, v in enumerate(fol):
+            xs = _x_values(rows, x, v)
+            xs_first = xs_first or xs
+            pts = [(xs[i], rows[i][f"{v}.settling_time_s"]) for i in idx
+                   if xs[i] is not None and not _failed(rows[i]) and rows[i].get(f"{v}.settling_time_s") is not None]
+            label = glabel if len(fol) == 1 else f"{glabel}, {v}"
+            if pts:
+                ax.scatter(*zip(*pts), marker=_MARKERS[vi % len(_MARKERS)], color=_colour(gi), alpha=0.8, label=label)
+                settled_all += [p[1] for p in pts]
+            div = [xs[i] for i in idx if xs[i] is not None and rows[i].get("diverged")]
+            if div:
+                ax.scatter(div, [0.97 - 0.035 * gi] * len(div), marker="x", color=_FAIL, s=60, transform=top, clip_on=False,
+                           label=None if shown["diverged"] else "diverged (at top)")
+                shown["diverged"] = True
+            never = [xs[i] for i in idx if xs[i] is not None and not _failed(rows[i])
+                     and rows[i].get(f"{v}.settling_time_s") is None]
+            if never:
+                # In the group's colour, one row per group, so one can tell whose runs failed.
+                ax.scatter(never, [0.95 - 0.035 * gi] * len(never), marker="^", color=_colour(gi), s=60,
+                           edgecolors="black", linewidths=0.8, transform=top, clip_on=False,
+                           label=None if shown["not_settled"] else "did not settle within the run (top, group colour)")
+                shown["not_settled"] = True
+    _bound_line(ax, rows, xs_first or [])
+    if "scenario.duration" not in summary.get("spec", {}).get("varied", {}) and summary.get("duration_s"):
+        ax.axhline(summary["duration_s"], color="0.5", ls=":", lw=1, label=f"end of run ({summary['duration_s']:g} s)")
+    ys = [y for y in settled_all + [r.get("bound_T_s") for r in rows] + [summary.get("duration_s")] if y]
+    _set_yscale(ax, ys)
+    if ys:  # headroom, so that the failure marks at the top sit above every point and bound
+        lo, hi = ax.get_ylim()
+        ax.set_ylim(lo, max(ys) * 8.0 if ax.get_yscale() == "log" else max(ys) * 1.4)
+    _set_xscale(ax, [a for v in fol for a in _x_values(rows, x, v)])
+    tol = summary.get("settle_tol")
+    ax.set_xlabel(_x_label(x))
+    ax.set_ylabel(f"settling time (max |x1| < {tol if tol is not None else 'settle_tol'} to the end) [s]")
+    fig.suptitle(_title("Settling time", rows, summary))  # suptitle: constrained layout keeps it whole
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=8, loc="center left", bbox_to_anchor=(1.01, 0.5))
+    return _save(fig, path)
+
+
+def _title(what: str, rows: list[dict], summary: dict) -> str:
+    n_err = sum(bool(r.get("error")) for r in rows)
+    n_div = sum(bool(r.get("diverged")) for r in rows)
+    t = f"{what}: sweep of {summary.get('scenario', '?')}, {len(rows)} samples, {n_div} diverged"
+    if n_err:
+        t += f", {n_err} raised an error (not shown; see summary.json)"
+    return t
+
+
+def fig_thrust(rows: list[dict], summary: dict, x: str, group: Optional[str], path: Path) -> Path:
+    """Peak (top) and RMS (bottom) ``|tau_cmd|`` per channel against ``x``; diverged in red."""
+    fol = followers(rows)
+    fig, axes = plt.subplots(2, 3, figsize=(13, 7), layout="constrained", sharex=True)
+    units = ("N", "N", "N m")
+    for col, (ch, unit) in enumerate(zip(CHANNELS, units)):
+        for rowi, stat in enumerate(("peak", "rms")):
+            ax = axes[rowi, col]
+            vals = []
+            for gi, (glabel, idx) in enumerate(_groups(rows, group)):
+                for vi, v in enumerate(fol):
+                    xs = _x_values(rows, x, v)
+                    key = f"{v}.tau_cmd_{stat}_{ch}"
+                    ok = [(xs[i], rows[i][key]) for i in idx
+                          if xs[i] is not None and rows[i].get(key) is not None and not rows[i].get("diverged")]
+                    bad = [(xs[i], rows[i][key]) for i in idx
+                           if xs[i] is not None and rows[i].get(key) is not None and rows[i].get("diverged")]
+                    label = glabel if len(fol) == 1 else f"{glabel}, {v}"
+                    if ok:
+                        ax.scatter(*zip(*ok), marker=_MARKERS[vi % len(_MARKERS)], color=_colour(gi), alpha=0.8,
+                                   label=label)
+                    if bad:
+                        ax.scatter(*zip(*bad), marker="x", color=_FAIL, s=50,
+                                   label="diverged (up to divergence)" if gi == 0 and vi == 0 else None)
+                    vals += [p[1] for p in ok + bad]
+            _set_yscale(ax, vals)
+            _set_xscale(ax, [a for v in fol for a in _x_values(rows, x, v)])
+            ax.set_ylabel(f"{stat.upper()} |tau_cmd| {ch} [{unit}]")
+            ax.grid(True, which="both", alpha=0.3)
+            if rowi == 1:
+                ax.set_xlabel(_x_label(x))
+    handles, labels = axes[0, 0].get_legend_handles_labels()
+    if handles:
+        fig.legend(handles, labels, fontsize=8, loc="outside right center")
+    fig.suptitle(_title("Thrust command", rows, summary))
+    return _save(fig, path)
+
+
+def numeric_varied(summary: dict, rows: list[dict]) -> list[str]:
+    """Varied key paths whose values are numbers (not booleans) in the rows."""
+    out = []
+    for key in summary.get("spec", {}).get("varied", {}):
+        vals = [r.get(key) for r in rows]
+        if vals and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in vals if v is not None):
+            if len({v for v in vals if v is not None}) > 1:
+                out.append(key)
+    return out
+
+
+def fig_observer(rows: list[dict], summary: dict, key: str, group: Optional[str], path: Path) -> Optional[Path]:
+    """Observer error RMS (``t >= 10 s``) per axis against varied key ``key``; ``None`` if no run has it."""
+    fol = followers(rows)
+    units = ("m/s^2", "m/s^2", "rad/s^2")
+    if not any(r.get(f"{v}.observer_rms_{a}") is not None for r in rows for v in fol for a in AXES):
+        return None
+    fig, axes = plt.subplots(1, 3, figsize=(13, 4.5), layout="constrained", sharex=True)
+    xs = [r.get(key) for r in rows]
+    for col, (a, unit) in enumerate(zip(AXES, units)):
+        ax = axes[col]
+        vals = []
+        for gi, (glabel, idx) in enumerate(_groups(rows, group if group != key else None)):
+            for vi, v in enumerate(fol):
+                c = f"{v}.observer_rms_{a}"
+                ok = sorted((xs[i], rows[i][c]) for i in idx
+                            if xs[i] is not None and rows[i].get(c) is not None and not rows[i].get("diverged"))
+                bad = [(xs[i], rows[i][c]) for i in idx
+                       if xs[i] is not None and rows[i].get(c) is not None and rows[i].get("diverged")]
+                label = glabel if len(fol) == 1 else f"{glabel}, {v}"
+                if ok:
+                    ax.plot(*zip(*ok), marker=_MARKERS[vi % len(_MARKERS)], color=_colour(gi), alpha=0.8, lw=0.8,
+                            label=label)
+                if bad:
+                    ax.scatter(*zip(*bad), marker="x", color=_FAIL, s=50,
+                               label="diverged (up to divergence)" if gi == 0 and vi == 0 else None)
+                vals += [p[1] for p in ok + bad]
+        _set_yscale(ax, vals)
+        _set_xscale(ax, xs, log=summary.get("spec", {}).get("varied", {}).get(key, {}).get("kind") == "loguniform")
+        ax.set_xlabel(key_label(key))
+        ax.set_ylabel(f"observer RMS of d_hat - d_true, {a} [{unit}]")
+        ax.grid(True, which="both", alpha=0.3)
+    handles, labels = axes[0].get_legend_handles_labels()
+    if handles:
+        fig.legend(handles, labels, fontsize=8, loc="outside right center")
+    fig.suptitle(_title(f"Observer error (t >= 10 s) against {short_key(key)}", rows, summary))
+    return _save(fig, path)
+
+
+def report(sweep_dir: Path, x: str = DEFAULT_X, group: Optional[str] = None) -> tuple[list[Path], list[str]]:
+    """Write the figures of a sweep folder into ``<sweep_dir>/figures/``.
+
+    Args:
+        sweep_dir: a folder written by ``auvform sweep``.
+        x: abscissa of the settling and thrust figures (module docstring).
+        group: categorical column for colours (default: :func:`default_group`).
+
+    Returns:
+        ``(written PNG paths, notes on figures left out and why)``.
+
+    Raises:
+        ReportError: no sweep there, or an unknown column.
+    """
+    rows, summary = load(sweep_dir)
+    if not rows:
+        raise ReportError(f"{sweep_dir}: the sweep has no rows")
+    if not followers(rows):
+        raise ReportError(f"{sweep_dir}: no follower results (every sample failed?); see summary.json")
+    _check_x(rows, x)
+    _fill_bounds(sweep_dir, rows)
+    if group is not None and group not in sweep_mod.columns(rows):
+        raise ReportError(f"--group {group}: no such column")
+    group = group or default_group(summary, rows)
+    out = Path(sweep_dir) / FIGURES
+    paths = [
+        fig_settling(rows, summary, x, group, out / f"settling_vs_{_slug(x)}.png"),
+        fig_thrust(rows, summary, x, group, out / f"thrust_vs_{_slug(x)}.png"),
+    ]
+    notes = []
+    keys = numeric_varied(summary, rows)
+    if not keys:
+        notes.append("observer figures: no numeric key varied with more than one value")
+    for key in keys:
+        p = fig_observer(rows, summary, key, group, out / f"observer_rms_vs_{_slug(key)}.png")
+        if p is None:
+            notes.append(f"observer_rms_vs_{_slug(key)}.png: no run reaches t = 10 s, so there is no observer RMS")
+        else:
+            paths.append(p)
+    return paths, notes

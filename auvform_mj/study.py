@@ -1,0 +1,121 @@
+"""Studies: named sets of sweeps with their report, ``auvform study STUDY``.
+
+A study file (``scenarios/studies/*.toml``) lists sweeps; each is exactly an
+``auvform sweep`` (a base scenario, ``grid``/``vary`` options, ``samples``,
+``seed``) plus ``set``, key paths fixed on the base before sweeping, and the
+``report`` axes. Running a study runs every sweep into
+``<out>/<sweep name>/`` (default ``renders/studies/<study name>/``) and
+writes its figures into ``<out>/<sweep name>/figures/``::
+
+    [study]
+    name = "fixed_time"
+    description = "..."
+
+    [[sweeps]]
+    name = "initial_error"
+    scenario = "paper_case1"
+    set = { "scenario.duration" = 30.0 }
+    grid = ["controller.kind=nfftsm,pd,smc,ntsm"]
+    report = { x = "init_error_planar_m", group = "controller.kind" }
+"""
+
+from __future__ import annotations
+
+import tomllib
+from pathlib import Path
+from typing import Callable, Optional
+
+from . import report as report_mod, scenario as scenario_mod, sweep as sweep_mod
+from .resources import scenarios_dir
+
+_SWEEP_KEYS = {"name", "scenario", "description", "set", "grid", "vary", "samples", "seed", "report"}
+
+
+class StudyError(ValueError):
+    """A malformed study file; one line naming the key."""
+
+
+def shipped_studies() -> dict[str, Path]:
+    return {p.stem: p for p in sorted((scenarios_dir() / "studies").glob("*.toml"))}
+
+
+def locate(spec: str) -> Path:
+    p = Path(spec)
+    if p.is_file():
+        return p
+    key = spec[:-5] if spec.endswith(".toml") else spec
+    key = key.removeprefix("studies/")
+    found = shipped_studies().get(key)
+    if found is None:
+        raise StudyError(f"{spec}: no such study file or shipped study ({', '.join(shipped_studies())})")
+    return found
+
+
+def load(spec: str) -> tuple[dict, Path]:
+    """Read and check a study file; returns ``(study, path)``."""
+    path = locate(spec)
+    try:
+        data = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise StudyError(f"{path}: not valid TOML: {exc}") from None
+    if set(data) - {"study", "sweeps"} or "study" not in data or not data.get("sweeps"):
+        raise StudyError(f"{path}: expected a [study] table and one or more [[sweeps]]")
+    if not isinstance(data["study"].get("name"), str):
+        raise StudyError(f"{path}: study.name: missing or not a string")
+    names = set()
+    for i, sw in enumerate(data["sweeps"]):
+        unknown = set(sw) - _SWEEP_KEYS
+        if unknown:
+            raise StudyError(f"{path}: sweeps[{i}].{sorted(unknown)[0]}: unknown key; expected one of {sorted(_SWEEP_KEYS)}")
+        if not isinstance(sw.get("name"), str) or not isinstance(sw.get("scenario"), str):
+            raise StudyError(f"{path}: sweeps[{i}]: needs a name and a scenario")
+        if sw["name"] in names:
+            raise StudyError(f"{path}: sweeps[{i}].name = {sw['name']!r}: duplicate sweep name")
+        names.add(sw["name"])
+    return data, path
+
+
+def base_scenario(sw: dict, study_dir: Path) -> dict:
+    """The resolved base of one sweep: its scenario with ``set`` applied."""
+    spec = sw["scenario"]
+    cand = study_dir / spec
+    base = scenario_mod.load(cand if cand.is_file() else spec)
+    for key, value in sw.get("set", {}).items():
+        sweep_mod.check_leaf(base, key)
+        sweep_mod.set_value(base, key, value)
+    base = scenario_mod.resolve(base)
+    base["scenario"]["name"] = f"{base['scenario']['name']}_{sw['name']}"
+    return base
+
+
+def run(
+    spec: str,
+    out: Optional[Path] = None,
+    workers: Optional[int] = None,
+    only: Optional[list[str]] = None,
+    log: Callable[[str], None] = print,
+) -> Path:
+    """Run every (or the ``only``) sweep of a study and write its figures.
+
+    Returns:
+        The study folder.
+    """
+    study, path = load(spec)
+    name = study["study"]["name"]
+    out = Path(out) if out else Path("renders") / "studies" / name
+    for sw in study["sweeps"]:
+        if only and sw["name"] not in only:
+            continue
+        base = base_scenario(sw, path.parent)
+        folder, summary = sweep_mod.sweep(
+            base, sw.get("vary", []), sw.get("grid", []), sw.get("samples"), sw.get("seed", 0), out / sw["name"],
+            workers=workers, progress=True,
+        )
+        log(sweep_mod.summary_text(summary, folder))
+        rep = sw.get("report", {})
+        written, notes = report_mod.report(folder, rep.get("x", report_mod.DEFAULT_X), rep.get("group"))
+        for p in written:
+            log(f"  figure: {p}")
+        for note in notes:
+            log(f"  note: {note}")
+    return out
