@@ -310,6 +310,13 @@ def _title(what: str, rows: list[dict], summary: dict) -> str:
     return t
 
 
+def _points(rows: list[dict], idx: list[int], xs: list, col: str) -> tuple[list, list]:
+    """``(x, value)`` pairs of column ``col`` for rows ``idx``: completed runs, then diverged ones."""
+    have = [i for i in idx if xs[i] is not None and rows[i].get(col) is not None]
+    return ([(xs[i], rows[i][col]) for i in have if not rows[i].get("diverged")],
+            [(xs[i], rows[i][col]) for i in have if rows[i].get("diverged")])
+
+
 def fig_thrust(rows: list[dict], summary: dict, x: str, group: Optional[str], path: Path) -> Path:
     """Peak (top) and RMS (bottom) ``|tau_cmd|`` per channel against ``x``; diverged in red."""
     fol = followers(rows)
@@ -323,10 +330,7 @@ def fig_thrust(rows: list[dict], summary: dict, x: str, group: Optional[str], pa
                 for vi, v in enumerate(fol):
                     xs = _x_values(rows, x, v)
                     key = f"{v}.tau_cmd_{stat}_{ch}"
-                    ok = [(xs[i], rows[i][key]) for i in idx
-                          if xs[i] is not None and rows[i].get(key) is not None and not rows[i].get("diverged")]
-                    bad = [(xs[i], rows[i][key]) for i in idx
-                           if xs[i] is not None and rows[i].get(key) is not None and rows[i].get("diverged")]
+                    ok, bad = _points(rows, idx, xs, key)
                     label = glabel if len(fol) == 1 else f"{glabel}, {v}"
                     if ok:
                         ax.scatter(*zip(*ok), marker=_MARKERS[vi % len(_MARKERS)], color=_colour(gi), alpha=0.8,
@@ -373,10 +377,8 @@ def fig_observer(rows: list[dict], summary: dict, key: str, group: Optional[str]
         for gi, (glabel, idx) in enumerate(_groups(rows, group if group != key else None)):
             for vi, v in enumerate(fol):
                 c = f"{v}.observer_rms_{a}"
-                ok = sorted((xs[i], rows[i][c]) for i in idx
-                            if xs[i] is not None and rows[i].get(c) is not None and not rows[i].get("diverged"))
-                bad = [(xs[i], rows[i][c]) for i in idx
-                       if xs[i] is not None and rows[i].get(c) is not None and rows[i].get("diverged")]
+                ok, bad = _points(rows, idx, xs, c)
+                ok.sort()  # drawn as a line
                 label = glabel if len(fol) == 1 else f"{glabel}, {v}"
                 if ok:
                     ax.plot(*zip(*ok), marker=_MARKERS[vi % len(_MARKERS)], color=_colour(gi), alpha=0.8, lw=0.8,
