@@ -287,7 +287,9 @@ def cmd_study(args) -> int:
 
     silence_mujoco_warnings()
     try:
-        study_mod.run(args.study, args.out, args.workers, args.only or None)
+        for spec in args.study:
+            out = Path(args.out) / study_mod.load(spec)[0]["study"]["name"] if args.out else None
+            study_mod.run(spec, out, args.workers, args.only or None)
     except (study_mod.StudyError, SweepSpecError, scenario_mod.ScenarioError) as exc:
         raise UsageError(str(exc)) from None
     return 0
@@ -370,8 +372,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help="batched (default): many formations per vectorised loop; single: one run per sample")
     sw.set_defaults(func=cmd_sweep)
     st = sub.add_parser("study", help="run a study (scenarios/studies/*.toml): its sweeps and their figures")
-    st.add_argument("study", help="study file, or a shipped study name (fixed_time, sensor_noise)")
-    st.add_argument("--out", help="study folder (default: renders/studies/<study name>/)")
+    st.add_argument("study", nargs="+", help="study files or shipped study names (fixed_time, sensor_noise)")
+    st.add_argument("--out", help="parent folder of the study folders (default: renders/studies/)")
     st.add_argument("--workers", type=int, help="worker processes (default: all cores)")
     st.add_argument("--only", action="append", metavar="SWEEP", help="run only this sweep (repeatable)")
     st.set_defaults(func=cmd_study)
