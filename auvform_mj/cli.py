@@ -103,17 +103,17 @@ def cmd_run(args) -> int:
     arrays = rec.arrays()
     met = metrics_mod.compute(arrays, scn, setup.bounds, rec.diverged)
     write_run(out, scn, arrays, met)
+    if rec.diverged:
+        print(f"auvform: {rec.diverged['message']}; wrote what was recorded to {out}/", file=sys.stderr)
+    else:  # the result first; video and figures take minutes
+        print(metrics_mod.summary_table(met))
+        dur = scn["scenario"]["duration"]
+        print(f"simulated {dur:g} s in {wall:.1f} s ({dur / wall:.2f}x real time); run folder: {out}/")
     if rr_out is not None:  # before the video, so a live viewer gets the end of the run at once
         rrd = rr_out.finish(out, arrays, met)
         print(f"rerun: wrote {rrd} (open it with 'auvform view {out}')" if rrd else "rerun: stream closed")
     _video_and_figures(args, out)
-    if rec.diverged:
-        print(f"auvform: {rec.diverged['message']}; wrote what was recorded to {out}/", file=sys.stderr)
-        return EXIT_DIVERGED
-    print(metrics_mod.summary_table(met))
-    dur = scn["scenario"]["duration"]
-    print(f"simulated {dur:g} s in {wall:.1f} s ({dur / wall:.2f}x real time); run folder: {out}/")
-    return 0
+    return EXIT_DIVERGED if rec.diverged else 0
 
 
 def cmd_list(args) -> int:
