@@ -317,6 +317,21 @@ def _points(rows: list[dict], idx: list[int], xs: list, col: str) -> tuple[list,
             [(xs[i], rows[i][col]) for i in have if rows[i].get("diverged")])
 
 
+def _draw(ax, ok: list, bad: list, vi: int, gi: int, label: str, line: bool) -> list:
+    """Completed points in the group's colour and the follower's marker (joined when
+    ``line``), diverged ones as red crosses; returns the y values drawn."""
+    if ok:
+        style = dict(marker=_MARKERS[vi % len(_MARKERS)], color=_colour(gi), alpha=0.8, label=label)
+        if line:
+            ax.plot(*zip(*sorted(ok)), lw=0.8, **style)
+        else:
+            ax.scatter(*zip(*ok), **style)
+    if bad:
+        ax.scatter(*zip(*bad), marker="x", color=_FAIL, s=50,
+                   label="diverged (up to divergence)" if gi == 0 and vi == 0 else None)
+    return [p[1] for p in ok + bad]
+
+
 def fig_thrust(rows: list[dict], summary: dict, x: str, group: Optional[str], path: Path) -> Path:
     """Peak (top) and RMS (bottom) ``|tau_cmd|`` per channel against ``x``; diverged in red."""
     fol = followers(rows)
@@ -330,15 +345,8 @@ def fig_thrust(rows: list[dict], summary: dict, x: str, group: Optional[str], pa
                 for vi, v in enumerate(fol):
                     xs = _x_values(rows, x, v)
                     key = f"{v}.tau_cmd_{stat}_{ch}"
-                    ok, bad = _points(rows, idx, xs, key)
                     label = glabel if len(fol) == 1 else f"{glabel}, {v}"
-                    if ok:
-                        ax.scatter(*zip(*ok), marker=_MARKERS[vi % len(_MARKERS)], color=_colour(gi), alpha=0.8,
-                                   label=label)
-                    if bad:
-                        ax.scatter(*zip(*bad), marker="x", color=_FAIL, s=50,
-                                   label="diverged (up to divergence)" if gi == 0 and vi == 0 else None)
-                    vals += [p[1] for p in ok + bad]
+                    vals += _draw(ax, *_points(rows, idx, xs, key), vi, gi, label, line=False)
             _set_yscale(ax, vals)
             _set_xscale(ax, [a for v in fol for a in _x_values(rows, x, v)])
             ax.set_ylabel(f"{stat.upper()} |tau_cmd| {ch} [{unit}]")
@@ -377,16 +385,8 @@ def fig_observer(rows: list[dict], summary: dict, key: str, group: Optional[str]
         for gi, (glabel, idx) in enumerate(_groups(rows, group if group != key else None)):
             for vi, v in enumerate(fol):
                 c = f"{v}.observer_rms_{a}"
-                ok, bad = _points(rows, idx, xs, c)
-                ok.sort()  # drawn as a line
                 label = glabel if len(fol) == 1 else f"{glabel}, {v}"
-                if ok:
-                    ax.plot(*zip(*ok), marker=_MARKERS[vi % len(_MARKERS)], color=_colour(gi), alpha=0.8, lw=0.8,
-                            label=label)
-                if bad:
-                    ax.scatter(*zip(*bad), marker="x", color=_FAIL, s=50,
-                               label="diverged (up to divergence)" if gi == 0 and vi == 0 else None)
-                vals += [p[1] for p in ok + bad]
+                vals += _draw(ax, *_points(rows, idx, xs, c), vi, gi, label, line=True)
         _set_yscale(ax, vals)
         _set_xscale(ax, xs, log=summary.get("spec", {}).get("varied", {}).get(key, {}).get("kind") == "loguniform")
         ax.set_xlabel(key_label(key))

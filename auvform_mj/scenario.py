@@ -332,8 +332,8 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "ntsm": Field(_sub(NTSM_FIELDS), _table("controller.ntsm", {}, NTSM_FIELDS)),
     },
     "sensors": {
-        "pose_noise": Field(_vector(3), [0.0, 0.0, 0.0], doc="white-noise density on sensed pose, m/sqrt(Hz), rad/sqrt(Hz)"),
-        "velocity_noise": Field(_vector(3), [0.0, 0.0, 0.0], doc="density on sensed earth-frame velocity, m/s/sqrt(Hz)"),
+        "pose_noise": Field(_vector(3), [0.0, 0.0, 0.0], doc="pose noise density, m/sqrt(Hz), rad/sqrt(Hz)"),
+        "velocity_noise": Field(_vector(3), [0.0, 0.0, 0.0], doc="velocity noise density, m/s/sqrt(Hz)"),
         "velocity_rate": Field(_number, 0.0, doc="velocity sensor rate, Hz, held between samples; 0: every control step"),
     },
     "faults": FAULT_FIELDS,
