@@ -333,9 +333,9 @@ class Recording:
     extras: dict = field(default_factory=dict)
 
     @classmethod
-    def allocate(cls, names, roles, n_samples: int) -> "Recording":
+    def allocate(cls, names, roles, n_samples: int, keys=tuple(SERIES)) -> "Recording":
         n = len(names)
-        return cls(list(names), list(roles), np.zeros(n_samples), {k: np.zeros((n_samples, n, 3)) for k in SERIES})
+        return cls(list(names), list(roles), np.zeros(n_samples), {k: np.zeros((n_samples, n, 3)) for k in keys})
 
     def arrays(self) -> dict[str, np.ndarray]:
         """The recorded part (``count`` samples) in the run-folder layout."""
@@ -377,22 +377,35 @@ def simulate(
 
 
 def simulate_many(
-    scns: list[dict], progress: Optional[Callable[[float], None]] = None, chunk_bodies: int = 30
+    scns: list[dict],
+    progress: Optional[Callable[[float], None]] = None,
+    chunk_bodies: int = 30,
+    series: Optional[tuple[str, ...]] = None,
 ) -> tuple[list[Recording], Setup]:
     """Run compatible resolved scenarios (:func:`batch_key`) as one vectorised loop.
 
     Each formation diverges on its own: it is then frozen (state zeroed, no
     forces) and its recording ends there, while the others go on.
 
+    Args:
+        scns: resolved scenarios.
+        progress: as for :func:`simulate`.
+        chunk_bodies: most vehicles per MuJoCo model.
+        series: the :data:`SERIES` to record (default all); a sweep that only
+            needs its metrics records fewer and so fits more formations in memory.
+
     Returns:
         One :class:`Recording` per scenario, in order, and the shared setup
         (``setup.bounds_of(i)`` gives scenario ``i``'s bounds).
     """
+    unknown = set(series or ()) - set(SERIES)
+    if unknown:
+        raise ValueError(f"unknown series {sorted(unknown)}; expected some of {list(SERIES)}")
     S = build(scns, chunk_bodies)
-    return _run(S, progress, ()), S
+    return _run(S, progress, (), tuple(series) if series else tuple(SERIES)), S
 
 
-def _run(S: Setup, progress, sinks) -> list[Recording]:
+def _run(S: Setup, progress, sinks, keys: tuple[str, ...] = tuple(SERIES)) -> list[Recording]:
     """The loop of :func:`simulate` and :func:`simulate_many`."""
     scns, plant, nom = S.scenarios, S.plant, S.nominal
     n, h, F = len(S.names), S.h, len(scns)
@@ -400,7 +413,7 @@ def _run(S: Setup, progress, sinks) -> list[Recording]:
     le = scns[0]["output"]["log_every"]
     hc = h * ce
     n_steps = S.n_steps
-    rec = Recording.allocate(S.names, S.roles, n_steps // le + 1)
+    rec = Recording.allocate(S.names, S.roles, n_steps // le + 1, keys)
     eta0 = np.array([v["eta0"] for s in scns for v in s["vehicles"]], dtype=float)
     etad0 = np.array([v["eta_dot0"] for s in scns for v in s["vehicles"]], dtype=float)
     plant.set_state(eta0, etad0)
@@ -524,8 +537,8 @@ def _run(S: Setup, progress, sinks) -> list[Recording]:
                 "eta_dot_sensed": eta_dot_s,
             }
             rec.t[j] = t
-            for key, val in sample.items():
-                rec.series[key][j] = val
+            for key, series in rec.series.items():
+                series[j] = sample[key]
             rec.count = j + 1
             for f in range(F):
                 if ended[f] is None:

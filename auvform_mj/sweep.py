@@ -595,10 +595,14 @@ def run_scenario(scn: dict) -> dict:
     return result_row(rec.arrays(), scn, setup.bounds, rec.diverged)
 
 
-#: Most formations in one batched loop: its recording holds every sample of
-#: every vehicle (a 60 s run at 100 Hz is ~1.4 MB per vehicle), and the cost per
-#: vehicle-step has flattened out well before this size.
-MAX_BATCH = 48
+#: The series :func:`result_row` reads; a batched sweep records only these.
+ROW_SERIES = ("eta", "x1", "d_hat", "d_true", "tau_cmd", "tau_applied")
+
+#: Most formations in one batched loop. Its recording holds every sample of
+#: :data:`ROW_SERIES` for every vehicle (a 60 s run at 100 Hz is ~0.9 MB per
+#: vehicle), and the cost per vehicle-step has nearly flattened out by here
+#: (4.0 us at 128 formations against 4.7 us at 48, measured).
+MAX_BATCH = 128
 
 
 def run_batched(scns: list[dict]) -> list[dict]:
@@ -620,7 +624,7 @@ def run_batched(scns: list[dict]) -> list[dict]:
         for a in range(0, len(members), MAX_BATCH):
             part = members[a : a + MAX_BATCH]
             t0 = time.perf_counter()
-            recs, setup = simulate_many([scns[i] for i in part])
+            recs, setup = simulate_many([scns[i] for i in part], series=ROW_SERIES)
             share = (time.perf_counter() - t0) / len(part)
             for f, (i, rec) in enumerate(zip(part, recs)):
                 rows[i] = {**result_row(rec.arrays(), scns[i], setup.bounds_of(f), rec.diverged), "wall_s": share}
