@@ -26,3 +26,9 @@ def settling_bounds(obs: ObserverParams, ctl: ControllerParams) -> dict[str, flo
     t1 = fixed_time_bound(ctl.lambda5, ctl.lambda6, ctl.m3, ctl.n3, ctl.p3, ctl.q3)
     t2 = fixed_time_bound(ctl.lambda3, ctl.lambda4, ctl.m2, ctl.n2, ctl.p2, ctl.q2)
     return {"T0": t0, "T1": t1, "T2": t2, "T": max(t0, t1) + t2}
+
+
+def scenario_bounds(scn: dict) -> dict[str, float]:
+    """:func:`settling_bounds` of a resolved scenario's ``observer`` and ``controller`` gains."""
+    pick = lambda cls, table: cls(**{k: table[k] for k in cls.__dataclass_fields__})  # noqa: E731
+    return settling_bounds(pick(ObserverParams, scn["observer"]), pick(ControllerParams, scn["controller"]))

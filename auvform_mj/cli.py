@@ -124,13 +124,9 @@ def cmd_list(args) -> int:
 
 
 def cmd_bounds(args) -> int:
-    from .bounds import settling_bounds
-    from .controller import ControllerParams
-    from .observer import ObserverParams
-    from .simulation import _params
+    from .bounds import scenario_bounds
 
-    scn = _load(args.scenario)
-    b = settling_bounds(_params(ObserverParams, scn["observer"]), _params(ControllerParams, scn["controller"]))
+    b = scenario_bounds(_load(args.scenario))  # pure arithmetic: no MuJoCo import
     print(f"T0 = {b['T0']:.4f} s   (observer, eq. 24)")
     print(f"T1 = {b['T1']:.4f} s   (reaching phase, eq. 38)")
     print(f"T2 = {b['T2']:.4f} s   (sliding phase, eq. 39)")

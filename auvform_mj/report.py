@@ -220,17 +220,14 @@ def bound_of_sample(sweep_dir: Path, name: str) -> Optional[float]:
     """Fixed-time bound ``T`` (s) of a saved sample's gains (eqs. 24, 38, 39); ``None`` if it is gone."""
     import tomllib
 
-    from .bounds import settling_bounds
-    from .controller import ControllerParams
-    from .observer import ObserverParams
-    from .simulation import _params
+    from .bounds import scenario_bounds
 
     path = Path(sweep_dir) / sweep_mod.SAMPLES / f"{name}.toml"
     try:
         scn = tomllib.loads(path.read_text())
     except (OSError, ValueError):
         return None
-    return settling_bounds(_params(ObserverParams, scn["observer"]), _params(ControllerParams, scn["controller"]))["T"]
+    return scenario_bounds(scn)["T"]
 
 
 def _fill_bounds(sweep_dir: Path, rows: list[dict]) -> None:

@@ -24,7 +24,7 @@ from typing import Callable, NamedTuple, Optional
 
 import numpy as np
 
-from .bounds import settling_bounds
+from .bounds import scenario_bounds
 from .controller import ControllerParams, nfftsm_control
 from .hydrodynamics import Hydrodynamics, earth_frame_drift, earth_to_body_force
 from .baselines import NTSMParams, PDParams, SMCParams, ntsm_control, pd_control, smc_control
@@ -177,8 +177,7 @@ class Setup:
         return self.bounds_of(0)
 
     def bounds_of(self, f: int) -> dict[str, float]:
-        scn = self.scenarios[f]
-        return settling_bounds(_params(ObserverParams, scn["observer"]), _params(ControllerParams, scn["controller"]))
+        return scenario_bounds(self.scenarios[f])
 
     def members(self, f: int) -> np.ndarray:
         """Vehicle rows of formation ``f``."""
