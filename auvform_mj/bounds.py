@@ -30,5 +30,6 @@ def settling_bounds(obs: ObserverParams, ctl: ControllerParams) -> dict[str, flo
 
 def scenario_bounds(scn: dict) -> dict[str, float]:
     """:func:`settling_bounds` of a resolved scenario's ``observer`` and ``controller`` gains."""
-    pick = lambda cls, table: cls(**{k: table[k] for k in cls.__dataclass_fields__})  # noqa: E731
-    return settling_bounds(pick(ObserverParams, scn["observer"]), pick(ControllerParams, scn["controller"]))
+    from .scenario import params_from
+
+    return settling_bounds(params_from(ObserverParams, scn["observer"]), params_from(ControllerParams, scn["controller"]))

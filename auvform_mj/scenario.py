@@ -21,7 +21,7 @@ import tomllib
 from pathlib import Path
 from typing import Any, Callable
 
-from .resources import ModelError, resolve_model_path, shipped_scenarios
+from .resources import ModelError, load_vehicle_model, models_dir, resolve_model_path, shipped_scenarios
 
 _REQUIRED = object()
 _NAME_RE = re.compile(r"^[A-Za-z][A-Za-z0-9_]*$")
@@ -434,13 +434,11 @@ def _vehicles(raw: Any, out: dict, base_dir: Path | None) -> list[dict]:
         except ModelError as exc:
             _fail(f"{vp}.model", veh["model"], str(exc))
         if veh["thrust_limit"] == "model":
-            from .resources import load_vehicle_model
-
             lim = load_vehicle_model(path).max_thrust
             if lim is None:
                 _fail(f"{vp}.thrust_limit", "model", f"vehicle model {veh['model']!r} gives no [limits] max_thrust")
             veh["thrust_limit"] = [float(x) for x in lim]  # resolved: the numbers themselves
-        if path.parent != resolve_model_path("default_auv").parent:
+        if path.parent != models_dir():
             veh["model"] = str(path)  # keep custom models findable from the run folder
         if veh["eta0"] is None:
             off = veh["offset"] or [0.0, 0.0]
@@ -456,6 +454,12 @@ def _vehicles(raw: Any, out: dict, base_dir: Path | None) -> list[dict]:
     if len(leaders) != 1:
         _fail("vehicles", [v["name"] for v in vehicles], f"need exactly one leader, found {len(leaders)}")
     return vehicles
+
+
+def params_from(cls, table: dict):
+    """A frozen parameter dataclass (``ObserverParams``, ``PDParams``, ...) filled
+    from the matching keys of a resolved scenario table."""
+    return cls(**{k: table[k] for k in cls.__dataclass_fields__})
 
 
 def locate(spec: str) -> Path:

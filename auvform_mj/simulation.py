@@ -112,10 +112,6 @@ def first_step_after(t0: float, h: float) -> int:
     return int(math.floor(q)) + 1
 
 
-def _params(cls, table: dict):
-    return cls(**{k: v for k, v in table.items() if k in cls.__dataclass_fields__})
-
-
 def _stacked(cls, tables: list[dict], rows: np.ndarray):
     """One parameter object for many formations: a field that differs between
     them becomes a per-row ``(len(rows), 1)`` array (``rows``: formation of each row)."""

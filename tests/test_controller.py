@@ -9,11 +9,11 @@ from auvform_mj import scenario
 from auvform_mj.bounds import fixed_time_bound, settling_bounds
 from auvform_mj.controller import ControllerParams, nfftsm_control, sliding_surface
 from auvform_mj.observer import ObserverParams
-from auvform_mj.simulation import _params
+from auvform_mj.scenario import params_from
 
 RESOLVED = scenario.resolve({"scenario": {"name": "t"}, "vehicles": [{"name": "l", "role": "leader"}]})
-CTL = _params(ControllerParams, RESOLVED["controller"])
-OBS = _params(ObserverParams, RESOLVED["observer"])
+CTL = params_from(ControllerParams, RESOLVED["controller"])
+OBS = params_from(ObserverParams, RESOLVED["observer"])
 
 
 def test_u1_cancels_the_exact_surface_derivative():

@@ -13,9 +13,9 @@ import numpy as np
 from auvform_mj import scenario
 from auvform_mj.observer import ObserverParams, observer_init, observer_update
 from auvform_mj.primitives import fast_gain, sig, switch_exponent
-from auvform_mj.simulation import _params
+from auvform_mj.scenario import params_from
 
-OBS = _params(ObserverParams, scenario.resolve({"scenario": {"name": "t"}, "vehicles": [{"name": "l", "role": "leader"}]})["observer"])
+OBS = params_from(ObserverParams, scenario.resolve({"scenario": {"name": "t"}, "vehicles": [{"name": "l", "role": "leader"}]})["observer"])
 
 
 def d_of(t):
