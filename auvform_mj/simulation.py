@@ -439,6 +439,7 @@ def _run(S: Setup, progress, sinks, keys: tuple[str, ...] = tuple(SERIES)) -> li
             fnext = S.faults.steps[fidx] if fidx < len(S.faults.steps) else None
         eta, eta_dot = plant.state()
         psi = eta[:, 2]
+        nu = rotate_t(psi, eta_dot)  # body-frame velocity: drift, forcing and record share it
         if k % ce == 0:
             # Sensing (SPEC §11): what the controller may use.
             eta_s, eta_dot_s = sensors.read(k, eta, eta_dot)
@@ -453,7 +454,7 @@ def _run(S: Setup, progress, sinks, keys: tuple[str, ...] = tuple(SERIES)) -> li
             x1 = eta_s - eta_d
             x1[:, 2] = wrap_angle(x1[:, 2])
             x2 = eta_dot_s - eta_d_dot
-            F_nom = earth_frame_drift(nom, psi_s, rotate_t(psi_s, eta_dot_s))
+            F_nom = earth_frame_drift(nom, psi_s, rotate_t(psi_s, eta_dot_s) if sensors.active else nu)
             # Observer: d_hat_0 = 0, then the discrete update (SPEC §6, §12).
             if obs_state is None:
                 obs_state = observer.init(x2)
@@ -470,7 +471,7 @@ def _run(S: Setup, progress, sinks, keys: tuple[str, ...] = tuple(SERIES)) -> li
             tau_d = earth_to_body_force(m_hat, psi, w)  # SPEC §4
         else:
             tau_d = zero3
-        force = plant.hydro_force(psi, rotate_t(psi, eta_dot), tau_applied, tau_d)
+        force = plant.hydro_force(psi, nu, tau_applied, tau_d)
         # MuJoCo zeroes a control or resets its whole state when a value is
         # non-finite or beyond mjMAXVAL, so catch it here, per formation.
         bad = ~(np.abs(tau_applied) <= _HUGE).all(axis=1) | ~(np.abs(force) <= _HUGE).all(axis=1)
@@ -510,13 +511,13 @@ def _run(S: Setup, progress, sinks, keys: tuple[str, ...] = tuple(SERIES)) -> li
                 x1_true = eta - eta_d
                 x1_true[:, 2] = wrap_angle(x1_true[:, 2])
                 x2_true = eta_dot - eta_d_dot
-                F_true = earth_frame_drift(nom, psi, rotate_t(psi, eta_dot))
+                F_true = earth_frame_drift(nom, psi, nu)
             else:
                 x1_true, x2_true, F_true = x1, x2, F_nom
             sample = {
                 "eta": eta,  # pre-step state (plant.state() returns copies)
                 "eta_dot": eta_dot,
-                "nu": rotate_t(psi, eta_dot),
+                "nu": nu,
                 "eta_d": eta_d,
                 "eta_d_dot": eta_d_dot,
                 "eta_d_ddot": eta_d_ddot,
