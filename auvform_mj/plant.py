@@ -137,10 +137,6 @@ class FormationPlant:
         """Earth-frame acceleration of the last step (``qacc``), ``(n, 3)``."""
         return self.data.qacc[self._dadr]
 
-    def clip(self, tau: np.ndarray) -> np.ndarray:
-        """Apply the actuator limits (``ctrlrange``) to a body-frame wrench ``(n, 3)``."""
-        return np.clip(tau, self.ctrl_lo, self.ctrl_hi)
-
     # ------------------------------------------------------------------ step
     def hydro_force(self, psi: np.ndarray, nu: np.ndarray, tau_c: np.ndarray, tau_d: np.ndarray) -> np.ndarray:
         """:func:`hydro_force` with this plant's coefficients and current."""
@@ -158,7 +154,7 @@ class FormationPlant:
     def step(self, tau_c: np.ndarray, tau_d: np.ndarray) -> np.ndarray:
         """Advance one physics step under the delivered wrench ``tau_c`` and disturbance ``tau_d``.
 
-        ``tau_c`` must already respect the actuator limits (see :meth:`clip`).
+        ``tau_c`` must already lie within ``ctrl_lo``/``ctrl_hi`` (:meth:`PlantGroup.clip`).
 
         Returns:
             The force applied on the vehicle joints ``(n, 3)``, earth frame.
