@@ -13,8 +13,8 @@ import time
 from pathlib import Path
 from typing import Optional, Sequence
 
-from . import scenario as scenario_mod
-from .resources import ModelError, shipped_scenarios
+from auvform_mj.config import scenario as scenario_mod
+from auvform_mj.config.resources import ModelError, shipped_scenarios
 
 EXIT_BAD_INPUT = 2
 EXIT_DIVERGED = 1
@@ -64,7 +64,7 @@ def _rerun_output(args, scn: dict):
     """``--rerun MODE [URL]`` -> a :class:`rerun_log.Output`, or ``None`` (then Rerun is never imported)."""
     if not getattr(args, "rerun", None):
         return None
-    from . import rerun_log
+    from auvform_mj.outputs import rerun_log
 
     try:
         mode, url = rerun_log.parse_target(args.rerun)
@@ -87,10 +87,10 @@ def cmd_run(args) -> int:
     if getattr(args, "video", False):
         _video_preflight(args)  # before mujoco is imported, and before minutes of simulation
     _need_mujoco()
-    from . import metrics as metrics_mod
-    from .plant import silence_mujoco_warnings
-    from .runfolder import write_run
-    from .simulation import simulate
+    from auvform_mj.sim import metrics as metrics_mod
+    from auvform_mj.sim.plant import silence_mujoco_warnings
+    from auvform_mj.outputs.runfolder import write_run
+    from auvform_mj.sim.loop import simulate
 
     scn = _load(args.scenario)
     out = Path(args.out) if args.out else Path("renders") / scn["scenario"]["name"]
@@ -124,7 +124,7 @@ def cmd_list(args) -> int:
 
 
 def cmd_bounds(args) -> int:
-    from .bounds import scenario_bounds
+    from auvform_mj.laws.bounds import scenario_bounds
 
     b = scenario_bounds(_load(args.scenario))  # pure arithmetic: no MuJoCo import
     print(f"T0 = {b['T0']:.4f} s   (observer, eq. 24)")
@@ -136,7 +136,7 @@ def cmd_bounds(args) -> int:
 
 def cmd_tune_baselines(args) -> int:
     _need_mujoco()
-    from .tuning import as_toml, tune
+    from auvform_mj.sweeps.tuning import as_toml, tune
 
     scn_path = str(_locate(args.scenario))
     result = tune(scn_path, duration=args.duration, log=lambda line: print(line, file=sys.stderr))
@@ -168,7 +168,7 @@ def _add_render_options(p: argparse.ArgumentParser) -> None:
 
 
 def _render_options(args):
-    from .render import RenderOptions
+    from auvform_mj.outputs.render import RenderOptions
 
     try:
         w, h = (int(x) for x in args.size.lower().split("x"))
@@ -179,7 +179,7 @@ def _render_options(args):
 
 def _video_preflight(args) -> None:
     """For ``run --video``: start OpenGL and check the video options before simulating."""
-    from .render import GLUnavailable, RenderError, check_options, open_gl
+    from auvform_mj.outputs.render import GLUnavailable, RenderError, check_options, open_gl
 
     try:
         open_gl()
@@ -189,7 +189,7 @@ def _video_preflight(args) -> None:
 
 
 def _render(args, folder: Path) -> None:
-    from .render import GLUnavailable, RenderError, render_video
+    from auvform_mj.outputs.render import GLUnavailable, RenderError, render_video
 
     opts = _render_options(args)
     try:
@@ -203,7 +203,7 @@ def _render(args, folder: Path) -> None:
 
 
 def _plot(folders: Sequence[Path], cases_out: Optional[Path]) -> None:
-    from . import plots
+    from auvform_mj.outputs import plots
 
     try:
         per_run, cases = plots.plot_folders(folders, cases_out)
@@ -235,7 +235,7 @@ def cmd_plot(args) -> int:
 
 
 def cmd_view(args) -> int:
-    from . import rerun_log
+    from auvform_mj.outputs import rerun_log
 
     try:
         rrd = rerun_log.resolve_recording(Path(args.run), rebuild=args.rebuild)
@@ -259,8 +259,8 @@ def cmd_view(args) -> int:
 
 def cmd_sweep(args) -> int:
     _need_mujoco()
-    from . import sweep as sweep_mod
-    from .plant import silence_mujoco_warnings
+    from auvform_mj.sweeps import sweep as sweep_mod
+    from auvform_mj.sim.plant import silence_mujoco_warnings
 
     scn = _load(args.scenario)
     silence_mujoco_warnings()
@@ -277,9 +277,9 @@ def cmd_sweep(args) -> int:
 
 def cmd_study(args) -> int:
     _need_mujoco()
-    from . import study as study_mod
-    from .plant import silence_mujoco_warnings
-    from .sweep import SweepSpecError
+    from auvform_mj.sweeps import study as study_mod
+    from auvform_mj.sim.plant import silence_mujoco_warnings
+    from auvform_mj.sweeps.sweep import SweepSpecError
 
     silence_mujoco_warnings()
     try:
@@ -292,7 +292,7 @@ def cmd_study(args) -> int:
 
 
 def cmd_report(args) -> int:
-    from . import report as report_mod
+    from auvform_mj.sweeps import report as report_mod
 
     try:
         paths, notes = report_mod.report(Path(args.sweep_dir), x=args.x, group=args.group)

@@ -17,8 +17,8 @@ import time
 
 import mujoco
 
-from auvform_mj import scenario
-from auvform_mj.simulation import simulate, simulate_many
+from auvform_mj.config import scenario
+from auvform_mj.sim.loop import simulate, simulate_many
 
 
 def main() -> None:

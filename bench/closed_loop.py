@@ -4,7 +4,7 @@ Times, in one process and one run (these machines are noisy, so report
 ratios, not absolute numbers):
 
 1. raw ``mj_step`` on the compiled paper-case model (3 vehicles), no Python work;
-2. the full closed loop of ``auvform_mj.simulation.simulate`` (reference,
+2. the full closed loop of ``auvform_mj.sim.loop.simulate`` (reference,
    observer, controller, faults, disturbance, exact hydrodynamics, recording).
 
 Usage: ``python bench/closed_loop.py [SCENARIO] [--seconds S] [--repeat R]``.
@@ -17,8 +17,8 @@ import time
 
 import mujoco
 
-from auvform_mj import scenario
-from auvform_mj.simulation import build, simulate
+from auvform_mj.config import scenario
+from auvform_mj.sim.loop import build, simulate
 
 
 def main() -> None:

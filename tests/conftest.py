@@ -13,7 +13,7 @@ def root() -> Path:
 
 def short(name: str, duration: float) -> dict:
     """A shipped scenario, resolved, with a shorter duration."""
-    from auvform_mj import scenario
+    from auvform_mj.config import scenario
 
     scn = scenario.load(SCENARIOS / f"{name}.toml")
     scn["scenario"]["duration"] = duration

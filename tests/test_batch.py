@@ -5,8 +5,8 @@ import copy
 import numpy as np
 import pytest
 
-from auvform_mj import scenario
-from auvform_mj.simulation import SERIES, simulate, simulate_many
+from auvform_mj.config import scenario
+from auvform_mj.sim.loop import SERIES, simulate, simulate_many
 
 from conftest import short
 

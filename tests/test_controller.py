@@ -5,11 +5,11 @@ import math
 import numpy as np
 import pytest
 
-from auvform_mj import scenario
-from auvform_mj.bounds import fixed_time_bound, settling_bounds
-from auvform_mj.controller import ControllerParams, nfftsm_control, sliding_surface
-from auvform_mj.observer import ObserverParams
-from auvform_mj.scenario import params_from
+from auvform_mj.config import scenario
+from auvform_mj.laws.bounds import fixed_time_bound, settling_bounds
+from auvform_mj.laws.controllers.nfftsm import ControllerParams, nfftsm_control, sliding_surface
+from auvform_mj.laws.observers.paper import ObserverParams
+from auvform_mj.config.scenario import params_from
 
 RESOLVED = scenario.resolve({"scenario": {"name": "t"}, "vehicles": [{"name": "l", "role": "leader"}]})
 CTL = params_from(ControllerParams, RESOLVED["controller"])

@@ -8,8 +8,9 @@ import sys
 import numpy as np
 import pytest
 
-from auvform_mj import metrics, scenario
-from auvform_mj.simulation import simulate
+from auvform_mj.sim import metrics
+from auvform_mj.config import scenario
+from auvform_mj.sim.loop import simulate
 
 from conftest import short
 

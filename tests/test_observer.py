@@ -10,10 +10,10 @@ decays at rate >= gamma3 gamma2 independently of d.
 
 import numpy as np
 
-from auvform_mj import scenario
-from auvform_mj.observer import ObserverParams, observer_init, observer_update
-from auvform_mj.primitives import fast_gain, sig, switch_exponent
-from auvform_mj.scenario import params_from
+from auvform_mj.config import scenario
+from auvform_mj.laws.observers.paper import ObserverParams, observer_init, observer_update
+from auvform_mj.core.primitives import fast_gain, sig, switch_exponent
+from auvform_mj.config.scenario import params_from
 
 OBS = params_from(ObserverParams, scenario.resolve({"scenario": {"name": "t"}, "vehicles": [{"name": "l", "role": "leader"}]})["observer"])
 

@@ -13,7 +13,7 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 import pytest
 
-from auvform_mj.reference import ApfParams
+from auvform_mj.core.reference import ApfParams
 
 CASES = ("paper_case1", "paper_case2", "paper_case3")
 SPACING = ApfParams(0.1, 2.5, 3.5).equilibrium_distance()  # 4.01653... m

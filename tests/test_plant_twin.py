@@ -14,8 +14,8 @@ import xml.etree.ElementTree as ET
 import numpy as np
 import pytest
 
-from auvform_mj.plant import FormationPlant, VehicleSpec
-from auvform_mj.resources import load_vehicle_model, models_dir
+from auvform_mj.sim.plant import FormationPlant, VehicleSpec
+from auvform_mj.config.resources import load_vehicle_model, models_dir
 
 
 def twin_coefficients(model: str):

@@ -1,4 +1,4 @@
-"""The paper's figures from run folders (auvform_mj.plots, ``auvform plot``).
+"""The paper's figures from run folders (auvform_mj.outputs.plots, ``auvform plot``).
 
 Three short runs (2 s of each paper case) stand in for the paper's set-up:
 the figure code reads only the run folders, so the run length changes what
@@ -13,7 +13,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from auvform_mj import cli, metrics, plots, runfolder, scenario, simulation
+from auvform_mj import cli
+from auvform_mj.sim import metrics
+from auvform_mj.outputs import plots
+from auvform_mj.outputs import runfolder
+from auvform_mj.config import scenario
+from auvform_mj.sim import loop as simulation
 
 DURATION = 2.0
 PER_RUN = [
@@ -105,7 +110,7 @@ def test_plots_module_does_not_import_mujoco():
     """plots reads run folders only; the renderer and the plant are the MuJoCo doors."""
     import subprocess
 
-    code = "import sys, auvform_mj.plots; sys.exit('mujoco' in sys.modules)"
+    code = "import sys, auvform_mj.outputs.plots; sys.exit('mujoco' in sys.modules)"
     assert subprocess.run([sys.executable, "-c", code]).returncode == 0
 
 

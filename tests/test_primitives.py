@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from auvform_mj.primitives import (
+from auvform_mj.core.primitives import (
     fast_gain,
     fast_gain_dx,
     rotate,

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from auvform_mj.reference import ApfParams, HarmonicSeries, apf_flow, apf_gradient, apf_jacobian
+from auvform_mj.core.reference import ApfParams, HarmonicSeries, apf_flow, apf_gradient, apf_jacobian
 
 RNG = np.random.default_rng(11)
 PAPER = ApfParams(0.1, 2.5, 3.5)

@@ -1,4 +1,4 @@
-"""Offscreen video of a recorded run (auvform_mj.render, ``auvform render``).
+"""Offscreen video of a recorded run (auvform_mj.outputs.render, ``auvform render``).
 
 The run is 2 s of paper case 2, where the followers start 4 m behind their
 desired poses and visibly move. Rendering runs on the headless GL backend the
@@ -17,7 +17,12 @@ import imageio.v2 as imageio
 import numpy as np
 import pytest
 
-from auvform_mj import cli, metrics, render, runfolder, scenario, simulation
+from auvform_mj import cli
+from auvform_mj.sim import metrics
+from auvform_mj.outputs import render
+from auvform_mj.outputs import runfolder
+from auvform_mj.config import scenario
+from auvform_mj.sim import loop as simulation
 
 FPS, W, H, DURATION = 10, 320, 240, 2.0
 

@@ -22,9 +22,14 @@ import pytest
 import rerun as rr
 from rerun.chunk import RrdReader
 
-from auvform_mj import cli, metrics, rerun_log, runfolder, scenario, simulation
-from auvform_mj.resources import shipped_scenarios
-from auvform_mj.scenario import AXES, CHANNELS
+from auvform_mj import cli
+from auvform_mj.sim import metrics
+from auvform_mj.outputs import rerun_log
+from auvform_mj.outputs import runfolder
+from auvform_mj.config import scenario
+from auvform_mj.sim import loop as simulation
+from auvform_mj.config.resources import shipped_scenarios
+from auvform_mj.config.scenario import AXES, CHANNELS
 
 DURATION = 2.0
 
@@ -281,7 +286,7 @@ def run_cli_in_subprocess(argv: list[str]) -> set[str]:
         rc = cli.main({argv!r})
         assert rc == 0, rc
         print("MODULES=" + ",".join(sorted(m for m in sys.modules if m.split(".")[0] in ("rerun", "rerun_bindings")
-                              or m == "auvform_mj.rerun_log")))
+                              or m == "auvform_mj.outputs.rerun_log")))
         """
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
@@ -296,5 +301,5 @@ def test_no_rerun_without_the_flag(tmp_path):
     assert not (tmp_path / "plain" / "run.rrd").exists()
     # The control: with the flag the same probe sees Rerun, and run.rrd is written.
     mods = run_cli_in_subprocess(["run", str(spec), "--out", str(tmp_path / "saved"), "--rerun", "save"])
-    assert {"rerun", "auvform_mj.rerun_log"} <= mods
+    assert {"rerun", "auvform_mj.outputs.rerun_log"} <= mods
     assert_series_equal(read_rrd(tmp_path / "saved" / "run.rrd"), runfolder.read_timeseries(tmp_path / "saved"))

@@ -7,8 +7,10 @@ import sys
 import numpy as np
 import pytest
 
-from auvform_mj import metrics, runfolder, scenario
-from auvform_mj.simulation import SERIES, simulate
+from auvform_mj.sim import metrics
+from auvform_mj.outputs import runfolder
+from auvform_mj.config import scenario
+from auvform_mj.sim.loop import SERIES, simulate
 
 from conftest import SCENARIOS, short
 

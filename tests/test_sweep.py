@@ -14,8 +14,12 @@ import sys
 import numpy as np
 import pytest
 
-from auvform_mj import cli, report, runfolder, scenario, sweep
-from auvform_mj.sweep import SweepSpecError
+from auvform_mj import cli
+from auvform_mj.sweeps import report
+from auvform_mj.outputs import runfolder
+from auvform_mj.config import scenario
+from auvform_mj.sweeps import sweep
+from auvform_mj.sweeps.sweep import SweepSpecError
 
 from conftest import short
 
@@ -346,7 +350,7 @@ def test_linked_keys_share_one_value(base):
 
 
 def test_a_study_runs_its_sweeps_and_figures(tmp_path, base_file):
-    from auvform_mj import study
+    from auvform_mj.sweeps import study
 
     text = f"""
 [study]

@@ -7,8 +7,8 @@ import tomllib
 
 import pytest
 
-from auvform_mj import scenario
-from auvform_mj.scenario import ScenarioError
+from auvform_mj.config import scenario
+from auvform_mj.config.scenario import ScenarioError
 
 from conftest import SCENARIOS
 

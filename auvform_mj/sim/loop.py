@@ -24,11 +24,11 @@ from typing import Callable, NamedTuple, Optional
 
 import numpy as np
 
-from .bounds import scenario_bounds
-from .controller import ControllerParams, nfftsm_control
-from .hydrodynamics import Hydrodynamics, earth_frame_drift, earth_to_body_force
-from .baselines import NTSMParams, PDParams, SMCParams, ntsm_control, pd_control, smc_control
-from .observer import (
+from auvform_mj.laws.bounds import scenario_bounds
+from auvform_mj.laws.controllers.nfftsm import ControllerParams, nfftsm_control
+from auvform_mj.core.hydrodynamics import Hydrodynamics, earth_frame_drift, earth_to_body_force
+from auvform_mj.laws.controllers.baselines import NTSMParams, PDParams, SMCParams, ntsm_control, pd_control, smc_control
+from auvform_mj.laws.observers.paper import (
     AccelFreeParams,
     ObserverParams,
     accel_free_init,
@@ -36,11 +36,11 @@ from .observer import (
     observer_init,
     observer_update,
 )
-from .plant import FormationPlant, PlantGroup, VehicleSpec
-from .primitives import rotate_t, wrap_angle
-from .reference import ApfParams, HarmonicBatch, HarmonicSeries, apf_flow, desired_states
-from .resources import load_vehicle_model, resolve_model_path
-from .scenario import AXES, CHANNELS
+from auvform_mj.sim.plant import FormationPlant, PlantGroup, VehicleSpec
+from auvform_mj.core.primitives import rotate_t, wrap_angle
+from auvform_mj.core.reference import ApfParams, HarmonicBatch, HarmonicSeries, apf_flow, desired_states
+from auvform_mj.config.resources import load_vehicle_model, resolve_model_path
+from auvform_mj.config.scenario import AXES, CHANNELS
 
 #: Per-vehicle series recorded every sample, each ``(T, N, 3)``: name -> meaning.
 SERIES = {
@@ -356,7 +356,7 @@ def simulate(
     """Run a resolved scenario to its end or to divergence.
 
     Args:
-        scn: resolved scenario (:func:`auvform_mj.scenario.load`).
+        scn: resolved scenario (:func:`auvform_mj.config.scenario.load`).
         progress: called with the fraction done, about 200 times a run.
         sinks: called as ``sink(index, t, sample)`` after each recorded sample
             (``sample`` maps each :data:`SERIES` name to an ``(N, 3)`` array);

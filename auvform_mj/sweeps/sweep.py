@@ -37,7 +37,7 @@ the ``--vary`` keys: ``G x N`` samples, index ``g N + r`` for grid point ``g``
 and draw ``r``. With grids only, ``N`` defaults to 1; with ``--vary`` it must be
 given; with neither, the sweep is ``N`` replicates of the base scenario that
 differ only in their seed. After setting its values, each sample goes through
-:func:`auvform_mj.scenario.resolve` again, so an invalid value is rejected
+:func:`auvform_mj.config.scenario.resolve` again, so an invalid value is rejected
 before anything runs, with its key path. The base is resolved first: keys
 whose default derives from another (``vehicles[i].eta0`` from the leader path
 and offset) keep the base's value when that other key is varied.
@@ -69,7 +69,7 @@ inputs and outputs, which both handle equally well.
 The engine hook
 ---------------
 Each sample runs through ``run_one(scenario) -> row`` (default
-:func:`run_scenario`: :func:`auvform_mj.simulation.simulate`, then
+:func:`run_scenario`: :func:`auvform_mj.sim.loop.simulate`, then
 :func:`result_row`). A batched engine plugs in as
 ``run_many(scenarios) -> rows``: it takes a list of resolved scenarios and
 returns one row dict per scenario, in the same order, with the same columns as
@@ -97,9 +97,9 @@ from typing import Any, Callable, Optional, Sequence
 
 import numpy as np
 
-from . import scenario as scenario_mod
-from .runfolder import atomic_write
-from .scenario import AXES, CHANNELS
+from auvform_mj.config import scenario as scenario_mod
+from auvform_mj.outputs.runfolder import atomic_write
+from auvform_mj.config.scenario import AXES, CHANNELS
 
 PARQUET, SUMMARY, SAMPLES, BASE = "sweep.parquet", "summary.json", "samples", "base.toml"
 BACKENDS = ("serial", "process", "dask")
@@ -550,11 +550,11 @@ def result_row(arrays: dict, scn: dict, bounds: dict, diverged: Optional[dict]) 
         ``<follower>.<column>`` for every :data:`FOLLOWER_COLUMNS` suffix and
         each follower, ``bound_T_s`` and the status columns. Settling time and
         max error after settling are those of ``metrics.json``
-        (:func:`auvform_mj.metrics.compute`), except that a diverged run has
+        (:func:`auvform_mj.sim.metrics.compute`), except that a diverged run has
         none: the record stops at the divergence, so whatever it shows before
         is not settling.
     """
-    from . import metrics as metrics_mod
+    from auvform_mj.sim import metrics as metrics_mod
 
     met = metrics_mod.compute(arrays, scn, bounds, diverged)
     t = arrays["t"]
@@ -589,7 +589,7 @@ def result_row(arrays: dict, scn: dict, bounds: dict, diverged: Optional[dict]) 
 
 def run_scenario(scn: dict) -> dict:
     """The default ``run_one``: simulate one resolved scenario and return its :func:`result_row`."""
-    from .simulation import simulate
+    from auvform_mj.sim.loop import simulate
 
     rec, setup = simulate(scn)
     return result_row(rec.arrays(), scn, setup.bounds, rec.diverged)
@@ -606,14 +606,14 @@ MAX_BATCH = 128
 
 
 def run_batched(scns: list[dict]) -> list[dict]:
-    """The batched engine as a ``run_many``: one :func:`~auvform_mj.simulation.simulate_many`
-    loop per group of compatible scenarios (:func:`~auvform_mj.simulation.batch_key`),
+    """The batched engine as a ``run_many``: one :func:`~auvform_mj.sim.loop.simulate_many`
+    loop per group of compatible scenarios (:func:`~auvform_mj.sim.loop.batch_key`),
     at most :data:`MAX_BATCH` formations each; follower-repulsion scenarios run alone.
 
     Rows equal :func:`run_scenario`'s: the batched and single loops are the same
     code (``tests/test_batch.py`` holds them to 1e-9).
     """
-    from .simulation import batch_key, simulate_many
+    from auvform_mj.sim.loop import batch_key, simulate_many
 
     rows: list[Optional[dict]] = [None] * len(scns)
     groups: dict[tuple, list[int]] = {}
@@ -647,7 +647,7 @@ def _run_chunk(
     of the chunk, since a batch cannot say which sample raised).
     """
     if quiet:  # a worker process of ours: keep MuJoCo from writing MUJOCO_LOG.TXT into its folder
-        from .plant import silence_mujoco_warnings
+        from auvform_mj.sim.plant import silence_mujoco_warnings
 
         silence_mujoco_warnings()
     if run_many is not None:

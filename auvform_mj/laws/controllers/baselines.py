@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .primitives import sig
+from auvform_mj.core.primitives import sig
 
 
 @dataclass(frozen=True)

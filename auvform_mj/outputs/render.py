@@ -2,7 +2,7 @@
 
 A run folder holds what the loop produced (``timeseries.npz``) and the resolved
 scenario it came from (``scenario.toml``). Rendering rebuilds the *same* MuJoCo
-model with :func:`auvform_mj.plant.build_spec`, writes the recorded pose
+model with :func:`auvform_mj.sim.plant.build_spec`, writes the recorded pose
 ``eta`` (linearly interpolated to each frame time) into ``qpos`` and calls
 ``mj_forward``; no ``mj_step`` runs, so the video cannot change the dynamics.
 
@@ -10,7 +10,7 @@ What a frame shows (extra geoms in the ``mjvScene`` and composited text; the
 model's physics is untouched):
 
 - the hulls in one colour per vehicle (the hull material, recoloured; the
-  palette is :data:`auvform_mj.plots.VEHICLE_COLOURS`, shared with the figures);
+  palette is :data:`auvform_mj.outputs.plots.VEHICLE_COLOURS`, shared with the figures);
 - the leader marked by a gold beacon on a mast, and a label on every hull;
 - each vehicle's desired pose ``eta_d`` as a translucent ghost hull, fading
   out as the vehicle reaches it;
@@ -55,11 +55,11 @@ from typing import Callable, NamedTuple, Optional, Sequence
 
 import numpy as np
 
-from . import runfolder
-from . import scenario as scenario_mod
-from .plots import vehicle_rgb
-from .reference import ApfParams
-from .resources import load_vehicle_model, resolve_model_path
+from auvform_mj.outputs import runfolder
+from auvform_mj.config import scenario as scenario_mod
+from auvform_mj.outputs.plots import vehicle_rgb
+from auvform_mj.core.reference import ApfParams
+from auvform_mj.config.resources import load_vehicle_model, resolve_model_path
 
 VIDEO = "video.mp4"
 CAMERAS = ("top", "chase")
@@ -388,7 +388,7 @@ class Replay:
         _check_size(w, h)
         self.backend = open_gl(w, h)
         mj = self.mj = _mujoco()
-        from . import plant  # after open_gl: plant imports mujoco at module level
+        from auvform_mj.sim import plant  # after open_gl: plant imports mujoco at module level
 
         self.scn = scenario_mod.load(self.folder / runfolder.SCENARIO)
         arrays = runfolder.read_timeseries(self.folder)
@@ -933,7 +933,7 @@ def check_options(options: RenderOptions, duration: Optional[float] = None) -> N
     """
     _check_size(options.width, options.height)
     if options.camera not in CAMERAS:
-        from .resources import models_dir
+        from auvform_mj.config.resources import models_dir
 
         spec = _mujoco().MjSpec.from_file(str(models_dir() / "scene.xml"))
         names = [c.name for c in spec.cameras]

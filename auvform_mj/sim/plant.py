@@ -25,9 +25,9 @@ from typing import Sequence
 import mujoco
 import numpy as np
 
-from .hydrodynamics import Hydrodynamics, body_acceleration, rigid_coriolis
-from .primitives import rotate, rotate_t, skew_times
-from .resources import VehicleModel, models_dir
+from auvform_mj.core.hydrodynamics import Hydrodynamics, body_acceleration, rigid_coriolis
+from auvform_mj.core.primitives import rotate, rotate_t, skew_times
+from auvform_mj.config.resources import VehicleModel, models_dir
 
 JOINTS = ("x", "y", "yaw")
 ACTUATORS = ("surge", "sway", "yaw")

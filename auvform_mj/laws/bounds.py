@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import math
 
-from .controller import ControllerParams
-from .observer import ObserverParams
+from auvform_mj.laws.controllers.nfftsm import ControllerParams
+from auvform_mj.laws.observers.paper import ObserverParams
 
 
 def fixed_time_bound(lam_odd: float, lam_even: float, m: int, n: int, p: int, q: int) -> float:
@@ -30,6 +30,6 @@ def settling_bounds(obs: ObserverParams, ctl: ControllerParams) -> dict[str, flo
 
 def scenario_bounds(scn: dict) -> dict[str, float]:
     """:func:`settling_bounds` of a resolved scenario's ``observer`` and ``controller`` gains."""
-    from .scenario import params_from
+    from auvform_mj.config.scenario import params_from
 
     return settling_bounds(params_from(ObserverParams, scn["observer"]), params_from(ControllerParams, scn["controller"]))

@@ -25,8 +25,10 @@ import tomllib
 from pathlib import Path
 from typing import Callable, Optional
 
-from . import report as report_mod, scenario as scenario_mod, sweep as sweep_mod
-from .resources import scenarios_dir
+from auvform_mj.sweeps import report as report_mod
+from auvform_mj.config import scenario as scenario_mod
+from auvform_mj.sweeps import sweep as sweep_mod
+from auvform_mj.config.resources import scenarios_dir
 
 _SWEEP_KEYS = {"name", "scenario", "description", "set", "grid", "vary", "samples", "seed", "report"}
 

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .primitives import fast_gain, sig, switch_exponent, terminal_smooth
+from auvform_mj.core.primitives import fast_gain, sig, switch_exponent, terminal_smooth
 
 
 @dataclass(frozen=True)

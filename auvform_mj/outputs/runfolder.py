@@ -15,7 +15,7 @@ from typing import Callable, Iterator
 
 import numpy as np
 
-from . import scenario as scenario_mod
+from auvform_mj.config import scenario as scenario_mod
 
 SCENARIO, TIMESERIES, METRICS = "scenario.toml", "timeseries.npz", "metrics.json"
 

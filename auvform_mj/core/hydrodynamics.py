@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .primitives import rotate, rotate_t, skew_times
+from auvform_mj.core.primitives import rotate, rotate_t, skew_times
 
 
 @dataclass(frozen=True)

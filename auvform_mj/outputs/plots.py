@@ -3,7 +3,7 @@
 Reads only the run folder (``scenario.toml``, ``timeseries.npz``), never the
 simulator, and does not import ``mujoco``. matplotlib runs on its Agg backend,
 so no display is needed. Every PNG is written whole or not at all
-(:func:`auvform_mj.runfolder.atomic_write`).
+(:func:`auvform_mj.outputs.runfolder.atomic_write`).
 
 Per run, into ``<run>/figures/`` (paper figure in brackets; "followers" are the
 vehicles whose role is ``follower``, AUV1 and AUV2 in the paper):
@@ -41,9 +41,9 @@ matplotlib.use("Agg")  # headless; must precede pyplot
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from . import runfolder  # noqa: E402
-from . import scenario as scenario_mod  # noqa: E402
-from .reference import ApfParams  # noqa: E402
+from auvform_mj.outputs import runfolder  # noqa: E402
+from auvform_mj.config import scenario as scenario_mod  # noqa: E402
+from auvform_mj.core.reference import ApfParams  # noqa: E402
 
 FIGURES = "figures"
 

@@ -1,7 +1,7 @@
 """Generic figures of a sweep folder: ``auvform report SWEEP_DIR``.
 
 Reads ``sweep.parquet`` and ``summary.json`` (written by
-:mod:`auvform_mj.sweep`), and a sample's scenario file only where its row
+:mod:`auvform_mj.sweeps.sweep`), and a sample's scenario file only where its row
 lacks the bound ``T``; it never runs the simulator. matplotlib runs on its Agg
 backend; every PNG is written whole or not at all. Into
 ``<SWEEP_DIR>/figures/``:
@@ -17,7 +17,7 @@ backend; every PNG is written whole or not at all. Into
 
 ``x`` is a per-follower column suffix (default ``init_error_planar_m``, the
 follower's own ``|x1(0)|`` in the plane; see
-:data:`auvform_mj.sweep.FOLLOWER_COLUMNS`) or any sample-level column such as
+:data:`auvform_mj.sweeps.sweep.FOLLOWER_COLUMNS`) or any sample-level column such as
 a varied key path. Its axis is logarithmic when every value is positive and
 they span at least a factor of 10 (or the key was drawn from ``loguniform``);
 the same rule sets each y axis. Colours are the groups of a categorical
@@ -48,9 +48,9 @@ import numpy as np  # noqa: E402
 from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter  # noqa: E402
 from matplotlib.transforms import blended_transform_factory  # noqa: E402
 
-from . import sweep as sweep_mod  # noqa: E402
-from .runfolder import atomic_write  # noqa: E402
-from .scenario import AXES, CHANNELS  # noqa: E402
+from auvform_mj.sweeps import sweep as sweep_mod  # noqa: E402
+from auvform_mj.outputs.runfolder import atomic_write  # noqa: E402
+from auvform_mj.config.scenario import AXES, CHANNELS  # noqa: E402
 
 FIGURES = "figures"
 DEFAULT_X = "init_error_planar_m"
@@ -157,7 +157,7 @@ def short_key(key: str) -> str:
 
 def key_label(key: str) -> str:
     """An axis label for a scenario key path: the path and the schema's description (which carries the unit)."""
-    from . import scenario as scenario_mod
+    from auvform_mj.config import scenario as scenario_mod
 
     label = short_key(key)
     key = sweep_mod.linked(key)[0]
@@ -220,7 +220,7 @@ def bound_of_sample(sweep_dir: Path, name: str) -> Optional[float]:
     """Fixed-time bound ``T`` (s) of a saved sample's gains (eqs. 24, 38, 39); ``None`` if it is gone."""
     import tomllib
 
-    from .bounds import scenario_bounds
+    from auvform_mj.laws.bounds import scenario_bounds
 
     path = Path(sweep_dir) / sweep_mod.SAMPLES / f"{name}.toml"
     try:

@@ -21,8 +21,9 @@ import copy
 import math
 from typing import Callable, Optional
 
-from . import metrics, scenario as scenario_mod
-from .simulation import simulate
+from auvform_mj.sim import metrics
+from auvform_mj.config import scenario as scenario_mod
+from auvform_mj.sim.loop import simulate
 
 BASELINES = ("pd", "smc", "ntsm")
 

@@ -21,7 +21,7 @@ import tomllib
 from pathlib import Path
 from typing import Any, Callable
 
-from .resources import ModelError, load_vehicle_model, models_dir, resolve_model_path, shipped_scenarios
+from auvform_mj.config.resources import ModelError, load_vehicle_model, models_dir, resolve_model_path, shipped_scenarios
 
 _REQUIRED = object()
 _NAME_RE = re.compile(r"^[A-Za-z][A-Za-z0-9_]*$")
@@ -410,7 +410,7 @@ def _vehicles(raw: Any, out: dict, base_dir: Path | None) -> list[dict]:
         raise ScenarioError("vehicles: missing; give at least one [[vehicles]] table (one leader)")
     if not isinstance(raw, list) or not raw:
         _fail("vehicles", raw, "expected one or more [[vehicles]] tables")
-    from .reference import HarmonicSeries
+    from auvform_mj.core.reference import HarmonicSeries
 
     lead = HarmonicSeries.from_terms([out["leader_path"][a] for a in AXES]).evaluate(0.0, 1)
     vehicles, names = [], set()

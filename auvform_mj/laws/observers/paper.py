@@ -22,7 +22,7 @@ from typing import NamedTuple, Optional
 
 import numpy as np
 
-from .primitives import fast_gain, sig, switch_exponent
+from auvform_mj.core.primitives import fast_gain, sig, switch_exponent
 
 
 @dataclass(frozen=True)

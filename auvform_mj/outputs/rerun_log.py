@@ -106,10 +106,10 @@ from typing import Optional, Sequence
 
 import numpy as np
 
-from . import runfolder
-from .reference import ApfParams, HarmonicSeries
-from .resources import ModelError, load_vehicle_model, resolve_model_path
-from .scenario import AXES, CHANNELS
+from auvform_mj.outputs import runfolder
+from auvform_mj.core.reference import ApfParams, HarmonicSeries
+from auvform_mj.config.resources import ModelError, load_vehicle_model, resolve_model_path
+from auvform_mj.config.scenario import AXES, CHANNELS
 
 APP_ID = "auvform_mj"
 TIMELINE = "sim_time"
@@ -604,7 +604,7 @@ def _send_closing(rr, rec, scene: Scene, t: np.ndarray, s: dict, metrics: Option
     """The bound ``T`` markers, the summary and a divergence, once the run has ended."""
     if metrics is None or not len(t):
         return
-    from .metrics import summary_table  # one formatter for the terminal and the viewer
+    from auvform_mj.sim.metrics import summary_table  # one formatter for the terminal and the viewer
 
     t_end = float(t[-1])
     T = float(metrics["bounds_s"]["T"])
@@ -683,7 +683,7 @@ def write_recording(path: Path, scene: Scene, arrays: dict, metrics: Optional[di
 
 def save_run(folder: Path, scn: dict, arrays: dict, metrics: Optional[dict]) -> Path:
     """``--rerun save``: write ``<folder>/run.rrd`` from a finished run's arrays; returns its path."""
-    from .scenario import dumps
+    from auvform_mj.config.scenario import dumps
 
     return write_recording(Path(folder) / RRD, Scene.from_scenario(scn, dumps(scn)), arrays, metrics)
 
@@ -811,7 +811,7 @@ class Output:
     """
 
     def __init__(self, mode: str, url: Optional[str], scn: dict):
-        from .scenario import dumps
+        from auvform_mj.config.scenario import dumps
 
         self.mode, self.url, self.scn = mode, url, scn
         self.live: Optional[LiveStream] = None

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-_PKG = Path(__file__).resolve().parent
+_PKG = Path(__file__).resolve().parent.parent  # the auvform_mj package
 
 
 def _find(name: str) -> Path:
