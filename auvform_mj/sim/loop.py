@@ -24,6 +24,7 @@ from typing import Callable, NamedTuple, Optional
 
 import numpy as np
 
+from auvform_mj.core.faults import FaultSchedule
 from auvform_mj.laws.bounds import scenario_bounds
 from auvform_mj.laws.controllers.nfftsm import ControllerParams, nfftsm_control
 from auvform_mj.core.hydrodynamics import Hydrodynamics, earth_frame_drift, earth_to_body_force
@@ -61,55 +62,6 @@ SERIES = {
     "eta_sensed": "pose the controller sensed (SPEC §11; equals eta without sensor noise)",
     "eta_dot_sensed": "earth-frame velocity the controller sensed (noise, sample-and-hold)",
 }
-
-
-@dataclass(frozen=True)
-class FaultSchedule:
-    """Actuator faults of eq. (12): ``tau = E(t) tau_A + tau_bar(t)``.
-
-    ``E`` and ``tau_bar`` are piecewise constant in the step index; a change
-    "after t0" applies from the first step ``k`` with ``k h > t0``.
-
-    Attributes:
-        steps: sorted step indices where something changes, ``(K,)``.
-        effectiveness, bias: values from each change on, ``(K + 1, n, 3)``
-            (entry 0 holds the values at step 0).
-    """
-
-    steps: np.ndarray
-    effectiveness: np.ndarray
-    bias: np.ndarray
-
-    @classmethod
-    def from_vehicles(cls, faults: list[dict], h: float) -> "FaultSchedule":
-        events = []
-        for i, f in enumerate(faults):
-            for e in f["events"]:
-                events.append((first_step_after(e["after"], h), i, CHANNELS.index(e["channel"]), e))
-        steps = sorted({s for s, *_ in events})
-        eff = np.zeros((len(steps) + 1, len(faults), 3))
-        bias = np.zeros_like(eff)
-        eff[0] = [f["effectiveness"] for f in faults]
-        bias[0] = [f["bias"] for f in faults]
-        for j, s in enumerate(steps, start=1):
-            eff[j], bias[j] = eff[j - 1], bias[j - 1]
-            for s2, i, c, e in events:
-                if s2 == s:
-                    eff[j, i, c] = e.get("effectiveness", eff[j, i, c])
-                    bias[j, i, c] = e.get("bias", bias[j, i, c])
-        return cls(np.array(steps, dtype=np.int64), eff, bias)
-
-    def index(self, k: int) -> int:
-        """Which entry is active at step ``k``."""
-        return int(np.searchsorted(self.steps, k, side="right"))
-
-
-def first_step_after(t0: float, h: float) -> int:
-    """Smallest ``k`` with ``k h > t0``, robust to ``t0/h`` landing a hair off an integer."""
-    q = t0 / h
-    if abs(q - round(q)) <= 1e-9 * max(1.0, abs(q)):
-        q = round(q)
-    return int(math.floor(q)) + 1
 
 
 def _stacked(cls, tables: list[dict], rows: np.ndarray):
@@ -229,7 +181,7 @@ def build(scn: dict | list[dict], chunk_bodies: int = 30) -> Setup:
         apf=_stacked(ApfParams, [{**f, "follower_repulsion": f["follower_repulsion"]} for f in fr], apf_rows),
         leader_path=HarmonicBatch([HarmonicSeries.from_terms([s["leader_path"][a] for a in AXES]) for s in scns]),
         disturbance=HarmonicBatch([HarmonicSeries.from_terms([s["disturbance"][a] for a in AXES]) for s in scns]),
-        faults=FaultSchedule.from_vehicles([v["faults"] for s in scns for v in s["vehicles"]], sc["timestep"]),
+        faults=FaultSchedule.from_vehicles([v for s in scns for v in s["vehicles"]], sc["timestep"]),
         names=names,
         roles=roles,
         form=form,
