@@ -53,7 +53,7 @@ class ProgressBar:
         self.stream.flush()
 
 
-def _load(spec: str) -> dict:
+def _load(spec: str) -> "scenario_mod.Scenario":
     try:
         return scenario_mod.load(spec)
     except (scenario_mod.ScenarioError, ModelError) as exc:
@@ -90,7 +90,7 @@ def cmd_run(args) -> int:
     from auvform_mj.sim import metrics as metrics_mod
     from auvform_mj.sim.plant import silence_mujoco_warnings
     from auvform_mj.outputs.runfolder import write_run
-    from auvform_mj.sim.loop import simulate
+    from auvform_mj.sim.simulate import simulate
 
     scn = _load(args.scenario)
     out = Path(args.out) if args.out else Path("renders") / scn["scenario"]["name"]
@@ -98,13 +98,12 @@ def cmd_run(args) -> int:
     rr_out = _rerun_output(args, scn)
     bar = ProgressBar(scn["scenario"]["name"])
     t0 = time.perf_counter()
-    rec, setup = simulate(scn, progress=bar, sinks=rr_out.sinks if rr_out else ())
+    run = simulate(scn, progress=bar, sinks=rr_out.sinks if rr_out else ())
     wall = time.perf_counter() - t0
-    arrays = rec.arrays()
-    met = metrics_mod.compute(arrays, scn, setup.bounds, rec.diverged)
+    arrays, met = run.arrays(), run.metrics
     write_run(out, scn, arrays, met)
-    if rec.diverged:
-        print(f"auvform: {rec.diverged['message']}; wrote what was recorded to {out}/", file=sys.stderr)
+    if run.diverged:
+        print(f"auvform: {run.diverged['message']}; wrote what was recorded to {out}/", file=sys.stderr)
     else:  # the result first; video and figures take minutes
         print(metrics_mod.summary_table(met))
         dur = scn["scenario"]["duration"]
@@ -113,7 +112,7 @@ def cmd_run(args) -> int:
         rrd = rr_out.finish(out, arrays, met)
         print(f"rerun: wrote {rrd} (open it with 'auvform view {out}')" if rrd else "rerun: stream closed")
     _video_and_figures(args, out)
-    return EXIT_DIVERGED if rec.diverged else 0
+    return EXIT_DIVERGED if run.diverged else 0
 
 
 def cmd_list(args) -> int:
@@ -153,7 +152,7 @@ def _locate(spec: str):
 
 def cmd_check(args) -> int:
     scn = _load(args.scenario)
-    print(f"{args.scenario}: ok ({scn['scenario']['name']}, {len(scn['vehicles'])} vehicles)")
+    print(f"{args.scenario}: ok ({scn.name}, {len(scn.vehicles)} vehicles)")
     return 0
 
 
@@ -262,7 +261,7 @@ def cmd_sweep(args) -> int:
     from auvform_mj.sweeps import sweep as sweep_mod
     from auvform_mj.sim.plant import silence_mujoco_warnings
 
-    scn = _load(args.scenario)
+    scn = _load(args.scenario).to_dict()  # sweeps vary the resolved document
     silence_mujoco_warnings()
     try:
         out, summary = sweep_mod.sweep(

@@ -18,7 +18,8 @@ import time
 import mujoco
 
 from auvform_mj.config import scenario
-from auvform_mj.sim.loop import simulate, simulate_many
+from auvform_mj.sim.setup import build
+from auvform_mj.sim.simulate import simulate, simulate_many
 
 
 def main() -> None:
@@ -28,7 +29,7 @@ def main() -> None:
     ap.add_argument("--scenario", default="paper_case1")
     ap.add_argument("--singles", type=int, default=3, help="single runs timed for the comparison")
     args = ap.parse_args()
-    base = scenario.load(args.scenario)
+    base = scenario.load(args.scenario).to_dict()
     base["scenario"]["duration"] = args.seconds
     scns = []
     for i in range(args.formations):
@@ -37,8 +38,9 @@ def main() -> None:
         scns.append(scenario.resolve(s))
     nveh = len(base["vehicles"])
     t0 = time.perf_counter()
-    _, setup = simulate_many(scns)
+    simulate_many(scns)
     t_batch = time.perf_counter() - t0
+    setup = build([scenario.as_scenario(s) for s in scns])
     steps = setup.n_steps + 1
     t0 = time.perf_counter()
     for s in scns[: args.singles]:

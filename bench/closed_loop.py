@@ -18,7 +18,9 @@ import time
 import mujoco
 
 from auvform_mj.config import scenario
-from auvform_mj.sim.loop import build, simulate
+from auvform_mj.sim.loop import run_setup
+from auvform_mj.sim.setup import build
+from auvform_mj.sim.simulate import default_laws
 
 
 def main() -> None:
@@ -27,8 +29,7 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=10.0, help="simulated seconds per closed-loop repeat")
     ap.add_argument("--repeat", type=int, default=3)
     args = ap.parse_args()
-    scn = scenario.load(args.scenario)
-    scn["scenario"]["duration"] = args.seconds
+    scn = scenario.load(args.scenario, {"scenario.duration": args.seconds})
     setup = build(scn)
     m, d = setup.plant.model, setup.plant.data
     steps = setup.n_steps + 1
@@ -41,11 +42,11 @@ def main() -> None:
             mujoco.mj_step(m, d)
         raw.append((time.perf_counter() - t0) / steps)
         t0 = time.perf_counter()
-        simulate(scn, setup=setup)
+        run_setup(setup, *default_laws(setup))
         loop.append((time.perf_counter() - t0) / steps)
     r, c = min(raw), min(loop)
     n = len(setup.names)
-    print(f"scenario {scn['scenario']['name']}: {n} vehicles, {steps} steps x {args.repeat} repeats (best of)")
+    print(f"scenario {scn.name}: {n} vehicles, {steps} steps x {args.repeat} repeats (best of)")
     print(f"raw mj_step            {r * 1e6:9.2f} us/step")
     print(f"closed loop            {c * 1e6:9.2f} us/step  ({c / n * 1e6:.1f} us per vehicle-step)")
     print(f"ratio loop / mj_step   {c / r:9.1f}")

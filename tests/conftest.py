@@ -15,6 +15,6 @@ def short(name: str, duration: float) -> dict:
     """A shipped scenario, resolved, with a shorter duration."""
     from auvform_mj.config import scenario
 
-    scn = scenario.load(SCENARIOS / f"{name}.toml")
+    scn = scenario.load(SCENARIOS / f"{name}.toml").to_dict()
     scn["scenario"]["duration"] = duration
     return scn

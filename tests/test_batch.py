@@ -6,7 +6,10 @@ import numpy as np
 import pytest
 
 from auvform_mj.config import scenario
-from auvform_mj.sim.loop import SERIES, simulate, simulate_many
+from auvform_mj.sim.recording import SERIES
+from auvform_mj.config.scenario import as_scenario
+from auvform_mj.sim.setup import build
+from auvform_mj.sim.simulate import simulate, simulate_many
 
 from conftest import short
 
@@ -33,14 +36,14 @@ def variants(duration=2.0):
 
 def test_batched_runs_equal_single_runs():
     scns = variants()
-    recs, setup = simulate_many(scns, chunk_bodies=6)  # 2 formations per MuJoCo model
-    assert len(setup.plant.plants) == 2
-    for scn, rec in zip(scns, recs):
-        alone, _ = simulate(scn)
-        assert rec.diverged is None and rec.count == alone.count
-        np.testing.assert_array_equal(rec.t, alone.t[: alone.count])
+    assert len(build([as_scenario(s) for s in scns], chunk_bodies=6).plant.plants) == 2
+    runs = simulate_many(scns, chunk_bodies=6)  # 2 formations per MuJoCo model
+    for scn, run in zip(scns, runs):
+        alone = simulate(scn)
+        assert run.diverged is None and len(run.t) == len(alone.t)
+        np.testing.assert_array_equal(run.t, alone.t)
         for key in SERIES:
-            a, b = rec.series[key], alone.series[key][: alone.count]
+            a, b = run.series[key], alone.series[key]
             # Same arithmetic element by element; 1e-9 leaves room for SIMD lanes vs scalar tails.
             np.testing.assert_allclose(a, b, rtol=0, atol=1e-9 * (1 + np.abs(b).max()), err_msg=key)
 
@@ -50,21 +53,39 @@ def test_a_diverging_formation_stops_alone():
     bad = copy.deepcopy(scns[1])
     bad["controller"]["lambda6"] = 1e9  # absurd reaching gain: the command blows up at once
     bad = scenario.resolve(bad)
-    recs, _ = simulate_many([scns[0], bad, scns[2]])
-    alone, _ = simulate(bad)
+    runs = simulate_many([scns[0], bad, scns[2]])
+    alone = simulate(bad)
     assert alone.diverged is not None
-    assert recs[1].diverged == alone.diverged and recs[1].count == alone.count
+    assert runs[1].diverged == alone.diverged and len(runs[1].t) == len(alone.t)
     for i in (0, 2):
-        single, _ = simulate(scns[i])
-        assert recs[i].diverged is None
-        np.testing.assert_allclose(recs[i].series["eta"], single.series["eta"][: single.count], atol=1e-9)
+        single = simulate(scns[i])
+        assert runs[i].diverged is None
+        np.testing.assert_allclose(runs[i].series["eta"], single.series["eta"], atol=1e-9)
 
 
-def test_incompatible_scenarios_are_refused():
-    a, b = variants()[:2]
+def test_one_loop_refuses_incompatible_scenarios_and_simulate_many_groups_them():
+    a, b = variants(0.2)[:2]
     b = copy.deepcopy(b)
     b["scenario"]["timestep"] = 0.002
-    with pytest.raises(ValueError, match="must share scenario.timestep"):
-        simulate_many([a, scenario.resolve(b)])
+    b = scenario.resolve(b)
+    with pytest.raises(ValueError, match="must share timestep"):
+        build([as_scenario(a), as_scenario(b)])
     with pytest.raises(ValueError, match="follower repulsion"):
-        simulate_many([short("five_circle", 0.1), short("five_circle", 0.1)])
+        build([as_scenario(short("five_circle", 0.1))] * 2)
+    # simulate_many runs each compatible group as its own loop: equal to single runs.
+    runs = simulate_many([a, b])
+    for scn, run in zip((a, b), runs):
+        np.testing.assert_array_equal(run.series["eta"], simulate(scn).series["eta"])
+
+
+def test_simulate_many_gives_each_run_its_own_sinks():
+    scns = variants(0.05)[:3]
+    seen: dict[int, list] = {0: [], 1: [], 2: []}
+
+    def sinks_for(i, scn):
+        return [lambda j, t, sample, i=i: seen[i].append((j, t, sample["eta"].copy()))]
+
+    runs = simulate_many(scns, sinks=sinks_for)
+    for i, run in enumerate(runs):
+        assert [j for j, _, _ in seen[i]] == list(range(len(run.t)))
+        np.testing.assert_array_equal(np.array([e for _, _, e in seen[i]]), run.series["eta"])

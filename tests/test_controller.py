@@ -9,11 +9,11 @@ from auvform_mj.config import scenario
 from auvform_mj.laws.bounds import fixed_time_bound, settling_bounds
 from auvform_mj.laws.controllers.nfftsm import ControllerParams, nfftsm_control, sliding_surface
 from auvform_mj.laws.observers.paper import ObserverParams
-from auvform_mj.config.scenario import params_from
 
-RESOLVED = scenario.resolve({"scenario": {"name": "t"}, "vehicles": [{"name": "l", "role": "leader"}]})
-CTL = params_from(ControllerParams, RESOLVED["controller"])
-OBS = params_from(ObserverParams, RESOLVED["observer"])
+DEFAULTS = scenario.load({"scenario": {"name": "t"}, "vehicles": [{"name": "l", "role": "leader"}]})
+CTL = DEFAULTS.controller.params
+OBS = DEFAULTS.observer.params
+assert isinstance(CTL, ControllerParams) and isinstance(OBS, ObserverParams)
 
 
 def test_u1_cancels_the_exact_surface_derivative():

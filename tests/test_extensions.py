@@ -10,7 +10,7 @@ import pytest
 
 from auvform_mj.sim import metrics
 from auvform_mj.config import scenario
-from auvform_mj.sim.loop import simulate
+from auvform_mj.sim.simulate import simulate
 
 from conftest import short
 
@@ -29,9 +29,9 @@ def with_(name, duration, **edits):
 
 
 def settling(scn):
-    rec, setup = simulate(scn)
-    assert rec.diverged is None
-    m = metrics.compute(rec.arrays(), scn, setup.bounds)
+    run = simulate(scn)
+    assert run.diverged is None
+    m = metrics.compute(run.arrays(), scn, run.bounds)
     return max(v["settling_time_s"] for v in m["vehicles"].values() if v["role"] == "follower")
 
 
@@ -46,10 +46,10 @@ def test_each_baseline_settles_within_10_percent_of_the_paper_controller():
 
 def test_paper_controller_without_observer_loses_accuracy_not_stability():
     scn = with_("paper_case1", 12.0, **{"observer.kind": "none"})
-    rec, _ = simulate(scn)
-    ts = rec.arrays()
+    run = simulate(scn)
+    ts = run.arrays()
     late = ts["t"] > 8.0
-    assert rec.diverged is None and np.all(ts["d_hat"] == 0.0)
+    assert run.diverged is None and np.all(ts["d_hat"] == 0.0)
     # Without d_hat the O(1) m/s^2 disturbance is fought by the reaching law alone: the
     # error stays bounded but far above the 1e-6 level the observer gives.
     err = np.max(np.abs(ts["x1"][late]))
@@ -64,8 +64,8 @@ def noisy(kind, sigma, duration, **extra):
 def test_paper_observer_noise_is_sqrt2_sigma_over_h():
     sigma = 1e-3  # 1 mm/s per sample
     scn = noisy("paper", sigma, 4.0, **{"output.log_every": 1})
-    rec, _ = simulate(scn)
-    ts = rec.arrays()
+    run = simulate(scn)
+    ts = run.arrays()
     d = ts["d_hat"][ts["t"] > 1.0]
     # High-pass: subtract a 101-sample centred moving average (the disturbance is smooth on 0.1 s).
     kern = np.ones(101) / 101
@@ -79,14 +79,14 @@ def test_paper_observer_noise_is_sqrt2_sigma_over_h():
 
 def test_accel_free_observer_under_noise_stays_within_its_documented_error():
     scn = noisy("accel_free", 1e-2, 12.0)  # 1 cm/s per sample
-    rec, _ = simulate(scn)
-    ts = rec.arrays()
+    run = simulate(scn)
+    ts = run.arrays()
     late = ts["t"] >= 6.0  # case 2 settles by 2.3 s
     err = ts["d_hat"][late] - ts["d_true"][late]
     # Documented (README): RMS <= 0.15 m/s^2 at 1 cm/s (measured 0.11), against ~10 for the paper's.
     assert np.sqrt(np.mean(err**2)) < 0.15
     assert np.max(np.abs(ts["tau_cmd"][late])) < 2000.0  # the paper observer's peaks reach ~12 kN here
-    clean, _ = simulate(noisy("accel_free", 0.0, 12.0))
+    clean = simulate(noisy("accel_free", 0.0, 12.0))
     c = clean.arrays()
     assert np.sqrt(np.mean((c["d_hat"][late] - c["d_true"][late]) ** 2)) < 2e-3
 
@@ -110,17 +110,17 @@ def test_held_dvl_diverges_the_paper_observer_but_not_the_accel_free_one(tmp_pat
 
 
 def test_sensor_noise_is_seeded():
-    a = simulate(noisy("paper", 1e-3, 0.5))[0].arrays()
-    b = simulate(noisy("paper", 1e-3, 0.5))[0].arrays()
-    c = simulate(noisy("paper", 1e-3, 0.5, **{"scenario.seed": 1}))[0].arrays()
+    a = simulate(noisy("paper", 1e-3, 0.5)).arrays()
+    b = simulate(noisy("paper", 1e-3, 0.5)).arrays()
+    c = simulate(noisy("paper", 1e-3, 0.5, **{"scenario.seed": 1})).arrays()
     assert a["eta_dot_sensed"].tobytes() == b["eta_dot_sensed"].tobytes()
     assert not np.array_equal(a["eta_dot_sensed"], c["eta_dot_sensed"])
 
 
 def test_slower_control_rate_holds_the_command():
     scn = with_("paper_case2", 4.0, **{"scenario.control_every": 5})  # 200 Hz control, 1 kHz physics
-    rec, _ = simulate(scn)
-    ts = rec.arrays()
-    assert rec.diverged is None and np.max(np.abs(ts["x1"][-1])) < 0.01
+    run = simulate(scn)
+    ts = run.arrays()
+    assert run.diverged is None and np.max(np.abs(ts["x1"][-1])) < 0.01
     with pytest.raises(scenario.ScenarioError, match="output.log_every = 10: must be a multiple of scenario.control_every = 3"):
         with_("paper_case2", 1.0, **{"scenario.control_every": 3})

@@ -13,9 +13,9 @@ import numpy as np
 from auvform_mj.config import scenario
 from auvform_mj.laws.observers.paper import ObserverParams, observer_init, observer_update
 from auvform_mj.core.primitives import fast_gain, sig, switch_exponent
-from auvform_mj.config.scenario import params_from
 
-OBS = params_from(ObserverParams, scenario.resolve({"scenario": {"name": "t"}, "vehicles": [{"name": "l", "role": "leader"}]})["observer"])
+OBS = scenario.load({"scenario": {"name": "t"}, "vehicles": [{"name": "l", "role": "leader"}]}).observer.params
+assert isinstance(OBS, ObserverParams)
 
 
 def d_of(t):
@@ -29,7 +29,8 @@ def g_of(t):
 def test_observer_tracks_known_disturbance_as_predicted():
     h, steps = 1e-3, 10_000
     x2 = np.array([[0.5, -0.3, 0.1]])
-    st = observer_init(x2)._replace(g_prev=g_of(0.0))
+    st = observer_init(x2)
+    g_prev = g_of(0.0)
     p = OBS
     xt = -p.gamma1 * x2  # SPEC §6: xt starts at -gamma1 x2(0)
     errs, lagged = [], []
@@ -37,8 +38,8 @@ def test_observer_tracks_known_disturbance_as_predicted():
         t_prev = (k - 1) * h
         # Exact discrete plant of eq. (19): x2_k = x2_{k-1} + h (g + d) over the last period.
         x2 = x2 + h * (g_of(t_prev) + d_of(t_prev))
-        d_hat, st = observer_update(p, st, x2, h)
-        st = st._replace(g_prev=g_of(k * h))
+        d_hat, st = observer_update(p, st, x2, g_prev, h)
+        g_prev = g_of(k * h)
         np.testing.assert_allclose(d_hat - d_of(t_prev), xt, rtol=0, atol=1e-9)
         k1 = switch_exponent(xt, p.m1, p.n1)
         xt = xt - h * (p.gamma3 * p.gamma2 * xt + (p.lambda1 * sig(xt, k1) + p.lambda2 * sig(xt, p.p1 / p.q1)) / fast_gain(xt, p.a1, p.b1, p.c1))

@@ -18,7 +18,7 @@ from auvform_mj.sim import metrics
 from auvform_mj.outputs import plots
 from auvform_mj.outputs import runfolder
 from auvform_mj.config import scenario
-from auvform_mj.sim import loop as simulation
+from auvform_mj.sim import simulate as simulation
 
 DURATION = 2.0
 PER_RUN = [
@@ -44,11 +44,11 @@ def runs(tmp_path_factory) -> list[Path]:
     root = tmp_path_factory.mktemp("plots")
     folders = []
     for case in (1, 2, 3):
-        scn = scenario.load(f"paper_case{case}")
+        scn = scenario.load(f"paper_case{case}").to_dict()
         scn["scenario"]["duration"] = DURATION
-        rec, setup = simulation.simulate(scn)
-        arrays = rec.arrays()
-        met = metrics.compute(arrays, scn, setup.bounds)
+        run = simulation.simulate(scn)
+        arrays = run.arrays()
+        met = metrics.compute(arrays, scn, run.bounds)
         folders.append(runfolder.write_run(root / scn["scenario"]["name"], scn, arrays, met))
     return folders
 
@@ -92,7 +92,7 @@ def test_plot_not_a_run_folder_is_one_line_exit_2(tmp_path, capsys):
 
 
 def test_fault_onsets_are_the_scenario_event_times():
-    scn = scenario.load("paper_case1")
+    scn = scenario.load("paper_case1").to_dict()
     onsets = plots.fault_onsets(scn)
     # Every vehicle has the paper's events; they appear once per time.
     assert onsets == [(20.0, "yaw e=0.9"), (28.0, "sway e=1.15"), (30.0, "surge e=1.2")]

@@ -22,19 +22,19 @@ from auvform_mj.sim import metrics
 from auvform_mj.outputs import render
 from auvform_mj.outputs import runfolder
 from auvform_mj.config import scenario
-from auvform_mj.sim import loop as simulation
+from auvform_mj.sim import simulate as simulation
 
 FPS, W, H, DURATION = 10, 320, 240, 2.0
 
 
 @pytest.fixture(scope="module")
 def run_dir(tmp_path_factory) -> Path:
-    scn = scenario.load("paper_case2")
+    scn = scenario.load("paper_case2").to_dict()
     scn["scenario"]["duration"] = DURATION
-    rec, setup = simulation.simulate(scn)
-    arrays = rec.arrays()
+    run = simulation.simulate(scn)
+    arrays = run.arrays()
     return runfolder.write_run(
-        tmp_path_factory.mktemp("render") / "paper_case2", scn, arrays, metrics.compute(arrays, scn, setup.bounds)
+        tmp_path_factory.mktemp("render") / "paper_case2", scn, arrays, metrics.compute(arrays, scn, run.bounds)
     )
 
 
@@ -157,7 +157,7 @@ def test_no_gl_backend_is_one_clear_line_exit_2(run_dir, env):
 
 
 def test_active_faults_follow_the_event_times():
-    scn = scenario.load("paper_case1")
+    scn = scenario.load("paper_case1").to_dict()
     assert render.active_faults(scn["vehicles"], 0.0) == ["bias 0.3/0.4/0.2"]
     # "after t0" counts from the first time past t0 (SPEC §4).
     assert render.active_faults(scn["vehicles"], 20.0) == ["bias 0.3/0.4/0.2"]

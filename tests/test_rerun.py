@@ -27,7 +27,7 @@ from auvform_mj.sim import metrics
 from auvform_mj.outputs import rerun_log
 from auvform_mj.outputs import runfolder
 from auvform_mj.config import scenario
-from auvform_mj.sim import loop as simulation
+from auvform_mj.sim import simulate as simulation
 from auvform_mj.config.resources import shipped_scenarios
 from auvform_mj.config.scenario import AXES, CHANNELS
 
@@ -35,7 +35,7 @@ DURATION = 2.0
 
 
 def short_scenario() -> dict:
-    scn = scenario.load(shipped_scenarios()["paper_case1"])
+    scn = scenario.load(shipped_scenarios()["paper_case1"]).to_dict()
     scn["scenario"]["duration"] = DURATION
     return scn
 
@@ -44,9 +44,9 @@ def short_scenario() -> dict:
 def short_run(tmp_path_factory):
     """A 2 s paper case 1 run folder: ``(scn, folder, arrays, metrics)``."""
     scn = short_scenario()
-    rec, setup = simulation.simulate(scn)
-    arrays = rec.arrays()
-    met = metrics.compute(arrays, scn, setup.bounds, rec.diverged)
+    run = simulation.simulate(scn)
+    arrays = run.arrays()
+    met = metrics.compute(arrays, scn, run.bounds, run.diverged)
     folder = runfolder.write_run(tmp_path_factory.mktemp("run"), scn, arrays, met)
     return scn, folder, arrays, met
 
@@ -174,7 +174,7 @@ def test_scene_follows_the_poses(short_run):
 def test_reference_lines_and_text_log(short_run, tmp_path):
     """Settle tolerance, a bound T inside the run, fault onsets and the summary land at their times."""
     scn, folder, arrays, met = short_run
-    scn2 = scenario.load(shipped_scenarios()["paper_case1"])
+    scn2 = scenario.load(shipped_scenarios()["paper_case1"]).to_dict()
     scn2["scenario"]["duration"] = DURATION
     for v in scn2["vehicles"]:
         v["faults"]["events"] = [{"after": 0.5, "channel": "surge", "effectiveness": 1.2},
@@ -211,7 +211,7 @@ def test_live_stream_equals_run_folder(short_run, tmp_path):
     rec.save(tmp_path / "live.rrd")
     live = rerun_log.LiveStream(rec, rerun_log.Scene.from_scenario(scn, scenario.dumps(scn)), period_s=0.0,
                                   budget=None)
-    again, _ = simulation.simulate(scn, sinks=(live,))
+    again = simulation.simulate(scn, sinks=(live,))
     live.close(met)
     # The sink did not disturb the loop: the same run, bit for bit.
     for k in rerun_log.LOGGED:

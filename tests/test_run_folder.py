@@ -10,7 +10,10 @@ import pytest
 from auvform_mj.sim import metrics
 from auvform_mj.outputs import runfolder
 from auvform_mj.config import scenario
-from auvform_mj.sim.loop import SERIES, simulate
+from auvform_mj.sim.recording import SERIES
+from auvform_mj.config.scenario import as_scenario
+from auvform_mj.sim.setup import build
+from auvform_mj.sim.simulate import simulate
 
 from conftest import SCENARIOS, short
 
@@ -65,8 +68,8 @@ def test_same_scenario_twice_is_bit_identical(tmp_path):
     outs = []
     for i in range(2):
         scn = short("paper_case3", 3.0)
-        rec, setup = simulate(scn)
-        folder = runfolder.write_run(tmp_path / str(i), scn, rec.arrays(), metrics.compute(rec.arrays(), scn, setup.bounds))
+        run = simulate(scn)
+        folder = runfolder.write_run(tmp_path / str(i), scn, run.arrays(), metrics.compute(run.arrays(), scn, run.bounds))
         outs.append(runfolder.read_timeseries(folder))
     for key in outs[0]:
         assert outs[0][key].tobytes() == outs[1][key].tobytes(), key
@@ -99,11 +102,12 @@ def test_list_bounds_check_from_any_folder(tmp_path):
 
 def test_five_vehicles_on_a_circle_in_a_current():
     scn = short("five_circle", 6.0)
-    rec, setup = simulate(scn)
-    ts = rec.arrays()
-    assert len(ts["names"]) == 5 and rec.diverged is None
+    run = simulate(scn)
+    ts = run.arrays()
+    assert len(ts["names"]) == 5 and run.diverged is None
+    setup = build(as_scenario(scn))
     assert setup.plant.model.nu == 15
-    m = metrics.compute(ts, scn, setup.bounds)
+    m = metrics.compute(ts, scn, run.bounds)
     for name, v in m["vehicles"].items():
         assert v["settling_time_s"] is not None and v["settling_time_s"] < 4.0, name
     assert np.max(np.abs(ts["x1"][-1])) < 1e-3
@@ -118,8 +122,9 @@ def test_thrust_limits_clip_the_delivered_wrench():
     for v in scn["vehicles"]:
         v["thrust_limit"] = limit
     scn = scenario.resolve(scn)
-    rec, setup = simulate(scn)
-    ts = rec.arrays()
+    run = simulate(scn)
+    ts = run.arrays()
+    setup = build(as_scenario(scn))
     np.testing.assert_array_equal(setup.plant.model.actuator_ctrlrange[:3], [[-400, 400], [-300, 300], [-100, 100]])
     assert np.all(np.abs(ts["tau_applied"]) <= np.array(limit) + 1e-12)
     # The unlimited command asks for more than the limit early on, so the clip is active.

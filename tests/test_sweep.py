@@ -132,7 +132,7 @@ def test_batched_serial_sweep_gives_the_same_rows(serial_dir, base_file, tmp_pat
 
 
 def test_run_many_hook_gives_the_same_rows(serial_dir, base_file):
-    base = scenario.load(base_file)
+    base = scenario.load(base_file).to_dict()
     samples = sweep.make_samples(
         base, [sweep.parse_vary(v, base) for v in VARY], [sweep.parse_grid(g, base) for g in GRID], N_PER_POINT, 5
     )
@@ -153,7 +153,7 @@ def test_saved_sample_reruns_to_its_row(serial_dir, tmp_path):
     again = sweep.result_row(arrays, scenario.load(sample), met["bounds_s"], met.get("diverged"))
     assert again == {k: row[k] for k in again}
     # The sample file is the whole resolved scenario: its seed and varied values are in it.
-    scn = scenario.load(sample)
+    scn = scenario.load(sample).to_dict()
     assert scn["scenario"]["seed"] == row["seed"] and scn["scenario"]["name"] == row["name"]
     assert scn["vehicles"][0]["eta0"][0] == row["vehicles[0].eta0[0]"]
 
@@ -367,7 +367,7 @@ report = {{ x = "init_error_planar_m", group = "controller.kind" }}
     out = study.run(str(spec), tmp_path / "out", workers=1, log=lambda s: None)
     rows = sweep.read_rows(out / "two")
     assert [r["controller.kind"] for r in rows] == ["nfftsm", "pd"]
-    saved = scenario.load(out / "two" / "samples" / f"{rows[0]['name']}.toml")
+    saved = scenario.load(out / "two" / "samples" / f"{rows[0]['name']}.toml").to_dict()
     assert saved["vehicles"][0]["thrust_limit"] == [1000.0, 1000.0, 400.0]  # the model file's max_thrust
     assert saved["scenario"]["duration"] == 1.0
     assert any(p.stat().st_size > 1000 for p in (out / "two" / "figures").glob("*.png"))

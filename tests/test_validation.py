@@ -79,14 +79,14 @@ def test_no_leader_and_no_vehicles():
 
 def test_every_shipped_scenario_resolves_and_round_trips():
     for path in sorted(SCENARIOS.glob("*.toml")):
-        resolved = scenario.load(path)
-        text = scenario.dumps(resolved)
-        assert tomllib.loads(text) == resolved, path.name
-        assert scenario.resolve(tomllib.loads(text)) == resolved, path.name
+        scn = scenario.load(path)
+        text = scn.to_toml()
+        assert tomllib.loads(text) == scn.to_dict(), path.name  # the writer loses nothing
+        assert scenario.load(tomllib.loads(text)) == scn, path.name  # and resolution is idempotent
 
 
 def test_paper_scenarios_are_the_paper_set_up():
-    r = scenario.load(SCENARIOS / "paper_case2.toml")
+    r = scenario.load(SCENARIOS / "paper_case2.toml").to_dict()
     assert [v["name"] for v in r["vehicles"]] == ["auv1", "auv2", "auv3"]
     assert r["vehicles"][2]["eta0"] == [0.0, 0.0, 2.5] and r["vehicles"][2]["eta_dot0"] == [0.1, 0.0, 0.01]
     assert r["vehicles"][0]["eta0"] == [-8.0, 2.0, 1.5] and r["vehicles"][1]["eta_dot0"] == [0.02, 0.02, 0.0]

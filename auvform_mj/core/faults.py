@@ -10,8 +10,9 @@ at ``t0`` itself), so all of them agree on when a fault starts.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -126,7 +127,7 @@ class FaultSchedule:
     bias: np.ndarray
 
     @classmethod
-    def from_vehicles(cls, vehicles: Sequence[Any], h: float) -> "FaultSchedule":
+    def from_vehicles(cls, vehicles: Sequence[Any], h: float) -> FaultSchedule:
         """The schedule of the given vehicles (rows in their order)."""
         events = fault_events(vehicles, h)
         steps = sorted({e.step for e in events})

@@ -14,8 +14,8 @@ exp(-|delta_i - delta_j|^2/c)`` added to the gradient (eq. 8).
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 import numpy as np
 
@@ -40,13 +40,15 @@ class HarmonicSeries:
     axis: np.ndarray
 
     @classmethod
-    def from_terms(cls, axes: Sequence[Sequence[dict]]) -> "HarmonicSeries":
-        """Build from three lists of term dicts with keys ``c0, c1, cos, sin, omega, phase``."""
-        get = lambda k: [float(t.get(k, 0.0)) for terms in axes for t in terms]  # noqa: E731
+    def from_terms(cls, axes: Sequence[Sequence[dict]]) -> HarmonicSeries:
+        """Build from three lists of terms with ``c0, c1, cos, sin, omega, phase``
+        (dicts, missing keys 0, or :class:`~auvform_mj.config.records.Term` records)."""
+        val = lambda t, k: float(t.get(k, 0.0) if isinstance(t, Mapping) else getattr(t, k))  # noqa: E731
+        get = lambda k: [val(t, k) for terms in axes for t in terms]  # noqa: E731
         ax = np.array([a for a, terms in enumerate(axes) for _ in terms], dtype=int)
         return cls(
-            c0=np.array([sum(float(t.get("c0", 0.0)) for t in terms) for terms in axes]),
-            c1=np.array([sum(float(t.get("c1", 0.0)) for t in terms) for terms in axes]),
+            c0=np.array([sum(val(t, "c0") for t in terms) for terms in axes]),
+            c1=np.array([sum(val(t, "c1") for t in terms) for terms in axes]),
             cos=np.array(get("cos")),
             sin=np.array(get("sin")),
             omega=np.array(get("omega")),

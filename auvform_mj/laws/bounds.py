@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from typing import Any
 
 from auvform_mj.laws.controllers.nfftsm import ControllerParams
 from auvform_mj.laws.observers.paper import ObserverParams
@@ -28,8 +29,11 @@ def settling_bounds(obs: ObserverParams, ctl: ControllerParams) -> dict[str, flo
     return {"T0": t0, "T1": t1, "T2": t2, "T": max(t0, t1) + t2}
 
 
-def scenario_bounds(scn: dict) -> dict[str, float]:
-    """:func:`settling_bounds` of a resolved scenario's ``observer`` and ``controller`` gains."""
-    from auvform_mj.config.scenario import params_from
+def scenario_bounds(scn: Any) -> dict[str, float]:
+    """Bounds of a :class:`~auvform_mj.config.scenario.Scenario`, from its paper observer and
+    controller gains (whatever laws it runs: the bounds are the paper's)."""
+    if isinstance(scn, dict):  # transitional: a resolved dict from an older caller
+        from auvform_mj.config.scenario import as_scenario
 
-    return settling_bounds(params_from(ObserverParams, scn["observer"]), params_from(ControllerParams, scn["controller"]))
+        scn = as_scenario(scn)
+    return settling_bounds(scn.observer.tables["paper"], scn.controller.tables["nfftsm"])

@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 import itertools
-from typing import Optional
+from typing import Any
 
 import numpy as np
 
 
-def settling_time(t: np.ndarray, x1: np.ndarray, tol: float) -> Optional[float]:
+def settling_time(t: np.ndarray, x1: np.ndarray, tol: float) -> float | None:
     """First recorded time after which ``max |x1|`` stays below ``tol`` to the end.
 
     Args:
@@ -26,18 +26,22 @@ def settling_time(t: np.ndarray, x1: np.ndarray, tol: float) -> Optional[float]:
     return float(t[above[-1] + 1])
 
 
-def compute(arrays: dict, scenario: dict, bounds: dict, diverged: Optional[dict] = None) -> dict:
+def compute(arrays: dict, scenario: Any, bounds: dict, diverged: dict | None = None) -> dict:
     """The ``metrics.json`` document of a run.
 
     Args:
         arrays: the run's series (``t``, ``names``, ``roles``, ``eta``, ``x1``, ...).
-        scenario: the resolved scenario.
+        scenario: the :class:`~auvform_mj.config.scenario.Scenario` (a resolved dict is accepted too).
         bounds: ``T0, T1, T2, T`` in s.
         diverged: ``None`` or the divergence record of the run.
     """
+    if isinstance(scenario, dict):  # transitional: resolved dicts from older callers
+        from auvform_mj.config.scenario import as_scenario
+
+        scenario = as_scenario(scenario)
     t, eta, x1 = arrays["t"], arrays["eta"], arrays["x1"]
     names, roles = [str(x) for x in arrays["names"]], [str(x) for x in arrays["roles"]]
-    tol = scenario["output"]["settle_tol"]
+    tol = scenario.output.settle_tol
     leader = roles.index("leader")
     pairs = list(itertools.combinations(range(len(names)), 2))
     if pairs and len(t):
@@ -63,9 +67,9 @@ def compute(arrays: dict, scenario: dict, bounds: dict, diverged: Optional[dict]
             "observer_rms": [float(x) for x in np.sqrt(np.mean(err**2, axis=0))] if late.any() else None,
         }
     out = {
-        "scenario": scenario["scenario"]["name"],
-        "duration_s": scenario["scenario"]["duration"],
-        "timestep_s": scenario["scenario"]["timestep"],
+        "scenario": scenario.scenario.name,
+        "duration_s": scenario.scenario.duration,
+        "timestep_s": scenario.scenario.timestep,
         "bounds_s": {k: float(v) for k, v in bounds.items()},
         "min_pairwise_distance_m": dmin,
         "vehicles": vehicles,
@@ -75,7 +79,7 @@ def compute(arrays: dict, scenario: dict, bounds: dict, diverged: Optional[dict]
     return out
 
 
-def _fmt(x: Optional[float], unit: str = "", digits: int = 4) -> str:
+def _fmt(x: float | None, unit: str = "", digits: int = 4) -> str:
     return "-" if x is None else f"{x:.{digits}g}{unit}"
 
 

@@ -18,16 +18,16 @@ ratio of added to rigid mass.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Sequence
 
 import mujoco
 import numpy as np
 
+from auvform_mj.config.resources import VehicleModel, models_dir
 from auvform_mj.core.hydrodynamics import Hydrodynamics, body_acceleration, rigid_coriolis
 from auvform_mj.core.primitives import rotate, rotate_t, skew_times
-from auvform_mj.config.resources import VehicleModel, models_dir
 
 JOINTS = ("x", "y", "yaw")
 ACTUATORS = ("surge", "sway", "yaw")

@@ -81,7 +81,7 @@ def base_scenario(sw: dict, study_dir: Path) -> dict:
     """The resolved base of one sweep: its scenario with ``set`` applied."""
     spec = sw["scenario"]
     cand = study_dir / spec
-    base = scenario_mod.load(cand if cand.is_file() else spec)
+    base = scenario_mod.load(cand if cand.is_file() else spec).to_dict()
     for key, value in sw.get("set", {}).items():
         sweep_mod.check_leaf(base, key)
         sweep_mod.set_value(base, key, value)

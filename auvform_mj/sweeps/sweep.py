@@ -589,10 +589,10 @@ def result_row(arrays: dict, scn: dict, bounds: dict, diverged: Optional[dict]) 
 
 def run_scenario(scn: dict) -> dict:
     """The default ``run_one``: simulate one resolved scenario and return its :func:`result_row`."""
-    from auvform_mj.sim.loop import simulate
+    from auvform_mj.sim.simulate import simulate
 
-    rec, setup = simulate(scn)
-    return result_row(rec.arrays(), scn, setup.bounds, rec.diverged)
+    run = simulate(scn)
+    return result_row(run.arrays(), scn, run.bounds, run.diverged)
 
 
 #: The series :func:`result_row` reads; a batched sweep records only these.
@@ -613,21 +613,23 @@ def run_batched(scns: list[dict]) -> list[dict]:
     Rows equal :func:`run_scenario`'s: the batched and single loops are the same
     code (``tests/test_batch.py`` holds them to 1e-9).
     """
-    from auvform_mj.sim.loop import batch_key, simulate_many
+    from auvform_mj.config.scenario import as_scenario
+    from auvform_mj.sim.setup import batch_key
+    from auvform_mj.sim.simulate import simulate_many
 
     rows: list[Optional[dict]] = [None] * len(scns)
     groups: dict[tuple, list[int]] = {}
     for i, scn in enumerate(scns):
-        key = batch_key(scn)
+        key = batch_key(as_scenario(scn))
         groups.setdefault(key + ((i,) if scn["formation"]["follower_repulsion"] else ()), []).append(i)
     for members in groups.values():
         for a in range(0, len(members), MAX_BATCH):
             part = members[a : a + MAX_BATCH]
             t0 = time.perf_counter()
-            recs, setup = simulate_many([scns[i] for i in part], series=ROW_SERIES)
+            runs = simulate_many([scns[i] for i in part], series=ROW_SERIES)
             share = (time.perf_counter() - t0) / len(part)
-            for f, (i, rec) in enumerate(zip(part, recs)):
-                rows[i] = {**result_row(rec.arrays(), scns[i], setup.bounds_of(f), rec.diverged), "wall_s": share}
+            for i, run in zip(part, runs):
+                rows[i] = {**result_row(run.arrays(), scns[i], run.bounds, run.diverged), "wall_s": share}
     return rows  # type: ignore[return-value]
 
 

@@ -23,7 +23,7 @@ from typing import Callable, Optional
 
 from auvform_mj.sim import metrics
 from auvform_mj.config import scenario as scenario_mod
-from auvform_mj.sim.loop import simulate
+from auvform_mj.sim.simulate import simulate
 
 BASELINES = ("pd", "smc", "ntsm")
 
@@ -44,10 +44,10 @@ def gains(kind: str, omega: float, base: dict) -> dict:
 
 def settling(scn: dict) -> Optional[float]:
     """The slowest follower's settling time of a run, ``None`` if one never settles."""
-    rec, setup = simulate(scn)
-    if rec.diverged:
+    run = simulate(scn)
+    if run.diverged:
         return None
-    m = metrics.compute(rec.arrays(), scn, setup.bounds)
+    m = run.metrics
     ts = [v["settling_time_s"] for v in m["vehicles"].values() if v["role"] == "follower"]
     return None if any(t is None for t in ts) else max(ts)
 
@@ -73,7 +73,7 @@ def tune(
     Returns:
         ``{"target_s": t, kind: {"omega": w, "settling_s": t_kind, "gains": {...}}}``.
     """
-    base = scenario_mod.load(spec)
+    base = scenario_mod.load(spec).to_dict()
     base["scenario"]["duration"] = duration
     target = settling(base)
     log(f"paper controller (nfftsm): settling {target:.3f} s on {spec}")

@@ -1,4 +1,4 @@
-"""Nonsingular fast fixed-time terminal sliding-mode controller, eqs. (32)-(37).
+"""The paper's controller, ``nfftsm``: nonsingular fast fixed-time terminal sliding mode, eqs. (32)-(37).
 
 All functions act element by element on earth-frame arrays of shape
 ``(n, 3)``; the control ``u`` is in acceleration units (m/s^2, m/s^2, rad/s^2)
@@ -12,6 +12,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from auvform_mj.core.primitives import fast_gain, sig, switch_exponent, terminal_smooth
+from auvform_mj.laws.gains import even, fast_gain_rules, gain, odd, positive, unit_open
+from auvform_mj.laws.protocols import ControlOutput, LawContext
+from auvform_mj.laws.registry import LawSpec
 
 
 @dataclass(frozen=True)
@@ -22,25 +25,28 @@ class ControllerParams:
     ``N3, k5`` use ``a3, b3, c3, m3, n3`` and ``k6 = p3/q3`` (reaching law).
     """
 
-    lambda3: float
-    lambda4: float
-    lambda5: float
-    lambda6: float
-    phi: float
-    a2: float
-    b2: float
-    c2: int
-    m2: int
-    n2: int
-    p2: int
-    q2: int
-    a3: float
-    b3: float
-    c3: int
-    m3: int
-    n3: int
-    p3: int
-    q3: int
+    lambda3: float = gain(0.01, positive)
+    lambda4: float = gain(2.0, positive)
+    lambda5: float = gain(0.01, positive)
+    lambda6: float = gain(2.0, positive)
+    phi: float = gain(0.001, positive, doc="smoothing width of Sc (eq. 33)")
+    a2: float = gain(0.8, unit_open, doc="N2: a in (0, 1)")
+    b2: float = gain(10.0, positive, doc="N2: b > 0")
+    c2: int = gain(2, even, doc="N2: even integer c")
+    m2: int = gain(35, odd, doc="k3: odd m > n")
+    n2: int = gain(33, odd, doc="k3: odd n")
+    p2: int = gain(9, odd, doc="k4: odd p < q")
+    q2: int = gain(15, odd, doc="k4: odd q")
+    a3: float = gain(0.8, unit_open, doc="N3: a in (0, 1)")
+    b3: float = gain(10.0, positive, doc="N3: b > 0")
+    c3: int = gain(2, even, doc="N3: even integer c")
+    m3: int = gain(35, odd, doc="k5: odd m > n")
+    n3: int = gain(33, odd, doc="k5: odd n")
+    p3: int = gain(9, odd, doc="k6: odd p < q")
+    q3: int = gain(15, odd, doc="k6: odd q")
+
+    def check(self) -> list[tuple[str, str]]:
+        return fast_gain_rules(self, 2) + fast_gain_rules(self, 3)
 
 
 def sliding_surface(p: ControllerParams, x1: np.ndarray, x2: np.ndarray) -> np.ndarray:
@@ -86,3 +92,20 @@ def nfftsm_control(
     k5 = switch_exponent(s, p.m3, p.n3)
     u2 = -(p.lambda5 * sig(s, k5) + p.lambda6 * sig(s, p.p3 / p.q3)) / fast_gain(s, p.a3, p.b3, p.c3)
     return u1 + u2, s
+
+
+class NFFTSM:
+    """The paper's law as a :class:`~auvform_mj.laws.protocols.Controller` (stateless)."""
+
+    def __init__(self, gains: ControllerParams):
+        self.gains = gains
+
+    def reset(self, context: LawContext) -> None:
+        pass
+
+    def compute(self, t, x1, x2, d_hat, F, eta_d_ddot) -> ControlOutput:
+        return ControlOutput(*nfftsm_control(self.gains, x1, x2, d_hat, F, eta_d_ddot))
+
+
+SPEC = LawSpec("nfftsm", "controller", NFFTSM, ControllerParams, inline=True,
+               summary="the paper's nonsingular fast fixed-time terminal sliding mode (eqs. 32-37)")

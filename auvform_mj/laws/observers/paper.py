@@ -1,4 +1,4 @@
-"""Fixed-time disturbance observer, eqs. (20)-(29) in the discrete form of SPEC §6.
+"""The paper's observer, ``paper``: fixed-time disturbance observer, eqs. (20)-(29), discrete form of docs/model.md §6.
 
 The composite disturbance ``d`` enters the error dynamics (19),
 ``x2' = u + d - F - eta_d''``. With the known input ``g = u - F - eta_d''``:
@@ -18,29 +18,35 @@ integrated with forward Euler at the control rate.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import NamedTuple, Optional
+from typing import NamedTuple, Optional  # noqa: F401
 
 import numpy as np
 
 from auvform_mj.core.primitives import fast_gain, sig, switch_exponent
+from auvform_mj.laws.gains import even, fast_gain_rules, gain, odd, positive, unit_open
+from auvform_mj.laws.protocols import LawContext
+from auvform_mj.laws.registry import LawSpec
 
 
 @dataclass(frozen=True)
 class ObserverParams:
     """Gains of eqs. (20)-(23); ``N1, k1`` use ``a1, b1, c1, m1, n1``; ``k2 = p1/q1``."""
 
-    gamma1: float
-    gamma2: float
-    gamma3: float
-    lambda1: float
-    lambda2: float
-    a1: float
-    b1: float
-    c1: int
-    m1: int
-    n1: int
-    p1: int
-    q1: int
+    gamma1: float = gain(2.0, positive)
+    gamma2: float = gain(6.0, positive)
+    gamma3: float = gain(6.0, positive)
+    lambda1: float = gain(0.01, positive)
+    lambda2: float = gain(2.0, positive)
+    a1: float = gain(0.8, unit_open, doc="N1: a in (0, 1)")
+    b1: float = gain(10.0, positive, doc="N1: b > 0")
+    c1: int = gain(2, even, doc="N1: even integer c")
+    m1: int = gain(35, odd, doc="k1: odd m > n")
+    n1: int = gain(33, odd, doc="k1: odd n")
+    p1: int = gain(9, odd, doc="k2: odd p < q")
+    q1: int = gain(15, odd, doc="k2: odd q")
+
+    def check(self) -> list[tuple[str, str]]:
+        return fast_gain_rules(self, 1)
 
 
 class ObserverState(NamedTuple):
@@ -50,39 +56,38 @@ class ObserverState(NamedTuple):
         z: auxiliary integrator of eq. (20).
         xh: estimate ``xh_f`` of eq. (23).
         x2_prev: velocity error at the previous control step.
-        g_prev: known input ``u - F - eta_d''`` applied during the last period
-            (``None`` until the first control has been computed).
     """
 
     z: np.ndarray
     xh: np.ndarray
     x2_prev: np.ndarray
-    g_prev: Optional[np.ndarray]
 
 
 def observer_init(x2: np.ndarray) -> ObserverState:
     """State at the first control step: ``z(0) = 0``, ``xh_f(0) = 0``."""
     zero = np.zeros_like(x2)
-    return ObserverState(zero, zero.copy(), x2.copy(), None)
+    return ObserverState(zero, zero.copy(), x2.copy())
 
 
-def observer_update(p: ObserverParams, st: ObserverState, x2: np.ndarray, h: float) -> tuple[np.ndarray, ObserverState]:
+def observer_update(
+    p: ObserverParams, st: ObserverState, x2: np.ndarray, g_prev: np.ndarray, h: float
+) -> tuple[np.ndarray, ObserverState]:
     """One control step of the discrete observer (SPEC §6).
 
     Args:
         p: gains.
-        st: memory from the previous step; ``st.g_prev`` must be set
-            (use :func:`observer_init` and ``d_hat = 0`` at step 0).
+        st: memory from the previous step (:func:`observer_init` at step 0,
+            where ``d_hat = 0``).
         x2: velocity error now, earth frame, shape ``(n, 3)``.
+        g_prev: known input ``u - F - eta_d''`` held over the last period, ``(n, 3)``.
         h: control period, s.
 
     Returns:
-        ``(d_hat_k, state)``; the returned state has ``g_prev = None`` until
-        the caller records the new known input with ``state._replace(g_prev=...)``.
+        ``(d_hat_k, state)``.
     """
     a_k = (x2 - st.x2_prev) / h  # measured x2'
     x_f = st.z - p.gamma1 * st.x2_prev
-    zdot = p.gamma1 * (st.g_prev - x_f)
+    zdot = p.gamma1 * (g_prev - x_f)
     xfdot = zdot - p.gamma1 * a_k  # = y1'/gamma2
     xt = x_f - st.xh
     d_hat = -xfdot / p.gamma1 - st.xh  # (29)
@@ -91,68 +96,24 @@ def observer_update(p: ObserverParams, st: ObserverState, x2: np.ndarray, h: flo
     g32 = p.gamma3 * p.gamma2
     xh = st.xh + h * (-g32 * st.xh + xfdot + g32 * x_f + corr)  # (23)
     z = st.z + h * zdot
-    return d_hat, ObserverState(z, xh, x2.copy(), None)
+    return d_hat, ObserverState(z, xh, x2.copy())
 
 
-# ---------------------------------------------------------------------------
-# Acceleration-free fixed-time observer (SPEC §12, an extension beyond the paper)
+class PaperObserver:
+    """The paper's observer as an :class:`~auvform_mj.laws.protocols.Observer`."""
+
+    def __init__(self, gains: ObserverParams):
+        self.gains = gains
+        self.state: ObserverState | None = None
+
+    def reset(self, context: LawContext, x2: np.ndarray) -> None:
+        self.state = observer_init(x2)
+
+    def update(self, x2: np.ndarray, g_prev: np.ndarray, dt: float) -> np.ndarray:
+        assert self.state is not None, "reset() first"
+        d_hat, self.state = observer_update(self.gains, self.state, x2, g_prev, dt)
+        return d_hat
 
 
-@dataclass(frozen=True)
-class AccelFreeParams:
-    """Gains of the homogeneous fixed-time observer family (Menard, Moulay,
-    Perruquetti, Automatica 2017), per component of ``e = x2 - x2_hat``:
-
-        x2_hat' = g + d_hat + k1 sig^alpha(e) + k1b sig^beta(e)
-        d_hat'  = k2 sig^(2 alpha - 1)(e) + k2b sig^(2 beta - 1)(e)
-
-    with ``alpha`` in (1/2, 1) and ``beta > 1``.
-    """
-
-    alpha: float
-    beta: float
-    k1: float
-    k1b: float
-    k2: float
-    k2b: float
-
-    @classmethod
-    def critically_damped(cls, omega: float = 10.0, e_s: float = 0.02, alpha: float = 0.6, beta: float = 1.2):
-        """Gains that act like a critically damped linear observer of bandwidth
-        ``omega`` (rad/s) at ``|e| = e_s`` (SPEC §12 defaults: 4.18, 43.7, 4.37, 478)."""
-        return cls(
-            alpha=alpha,
-            beta=beta,
-            k1=2.0 * omega * e_s ** (1.0 - alpha),
-            k1b=2.0 * omega * e_s ** (1.0 - beta),
-            k2=omega**2 * e_s ** (1.0 - (2.0 * alpha - 1.0)),
-            k2b=omega**2 * e_s ** (1.0 - (2.0 * beta - 1.0)),
-        )
-
-
-class AccelFreeState(NamedTuple):
-    """``x2_hat``, ``d_hat`` and the innovation ``e`` at the last control step, each
-    ``(n, 3)``; ``g_prev`` as in :class:`ObserverState`."""
-
-    x2_hat: np.ndarray
-    d_hat: np.ndarray
-    e: np.ndarray
-    g_prev: Optional[np.ndarray]
-
-
-def accel_free_init(x2: np.ndarray) -> AccelFreeState:
-    """``x2_hat(0)`` = the measured ``x2(0)``, ``d_hat(0) = 0`` (SPEC §12)."""
-    zero = np.zeros_like(x2)
-    return AccelFreeState(x2.copy(), zero, zero.copy(), None)
-
-
-def accel_free_update(p: AccelFreeParams, st: AccelFreeState, x2: np.ndarray, h: float) -> tuple[np.ndarray, AccelFreeState]:
-    """One control step, forward Euler: predict ``x2_hat`` over the last period with
-    the input applied in it, then correct ``d_hat`` with the new innovation.
-
-    Uses only the velocity error ``x2`` (no differentiation of measurements).
-    """
-    x2_hat = st.x2_hat + h * (st.g_prev + st.d_hat + p.k1 * sig(st.e, p.alpha) + p.k1b * sig(st.e, p.beta))
-    e = x2 - x2_hat
-    d_hat = st.d_hat + h * (p.k2 * sig(e, 2.0 * p.alpha - 1.0) + p.k2b * sig(e, 2.0 * p.beta - 1.0))
-    return d_hat, AccelFreeState(x2_hat, d_hat, e, None)
+SPEC = LawSpec("paper", "observer", PaperObserver, ObserverParams, inline=True,
+               summary="the paper's fixed-time disturbance observer (eqs. 20-29)")

@@ -1,0 +1,198 @@
+"""The typed, frozen records a :class:`~auvform_mj.config.scenario.Scenario` is made of.
+
+One record per scenario table, field for field (``scenarios/README.md`` gives
+each key's meaning, unit and default). Vectors are tuples; a law's gains are its
+own frozen gains dataclass (:mod:`auvform_mj.laws`). Built from a validated,
+resolved scenario only: the checks and their one-line errors live in the schema.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+Vec2 = tuple[float, float]
+Vec3 = tuple[float, float, float]
+
+
+@dataclass(frozen=True)
+class RunSettings:
+    """``[scenario]``: name, time grid and seed."""
+
+    name: str
+    description: str
+    duration: float
+    timestep: float
+    control_every: int
+    seed: int
+
+
+@dataclass(frozen=True)
+class OutputSettings:
+    """``[output]``: recording every ``log_every`` physics steps; settling tolerance on ``max |x1|``."""
+
+    log_every: int
+    settle_tol: float
+
+
+@dataclass(frozen=True)
+class Term:
+    """``c0 + c1 t + cos cos(omega t + phase) + sin sin(omega t + phase)``."""
+
+    c0: float
+    c1: float
+    cos: float
+    sin: float
+    omega: float
+    phase: float
+
+
+@dataclass(frozen=True)
+class Series3:
+    """``[leader_path]``: a sum of terms per axis ``x``, ``y`` (m) and ``psi`` (rad)."""
+
+    x: tuple[Term, ...]
+    y: tuple[Term, ...]
+    psi: tuple[Term, ...]
+
+    def axes(self) -> tuple[tuple[Term, ...], tuple[Term, ...], tuple[Term, ...]]:
+        return self.x, self.y, self.psi
+
+
+@dataclass(frozen=True)
+class DisturbanceSettings(Series3):
+    """``[disturbance]``: ``w(t)`` in acceleration units per axis, and a constant earth-frame current, m/s."""
+
+    current: Vec2 = (0.0, 0.0)
+
+
+@dataclass(frozen=True)
+class UncertaintySettings:
+    """``[uncertainty]``: controller coefficients = ``nominal_scale`` x the true ones."""
+
+    nominal_scale: float
+
+
+@dataclass(frozen=True)
+class FormationSettings:
+    """``[formation]``: the APF of eq. (3) and whether followers repel each other."""
+
+    a: float
+    b: float
+    c: float
+    follower_repulsion: bool
+
+
+@dataclass(frozen=True)
+class LawSettings:
+    """``[observer]`` or ``[controller]``: the law ``kind`` and every gains table.
+
+    Attributes:
+        kind: the registered law's name.
+        tables: law name -> its gains (a frozen gains dataclass instance).
+    """
+
+    kind: str
+    tables: Mapping[str, Any]
+
+    @property
+    def params(self) -> Any:
+        """Gains of the selected law (``None`` for a law without gains)."""
+        return self.tables.get(self.kind)
+
+
+@dataclass(frozen=True)
+class SensorSettings:
+    """``[sensors]``: noise densities and the velocity sensor's rate (0: every control step)."""
+
+    pose_noise: Vec3
+    velocity_noise: Vec3
+    velocity_rate: float
+
+
+@dataclass(frozen=True)
+class FaultEvent:
+    """One switch of eq. (12): from the first step after ``after`` (s), ``channel`` changes."""
+
+    after: float
+    channel: str
+    effectiveness: float | None = None
+    bias: float | None = None
+
+
+@dataclass(frozen=True)
+class FaultSettings:
+    """``[faults]``: ``E(0)`` diagonal, bias ``tau_bar`` (N, N, N m) and timed events."""
+
+    effectiveness: Vec3
+    bias: Vec3
+    events: tuple[FaultEvent, ...]
+
+
+@dataclass(frozen=True)
+class Vehicle:
+    """One ``[[vehicles]]`` entry, resolved.
+
+    Attributes:
+        offset: the follower's initial APF offset ``delta_i(0)``, m; ``None`` for the leader.
+        eta0, eta_dot0: initial pose and earth-frame velocity.
+        thrust_limit: body-frame ``|tau|`` limits (N, N, N m), or ``None`` (unlimited).
+    """
+
+    name: str
+    role: str
+    model: str
+    offset: Vec2 | None
+    eta0: Vec3
+    eta_dot0: Vec3
+    thrust_limit: Vec3 | None
+    faults: FaultSettings
+
+
+def _terms(rows: list[dict]) -> tuple[Term, ...]:
+    return tuple(Term(**r) for r in rows)
+
+
+def _faults(d: dict) -> FaultSettings:
+    return FaultSettings(tuple(d["effectiveness"]), tuple(d["bias"]), tuple(FaultEvent(**e) for e in d["events"]))
+
+
+def _law(d: dict, role: str) -> LawSettings:
+    from auvform_mj.laws import registry
+
+    tables = {}
+    for name, val in d.items():
+        if name == "kind" or not isinstance(val, dict):
+            continue
+        tables[name] = registry.get(role, name).gains(**val)
+    for name in registry.builtin_names(role):
+        spec = registry.get(role, name)
+        if spec.inline:
+            tables[name] = spec.gains(**{k: d[k] for k in spec.gains.__dataclass_fields__})
+    return LawSettings(d["kind"], tables)
+
+
+def records(resolved: dict) -> dict[str, Any]:
+    """The typed records of a resolved scenario dict, by table name."""
+    r = resolved
+    lim = lambda v: None if v == "none" else tuple(v)  # noqa: E731
+    return {
+        "scenario": RunSettings(**r["scenario"]),
+        "output": OutputSettings(**r["output"]),
+        "leader_path": Series3(*(_terms(r["leader_path"][a]) for a in ("x", "y", "psi"))),
+        "disturbance": DisturbanceSettings(*(_terms(r["disturbance"][a]) for a in ("x", "y", "psi")),
+                                           current=tuple(r["disturbance"]["current"])),
+        "uncertainty": UncertaintySettings(**r["uncertainty"]),
+        "formation": FormationSettings(**r["formation"]),
+        "observer": _law(r["observer"], "observer"),
+        "controller": _law(r["controller"], "controller"),
+        "sensors": SensorSettings(tuple(r["sensors"]["pose_noise"]), tuple(r["sensors"]["velocity_noise"]),
+                                  r["sensors"]["velocity_rate"]),
+        "faults": _faults(r["faults"]),
+        "vehicles": tuple(
+            Vehicle(v["name"], v["role"], v["model"], tuple(v["offset"]) if "offset" in v else None,
+                    tuple(v["eta0"]), tuple(v["eta_dot0"]), lim(v["thrust_limit"]), _faults(v["faults"]))
+            for v in r["vehicles"]
+        ),
+    }

@@ -1,0 +1,208 @@
+"""The scenario schema: every table and key, its type, default and checks.
+
+Defaults: the paper's gains (docs/model.md §8) and leader path, no disturbance,
+no faults, 20 % model uncertainty, semi-implicit Euler at 1 ms, control every
+physics step, recording at 100 Hz. The ``[observer]`` and ``[controller]``
+tables are built from the registered laws (:mod:`auvform_mj.laws.registry`):
+each law's gains dataclass is its schema. ``scenarios/README.md`` lists every key.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from auvform_mj.config.fields import (
+    REQUIRED,
+    Field,
+    boolean,
+    fail,
+    integer,
+    nonneg,
+    number,
+    one_of,
+    positive,
+    string,
+    table,
+    vector,
+)
+from auvform_mj.core.faults import CHANNELS
+
+AXES = ("x", "y", "psi")
+
+TERM_FIELDS = {
+    "c0": Field(number, 0.0, doc="constant"),
+    "c1": Field(number, 0.0, doc="rate (per s)"),
+    "cos": Field(number, 0.0, doc="amplitude of cos(omega t + phase)"),
+    "sin": Field(number, 0.0, doc="amplitude of sin(omega t + phase)"),
+    "omega": Field(number, 0.0, doc="angular frequency, rad/s"),
+    "phase": Field(number, 0.0, doc="phase, rad"),
+}
+
+PAPER_PATH = {
+    "x": [{"c1": 0.1}],
+    "y": [{"c0": -2.0, "cos": 2.0, "omega": 0.1}],
+    "psi": [{"c0": 2.5, "c1": 0.01}],
+}
+
+
+def _terms(path: str, v: Any) -> list[dict]:
+    if not isinstance(v, list):
+        fail(path, v, "expected a list of term tables {c0, c1, cos, sin, omega, phase}")
+    return [table(f"{path}[{i}]", t, TERM_FIELDS) for i, t in enumerate(v)]
+
+
+def _series(default: dict) -> dict[str, Field]:
+    return {ax: Field(_terms, _terms(ax, default.get(ax, []))) for ax in AXES}
+
+
+EVENT_FIELDS = {
+    "after": Field(number, REQUIRED, nonneg, doc="takes effect from the first step whose time exceeds this, s"),
+    "channel": Field(string, REQUIRED, one_of(*CHANNELS)),
+    "effectiveness": Field(number, None, doc="new e_i (omit to keep)"),
+    "bias": Field(number, None, doc="new bias, N or N m (omit to keep)"),
+}
+
+
+def _events(path: str, v: Any) -> list[dict]:
+    if not isinstance(v, list):
+        fail(path, v, "expected a list of fault event tables")
+    out = []
+    for i, e in enumerate(v):
+        ep = f"{path}[{i}]"
+        ev = table(ep, e, EVENT_FIELDS)
+        if ev["effectiveness"] is None and ev["bias"] is None:
+            fail(ep, e, "a fault event sets effectiveness, bias or both")
+        out.append({k: x for k, x in ev.items() if x is not None})
+    return out
+
+
+FAULT_FIELDS = {
+    "effectiveness": Field(vector(3), [1.0, 1.0, 1.0], doc="E(0) diagonal (surge, sway, yaw)"),
+    "bias": Field(vector(3), [0.0, 0.0, 0.0], doc="tau_bar from t = 0, N, N, N m"),
+    "events": Field(_events, [], doc="time-switched changes"),
+}
+
+
+def _faults(path: str, v: Any) -> dict:
+    return table(path, v, FAULT_FIELDS)
+
+
+def _thrust_limit(path: str, v: Any):
+    if v in ("none", "model"):
+        return v
+    vec = vector(3)(path, v) if isinstance(v, list) else fail(path, v, "expected 'none', 'model' or [X, Y, N] > 0")
+    for i, x in enumerate(vec):
+        positive(f"{path}[{i}]", x)
+    return vec
+
+
+VEHICLE_FIELDS = {
+    "name": Field(string, REQUIRED, doc="identifier (letters, digits, _)"),
+    "role": Field(string, REQUIRED, one_of("leader", "follower")),
+    "model": Field(string, "default_auv", doc="shipped model name or path to a vehicle .toml"),
+    "offset": Field(vector(2), None, doc="followers: initial APF offset delta_i(0) from the leader reference, m"),
+    "eta0": Field(vector(3), None, doc="initial pose (x, y, psi), m, m, rad; default: on its desired pose"),
+    "eta_dot0": Field(vector(3), None, doc="initial earth-frame velocity; default: the leader path's"),
+    "thrust_limit": Field(_thrust_limit, "none",
+                          doc="'none', 'model' (the vehicle file's max_thrust) or |tau| limits [X, Y, N] (ctrlrange)"),
+    "faults": Field(_faults, None, doc="actuator faults; default: the top-level [faults]"),
+}
+
+SCHEMA: dict[str, dict[str, Field]] = {
+    "scenario": {
+        "name": Field(string, REQUIRED, doc="run name (run folder renders/<name>/)"),
+        "description": Field(string, ""),
+        "duration": Field(number, 100.0, positive, doc="s"),
+        "timestep": Field(number, 0.001, positive, doc="physics step, s (semi-implicit Euler)"),
+        "control_every": Field(integer, 1, positive, doc="physics steps per control update"),
+        "seed": Field(integer, 0, nonneg),
+    },
+    "output": {
+        "log_every": Field(integer, 10, positive, doc="physics steps per recorded sample"),
+        "settle_tol": Field(number, 0.01, positive, doc="settling tolerance on max |x1|"),
+    },
+    "leader_path": _series(PAPER_PATH),
+    "disturbance": {
+        **_series({}),
+        "current": Field(vector(2), [0.0, 0.0], doc="constant ocean current, earth frame, m/s"),
+    },
+    "uncertainty": {
+        "nominal_scale": Field(number, 0.8, positive, doc="controller coefficients = scale x true"),
+    },
+    "formation": {
+        "a": Field(number, 0.1, positive),
+        "b": Field(number, 2.5, positive),
+        "c": Field(number, 3.5, positive),
+        "follower_repulsion": Field(boolean, False),
+    },
+    "sensors": {
+        "pose_noise": Field(vector(3), [0.0, 0.0, 0.0], doc="pose noise density, m/sqrt(Hz), rad/sqrt(Hz)"),
+        "velocity_noise": Field(vector(3), [0.0, 0.0, 0.0], doc="velocity noise density, m/s/sqrt(Hz)"),
+        "velocity_rate": Field(number, 0.0, doc="velocity sensor rate, Hz, held between samples; 0: every control step"),
+    },
+    "faults": FAULT_FIELDS,
+}
+
+
+
+
+# ------------------------------------------------------------------ law tables
+LAW_DOCS = {
+    "observer": "'paper' (eqs. 20-29), 'accel_free' (docs/model.md §12), 'none' (d_hat = 0) or an installed plug-in",
+    "controller": "'nfftsm' (the paper, eqs. 32-37), a baseline of docs/model.md §13 or an installed plug-in",
+}
+LAW_DEFAULTS = {"observer": "paper", "controller": "nfftsm"}
+
+
+def law_table(role: str, data: Any) -> dict:
+    """Resolve the ``[observer]`` or ``[controller]`` table.
+
+    ``kind`` names a registered law. The paper's law keeps its gains in the
+    table itself; every other built-in law has its own sub-table
+    ``[<role>.<name>]``, always filled with its defaults (so a sweep can vary
+    it); an installed plug-in's sub-table is filled when it is selected or given.
+    Any other key is refused.
+    """
+    from auvform_mj.config.fields import resolve_gains
+    from auvform_mj.laws import registry
+
+    if data is None:
+        data = {}
+    if not isinstance(data, dict):
+        fail(role, data, "expected a table")
+    kind = string(f"{role}.kind", data.get("kind", LAW_DEFAULTS[role]))
+    builtin = registry.builtin_names(role)
+    try:
+        chosen = registry.get(role, kind)
+    except registry.LawError:
+        fail(f"{role}.kind", kind, "must be one of " + ", ".join(repr(n) for n in registry.names(role)))
+    inline = [registry.get(role, n) for n in builtin if registry.get(role, n).inline]
+    inline_keys = [f for spec in inline for f in gains_keys(spec.gains)]
+    subs = [n for n in builtin if not registry.get(role, n).inline and registry.get(role, n).gains is not None]
+    plugin_subs = [k for k in data if k not in inline_keys and k != "kind" and k not in builtin]
+    for k in plugin_subs:
+        if k not in registry.plugins(role):
+            fail(f"{role}.{k}", data[k], "unknown key; expected one of " + ", ".join(
+                ["kind", *inline_keys, *subs, *registry.plugins(role)]))
+    out: dict = {"kind": kind}
+    for spec in inline:
+        inline_data = {k: v for k, v in data.items() if k in gains_keys(spec.gains)}
+        out.update(resolve_gains(role, inline_data, spec.gains))
+    wanted = subs + [n for n in registry.plugins(role) if n == kind or n in data]
+    for name in wanted:
+        spec = registry.get(role, name)
+        if spec.gains is None:
+            if name in data and data[name] not in ({}, None):
+                fail(f"{role}.{name}", data[name], f"the {role} {name!r} has no gains")
+            continue
+        out[name] = resolve_gains(f"{role}.{name}", data.get(name, {}), spec.gains)
+    if chosen.gains is None and kind in data and data[kind] not in ({}, None):
+        fail(f"{role}.{kind}", data[kind], f"the {role} {kind!r} has no gains")
+    return out
+
+
+def gains_keys(cls: Any) -> list[str]:
+    """Field names of a gains dataclass (none for ``None``)."""
+    import dataclasses
+
+    return [] if cls is None else [f.name for f in dataclasses.fields(cls)]

@@ -1,0 +1,118 @@
+"""What a controller and an observer are to the loop: two small protocols.
+
+Frames and shapes: every array is ``(n, 3)`` over the ``n`` vehicles of the run
+(rows in scenario order), columns ``(x, y, psi)`` in the **earth frame**, units
+m, m, rad and their time derivatives. Notation as the paper's (docs/model.md §2):
+
+- ``x1 = eta - eta_d`` (heading wrapped to (-pi, pi]) and ``x2 = eta' - eta_d'``,
+  the position and velocity errors of eq. (19), from the *sensed* state;
+- ``d_hat``: the observer's estimate of the composite disturbance, m/s^2 (eq. 29);
+- ``F = M_eta^-1 (C_eta + D_eta) eta'``: the nominal model's drift (eq. 13),
+  m/s^2, so that ``x2' = u - F - eta_d'' + d``;
+- ``eta_d_ddot``: desired acceleration;
+- ``u``: the control, an earth-frame *acceleration* command; the loop turns it
+  into the body-frame wrench ``tau = M_hat R(psi)^T u`` (eq. 37).
+
+A law keeps its own state (integrators, filters) as attributes, resets it in
+``reset`` and must not modify its inputs.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import NamedTuple, Protocol, Union, runtime_checkable
+
+import numpy as np
+
+from auvform_mj.core.hydrodynamics import Hydrodynamics
+
+
+@dataclass(frozen=True)
+class LawContext:
+    """Read-only facts a law may use, given once per run in ``reset``.
+
+    Attributes:
+        nominal: the controller's nominal model (the true one scaled by
+            ``uncertainty.nominal_scale``); ``nominal.mass`` is ``M_hat``
+            ``(n, 3)`` (kg, kg, kg m^2, added mass included).
+        thrust_limit: body-frame wrench limits ``|tau|`` ``(n, 3)`` (N, N, N m),
+            ``inf`` where unlimited.
+        control_period: seconds between two calls (``timestep * control_every``).
+        names, roles: vehicle names and ``"leader"`` / ``"follower"``, ``(n,)``.
+    """
+
+    nominal: Hydrodynamics
+    thrust_limit: np.ndarray
+    control_period: float
+    names: tuple[str, ...]
+    roles: tuple[str, ...]
+
+
+class ControlOutput(NamedTuple):
+    """What a controller returns: ``u`` ``(n, 3)`` and, optionally, its sliding
+    (or error) variable ``s`` ``(n, 3)``, recorded as the series ``s``."""
+
+    u: np.ndarray
+    s: np.ndarray | None = None
+
+
+ControlResult = Union[np.ndarray, ControlOutput, tuple]
+
+
+@runtime_checkable
+class Controller(Protocol):
+    """A formation controller, called once per control step.
+
+    ``compute`` returns ``u`` ``(n, 3)`` (earth frame, m/s^2, m/s^2, rad/s^2), or
+    ``(u, s)`` with ``s`` ``(n, 3)`` to record.
+    """
+
+    def reset(self, context: LawContext) -> None:
+        """Called once before the first control step."""
+        ...
+
+    def compute(
+        self,
+        t: float,
+        x1: np.ndarray,
+        x2: np.ndarray,
+        d_hat: np.ndarray,
+        F: np.ndarray,
+        eta_d_ddot: np.ndarray,
+    ) -> ControlResult:
+        """The control at time ``t`` (s) from the errors and estimates, each ``(n, 3)``."""
+        ...
+
+
+@runtime_checkable
+class Observer(Protocol):
+    """A disturbance observer, called once per control step.
+
+    The composite disturbance ``d`` enters ``x2' = g + d`` where ``g`` is the
+    part of the velocity error's rate the controller knows: ``g = u - F -
+    eta_d''`` (docs/model.md §6). The loop hands the observer, explicitly, the
+    ``g`` it held over the last control period.
+    """
+
+    def reset(self, context: LawContext, x2: np.ndarray) -> None:
+        """Start at the first control step with the velocity error ``x2`` ``(n, 3)``;
+        the estimate at that step is ``d_hat = 0``."""
+        ...
+
+    def update(self, x2: np.ndarray, g_prev: np.ndarray, dt: float) -> np.ndarray:
+        """The estimate ``d_hat`` ``(n, 3)`` (m/s^2) at a later control step.
+
+        Args:
+            x2: velocity error now, ``(n, 3)``.
+            g_prev: ``u - F - eta_d''`` held over the last period, ``(n, 3)``.
+            dt: the period, s.
+        """
+        ...
+
+
+def split_output(result: ControlResult) -> tuple[np.ndarray, np.ndarray | None]:
+    """``(u, s)`` from whatever a controller returned (``s`` may be ``None``)."""
+    if isinstance(result, np.ndarray):
+        return result, None
+    u, s = result
+    return np.asarray(u, dtype=float), (None if s is None else np.asarray(s, dtype=float))

@@ -1,0 +1,131 @@
+"""Laws by name: the built-in controllers and observers, and installed plug-ins.
+
+``controller.kind = "pd"`` in a scenario picks the law registered as ``pd``.
+The built-ins live one module per law under ``laws/controllers/`` and
+``laws/observers/``. A third-party package registers its own through the
+entry-point groups ``auvform_mj.controllers`` and ``auvform_mj.observers``::
+
+    # the plug-in's pyproject.toml
+    [project.entry-points."auvform_mj.controllers"]
+    mylaw = "mypkg.mylaw:SPEC"        # a LawSpec, or a class (see as_spec)
+
+Its gains then come from the scenario table ``[controller.mylaw]``, validated
+against the law's own gains dataclass (:mod:`auvform_mj.laws.gains`). Scenario
+text only ever names a law; it is never evaluated as code.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+from dataclasses import dataclass
+from importlib import metadata
+from typing import Any
+
+GROUPS = {"controller": "auvform_mj.controllers", "observer": "auvform_mj.observers"}
+
+
+@dataclass(frozen=True)
+class LawSpec:
+    """A law as the registry knows it.
+
+    Attributes:
+        name: its ``kind`` in scenarios.
+        role: ``"controller"`` or ``"observer"``.
+        build: ``build(gains) -> Controller | Observer``; ``gains`` is an
+            instance of ``gains`` (in a batch, a gain that differs between
+            formations arrives as an ``(n, 1)`` array) or ``None``.
+        gains: the gains dataclass, or ``None`` for a law without gains.
+        inline: the gains sit in the ``[controller]`` / ``[observer]`` table
+            itself (the paper's laws) rather than in ``[controller.<name>]``.
+        summary: one line for listings.
+    """
+
+    name: str
+    role: str
+    build: Callable[[Any], Any]
+    gains: type | None = None
+    inline: bool = False
+    summary: str = ""
+
+
+def as_spec(name: str, obj: Any, role: str) -> LawSpec:
+    """A :class:`LawSpec` from what an entry point names.
+
+    Either a ``LawSpec`` itself, or a class whose optional class attribute
+    ``Gains`` is its gains dataclass: it is built as ``cls(gains)`` when it has
+    gains and ``cls()`` otherwise.
+    """
+    if isinstance(obj, LawSpec):
+        if obj.role != role:
+            raise LawError(f"{GROUPS[role]} entry point {name!r} is a {obj.role}, not a {role}")
+        return obj if obj.name == name else dataclasses.replace(obj, name=name)
+    if isinstance(obj, type):
+        gains = getattr(obj, "Gains", None)
+        if gains is not None and not dataclasses.is_dataclass(gains):
+            raise LawError(f"{GROUPS[role]} entry point {name!r}: {obj.__name__}.Gains must be a dataclass")
+        build = (lambda g, cls=obj: cls(g)) if gains is not None else (lambda g, cls=obj: cls())
+        doc = (obj.__doc__ or "").strip().splitlines()
+        return LawSpec(name, role, build, gains, False, doc[0] if doc else "")
+    raise LawError(f"{GROUPS[role]} entry point {name!r} must name a LawSpec or a class, not {type(obj).__name__}")
+
+
+class LawError(ValueError):
+    """An unknown law, or a plug-in that does not load."""
+
+
+def _builtins(role: str) -> dict[str, LawSpec]:
+    if role == "controller":
+        from auvform_mj.laws.controllers import nfftsm, ntsm, pd, smc
+
+        mods: tuple[Any, ...] = (nfftsm, pd, smc, ntsm)
+    else:
+        from auvform_mj.laws.observers import accel_free, none, paper
+
+        mods = (paper, accel_free, none)
+    return {m.SPEC.name: m.SPEC for m in mods}
+
+
+def builtin_names(role: str) -> tuple[str, ...]:
+    """Names of the built-in laws of a role, in documentation order."""
+    return tuple(_builtins(role))
+
+
+_PLUGINS: dict[str, dict[str, LawSpec]] = {}
+
+
+def plugins(role: str) -> dict[str, LawSpec]:
+    """Installed third-party laws of a role (loaded once per process)."""
+    if role not in _PLUGINS:
+        found: dict[str, LawSpec] = {}
+        builtin = _builtins(role)
+        for ep in metadata.entry_points(group=GROUPS[role]):
+            if ep.name in builtin:
+                raise LawError(f"{GROUPS[role]} entry point {ep.name!r} clashes with the built-in {role} of that name")
+            try:
+                obj = ep.load()
+            except Exception as exc:  # a broken plug-in is named, not fatal to other laws
+                raise LawError(f"{GROUPS[role]} entry point {ep.name!r} ({ep.value}) failed to load: {exc}") from exc
+            found[ep.name] = as_spec(ep.name, obj, role)
+        _PLUGINS[role] = found
+    return _PLUGINS[role]
+
+
+def names(role: str) -> tuple[str, ...]:
+    """Every law of a role: built-ins first, then installed plug-ins."""
+    return builtin_names(role) + tuple(sorted(plugins(role)))
+
+
+def get(role: str, name: str) -> LawSpec:
+    """The law registered as ``name``.
+
+    Raises:
+        LawError: no such law (the message lists the known ones).
+    """
+    builtin = _builtins(role)
+    if name in builtin:
+        return builtin[name]
+    found = plugins(role)
+    if name in found:
+        return found[name]
+    raise LawError(f"no {role} named {name!r}; known: " + ", ".join(names(role)))

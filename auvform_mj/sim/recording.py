@@ -1,0 +1,75 @@
+"""What a run records: the per-vehicle series, preallocated, and the sinks that watch the loop.
+
+Recording observes the loop and never feeds back: samples every
+``output.log_every`` physics steps, from ``t = 0``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+#: Per-vehicle series recorded every sample, each ``(T, N, 3)``: name -> meaning.
+SERIES = {
+    "eta": "pose (x, y, psi), earth frame, m m rad (heading unwrapped)",
+    "eta_dot": "velocity, earth frame, m/s m/s rad/s",
+    "nu": "velocity (u, v, r), body frame",
+    "eta_d": "desired pose, earth frame",
+    "eta_d_dot": "desired velocity, earth frame",
+    "eta_d_ddot": "desired acceleration, earth frame",
+    "x1": "true position error eta - eta_d, heading wrapped to (-pi, pi] (eq. 19)",
+    "x2": "true velocity error eta' - eta_d' (eq. 19)",
+    "s": "sliding variable S (eq. 32; a baseline's own s)",
+    "d_hat": "observer estimate of the composite disturbance, m/s^2 (eq. 29)",
+    "d_true": "composite disturbance, qacc - u + F (true state), same step (docs/model.md §6)",
+    "u": "control in acceleration units, earth frame (eqs. 36-37)",
+    "tau_cmd": "controller command tau_A = M_hat R^T u, body frame, N N N.m",
+    "tau_applied": "delivered wrench E tau_A + tau_bar (after limits), body frame",
+    "eta_sensed": "pose the controller sensed (docs/model.md §11; equals eta without sensor noise)",
+    "eta_dot_sensed": "earth-frame velocity the controller sensed (noise, sample-and-hold)",
+}
+
+#: ``sink(index, t, sample)`` after each recorded sample; ``sample`` maps each
+#: :data:`SERIES` name to an ``(N, 3)`` array, which a sink must not modify.
+Sink = Callable[[int, float, dict], None]
+
+
+@dataclass
+class Recording:
+    """Samples of a run: ``t`` ``(T,)`` and each recorded series ``(T, N, 3)``."""
+
+    names: list[str]
+    roles: list[str]
+    t: np.ndarray
+    series: dict[str, np.ndarray]
+    count: int = 0
+    diverged: dict | None = None
+    extras: dict = field(default_factory=dict)
+
+    @classmethod
+    def allocate(cls, names: Sequence[str], roles: Sequence[str], n_samples: int,
+                 keys: Sequence[str] = tuple(SERIES)) -> Recording:
+        n = len(names)
+        return cls(list(names), list(roles), np.zeros(n_samples), {k: np.zeros((n_samples, n, 3)) for k in keys})
+
+    def store(self, t: float, sample: dict) -> int:
+        """Append one sample; returns its index."""
+        j = self.count
+        self.t[j] = t
+        for key, series in self.series.items():
+            series[j] = sample[key]
+        self.count = j + 1
+        return j
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """The recorded part (``count`` samples) in the run-folder layout."""
+        out = {"t": self.t[: self.count], "names": np.array(self.names), "roles": np.array(self.roles)}
+        out.update({k: v[: self.count] for k, v in self.series.items()})
+        return out
+
+    def part(self, rows: np.ndarray, count: int, diverged: dict | None) -> Recording:
+        """One formation's recording (vehicle ``rows``, first ``count`` samples) of a batch."""
+        return Recording([self.names[i] for i in rows], [self.roles[i] for i in rows], self.t[:count].copy(),
+                         {k: v[:count, rows] for k, v in self.series.items()}, count, diverged)

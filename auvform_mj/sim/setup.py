@@ -1,0 +1,175 @@
+"""Everything a run (or a batch of runs) needs, built once from typed scenarios.
+
+Vehicles of all formations of a batch are concatenated in scenario order;
+``form`` gives each vehicle's formation. A gain that differs between the
+formations of a batch becomes a per-vehicle ``(n, 1)`` array, so the laws'
+NumPy broadcasting runs all of them at once (:func:`stack_gains`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from auvform_mj.config.resources import load_vehicle_model, resolve_model_path
+from auvform_mj.config.scenario import Scenario
+from auvform_mj.core.faults import FaultSchedule
+from auvform_mj.core.hydrodynamics import Hydrodynamics
+from auvform_mj.core.reference import ApfParams, HarmonicBatch, HarmonicSeries
+from auvform_mj.laws.bounds import scenario_bounds
+from auvform_mj.sim.plant import FormationPlant, PlantGroup, VehicleSpec
+
+
+def stack_gains(gains: Sequence[Any], rows: np.ndarray) -> Any:
+    """One gains object for many formations: a field that differs between them
+    becomes a per-row ``(len(rows), 1)`` array (``rows``: formation of each row)."""
+    first = gains[0]
+    if first is None or all(g == first for g in gains[1:]):
+        return first
+    vals = {}
+    for f in dataclasses.fields(first):
+        col = [getattr(g, f.name) for g in gains]
+        vals[f.name] = col[0] if all(c == col[0] for c in col) else np.asarray(col, dtype=float)[rows][:, None]
+    return type(first)(**vals)
+
+
+def batch_key(scn: Scenario) -> tuple:
+    """Scenarios with equal keys can run in one batch (with ``formation.follower_repulsion``
+    off, or alone): same time grid, sensor rate and laws."""
+    s = scn.scenario
+    return (s.timestep, s.duration, s.control_every, scn.output.log_every, scn.observer.kind,
+            scn.controller.kind, scn.sensors.velocity_rate, scn.formation.follower_repulsion)
+
+
+@dataclass
+class Setup:
+    """The compiled plant and the parameters of one run or a batch.
+
+    Attributes:
+        scenarios: the scenarios, one per formation.
+        plant: the MuJoCo door (:class:`~auvform_mj.sim.plant.PlantGroup`).
+        nominal: the controller's model (true coefficients x ``nominal_scale``).
+        apf, leader_path, disturbance, faults: the reference, ``w(t)`` and eq. (12)'s timeline.
+        names, roles, form: per vehicle ``(n,)``.
+        leader: row of the (first) leader; followers: rows of the followers.
+        h: physics timestep, s; n_steps: physics steps.
+    """
+
+    scenarios: list[Scenario]
+    plant: PlantGroup
+    nominal: Hydrodynamics
+    apf: ApfParams
+    leader_path: HarmonicBatch
+    disturbance: HarmonicBatch
+    faults: FaultSchedule
+    names: list[str]
+    roles: list[str]
+    form: np.ndarray
+    leader: int
+    followers: np.ndarray
+    h: float
+    n_steps: int
+
+    @property
+    def scenario(self) -> Scenario:
+        return self.scenarios[0]
+
+    @property
+    def control_every(self) -> int:
+        return self.scenarios[0].scenario.control_every
+
+    @property
+    def log_every(self) -> int:
+        return self.scenarios[0].output.log_every
+
+    @property
+    def bounds(self) -> dict[str, float]:
+        """Fixed-time bounds of the first (or only) scenario."""
+        return self.bounds_of(0)
+
+    def bounds_of(self, f: int) -> dict[str, float]:
+        return scenario_bounds(self.scenarios[f])
+
+    def members(self, f: int) -> np.ndarray:
+        """Vehicle rows of formation ``f``."""
+        return np.nonzero(self.form == f)[0]
+
+    def gains(self, role: str) -> Any:
+        """The selected law's gains of every formation, stacked (:func:`stack_gains`)."""
+        return stack_gains([getattr(s, role).params for s in self.scenarios], self.form)
+
+    def initial_state(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(eta0, eta_dot0)`` of every vehicle, ``(n, 3)``."""
+        vs = [v for s in self.scenarios for v in s.vehicles]
+        return np.array([v.eta0 for v in vs], dtype=float), np.array([v.eta_dot0 for v in vs], dtype=float)
+
+    def initial_offsets(self) -> np.ndarray:
+        """``delta_i(0)`` of every follower, ``(n_followers, 2)``, m."""
+        vs = [v for s in self.scenarios for v in s.vehicles if v.role == "follower"]
+        return np.array([v.offset for v in vs], dtype=float).reshape(-1, 2)
+
+    def thrust_limit(self) -> np.ndarray:
+        """``|tau|`` limits ``(n, 3)``, ``inf`` where unlimited."""
+        return np.minimum(-self.plant.ctrl_lo, self.plant.ctrl_hi)
+
+
+def _plants(scns: Sequence[Scenario], chunk_bodies: int) -> tuple[PlantGroup, list[str], list[str], list[int]]:
+    """MuJoCo models of the formations, at most ``chunk_bodies`` vehicles each (formations are not split)."""
+    timestep = scns[0].scenario.timestep
+    plants, chunk, chunk_current, names, roles, form = [], [], [], [], [], []
+    for f, s in enumerate(scns):
+        specs, cur = [], []
+        for v in s.vehicles:
+            model = load_vehicle_model(resolve_model_path(v.model))
+            # Unique MuJoCo names across a batch; a single run keeps the plain names.
+            specs.append(VehicleSpec(v.name if len(scns) == 1 else f"f{f}_{v.name}", model, v.thrust_limit))
+            cur.append(list(s.disturbance.current))
+            names.append(v.name)
+            roles.append(v.role)
+            form.append(f)
+        if chunk and len(chunk) + len(specs) > chunk_bodies:
+            plants.append(FormationPlant(chunk, timestep, np.array(chunk_current)))
+            chunk, chunk_current = [], []
+        chunk += specs
+        chunk_current += cur
+    plants.append(FormationPlant(chunk, timestep, np.array(chunk_current)))
+    return PlantGroup(plants), names, roles, form
+
+
+def build(scns: Scenario | Sequence[Scenario], chunk_bodies: int = 30) -> Setup:
+    """Compile the plant(s) and parameters of one scenario or of compatible ones (:func:`batch_key`).
+
+    Raises:
+        ValueError: the scenarios cannot share one loop.
+    """
+    scns = [scns] if isinstance(scns, Scenario) else list(scns)
+    if len({batch_key(s) for s in scns}) > 1:
+        raise ValueError("scenarios in one batch must share timestep, duration, control_every, log_every, "
+                         "observer and controller kinds, sensors.velocity_rate and follower_repulsion")
+    if len(scns) > 1 and scns[0].formation.follower_repulsion:
+        raise ValueError("follower repulsion couples a formation's followers: run such scenarios one at a time")
+    plant, names, roles, form_list = _plants(scns, chunk_bodies)
+    form = np.array(form_list, dtype=np.intp)
+    followers = np.array([i for i, r in enumerate(roles) if r == "follower"], dtype=np.intp)
+    scale = np.array([s.uncertainty.nominal_scale for s in scns])
+    sc = scns[0].scenario
+    return Setup(
+        scenarios=scns,
+        plant=plant,
+        nominal=plant.hydro.scaled(scale[form][:, None] if len(set(scale)) > 1 else scale[0]),
+        apf=stack_gains([ApfParams(**dataclasses.asdict(s.formation)) for s in scns], form[followers]),
+        leader_path=HarmonicBatch([HarmonicSeries.from_terms(s.leader_path.axes()) for s in scns]),
+        disturbance=HarmonicBatch([HarmonicSeries.from_terms(s.disturbance.axes()) for s in scns]),
+        faults=FaultSchedule.from_vehicles([v for s in scns for v in s.vehicles], sc.timestep),
+        names=names,
+        roles=roles,
+        form=form,
+        leader=roles.index("leader"),
+        followers=followers,
+        h=sc.timestep,
+        n_steps=scns[0].n_steps,
+    )

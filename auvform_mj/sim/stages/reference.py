@@ -1,0 +1,33 @@
+"""Stage *reference*: the leader path and the followers' APF-shaped desired states (docs/model.md §5).
+
+The leader's reference ``eta_l(t)`` and its derivatives come from its harmonic
+path; each follower's desired state is the leader's plus its APF offset
+``delta_i``, whose flow (eqs. 5-9) is integrated here with forward Euler at the
+control rate. State: the offsets ``delta`` ``(n_followers, 2)``, m.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from auvform_mj.core.reference import ApfParams, HarmonicBatch, apf_flow, desired_states
+
+
+class FormationReference:
+    """Desired pose, velocity and acceleration of every vehicle, each ``(n, 3)``, earth frame."""
+
+    def __init__(self, path: HarmonicBatch, apf: ApfParams, delta0: np.ndarray, form: np.ndarray,
+                 followers: np.ndarray, period: float):
+        self.path, self.apf, self.form, self.followers, self.period = path, apf, form, followers, period
+        self.delta = np.asarray(delta0, dtype=float).reshape(-1, 2)
+
+    def desired(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(eta_d, eta_d', eta_d'')`` at time ``t``; advances the offsets by one control period."""
+        lead = self.path.evaluate(t, 2)[:, self.form]
+        if len(self.delta):
+            d1, d2 = apf_flow(self.delta, self.apf)
+        else:
+            d1 = d2 = self.delta
+        out = desired_states(lead, self.delta, d1, d2, self.followers)
+        self.delta = self.delta + self.period * d1  # APF offsets, forward Euler at the control rate
+        return out
