@@ -8,6 +8,7 @@ resolved scenario only: the checks and their one-line errors live in the schema.
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -161,15 +162,15 @@ def _faults(d: dict) -> FaultSettings:
 def _law(d: dict, role: str) -> LawSettings:
     from auvform_mj.laws import registry
 
-    tables = {}
+    tables: dict[str, Any] = {}
     for name, val in d.items():
-        if name == "kind" or not isinstance(val, dict):
-            continue
-        tables[name] = registry.get(role, name).gains(**val)
+        gains = registry.get(role, name).gains if name != "kind" and isinstance(val, dict) else None
+        if gains is not None:
+            tables[name] = gains(**val)
     for name in registry.builtin_names(role):
         spec = registry.get(role, name)
-        if spec.inline:
-            tables[name] = spec.gains(**{k: d[k] for k in spec.gains.__dataclass_fields__})
+        if spec.inline and spec.gains is not None:
+            tables[name] = spec.gains(**{f.name: d[f.name] for f in dataclasses.fields(spec.gains)})
     return LawSettings(d["kind"], tables)
 
 
@@ -181,7 +182,7 @@ def records(resolved: dict) -> dict[str, Any]:
         "scenario": RunSettings(**r["scenario"]),
         "output": OutputSettings(**r["output"]),
         "leader_path": Series3(*(_terms(r["leader_path"][a]) for a in ("x", "y", "psi"))),
-        "disturbance": DisturbanceSettings(*(_terms(r["disturbance"][a]) for a in ("x", "y", "psi")),
+        "disturbance": DisturbanceSettings(*(_terms(r["disturbance"][a]) for a in ("x", "y", "psi")),  # type: ignore[misc, arg-type]
                                            current=tuple(r["disturbance"]["current"])),
         "uncertainty": UncertaintySettings(**r["uncertainty"]),
         "formation": FormationSettings(**r["formation"]),

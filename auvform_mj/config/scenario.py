@@ -86,7 +86,7 @@ def resolve(data: dict, base_dir: Path | None = None) -> dict:
     f = out["formation"]
     if f["a"] >= f["b"] * math.sqrt(f["c"] / 2.0) * math.exp(-0.5):
         fail("formation.a", f["a"], "too large for formation.b and .c: the APF has no equilibrium distance")
-    out["vehicles"] = _vehicles(data.get("vehicles"), out, base_dir)
+    out["vehicles"] = _vehicles(data.get("vehicles"), out, base_dir)  # type: ignore[assignment]
     return out
 
 

@@ -138,7 +138,8 @@ SCHEMA: dict[str, dict[str, Field]] = {
     "sensors": {
         "pose_noise": Field(vector(3), [0.0, 0.0, 0.0], doc="pose noise density, m/sqrt(Hz), rad/sqrt(Hz)"),
         "velocity_noise": Field(vector(3), [0.0, 0.0, 0.0], doc="velocity noise density, m/s/sqrt(Hz)"),
-        "velocity_rate": Field(number, 0.0, doc="velocity sensor rate, Hz, held between samples; 0: every control step"),
+        "velocity_rate": Field(number, 0.0,
+                               doc="velocity sensor rate, Hz, held between samples; 0: every control step"),
     },
     "faults": FAULT_FIELDS,
 }
@@ -186,6 +187,7 @@ def law_table(role: str, data: Any) -> dict:
                 ["kind", *inline_keys, *subs, *registry.plugins(role)]))
     out: dict = {"kind": kind}
     for spec in inline:
+        assert spec.gains is not None  # an inline law has gains
         inline_data = {k: v for k, v in data.items() if k in gains_keys(spec.gains)}
         out.update(resolve_gains(role, inline_data, spec.gains))
     wanted = subs + [n for n in registry.plugins(role) if n == kind or n in data]

@@ -42,7 +42,7 @@ class Hydrodynamics:
         """Diagonal of ``M = M_RB + M_A``: ``(m11, m22, m33)``, shape ``(n, 3)``."""
         return self.rigid + self.added
 
-    def scaled(self, factor: float) -> Hydrodynamics:
+    def scaled(self, factor: float | np.ndarray) -> Hydrodynamics:
         """Nominal model: every coefficient times ``factor`` (SPEC §4, 0.8 default)."""
         return Hydrodynamics(
             self.rigid * factor, self.added * factor, self.d_lin * factor, self.d_quad * factor

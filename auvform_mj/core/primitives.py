@@ -2,7 +2,8 @@
 
 Every function acts element by element on NumPy arrays of any shape, usually
 ``(n_vehicles, 3)``; scalar parameters may also be arrays that broadcast
-against them (``(n_vehicles, 1)`` for per-vehicle gains in batched runs). Earth-frame 3-vectors are ``(x, y, psi)``, body-frame
+against them (``(n_vehicles, 1)`` for per-vehicle gains in batched runs).
+Earth-frame 3-vectors are ``(x, y, psi)``, body-frame
 3-vectors ``(u, v, r)``.
 """
 

@@ -15,7 +15,8 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -38,9 +39,15 @@ class HarmonicSeries:
     omega: np.ndarray
     phase: np.ndarray
     axis: np.ndarray
+    # Plain-float copies for the scalar evaluation loop (filled in __post_init__).
+    _axes: list[int] = field(init=False, repr=False, compare=False)
+    _omega: list[float] = field(init=False, repr=False, compare=False)
+    _phase: list[float] = field(init=False, repr=False, compare=False)
+    _cos: list[float] = field(init=False, repr=False, compare=False)
+    _sin: list[float] = field(init=False, repr=False, compare=False)
 
     @classmethod
-    def from_terms(cls, axes: Sequence[Sequence[dict]]) -> HarmonicSeries:
+    def from_terms(cls, axes: Sequence[Sequence[Any]]) -> HarmonicSeries:
         """Build from three lists of terms with ``c0, c1, cos, sin, omega, phase``
         (dicts, missing keys 0, or :class:`~auvform_mj.config.records.Term` records)."""
         val = lambda t, k: float(t.get(k, 0.0) if isinstance(t, Mapping) else getattr(t, k))  # noqa: E731
@@ -103,15 +110,17 @@ class HarmonicBatch:
     """
 
     def __init__(self, series: Sequence[HarmonicSeries]):
-        keys, uniq, self.index = {}, [], []
+        keys: dict[tuple, int] = {}
+        uniq: list[HarmonicSeries] = []
+        index: list[int] = []
         for s in series:
             key = tuple(np.concatenate([s.c0, s.c1, s.cos, s.sin, s.omega, s.phase, s.axis.ravel()]).tolist())
             if key not in keys:
                 keys[key] = len(uniq)
                 uniq.append(s)
-            self.index.append(keys[key])
+            index.append(keys[key])
         self.series, self.F, U = uniq, len(series), len(uniq)
-        self.index = np.array(self.index, dtype=np.intp)
+        self.index = np.array(index, dtype=np.intp)
         self.is_zero = all(s.is_zero for s in uniq)
         if U > 1:
             self.c0 = np.array([s.c0 for s in uniq])

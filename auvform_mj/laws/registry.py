@@ -61,8 +61,8 @@ def as_spec(name: str, obj: Any, role: str) -> LawSpec:
             raise LawError(f"{GROUPS[role]} entry point {name!r} is a {obj.role}, not a {role}")
         return obj if obj.name == name else dataclasses.replace(obj, name=name)
     if isinstance(obj, type):
-        gains = getattr(obj, "Gains", None)
-        if gains is not None and not dataclasses.is_dataclass(gains):
+        gains: type | None = getattr(obj, "Gains", None)
+        if gains is not None and not (isinstance(gains, type) and dataclasses.is_dataclass(gains)):
             raise LawError(f"{GROUPS[role]} entry point {name!r}: {obj.__name__}.Gains must be a dataclass")
         build = (lambda g, cls=obj: cls(g)) if gains is not None else (lambda g, cls=obj: cls())
         doc = (obj.__doc__ or "").strip().splitlines()

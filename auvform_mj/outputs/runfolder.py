@@ -11,7 +11,7 @@ import json
 import os
 import tempfile
 from pathlib import Path
-from typing import Callable, Iterator
+from typing import Any, Callable, Iterator
 
 import numpy as np
 
@@ -50,7 +50,7 @@ def atomic_write(path: Path, write: Callable[[object], None], binary: bool = Fal
         os.fsync(f.fileno())
 
 
-def write_run(folder: Path, resolved: dict, arrays: dict, metrics: dict) -> Path:
+def write_run(folder: Path, resolved: Any, arrays: dict, metrics: dict) -> Path:
     """Write the three files of a run folder; returns the folder."""
     folder = Path(folder)
     atomic_write(folder / SCENARIO, lambda f: f.write(scenario_mod.dumps(resolved)))

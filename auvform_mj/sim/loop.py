@@ -1,4 +1,4 @@
-"""The closed loop, as named stages: sense -> reference -> observe -> control -> actuate -> disturb -> physics -> record.
+"""The closed loop as named stages: sense, reference, observe, control, actuate, disturb, physics, record.
 
 Each physics step ``k`` (time ``t = k h``), in the manner of dm_control's
 small hooks, :class:`Loop` calls:

@@ -173,7 +173,8 @@ class FormationPlant:
 
 
 def hydro_force(
-    hyd: Hydrodynamics, current: np.ndarray | None, psi: np.ndarray, nu: np.ndarray, tau_c: np.ndarray, tau_d: np.ndarray
+    hyd: Hydrodynamics, current: np.ndarray | None, psi: np.ndarray, nu: np.ndarray,
+    tau_c: np.ndarray, tau_d: np.ndarray,
 ) -> np.ndarray:
     """Generalised force ``R (M_RB nu' + C_RB(nu) nu - tau_c)`` of SPEC §10, ``(n, 3)``.
 

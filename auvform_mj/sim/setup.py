@@ -120,7 +120,12 @@ class Setup:
 def _plants(scns: Sequence[Scenario], chunk_bodies: int) -> tuple[PlantGroup, list[str], list[str], list[int]]:
     """MuJoCo models of the formations, at most ``chunk_bodies`` vehicles each (formations are not split)."""
     timestep = scns[0].scenario.timestep
-    plants, chunk, chunk_current, names, roles, form = [], [], [], [], [], []
+    plants: list[FormationPlant] = []
+    chunk: list[VehicleSpec] = []
+    chunk_current: list[list[float]] = []
+    names: list[str] = []
+    roles: list[str] = []
+    form: list[int] = []
     for f, s in enumerate(scns):
         specs, cur = [], []
         for v in s.vehicles:

@@ -17,7 +17,8 @@ HUGE = 1e10  # mjMAXVAL
 
 def diverged_record(t: float, vehicle: str, what: str) -> dict:
     """The ``diverged`` entry of a recording and ``metrics.json``."""
-    return {"t": t, "vehicle": vehicle, "message": f"diverged at t = {t:.3f} s: {what} (vehicle {vehicle}); run stopped"}
+    message = f"diverged at t = {t:.3f} s: {what} (vehicle {vehicle}); run stopped"
+    return {"t": t, "vehicle": vehicle, "message": message}
 
 
 class DivergenceGuard:
