@@ -1,5 +1,6 @@
 """The public Python API: load, Scenario, simulate, Run, plug-in laws, the example, the layering."""
 
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -62,9 +63,9 @@ def test_a_python_object_is_a_controller_without_registering():
 
 @pytest.mark.slow
 def test_a_law_installed_through_an_entry_point_is_selectable_by_kind(tmp_path):
-    target = tmp_path / "site"
-    pip = [sys.executable, "-m", "pip", "install", "-q", "--no-deps", "--target",
-           str(target), str(ROOT / "tests" / "plugin_law")]
+    target, src = tmp_path / "site", tmp_path / "plugin_law"
+    shutil.copytree(ROOT / "tests" / "plugin_law", src)  # pip builds in the source folder: not in the repo
+    pip = [sys.executable, "-m", "pip", "install", "-q", "--no-deps", "--target", str(target), str(src)]
     subprocess.run(pip, check=True, capture_output=True)
     code = (
         "import auvform_mj as af, numpy as np\n"
