@@ -1,0 +1,406 @@
+"""A Gymnasium environment: a learning agent drives one follower of a formation.
+
+``pip install -e '.[gym]'``, then::
+
+    import gymnasium as gym
+    import auvform_mj.gym  # registers auvform_mj/FormationFollower-v0
+
+    env = gym.make("auvform_mj/FormationFollower-v0", control_every=100)  # 10 Hz agent
+    obs, info = env.reset(seed=0)
+    obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
+
+Gymnasium 1.x has no plug-in registration (``gymnasium.envs`` entry points
+were dropped in 1.0), so the environment registers when this module is
+imported; ``gym.make("auvform_mj.gym:auvform_mj/FormationFollower-v0")``
+imports it for you.
+
+Any scenario works (default ``paper_case1``). One follower (default the first)
+takes its body-frame wrench from the agent; every other vehicle runs the
+scenario's own controller and observer, through the very stages of
+:class:`auvform_mj.sim.loop.Loop` (the loop is subclassed, not rewritten), so
+their trajectories are bit-identical to :func:`auvform_mj.simulate` of the
+same scenario (the formation's reference depends on the APF offsets, never on
+the followers' actual poses, and MuJoCo has contacts off).
+
+Action: ``Box(-1, 1, (3,), float32)``, the normalised body-frame wrench
+``a = (X, Y, N) / scale`` of the controlled follower, held for
+``control_every`` physics steps and clipped to [-1, 1]. ``scale`` per axis:
+the vehicle's ``thrust_limit`` if the scenario sets one, otherwise the vehicle
+model file's ``[limits] max_thrust`` (default AUV: 1000 N, 1000 N, 400 N m;
+REMUS 100: 20 N, 20 N, 5 N m), or the ``action_scale`` argument, which
+overrides both. The command ``tau_A = scale * a`` is the actuator command of
+eq. (12): the plant delivers ``E(t) tau_A + tau_bar(t)`` (the scenario's
+faults), clipped to the thrust limits.
+
+Observation: ``Box(-inf, inf, (9,), float64)``, from the true state at the
+end of the step (the scenario laws see the sensed state, docs/model.md §11):
+
+=====  ===========  ==============================================  =====
+index  name         meaning, frame                                  unit
+=====  ===========  ==============================================  =====
+0      x1_x         x - x_d, earth frame (eq. 19)                   m
+1      x1_y         y - y_d, earth frame                            m
+2      x1_psi       psi - psi_d, wrapped to (-pi, pi]               rad
+3      x2_x         x' - x_d', earth frame                          m/s
+4      x2_y         y' - y_d', earth frame                          m/s
+5      x2_psi       psi' - psi_d'                                   rad/s
+6      rel_forward  follower - leader position, leader body frame   m
+                    (along the leader's heading)
+7      rel_port     same, to the leader's left (port)               m
+8      rel_psi      psi - psi_leader, wrapped to (-pi, pi]          rad
+=====  ===========  ==============================================  =====
+
+``eta_d`` is the follower's desired pose, the leader's path plus its APF
+offset (docs/model.md §5), exactly as the recorded series ``x1``, ``x2``.
+
+Reward: ``r = -(|x1|^2 + w |a|^2)`` after each step, ``x1`` as in
+observation 0-2 (m^2 and rad^2 summed as numbers) and ``a`` the clipped
+normalised action; ``w = 0.01`` by default, so full thrust on all three axes
+costs as much as 0.17 m of position error.
+
+Episode: starts at the scenario's initial state; ``truncated`` when the
+scenario's ``duration`` is reached (``max_episode_steps = ceil(duration /
+(timestep * control_every))``; the last step may be shorter);
+``terminated`` when the loop's divergence guard stops the run (a non-finite or
+huge wrench or force, or MuJoCo rejecting the state) or the observation is
+not finite; ``info["diverged"]`` then says where and why.
+
+Seeding: ``reset(seed=s)`` runs the episode with ``scenario.seed = s`` (the
+seed of the sensor noise, the scenario's only randomness), so the other
+vehicles follow ``simulate(load(scenario, {"scenario.seed": s}))``;
+``reset()`` draws the episode's seed from the environment's ``np_random``.
+
+``render_mode="rgb_array"``: a top view of the plant's own MuJoCo model,
+following the controlled follower and the leader, with the follower's desired
+position as a translucent sphere (:class:`FrameRenderer`).
+:meth:`FormationFollowerEnv.episode` returns the episode so far as a
+:class:`~auvform_mj.sim.run.Run` (``.save(folder)``, then ``auvform render``
+makes the project's full video of it).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import gymnasium
+import numpy as np
+from gymnasium import spaces
+
+from auvform_mj.config.resources import load_vehicle_model, resolve_model_path
+from auvform_mj.config.scenario import Scenario, load
+from auvform_mj.core.primitives import rotate, rotate_t, wrap_angle
+from auvform_mj.sim.loop import Loop, errors
+from auvform_mj.sim.plant import JOINTS
+from auvform_mj.sim.recording import SERIES
+from auvform_mj.sim.run import Run
+from auvform_mj.sim.setup import Setup, build
+from auvform_mj.sim.simulate import default_laws
+
+ENV_ID = "auvform_mj/FormationFollower-v0"
+DEFAULT_W = 0.01
+#: Names of the observation's entries, in order (see the module's table).
+OBSERVATION = ("x1_x", "x1_y", "x1_psi", "x2_x", "x2_y", "x2_psi", "rel_forward", "rel_port", "rel_psi")
+
+
+class AgentLoop(Loop):
+    """The closed loop with one vehicle's wrench given from outside.
+
+    Every stage runs as in :class:`~auvform_mj.sim.loop.Loop`; before each
+    physics step the command of row ``row`` is replaced by :attr:`tau_agent`
+    (body frame, N, N, N m), which then passes the actuate stage (faults and
+    limits) like any command. On a control step the recorded ``u`` of that row
+    and the known input its observer receives are those of the agent's wrench,
+    ``u = R(psi_sensed) tau_agent / M_hat``, so the row's ``d_true`` and
+    ``d_hat`` stay meaningful.
+    """
+
+    def __init__(self, setup: Setup, controller: Any, observer: Any, row: int):
+        super().__init__(setup, controller, observer, tuple(SERIES))
+        self.row = row
+        self.tau_agent = np.zeros(3)
+
+    def physics_step(self, k: int, t: float, eta: np.ndarray, eta_dot: np.ndarray, nu: np.ndarray):
+        r = self.row
+        if k % self.setup.control_every == 0:  # control_step(k) has just run
+            c = self.ctl
+            psi = c["eta_sensed"][r : r + 1, 2]
+            u_row = rotate(psi, (self.tau_agent / self.nominal.mass[r])[None])[0]
+            u = c["u"].copy()  # the law's own array stays untouched
+            u[r] = u_row
+            c["u"] = u
+            assert self.observe.g_prev is not None
+            self.observe.g_prev[r] = u_row - c["F"][r] - c["eta_d_ddot"][r]
+        self.tau_cmd[r] = self.tau_agent
+        return super().physics_step(k, t, eta, eta_dot, nu)
+
+
+def full_action_scale(scn: Scenario, setup: Setup, row: int) -> np.ndarray:
+    """Wrench of a full action ``(3,)``: ``thrust_limit``, else the model's ``max_thrust``.
+
+    Raises:
+        ValueError: neither is set (pass ``action_scale``).
+    """
+    v = scn.vehicles[row]
+    if v.thrust_limit is not None:
+        return setup.thrust_limit()[row].astype(float)
+    model = load_vehicle_model(resolve_model_path(v.model))
+    if model.max_thrust is None:
+        raise ValueError(f"vehicles[{row}] ({v.name}): no thrust_limit and model {v.model!r} has no "
+                         "[limits] max_thrust; pass action_scale=(X, Y, N) to scale the action")
+    return np.asarray(model.max_thrust, dtype=float)
+
+
+class FormationFollowerEnv(gymnasium.Env[np.ndarray, np.ndarray]):
+    """One follower of a formation scenario under the agent's wrench (see the module docstring).
+
+    Args:
+        scenario: a shipped name, a path, a document or a :class:`~auvform_mj.Scenario`.
+        overrides: key path -> value applied to it (``{"scenario.duration": 10.0}``).
+        follower: name of the controlled follower (default: the first follower).
+        control_every: physics steps per agent action; a multiple of the
+            scenario's ``scenario.control_every`` (default: that value, i.e.
+            the agent acts at the scenario's control rate).
+        w: weight of the action penalty in the reward.
+        render_mode: ``None`` or ``"rgb_array"``.
+        action_scale: wrench of a full action ``(X, Y, N)``, N, N, N m
+            (default: the thrust limit, else the model's ``max_thrust``).
+        width, height: frame size of ``rgb_array`` renders, pixels.
+
+    Attributes:
+        scenario: the scenario of the current episode (its ``scenario.seed`` is the episode's).
+        follower, row: the controlled follower's name and vehicle row; leader: the leader's row.
+        scale: the action scale ``(3,)``; max_episode_steps: agent steps per episode.
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
+
+    def __init__(
+        self,
+        scenario: str | Path | Scenario | Mapping[str, Any] = "paper_case1",
+        overrides: Mapping[str, Any] | None = None,
+        follower: str | None = None,
+        control_every: int | None = None,
+        w: float = DEFAULT_W,
+        render_mode: str | None = None,
+        action_scale: Sequence[float] | None = None,
+        width: int = 480,
+        height: int = 480,
+    ):
+        self.scenario = load(scenario, overrides)
+        self._setup = build(self.scenario)
+        names, roles = self._setup.names, self._setup.roles
+        followers = [n for n, r in zip(names, roles) if r == "follower"]
+        if not followers:
+            raise ValueError(f"scenario {self.scenario.name!r} has no follower to control")
+        self.follower = follower if follower is not None else followers[0]
+        if self.follower not in followers:
+            raise ValueError(f"follower = {self.follower!r}: expected one of {', '.join(followers)}")
+        self.row, self.leader = names.index(self.follower), self._setup.leader
+        law_every = self.scenario.scenario.control_every
+        self.control_every = law_every if control_every is None else int(control_every)
+        if self.control_every < 1 or self.control_every % law_every:
+            raise ValueError(f"control_every = {control_every!r}: expected a positive multiple of the scenario's "
+                             f"scenario.control_every = {law_every}")
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode = {render_mode!r}: expected None or 'rgb_array'")
+        self.render_mode, self.w = render_mode, float(w)
+        self.scale = (full_action_scale(self.scenario, self._setup, self.row) if action_scale is None
+                      else np.asarray(action_scale, dtype=float).reshape(3))
+        if not (np.all(np.isfinite(self.scale)) and np.all(self.scale > 0)):
+            raise ValueError(f"action_scale = {self.scale.tolist()}: expected three positive numbers")
+        self.n_steps, self.h = self._setup.n_steps, self._setup.h
+        self.max_episode_steps = math.ceil(self.n_steps / self.control_every)
+        self.metadata = {**self.metadata, "render_fps": round(1.0 / (self.h * self.control_every), 9)}
+        self.action_space = spaces.Box(-1.0, 1.0, (3,), dtype=np.float32)
+        self.observation_space = spaces.Box(-np.inf, np.inf, (len(OBSERVATION),), dtype=np.float64)
+        self.size = (int(width), int(height))
+        self._renderer: FrameRenderer | None = None
+        self.loop: AgentLoop | None = None
+
+    # ------------------------------------------------------------- episode
+    def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[np.ndarray, dict]:
+        super().reset(seed=seed)
+        episode_seed = int(seed) if seed is not None else int(self.np_random.integers(2**31))
+        if episode_seed != self.scenario.scenario.seed:
+            self.scenario = self.scenario.replace("scenario.seed", episode_seed)
+        setup = dataclasses.replace(self._setup, scenarios=[self.scenario])  # same plant, the new seed
+        controller, observer = default_laws(setup)
+        self.loop = AgentLoop(setup, controller, observer, self.row)
+        setup.plant.set_state(*setup.initial_state())
+        self.k, self._done, self._tau_applied = 0, False, np.zeros(3)
+        self._sense()
+        return self._observation(), self._info()
+
+    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict]:
+        loop = self.loop
+        if loop is None or self._done:
+            raise RuntimeError("the episode has ended (or never started): call reset()")
+        a = np.clip(np.asarray(action, dtype=float).reshape(3), -1.0, 1.0)
+        loop.tau_agent = self.scale * a
+        end = min(self.k + self.control_every, self.n_steps)
+        ok = True
+        while ok and self.k < end:
+            ok = self._physics()
+            if ok:
+                self.k += 1
+                self._sense()
+        truncated = ok and self.k == self.n_steps
+        if truncated:  # the loop's last step, at t = duration: records the final sample as Loop.run does
+            ok = self._physics()
+        if ok and loop.rejected(self.k * self.h):
+            ok = False
+        obs = self._observation()
+        terminated = not ok or not bool(np.all(np.isfinite(obs)))
+        self._done = terminated or truncated
+        reward = -(float(obs[:3] @ obs[:3]) + self.w * float(a @ a))
+        info = self._info()
+        if terminated:
+            info["diverged"] = loop.guard.ended[0] or {"t": self.k * self.h, "vehicle": self.follower,
+                                                       "message": "observation became non-finite"}
+        return obs, reward, terminated, truncated and not terminated, info
+
+    def _sense(self) -> None:
+        """The state at step ``k`` and, on a control step, the scenario laws' control step."""
+        loop = self.loop
+        assert loop is not None
+        eta, eta_dot = loop.plant.state()
+        self._state = (eta, eta_dot, rotate_t(eta[:, 2], eta_dot))
+        if self.k % self._setup.control_every == 0:
+            loop.control_step(self.k, self.k * self.h, *self._state)
+
+    def _physics(self) -> bool:
+        """Physics step ``k`` with its divergence checks and record, as in ``Loop.run``; ``False`` when it stopped."""
+        loop = self.loop
+        assert loop is not None
+        k, t = self.k, self.k * self.h
+        eta, eta_dot, nu = self._state
+        tau = loop.physics_step(k, t, eta, eta_dot, nu)
+        if tau is None:
+            return False
+        recording = k % loop.setup.log_every == 0
+        if (recording or k == self.n_steps) and loop.rejected(t):
+            return False
+        if recording:
+            loop.record(t, eta, eta_dot, nu, tau, [[]])
+        self._tau_applied = tau[self.row].copy()
+        return True
+
+    def _observation(self) -> np.ndarray:
+        assert self.loop is not None
+        eta, eta_dot, _ = self._state
+        c, r, lead = self.loop.ctl, self.row, self.leader
+        rows = [r]
+        x1, x2 = errors(eta[rows], eta_dot[rows], c["eta_d"][rows], c["eta_d_dot"][rows])
+        rel = eta[rows] - eta[[lead]]
+        rel = rotate_t(eta[[lead], 2], rel)  # position into the leader's body frame; third entry stays psi - psi_l
+        rel[:, 2] = wrap_angle(rel[:, 2])
+        return np.concatenate([x1[0], x2[0], rel[0]]).astype(np.float64)
+
+    def _info(self) -> dict:
+        assert self.loop is not None
+        return {"t": self.k * self.h, "tau_cmd": self.loop.tau_agent.copy(), "tau_applied": self._tau_applied.copy()}
+
+    def episode(self) -> Run:
+        """The episode so far as a :class:`~auvform_mj.sim.run.Run` (series, metrics; ``.save(folder)``)."""
+        if self.loop is None:
+            raise RuntimeError("no episode yet: call reset()")
+        rec = self.loop.rec
+        part = rec.part(np.arange(len(rec.names)), rec.count, self.loop.guard.ended[0])
+        return Run.from_recording(self.scenario, part, self.loop.setup.bounds)
+
+    # ------------------------------------------------------------- render
+    def render(self) -> np.ndarray | None:
+        if self.render_mode is None:
+            gymnasium.logger.warn("render() without render_mode: pass render_mode='rgb_array' to the constructor")
+            return None
+        if self.loop is None:
+            raise RuntimeError("call reset() before render()")
+        if self._renderer is None:
+            self._renderer = FrameRenderer(self._setup, *self.size)
+        eta = self._state[0]
+        return self._renderer.frame(eta, self.loop.ctl["eta_d"][self.row], (self.row, self.leader))
+
+    def close(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+
+
+class FrameRenderer:
+    """Offscreen frames of a plant's own MuJoCo model at a given state (``rgb_array``).
+
+    The project's video renderer (:mod:`auvform_mj.outputs.render`) replays a
+    run folder; this draws one live state: the plant's model with its
+    vehicles posed from ``eta`` in a separate ``MjData`` (the physics data is
+    never touched), seen from above, centred on the ``focus`` vehicles, plus a
+    translucent sphere at a desired position. The OpenGL context is the
+    project's (:func:`auvform_mj.outputs.render.open_gl`: ``MUJOCO_GL``, else
+    EGL then OSMesa).
+    """
+
+    def __init__(self, setup: Setup, width: int, height: int):
+        from auvform_mj.outputs.render import open_gl
+
+        self._open_gl = open_gl
+        open_gl(width, height)
+        import mujoco
+
+        self.mj = mj = mujoco
+        m = self.model = setup.plant.model
+        self.qadr = np.array([[m.jnt_qposadr[m.joint(f"{v}/{j}").id] for j in JOINTS] for v in setup.names],
+                             dtype=np.intp)
+        m.vis.global_.offwidth = max(width, m.vis.global_.offwidth)  # visual settings only; physics unchanged
+        m.vis.global_.offheight = max(height, m.vis.global_.offheight)
+        self.data = mj.MjData(m)
+        self.size = (width, height)
+        self.con = mj.MjrContext(m, mj.mjtFontScale.mjFONTSCALE_100)
+        mj.mjr_setBuffer(mj.mjtFramebuffer.mjFB_OFFSCREEN, self.con)
+        self.scene = mj.MjvScene(m, maxgeom=m.ngeom + 16)
+        self.opt, self.pert, self.cam = mj.MjvOption(), mj.MjvPerturb(), mj.MjvCamera()
+        self.cam.type = mj.mjtCamera.mjCAMERA_FREE
+        self.viewport = mj.MjrRect(0, 0, width, height)
+        self.rgb = np.zeros((height, width, 3), dtype=np.uint8)
+        self.fovy = math.radians(m.vis.global_.fovy)
+
+    def frame(self, eta: np.ndarray, target: np.ndarray, focus: Sequence[int]) -> np.ndarray:
+        """The frame at poses ``eta`` ``(n, 3)`` with ``target`` ``(3,)`` marked; ``(H, W, 3)`` uint8, a new array."""
+        mj, m, d = self.mj, self.model, self.data
+        self._open_gl(*self.size)
+        d.qpos[self.qadr] = eta
+        mj.mj_kinematics(m, d)
+        pts = np.vstack([eta[list(focus), :2], np.asarray(target)[None, :2]])
+        lo, hi = pts.min(axis=0), pts.max(axis=0)
+        centre = 0.5 * (lo + hi)
+        half = max(0.5 * float(np.max(hi - lo)), 1.5) + 2.0  # m: the vehicles' extent plus a hull length
+        self.cam.lookat[:] = (centre[0], centre[1], 0.0)
+        self.cam.distance = half / math.tan(0.5 * self.fovy)
+        self.cam.elevation, self.cam.azimuth = -90.0, 90.0  # x to the right, y up
+        mj.mjv_updateScene(m, d, self.opt, self.pert, self.cam, mj.mjtCatBit.mjCAT_ALL, self.scene)
+        self._marker(np.array([target[0], target[1], 0.0]))
+        mj.mjr_render(self.viewport, self.scene, self.con)
+        mj.mjr_readPixels(self.rgb, None, self.viewport, self.con)
+        return self.rgb[::-1].copy()
+
+    def _marker(self, pos: np.ndarray) -> None:
+        scn = self.scene
+        if scn.ngeom >= scn.maxgeom:
+            return
+        g = scn.geoms[scn.ngeom]
+        self.mj.mjv_initGeom(g, self.mj.mjtGeom.mjGEOM_SPHERE, np.array([0.35, 0.0, 0.0]), pos, np.eye(3).ravel(),
+                             np.array([0.2, 1.0, 0.4, 0.45], dtype=np.float32))
+        g.category = self.mj.mjtCatBit.mjCAT_DECOR
+        g.transparent = 1
+        scn.ngeom += 1
+
+    def close(self) -> None:
+        if self.con is not None:
+            self.con.free()
+            self.con = None
+
+
+if ENV_ID not in gymnasium.registry:
+    gymnasium.register(id=ENV_ID, entry_point="auvform_mj.gym:FormationFollowerEnv")
