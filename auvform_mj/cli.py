@@ -256,38 +256,82 @@ def cmd_view(args) -> int:
     return 0
 
 
+def _sweep_resume_command(args, out) -> str:
+    """The command line that finishes an interrupted ``auvform sweep``."""
+    import shlex
+
+    cmd = ["auvform", "sweep", args.scenario]
+    for opt in ("samples", "seed", "workers", "backend", "cluster", "engine", "max_samples"):
+        value = getattr(args, opt)
+        if value is not None:
+            cmd += [f"--{opt.replace('_', '-')}", str(value)]
+    for v in args.vary:
+        cmd += ["--vary", v]
+    for g in args.grid:
+        cmd += ["--grid", g]
+    return shlex.join(cmd + ["--out", str(out), "--resume"])
+
+
+def _sweep_failure(exc: Exception, resume_hint: str) -> int:
+    """One line on stderr for a sweep that stopped; the exit status of :mod:`auvform_mj.sweeps.sweep`."""
+    from auvform_mj.sweeps import sweep as sweep_mod
+
+    if isinstance(exc, sweep_mod.SweepInterrupted):
+        print(f"auvform: {exc}; resume with: {resume_hint}", file=sys.stderr)
+        return sweep_mod.EXIT_INTERRUPTED
+    if isinstance(exc, sweep_mod.SweepIOError):
+        print(f"auvform: error: {exc}", file=sys.stderr)
+        return sweep_mod.EXIT_IO
+    print(f"auvform: error: {exc}", file=sys.stderr)  # WorkerPoolError
+    return sweep_mod.EXIT_NO_RESULT
+
+
 def cmd_sweep(args) -> int:
     _need_mujoco()
-    from auvform_mj.sweeps import sweep as sweep_mod
     from auvform_mj.sim.plant import silence_mujoco_warnings
+    from auvform_mj.sweeps import sweep as sweep_mod
 
-    scn = _load(args.scenario).to_dict()  # sweeps vary the resolved document
+    try:
+        base = sweep_mod.Base.load(args.scenario)
+    except (scenario_mod.ScenarioError, ModelError) as exc:
+        raise UsageError(f"{args.scenario}: {exc}") from None
     silence_mujoco_warnings()
+    out = Path(args.out) if args.out else Path("renders") / "sweeps" / base.name
     try:
         out, summary = sweep_mod.sweep(
-            scn, args.vary, args.grid, args.samples, args.seed, args.out, args.backend, args.workers, args.cluster,
-            progress=True, engine=args.engine,
+            base, args.vary, args.grid, args.samples, args.seed, out, args.backend, args.workers, args.cluster,
+            progress=True, engine=args.engine, resume=args.resume, max_samples=args.max_samples,
         )
     except sweep_mod.SweepSpecError as exc:
         raise UsageError(str(exc)) from None
+    except (sweep_mod.SweepInterrupted, sweep_mod.SweepIOError, sweep_mod.WorkerPoolError) as exc:
+        return _sweep_failure(exc, _sweep_resume_command(args, out))
     print(sweep_mod.summary_text(summary, out))
-    return 0
+    return sweep_mod.exit_status(summary)
 
 
 def cmd_study(args) -> int:
     _need_mujoco()
-    from auvform_mj.sweeps import study as study_mod
+    import shlex
+
     from auvform_mj.sim.plant import silence_mujoco_warnings
-    from auvform_mj.sweeps.sweep import SweepSpecError
+    from auvform_mj.sweeps import study as study_mod
+    from auvform_mj.sweeps import sweep as sweep_mod
 
     silence_mujoco_warnings()
+    status = sweep_mod.EXIT_OK
+    resume = ["auvform", "study", *args.study] + (["--out", args.out] if args.out else [])
+    resume += [a for name in args.only or () for a in ("--only", name)] + ["--resume"]
     try:
         for spec in args.study:
             out = Path(args.out) / study_mod.load(spec)[0]["study"]["name"] if args.out else None
-            study_mod.run(spec, out, args.workers, args.only or None)
-    except (study_mod.StudyError, SweepSpecError, scenario_mod.ScenarioError) as exc:
+            _, st = study_mod.run(spec, out, args.workers, args.only or None, resume=args.resume)
+            status = study_mod.worst(status, st)
+    except (study_mod.StudyError, sweep_mod.SweepSpecError, scenario_mod.ScenarioError, ModelError) as exc:
         raise UsageError(str(exc)) from None
-    return 0
+    except (sweep_mod.SweepInterrupted, sweep_mod.SweepIOError, sweep_mod.WorkerPoolError) as exc:
+        return _sweep_failure(exc, shlex.join(resume))
+    return status
 
 
 def cmd_report(args) -> int:
@@ -302,6 +346,50 @@ def cmd_report(args) -> int:
     for note in notes:
         print(f"left out: {note}")
     return 0
+
+
+_SWEEP_EXITS = (
+    "exit status: 0 every sample ran clean; 1 some sample diverged; 2 bad input or usage (nothing written); "
+    "4 the sweep folder could not be written; 5 some sample has no result (its worker died twice, the cluster "
+    "lost it, or it raised an error: see its error and message columns); 130 interrupted (Ctrl-C or SIGTERM: "
+    "the rows done are kept, and the message says how to resume)"
+)
+
+
+def _add_sweep_parsers(sub) -> None:
+    """The ``sweep`` and ``study`` subcommands."""
+    from auvform_mj.sweeps.options import MAX_SAMPLES
+
+    sw = sub.add_parser("sweep", help="Monte-Carlo/grid sweep of a scenario: sweep.parquet, summary.json, samples/",
+                        epilog=_SWEEP_EXITS)
+    sw.add_argument("scenario", help="base scenario file, or the name of a shipped scenario")
+    sw.add_argument("--samples", type=int, help="random draws per grid point (needed with --vary)")
+    sw.add_argument("--seed", type=int, default=0, help="sweep seed; sample j's values and seed derive from it")
+    sw.add_argument("--vary", action="append", default=[], metavar="KEY=DIST",
+                    help="e.g. controller.lambda4=uniform(1,3); DIST: uniform, normal, loguniform, choice")
+    sw.add_argument("--grid", action="append", default=[], metavar="KEY=VALUES",
+                    help="e.g. controller.kind=nfftsm,pd or vehicles[0].eta0[0]=logspace(0.1,100,7) (real units)")
+    sw.add_argument("--out", help="sweep folder (default: renders/sweeps/<scenario name>/)")
+    sw.add_argument("--workers", type=int, help="worker processes for --backend process (default: all cores)")
+    sw.add_argument("--backend", choices=("serial", "process", "dask"),
+                    help="default: process, or dask when --cluster is given")
+    sw.add_argument("--cluster", metavar="ADDRESS", help="Dask scheduler address, e.g. tcp://host:8786")
+    sw.add_argument("--engine", choices=("batched", "single"), default="batched",
+                    help="batched (default): many formations per vectorised loop; single: one run per sample")
+    sw.add_argument("--resume", action="store_true",
+                    help="finish the interrupted sweep in --out (same scenario and options): run only the samples "
+                    "not done")
+    sw.add_argument("--max-samples", type=int, default=MAX_SAMPLES, metavar="N",
+                    help=f"refuse sweeps of more samples than this (grid values x --samples; default {MAX_SAMPLES})")
+    sw.set_defaults(func=cmd_sweep)
+    st = sub.add_parser("study", help="run a study (scenarios/studies/*.toml): its sweeps and their figures",
+                        epilog=_SWEEP_EXITS.replace("some sample", "some sample of a sweep"))
+    st.add_argument("study", nargs="+", help="study files or shipped study names (fixed_time, sensor_noise)")
+    st.add_argument("--out", help="parent folder of the study folders (default: renders/studies/)")
+    st.add_argument("--workers", type=int, help="worker processes (default: all cores)")
+    st.add_argument("--only", action="append", metavar="SWEEP", help="run only this sweep (repeatable)")
+    st.add_argument("--resume", action="store_true", help="finish the sweeps an interrupted study left")
+    st.set_defaults(func=cmd_study)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -340,7 +428,8 @@ def build_parser() -> argparse.ArgumentParser:
         "(default: paper_figures/ beside the runs for paper_case1..3, comparison_figures/ otherwise)",
     )
     pl.set_defaults(func=cmd_plot)
-    tb = sub.add_parser("tune-baselines", help="fair protocol: tune each baseline to the paper controller's settling time")
+    tb = sub.add_parser("tune-baselines",
+                        help="fair protocol: tune each baseline to the paper controller's settling time")
     tb.add_argument("scenario", nargs="?", default="paper_case1")
     tb.add_argument("--duration", type=float, default=10.0, help="simulated seconds per trial (default 10)")
     tb.set_defaults(func=cmd_tune_baselines)
@@ -350,28 +439,7 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--no-spawn", action="store_true", help="only build the recording if needed and print its path")
     v.add_argument("--screenshot", metavar="PNG", help="render the layout headless to PNG (needs a GPU or lavapipe)")
     v.set_defaults(func=cmd_view)
-    sw = sub.add_parser("sweep", help="Monte-Carlo/grid sweep of a scenario: sweep.parquet, summary.json, samples/")
-    sw.add_argument("scenario", help="base scenario file, or the name of a shipped scenario")
-    sw.add_argument("--samples", type=int, help="random draws per grid point (needed with --vary)")
-    sw.add_argument("--seed", type=int, default=0, help="sweep seed; sample j's values and seed derive from it")
-    sw.add_argument("--vary", action="append", default=[], metavar="KEY=DIST",
-                    help="e.g. controller.lambda4=uniform(1,3); DIST: uniform, normal, loguniform, choice")
-    sw.add_argument("--grid", action="append", default=[], metavar="KEY=VALUES",
-                    help="e.g. controller.kind=nfftsm,pd or vehicles[0].eta0[0]=logspace(0.1,100,7) (real units)")
-    sw.add_argument("--out", help="sweep folder (default: renders/sweeps/<scenario name>/)")
-    sw.add_argument("--workers", type=int, help="worker processes for --backend process (default: all cores)")
-    sw.add_argument("--backend", choices=("serial", "process", "dask"),
-                    help="default: process, or dask when --cluster is given")
-    sw.add_argument("--cluster", metavar="ADDRESS", help="Dask scheduler address, e.g. tcp://host:8786")
-    sw.add_argument("--engine", choices=("batched", "single"), default="batched",
-                    help="batched (default): many formations per vectorised loop; single: one run per sample")
-    sw.set_defaults(func=cmd_sweep)
-    st = sub.add_parser("study", help="run a study (scenarios/studies/*.toml): its sweeps and their figures")
-    st.add_argument("study", nargs="+", help="study files or shipped study names (fixed_time, sensor_noise)")
-    st.add_argument("--out", help="parent folder of the study folders (default: renders/studies/)")
-    st.add_argument("--workers", type=int, help="worker processes (default: all cores)")
-    st.add_argument("--only", action="append", metavar="SWEEP", help="run only this sweep (repeatable)")
-    st.set_defaults(func=cmd_study)
+    _add_sweep_parsers(sub)
     rp = sub.add_parser("report", help="figures of a sweep folder into <SWEEP_DIR>/figures/")
     rp.add_argument("sweep_dir", metavar="SWEEP_DIR")
     rp.add_argument("--x", default="init_error_planar_m",

@@ -68,7 +68,8 @@ def serial_dir(base_file, tmp_path_factory):
     out = tmp_path_factory.mktemp("serial")
     # The reference: one single-run loop per sample; every other sweep below uses
     # the default batched engine and must give the same rows.
-    assert cli.main(_args(base_file, out, "--backend", "serial", "--engine", "single")) == 0
+    # Exit 1: the lambda6 = 1e6 samples diverge (tests/test_sweep_signals.py holds the other statuses).
+    assert cli.main(_args(base_file, out, "--backend", "serial", "--engine", "single")) == 1
     return out
 
 
@@ -95,7 +96,10 @@ def test_serial_sweep_rows_and_summary(serial_dir):
         assert r["diverged_t"] < 0.01 and r["diverged_vehicle"] in ("auv1", "auv2")
         assert "diverged at t" in r["message"] and r["auv1.settling_time_s"] is None
     summ = json.loads((serial_dir / sweep.SUMMARY).read_text())
-    assert summ["counts"] == {"samples": 6, "completed": 4, "diverged": 2, "errors": 0, "completed_not_settled": 0}
+    assert summ["counts"] == {
+        "samples": 6, "completed": 4, "diverged": 2, "errors": 0, "completed_not_settled": 0, "pending": 0
+    }
+    assert summ["complete"] and not (serial_dir / sweep.JOURNAL).exists()  # merged into the parquet, then removed
     assert [f["name"] for f in summ["failures"]] == ["paper_case1_s00004", "paper_case1_s00005"]
     settled = [r["auv1.settling_time_s"] for r in ok]
     assert summ["settling_time_s"]["auv1.settling_time_s"]["min"] == min(settled)
@@ -105,7 +109,7 @@ def test_serial_sweep_rows_and_summary(serial_dir):
 
 
 def test_process_pool_gives_the_same_rows(serial_dir, base_file, tmp_path):
-    assert cli.main(_args(base_file, tmp_path, "--backend", "process", "--workers", "2")) == 0
+    assert cli.main(_args(base_file, tmp_path, "--backend", "process", "--workers", "2")) == 1
     assert_same_rows(sweep.read_rows(tmp_path), sweep.read_rows(serial_dir))
     assert json.loads((tmp_path / sweep.SUMMARY).read_text())["throughput"]["workers"] == 2
 
@@ -115,7 +119,7 @@ def test_dask_local_cluster_gives_the_same_rows(serial_dir, base_file, tmp_path)
     with distributed.LocalCluster(
         n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None
     ) as cluster:
-        assert cli.main(_args(base_file, tmp_path, "--cluster", cluster.scheduler_address)) == 0
+        assert cli.main(_args(base_file, tmp_path, "--cluster", cluster.scheduler_address)) == 1
     assert_same_rows(sweep.read_rows(tmp_path), sweep.read_rows(serial_dir))
     tp = json.loads((tmp_path / sweep.SUMMARY).read_text())["throughput"]
     assert tp["backend"] == "dask" and tp["workers"] == 2
@@ -127,7 +131,7 @@ def run_many_reference(scenarios):
 
 
 def test_batched_serial_sweep_gives_the_same_rows(serial_dir, base_file, tmp_path):
-    assert cli.main(_args(base_file, tmp_path, "--backend", "serial")) == 0
+    assert cli.main(_args(base_file, tmp_path, "--backend", "serial")) == 1
     assert_same_rows(sweep.read_rows(tmp_path), sweep.read_rows(serial_dir))
 
 
@@ -364,7 +368,8 @@ report = {{ x = "init_error_planar_m", group = "controller.kind" }}
 """
     spec = tmp_path / "tiny.toml"
     spec.write_text(text)
-    out = study.run(str(spec), tmp_path / "out", workers=1, log=lambda s: None)
+    out, status = study.run(str(spec), tmp_path / "out", workers=1, log=lambda s: None)
+    assert status == 0
     rows = sweep.read_rows(out / "two")
     assert [r["controller.kind"] for r in rows] == ["nfftsm", "pd"]
     saved = scenario.load(out / "two" / "samples" / f"{rows[0]['name']}.toml").to_dict()

@@ -21,14 +21,14 @@ writes its figures into ``<out>/<sweep name>/figures/``::
 
 from __future__ import annotations
 
+import copy
 import tomllib
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable, Optional
 
-from auvform_mj.sweeps import report as report_mod
-from auvform_mj.config import scenario as scenario_mod
-from auvform_mj.sweeps import sweep as sweep_mod
 from auvform_mj.config.resources import scenarios_dir
+from auvform_mj.sweeps import report as report_mod
+from auvform_mj.sweeps import sweep as sweep_mod
 
 _SWEEP_KEYS = {"name", "scenario", "description", "set", "grid", "vary", "samples", "seed", "report"}
 
@@ -57,9 +57,13 @@ def load(spec: str) -> tuple[dict, Path]:
     """Read and check a study file; returns ``(study, path)``."""
     path = locate(spec)
     try:
-        data = tomllib.loads(path.read_text())
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
     except tomllib.TOMLDecodeError as exc:
         raise StudyError(f"{path}: not valid TOML: {exc}") from None
+    except UnicodeDecodeError as exc:
+        raise StudyError(f"{path}: not UTF-8 text ({exc.reason} at byte {exc.start})") from None
+    except OSError as exc:
+        raise StudyError(f"{path}: {exc.strerror or exc}") from None
     if set(data) - {"study", "sweeps"} or "study" not in data or not data.get("sweeps"):
         raise StudyError(f"{path}: expected a [study] table and one or more [[sweeps]]")
     if not isinstance(data["study"].get("name"), str):
@@ -68,7 +72,9 @@ def load(spec: str) -> tuple[dict, Path]:
     for i, sw in enumerate(data["sweeps"]):
         unknown = set(sw) - _SWEEP_KEYS
         if unknown:
-            raise StudyError(f"{path}: sweeps[{i}].{sorted(unknown)[0]}: unknown key; expected one of {sorted(_SWEEP_KEYS)}")
+            raise StudyError(
+                f"{path}: sweeps[{i}].{sorted(unknown)[0]}: unknown key; expected one of {sorted(_SWEEP_KEYS)}"
+            )
         if not isinstance(sw.get("name"), str) or not isinstance(sw.get("scenario"), str):
             raise StudyError(f"{path}: sweeps[{i}]: needs a name and a scenario")
         if sw["name"] in names:
@@ -77,47 +83,61 @@ def load(spec: str) -> tuple[dict, Path]:
     return data, path
 
 
-def base_scenario(sw: dict, study_dir: Path) -> dict:
-    """The resolved base of one sweep: its scenario with ``set`` applied."""
+def base_scenario(sw: dict, study_dir: Path) -> sweep_mod.Base:
+    """The base of one sweep: its scenario as written, with ``set`` applied before resolution
+    (so that defaults copied from a set key follow it, as for the sweep's own keys)."""
     spec = sw["scenario"]
     cand = study_dir / spec
-    base = scenario_mod.load(cand if cand.is_file() else spec).to_dict()
+    base = sweep_mod.Base.load(cand if cand.is_file() else spec)
+    raw = copy.deepcopy(base.raw)
     for key, value in sw.get("set", {}).items():
-        sweep_mod.check_leaf(base, key)
-        sweep_mod.set_value(base, key, value)
-    base = scenario_mod.resolve(base)
-    base["scenario"]["name"] = f"{base['scenario']['name']}_{sw['name']}"
-    return base
+        sweep_mod.check_leaf(base.resolved, key)
+        sweep_mod.set_raw(raw, base.resolved, key, value)
+    raw["scenario"]["name"] = f"{base.name}_{sw['name']}"
+    return sweep_mod.Base.of(raw, base.base_dir)
 
 
 def run(
     spec: str,
-    out: Optional[Path] = None,
-    workers: Optional[int] = None,
-    only: Optional[list[str]] = None,
+    out: Path | None = None,
+    workers: int | None = None,
+    only: list[str] | None = None,
     log: Callable[[str], None] = print,
-) -> Path:
+    resume: bool = False,
+) -> tuple[Path, int]:
     """Run every (or the ``only``) sweep of a study and write its figures.
 
+    Args:
+        resume: finish the sweeps an interrupted run left (a complete one is not run again).
+
     Returns:
-        The study folder.
+        The study folder, and the worst :func:`~auvform_mj.sweeps.sweep.exit_status`
+        of its sweeps (5 over 1 over 0).
     """
     study, path = load(spec)
     name = study["study"]["name"]
     out = Path(out) if out else Path("renders") / "studies" / name
+    status = sweep_mod.EXIT_OK
     for sw in study["sweeps"]:
         if only and sw["name"] not in only:
             continue
         base = base_scenario(sw, path.parent)
         folder, summary = sweep_mod.sweep(
             base, sw.get("vary", []), sw.get("grid", []), sw.get("samples"), sw.get("seed", 0), out / sw["name"],
-            workers=workers, progress=True,
+            workers=workers, progress=True, resume=resume,
         )
         log(sweep_mod.summary_text(summary, folder))
+        status = worst(status, sweep_mod.exit_status(summary))
         rep = sw.get("report", {})
         written, notes = report_mod.report(folder, rep.get("x", report_mod.DEFAULT_X), rep.get("group"))
         for p in written:
             log(f"  figure: {p}")
         for note in notes:
             log(f"  note: {note}")
-    return out
+    return out, status
+
+
+def worst(a: int, b: int) -> int:
+    """The more serious of two sweep exit statuses: no result (5), then diverged (1), then ok (0)."""
+    order = (sweep_mod.EXIT_OK, sweep_mod.EXIT_DIVERGED, sweep_mod.EXIT_NO_RESULT)
+    return max(a, b, key=order.index)

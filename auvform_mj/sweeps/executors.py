@@ -1,0 +1,308 @@
+"""Where a sweep's samples run: the engines (one run per sample, or many
+formations per vectorised loop) and the backends (this process, a local
+process pool, a Dask cluster). Every backend gives the same rows in sample
+order; rows are handed to ``on_rows`` as each task finishes, so that the
+caller can keep them before the sweep ends.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+from collections.abc import Callable, Iterable, Iterator, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+from auvform_mj.sweeps.options import SweepSpecError
+from auvform_mj.sweeps.rows import error_row, failed, result_row
+from auvform_mj.sweeps.samples import Sample
+
+BACKENDS = ("serial", "process", "dask")
+
+#: The series :func:`result_row` reads; a batched sweep records only these.
+ROW_SERIES = ("eta", "x1", "d_hat", "d_true", "tau_cmd", "tau_applied")
+
+#: Most formations in one batched loop, and so the most samples per task. Its
+#: recording holds every sample of :data:`ROW_SERIES` for every vehicle (a 60 s
+#: run at 100 Hz is ~0.9 MB per vehicle), and the cost per vehicle-step has
+#: nearly flattened out by here (4.0 us at 128 formations against 4.7 us at 48,
+#: measured). Tasks no larger than this also keep the rows flowing to disk.
+MAX_BATCH = 128
+
+RunOne = Callable[[dict], dict]
+RunMany = Callable[[list[dict]], list[dict]]
+
+
+# ------------------------------------------------------------------- engines
+def run_scenario(scn: dict) -> dict:
+    """The default ``run_one``: simulate one resolved scenario and return its :func:`result_row`."""
+    from auvform_mj.sim.simulate import simulate
+
+    run = simulate(scn)
+    return result_row(run.arrays(), scn, run.bounds, run.diverged)
+
+
+def run_batched(scns: list[dict]) -> list[dict]:
+    """The batched engine as a ``run_many``: one :func:`~auvform_mj.sim.loop.simulate_many`
+    loop per group of compatible scenarios (:func:`~auvform_mj.sim.loop.batch_key`),
+    at most :data:`MAX_BATCH` formations each; follower-repulsion scenarios run alone.
+
+    Rows equal :func:`run_scenario`'s: the batched and single loops are the same
+    code (``tests/test_batch.py`` holds them to 1e-9).
+    """
+    from auvform_mj.config.scenario import as_scenario
+    from auvform_mj.sim.setup import batch_key
+    from auvform_mj.sim.simulate import simulate_many
+
+    rows: list[dict | None] = [None] * len(scns)
+    groups: dict[tuple, list[int]] = {}
+    for i, scn in enumerate(scns):
+        key = batch_key(as_scenario(scn))
+        groups.setdefault(key + ((i,) if scn["formation"]["follower_repulsion"] else ()), []).append(i)
+    for members in groups.values():
+        for a in range(0, len(members), MAX_BATCH):
+            part = members[a : a + MAX_BATCH]
+            t0 = time.perf_counter()
+            runs = simulate_many([scns[i] for i in part], series=ROW_SERIES)
+            share = (time.perf_counter() - t0) / len(part)
+            for i, run in zip(part, runs):
+                rows[i] = {**result_row(run.arrays(), scns[i], run.bounds, run.diverged), "wall_s": share}
+    return rows  # type: ignore[return-value]
+
+
+def run_chunk(
+    chunk: list[tuple[int, dict]], run_one: RunOne, run_many: RunMany | None, quiet: bool
+) -> list[tuple[int, dict]]:
+    """Run one task's samples; the same code on every backend. Returns ``(index, row)`` pairs.
+
+    An exception becomes that sample's error row (for ``run_many``: every row
+    of the chunk, since a batch cannot say which sample raised).
+    """
+    if quiet:  # a worker process of ours: keep MuJoCo from writing MUJOCO_LOG.TXT into its folder
+        from auvform_mj.sim.plant import silence_mujoco_warnings
+
+        silence_mujoco_warnings()
+    if run_many is not None:
+        t0 = time.perf_counter()
+        try:
+            rows = [dict(r) for r in run_many([scn for _, scn in chunk])]
+            if len(rows) != len(chunk):
+                raise RuntimeError(f"run_many returned {len(rows)} rows for {len(chunk)} scenarios")
+        except Exception as exc:  # noqa: BLE001 - a failure is a result, never a lost row
+            msg = f"batch of {len(chunk)} failed: {type(exc).__name__}: {exc}"
+            return [(j, {**error_row(msg), "wall_s": 0.0}) for j, _ in chunk]
+        share = (time.perf_counter() - t0) / len(chunk)
+        return [(j, {**r, "wall_s": r.get("wall_s", share)}) for (j, _), r in zip(chunk, rows)]
+    out = []
+    for j, scn in chunk:
+        t0 = time.perf_counter()
+        try:
+            row = dict(run_one(scn))
+        except Exception as exc:  # noqa: BLE001 - a failure is a result, never a lost row
+            row = error_row(f"{type(exc).__name__}: {exc}")
+        row["wall_s"] = time.perf_counter() - t0
+        out.append((j, row))
+    return out
+
+
+def _payload(samples: list[Sample]) -> list[tuple[int, dict]]:
+    return [(s.index, s.scenario) for s in samples]
+
+
+def _lost(samples: list[Sample], why: str) -> list[tuple[int, dict]]:
+    # The worker itself died (killed, out of memory, a crash in native code):
+    # its samples are still rows, flagged with what happened.
+    return [(s.index, {**error_row(why), "wall_s": 0.0}) for s in samples]
+
+
+# ------------------------------------------------------------------ backends
+def connect(address: str):
+    """A ``distributed.Client`` for a scheduler address; a one-line :class:`SweepSpecError` if there is none."""
+    try:
+        from distributed import Client
+    except ImportError:
+        raise SweepSpecError("--backend dask needs Dask distributed: pip install 'auvform_mj[cluster]'") from None
+    try:
+        return Client(address)
+    except (OSError, ValueError, TypeError) as exc:  # unreachable, timed out, or not an address
+        raise SweepSpecError(f"--cluster {address}: cannot connect to a Dask scheduler: {exc}") from None
+
+
+def default_workers() -> int:
+    """Cores this process may use."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        return os.cpu_count() or 1
+
+
+def check_backend(backend: str, cluster: Any, workers: int | None) -> None:
+    """Refuse a bad backend request before anything runs or is written."""
+    if backend not in BACKENDS:
+        raise SweepSpecError(f"--backend {backend}: expected one of " + ", ".join(BACKENDS))
+    if backend == "dask" and cluster is None:
+        raise SweepSpecError("--backend dask needs --cluster ADDRESS (a Dask scheduler, e.g. tcp://host:8786)")
+    if cluster is not None and backend != "dask":
+        raise SweepSpecError(f"--cluster is for --backend dask, not {backend}")
+    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
+        raise SweepSpecError(f"--workers {workers}: must be >= 1")
+
+
+Stream = Iterator[tuple[list[Sample], list[tuple[int, dict]]]]
+
+
+def _serial(tasks: Iterable[list[Sample]], run_one: RunOne, run_many: RunMany | None) -> Stream:
+    for samples in tasks:
+        yield samples, run_chunk(_payload(samples), run_one, run_many, False)
+
+
+def _process(tasks: Iterable[list[Sample]], n: int, run_one: RunOne, run_many: RunMany | None) -> Stream:
+    from auvform_mj.sweeps.workers import WorkerPool
+
+    pool = WorkerPool(n, run_chunk, (run_one, run_many, True), _payload, _lost)
+    yield from pool.run(tasks)
+
+
+def _dask(tasks: Iterable[list[Sample]], client: Any, run_one: RunOne, run_many: RunMany | None) -> Stream:
+    """Tasks on a Dask cluster, at most two per worker thread in flight (the rest not yet made)."""
+    from distributed import as_completed
+
+    source, owner = iter(tasks), {}
+    pending = as_completed()
+
+    def submit() -> None:
+        samples = next(source, None)
+        if samples is not None:
+            fut = client.submit(run_chunk, _payload(samples), run_one, run_many, True, pure=False)
+            owner[fut.key] = (fut, samples)
+            pending.add(fut)
+
+    for _ in range(2 * dask_threads(client)):
+        submit()
+    try:
+        for fut in pending:
+            _, samples = owner.pop(fut.key)
+            try:
+                pairs = fut.result()
+            except Exception as exc:  # noqa: BLE001 - a lost worker or a task that could not run
+                pairs = _lost(samples, f"worker lost: {type(exc).__name__}: {exc}")
+            yield samples, pairs
+            submit()
+    finally:
+        client.cancel([f for f, _ in owner.values()])
+
+
+def dask_threads(client: Any) -> int:
+    return sum(w["nthreads"] for w in client.scheduler_info()["workers"].values()) or 1
+
+
+# --------------------------------------------------------------------- sweep
+@dataclass
+class SweepRun:
+    """What :func:`run_sweep` returns: rows in sample order and how they were made.
+
+    ``ran`` counts the rows run by this call (a resumed sweep's earlier rows
+    are in ``rows`` but not in ``ran``, nor in the throughput).
+    """
+
+    rows: list[dict]
+    backend: str
+    workers: int
+    wall_s: float
+    ran: int | None = None
+
+    def __post_init__(self) -> None:
+        if self.ran is None:
+            self.ran = len(self.rows)
+
+    @property
+    def runs_per_min(self) -> float:
+        return 60.0 * self.ran / self.wall_s if self.wall_s > 0 else float("inf")
+
+
+def _chunks(todo: list[int], size: int) -> list[list[int]]:
+    return [todo[i : i + size] for i in range(0, len(todo), size)]
+
+
+def _stream(backend: str, tasks: Iterable[list[Sample]], n: int, client: Any, run_one, run_many) -> Stream:
+    if backend == "serial":
+        return _serial(tasks, run_one, run_many)
+    if backend == "process":
+        return _process(tasks, n, run_one, run_many)
+    return _dask(tasks, client, run_one, run_many)
+
+
+def run_sweep(
+    samples: Sequence[Sample],
+    backend: str = "process",
+    workers: int | None = None,
+    run_one: RunOne = run_scenario,
+    run_many: RunMany | None = None,
+    chunk_size: int | None = None,
+    cluster: Any = None,
+    progress: Callable[[int, int], None] | None = None,
+    done: dict[int, dict] | None = None,
+    on_rows: Callable[[list[tuple[Sample, dict]]], None] | None = None,
+) -> SweepRun:
+    """Run every sample not yet ``done``; rows come back in sample order whatever the backend.
+
+    Args:
+        samples: from :func:`~auvform_mj.sweeps.samples.make_samples` or
+            :func:`~auvform_mj.sweeps.samples.plan_samples` (sample ``j`` at
+            position ``j``; a plan makes each sample only when it is sent).
+        backend: ``serial``, ``process`` or ``dask``.
+        workers: processes for ``process`` (default: all cores); ignored by
+            ``serial`` and ``dask`` (the cluster has its workers).
+        run_one: ``run_one(resolved_scenario) -> row`` (module docstring of
+            :mod:`auvform_mj.sweeps.sweep`).
+        run_many: ``run_many(list_of_resolved_scenarios) -> list_of_rows``;
+            when given it is used instead of ``run_one``.
+        chunk_size: samples per task; default 1 for ``run_one`` and the
+            samples split evenly over the workers for ``run_many``, at most
+            :data:`MAX_BATCH`.
+        cluster: for ``dask``: a scheduler address (``tcp://host:8786``) or a
+            ``distributed.Client``.
+        progress: called as ``progress(done, failed)`` after each task.
+        done: rows already run, by sample index (a resumed sweep); skipped.
+        on_rows: called with ``(sample, row)`` pairs as each task finishes,
+            before they count as done.
+
+    Returns:
+        A :class:`SweepRun`; each row is ``index, name, seed``, the varied
+        values, then the result columns and ``wall_s``.
+    """
+    check_backend(backend, cluster if backend == "dask" else None, workers)
+    n_workers = 1 if backend == "serial" else (workers or default_workers())
+    results = dict(done or {})
+    todo = [j for j in range(len(samples)) if j not in results]
+    if chunk_size is None:
+        chunk_size = 1 if run_many is None else min(MAX_BATCH, max(1, math.ceil(len(todo) / n_workers)))
+    chunks = _chunks(todo, chunk_size)
+    tasks = ([samples[j] for j in c] for c in chunks)  # made as the backend asks for them
+    n_failed = sum(failed(r) for r in results.values())
+    client = None
+    if backend == "dask":
+        from distributed import Client
+
+        client = cluster if isinstance(cluster, Client) else connect(cluster)
+        n_workers = dask_threads(client)
+    elif backend == "process":
+        n_workers = max(1, min(n_workers, len(chunks)))  # no idle processes for a short sweep
+    t0 = time.perf_counter()
+    try:
+        for task, pairs in _stream(backend, tasks, n_workers, client, run_one, run_many):
+            by_index = dict(pairs)
+            rows = [(s, {"index": s.index, "name": s.name, "seed": s.seed, **s.values, **by_index[s.index]})
+                    for s in task]
+            if on_rows is not None:
+                on_rows(rows)
+            results.update((s.index, row) for s, row in rows)
+            n_failed += sum(failed(row) for _, row in rows)
+            if progress is not None:
+                progress(len(results), n_failed)
+    finally:
+        if client is not None and client is not cluster:
+            client.close()
+    wall = time.perf_counter() - t0
+    return SweepRun([results[j] for j in range(len(samples))], backend, n_workers, wall, len(todo))
