@@ -13,15 +13,13 @@ import sys
 
 import numpy as np
 import pytest
+from conftest import short
 
 from auvform_mj import cli
-from auvform_mj.sweeps import report
-from auvform_mj.outputs import runfolder
 from auvform_mj.config import scenario
-from auvform_mj.sweeps import sweep
+from auvform_mj.outputs import runfolder
+from auvform_mj.sweeps import report, sweep
 from auvform_mj.sweeps.sweep import SweepSpecError
-
-from conftest import short
 
 VARY = ["vehicles[0].eta0[0]=uniform(-5.5,-2.5)", "uncertainty.nominal_scale=uniform(0.7,1.0)"]
 GRID = ["controller.lambda6=1.5,2.5,1e6"]  # 1e6: diverges at t = 2 ms
@@ -269,7 +267,8 @@ def test_cli_bad_vary_exits_2_without_traceback(base_file, tmp_path):
 
 def test_invalid_sample_named_with_key_path(base):
     vary = [sweep.parse_vary("controller.lambda4=normal(0,1)", base)]
-    with pytest.raises(SweepSpecError, match=r"sample paper_case1_s\d{5} .*controller\.lambda4 = -[\d.e-]+: must be > 0"):
+    bad = r"sample paper_case1_s\d{5} .*controller\.lambda4 = -[\d.e-]+: must be > 0"
+    with pytest.raises(SweepSpecError, match=bad):
         sweep.make_samples(base, vary, [], 20, 0)
     with pytest.raises(SweepSpecError, match="controller.m2 = 33: must be > controller.n2 = 33"):
         sweep.make_samples(base, [], [sweep.parse_grid("controller.m2=35,33", base)], None, 0)
@@ -285,7 +284,8 @@ def test_samples_are_deterministic_and_prefix_stable(base):
         sweep.parse_vary("disturbance.current[1]=normal(0,0.1)", base),
         sweep.parse_vary("formation.follower_repulsion=choice(true,false)", base),
     ]
-    grid = [sweep.parse_grid("controller.lambda4=logspace(0.1,10,3)", base), sweep.parse_grid("controller.m2=35,37", base)]
+    grid = [sweep.parse_grid("controller.lambda4=logspace(0.1,10,3)", base),
+            sweep.parse_grid("controller.m2=35,37", base)]
     a = sweep.make_samples(base, vary, grid, 4, 11)
     b = sweep.make_samples(base, vary, grid, 4, 11)
     assert len(a) == 3 * 2 * 4 and [s.values for s in a] == [s.values for s in b]

@@ -218,7 +218,8 @@ class SweepRun:
 
     @property
     def runs_per_min(self) -> float:
-        return 60.0 * self.ran / self.wall_s if self.wall_s > 0 else float("inf")
+        ran = len(self.rows) if self.ran is None else self.ran
+        return 60.0 * ran / self.wall_s if self.wall_s > 0 else float("inf")
 
 
 def _chunks(todo: list[int], size: int) -> list[list[int]]:

@@ -38,7 +38,7 @@ import json
 import math
 import re
 from pathlib import Path
-from typing import Any, Optional
+from typing import Any
 
 import matplotlib
 
@@ -48,9 +48,9 @@ import numpy as np  # noqa: E402
 from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter  # noqa: E402
 from matplotlib.transforms import blended_transform_factory  # noqa: E402
 
-from auvform_mj.sweeps import sweep as sweep_mod  # noqa: E402
-from auvform_mj.outputs.runfolder import atomic_write  # noqa: E402
 from auvform_mj.config.scenario import AXES, CHANNELS  # noqa: E402
+from auvform_mj.outputs.runfolder import atomic_write  # noqa: E402
+from auvform_mj.sweeps import sweep as sweep_mod  # noqa: E402
 
 FIGURES = "figures"
 DEFAULT_X = "init_error_planar_m"
@@ -74,7 +74,11 @@ def _save(fig, path: Path) -> Path:
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=120)
     plt.close(fig)
-    atomic_write(path, lambda f: f.write(buf.getvalue()), binary=True)
+
+    def write(f: Any) -> None:
+        f.write(buf.getvalue())
+
+    atomic_write(path, write, binary=True)
     return path
 
 
@@ -106,7 +110,7 @@ def followers(rows: list[dict]) -> list[str]:
     return [c[: -len(".settling_time_s")] for c in cols if c.endswith(".settling_time_s")]
 
 
-def default_group(summary: dict, rows: list[dict]) -> Optional[str]:
+def default_group(summary: dict, rows: list[dict]) -> str | None:
     """The first key varied with ``choice(...)``, or over a grid of strings or booleans."""
     for key, d in summary.get("spec", {}).get("varied", {}).items():
         vals = d.get("args") if d.get("kind") == "choice" else d.get("values") if d.get("kind") == "grid" else None
@@ -118,7 +122,7 @@ def default_group(summary: dict, rows: list[dict]) -> Optional[str]:
     return None
 
 
-def _x_values(rows: list[dict], x: str, vehicle: str) -> list[Optional[float]]:
+def _x_values(rows: list[dict], x: str, vehicle: str) -> list[float | None]:
     col = f"{vehicle}.{x}" if x in sweep_mod.FOLLOWER_COLUMNS else x
     out = []
     for r in rows:
@@ -148,8 +152,9 @@ def short_key(key: str) -> str:
     if len(parts) == 1:
         return key
     stems = {re.sub(r"\[\d+\]$", "", p) for p in parts}
-    idx = [re.search(r"\[(\d+)\]$", p) for p in parts]
-    if len(stems) == 1 and all(idx):
+    found = [re.search(r"\[(\d+)\]$", p) for p in parts]
+    idx = [m for m in found if m is not None]
+    if len(stems) == 1 and len(idx) == len(parts):
         n = [int(m.group(1)) for m in idx]
         return f"{stems.pop()}[{min(n)}..{max(n)}]"
     return f"{parts[0]} (+{len(parts) - 1} linked)"
@@ -179,13 +184,13 @@ def _x_label(x: str) -> str:
     return X_LABELS.get(x) or key_label(x)
 
 
-def _wants_log(values: list[Optional[float]]) -> bool:
+def _wants_log(values: list[float | None]) -> bool:
     """Log scale when every value is positive and they span at least a factor of 10."""
     v = np.array([a for a in values if a is not None and math.isfinite(a)])
     return bool(len(v) and (v > 0).all() and v.max() >= 10 * v.min())
 
 
-def _set_xscale(ax, values: list[Optional[float]], log: bool = False) -> None:
+def _set_xscale(ax, values: list[float | None], log: bool = False) -> None:
     if not (log or _wants_log(values)):
         return
     ax.set_xscale("log")
@@ -197,12 +202,12 @@ def _set_xscale(ax, values: list[Optional[float]], log: bool = False) -> None:
         ax.xaxis.set_minor_formatter(NullFormatter())
 
 
-def _set_yscale(ax, values: list[Optional[float]]) -> None:
+def _set_yscale(ax, values: list[float | None]) -> None:
     if _wants_log(values):
         ax.set_yscale("log")
 
 
-def _groups(rows: list[dict], group: Optional[str]) -> list[tuple[str, list[int]]]:
+def _groups(rows: list[dict], group: str | None) -> list[tuple[str, list[int]]]:
     """``(label, row indices)`` per value of the group column (one group ``"all"`` without one)."""
     if group is None:
         return [("all samples", list(range(len(rows))))]
@@ -212,11 +217,11 @@ def _groups(rows: list[dict], group: Optional[str]) -> list[tuple[str, list[int]
     return [(f"{group} = {k}", idx) for k, idx in order.items()]
 
 
-def _colour(i: int) -> str:
+def _colour(i: int) -> tuple:
     return plt.get_cmap("tab10")(i % 10)
 
 
-def bound_of_sample(sweep_dir: Path, name: str) -> Optional[float]:
+def bound_of_sample(sweep_dir: Path, name: str) -> float | None:
     """Fixed-time bound ``T`` (s) of a saved sample's gains (eqs. 24, 38, 39); ``None`` if it is gone."""
     import tomllib
 
@@ -237,7 +242,7 @@ def _fill_bounds(sweep_dir: Path, rows: list[dict]) -> None:
             r["bound_T_s"] = bound_of_sample(sweep_dir, r["name"])
 
 
-def _bound_line(ax, rows: list[dict], xs_all: list[Optional[float]]) -> None:
+def _bound_line(ax, rows: list[dict], xs_all: list[float | None]) -> None:
     """The fixed-time bound ``T``: one line if every sample shares it, else one mark per sample."""
     T = [r.get("bound_T_s") for r in rows]
     vals = {round(t, 9) for t in T if t is not None}
@@ -250,7 +255,7 @@ def _bound_line(ax, rows: list[dict], xs_all: list[Optional[float]]) -> None:
             ax.scatter(*zip(*pts), marker="_", s=120, color="k", label="fixed-time bound T (per sample)")
 
 
-def fig_settling(rows: list[dict], summary: dict, x: str, group: Optional[str], path: Path) -> Path:
+def fig_settling(rows: list[dict], summary: dict, x: str, group: str | None, path: Path) -> Path:
     """Settling time of each follower against ``x``; failures at the top; bound ``T``."""
     fol = followers(rows)
     fig, ax = plt.subplots(figsize=(9, 5.5), layout="constrained")
@@ -267,12 +272,12 @@ def fig_settling(rows: list[dict], summary: dict, x: str, group: Optional[str], 
             if pts:
                 ax.scatter(*zip(*pts), marker=_MARKERS[vi % len(_MARKERS)], color=_colour(gi), alpha=0.8, label=label)
                 settled_all += [p[1] for p in pts]
-            div = [xs[i] for i in idx if xs[i] is not None and rows[i].get("diverged")]
+            div = [xv for i in idx if (xv := xs[i]) is not None and rows[i].get("diverged")]
             if div:
-                ax.scatter(div, [0.97 - 0.035 * gi] * len(div), marker="x", color=_FAIL, s=60, transform=top, clip_on=False,
-                           label=None if shown["diverged"] else "diverged (at top)")
+                ax.scatter(div, [0.97 - 0.035 * gi] * len(div), marker="x", color=_FAIL, s=60, transform=top,
+                           clip_on=False, label=None if shown["diverged"] else "diverged (at top)")
                 shown["diverged"] = True
-            never = [xs[i] for i in idx if xs[i] is not None and not _failed(rows[i])
+            never = [xv for i in idx if (xv := xs[i]) is not None and not _failed(rows[i])
                      and rows[i].get(f"{v}.settling_time_s") is None]
             if never:
                 # In the group's colour, one row per group, so one can tell whose runs failed.
@@ -329,7 +334,7 @@ def _draw(ax, ok: list, bad: list, vi: int, gi: int, label: str, line: bool) -> 
     return [p[1] for p in ok + bad]
 
 
-def fig_thrust(rows: list[dict], summary: dict, x: str, group: Optional[str], path: Path) -> Path:
+def fig_thrust(rows: list[dict], summary: dict, x: str, group: str | None, path: Path) -> Path:
     """Peak (top) and RMS (bottom) ``|tau_cmd|`` per channel against ``x``; diverged in red."""
     fol = followers(rows)
     fig, axes = plt.subplots(2, 3, figsize=(13, 7), layout="constrained", sharex=True)
@@ -368,7 +373,7 @@ def numeric_varied(summary: dict, rows: list[dict]) -> list[str]:
     return out
 
 
-def fig_observer(rows: list[dict], summary: dict, key: str, group: Optional[str], path: Path) -> Optional[Path]:
+def fig_observer(rows: list[dict], summary: dict, key: str, group: str | None, path: Path) -> Path | None:
     """Observer error RMS (``t >= 10 s``) per axis against varied key ``key``; ``None`` if no run has it."""
     fol = followers(rows)
     units = ("m/s^2", "m/s^2", "rad/s^2")
@@ -396,7 +401,7 @@ def fig_observer(rows: list[dict], summary: dict, key: str, group: Optional[str]
     return _save(fig, path)
 
 
-def report(sweep_dir: Path, x: str = DEFAULT_X, group: Optional[str] = None) -> tuple[list[Path], list[str]]:
+def report(sweep_dir: Path, x: str = DEFAULT_X, group: str | None = None) -> tuple[list[Path], list[str]]:
     """Write the figures of a sweep folder into ``<sweep_dir>/figures/``.
 
     Args:

@@ -12,7 +12,7 @@ import math
 import os
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, BinaryIO
 
 import numpy as np
 
@@ -62,14 +62,15 @@ class SweepIOError(Exception):
 
 # --------------------------------------------------------------- result rows
 def _series_stats(row: dict, prefix: str, arrays: dict, i: int) -> None:
+    """RMS and peak of ``|tau_cmd|`` and ``|tau_applied|`` per channel of vehicle ``i`` (null without samples)."""
     n = len(arrays["t"])
     for series in ("tau_cmd", "tau_applied"):
         x = arrays[series][:, i]
-        rms = np.sqrt(np.mean(x**2, axis=0)) if n else [None] * 3
-        peak = np.max(np.abs(x), axis=0) if n else [None] * 3
+        rms = np.sqrt(np.mean(x**2, axis=0)) if n else None
+        peak = np.max(np.abs(x), axis=0) if n else None
         for c, ch in enumerate(CHANNELS):
-            row[f"{prefix}{series}_rms_{ch}"] = None if rms[c] is None else float(rms[c])
-            row[f"{prefix}{series}_peak_{ch}"] = None if peak[c] is None else float(peak[c])
+            row[f"{prefix}{series}_rms_{ch}"] = None if rms is None else float(rms[c])
+            row[f"{prefix}{series}_peak_{ch}"] = None if peak is None else float(peak[c])
 
 
 def result_row(arrays: dict, scn: dict, bounds: dict, diverged: dict | None) -> dict:
@@ -134,6 +135,15 @@ def _plain(x: Any) -> Any:
     raise TypeError(f"a row value of type {type(x).__name__} cannot be stored: {x!r}")
 
 
+def write_text(path: Path, text: str) -> None:
+    """``path`` holds ``text``, whole or not at all (:func:`~auvform_mj.outputs.runfolder.atomic_write`)."""
+
+    def write(f: Any) -> None:
+        f.write(text)
+
+    atomic_write(Path(path), write)
+
+
 def _io_error(path: Path, exc: OSError) -> SweepIOError:
     return SweepIOError(f"{path}: cannot write: {exc.strerror or exc}")
 
@@ -150,6 +160,7 @@ class Journal:
     def __init__(self, path: Path, header: dict | None = None):
         """Start a new journal with ``header``, or (``header=None``) reopen one to append."""
         self.path = Path(path)
+        self._f: BinaryIO
         try:
             if header is not None:
                 self._f = open(self.path, "wb")
@@ -219,7 +230,11 @@ def write_parquet(path: Path, rows: Sequence[dict]) -> Path:
 
     cols = columns(rows)
     table = pa.table({c: [r.get(c) for r in rows] for c in cols})
-    atomic_write(Path(path), lambda f: pq.write_table(table, f), binary=True)
+
+    def write(f: Any) -> None:
+        pq.write_table(table, f)
+
+    atomic_write(Path(path), write, binary=True)
     return Path(path)
 
 

@@ -172,10 +172,12 @@ def _check_total(grid: Sequence[Grid], per_point: int, limit: int) -> int:
     for g in grid:
         total *= len(g.values)
     if total > limit:
-        shape = " x ".join([str(len(g.values)) for g in grid] + [str(per_point)])
+        how = "reduce --samples or the grid values, split the sweep, or raise the limit with --max-samples"
+        if not grid:
+            raise SweepSpecError(f"--samples {per_point}: more than the limit of {limit} samples per sweep; {how}")
+        points = " x ".join(str(len(g.values)) for g in grid)
         raise SweepSpecError(
-            f"{total} samples ({shape}: grid values x --samples) is more than the limit of {limit}; "
-            "reduce --samples or the grid values, split the sweep, or raise the limit with --max-samples"
+            f"{total} samples ({points} grid values x {per_point} draws) is more than the limit of {limit}; {how}"
         )
     return total
 

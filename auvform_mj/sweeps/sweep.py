@@ -133,7 +133,6 @@ from pathlib import Path
 from typing import Any
 
 from auvform_mj.config import scenario as scenario_mod
-from auvform_mj.outputs.runfolder import atomic_write
 from auvform_mj.sweeps.executors import (
     BACKENDS,
     MAX_BATCH,
@@ -184,6 +183,7 @@ from auvform_mj.sweeps.rows import (
     summarise,
     summary_text,
     write_parquet,
+    write_text,
 )
 from auvform_mj.sweeps.samples import (
     Base,
@@ -307,11 +307,13 @@ def open_journal(out: Path, base: Base, total: int, fp: str, resume: bool) -> tu
             "give the same ones, or another --out"
         )
     try:
+        for tmp in [*out.glob(".*.tmp"), *(out / SAMPLES).glob(".*.tmp")]:
+            tmp.unlink()  # left by a write that a kill cut short (atomic_write's temporary names)
         if header is not None:
             return Journal(path), done
         _clear(out, base.name)
         (out / SAMPLES).mkdir(exist_ok=True)
-        atomic_write(out / BASE, lambda f: f.write(scenario_mod.dumps(base.resolved)))
+        write_text(out / BASE, scenario_mod.dumps(base.resolved))
     except OSError as exc:
         raise SweepIOError(f"{out}: cannot write: {exc.strerror or exc}") from None
     return Journal(path, {"fingerprint": fp, "total": total, "scenario": base.name}), {}
@@ -333,7 +335,7 @@ def _keeper(out: Path, journal: Journal, ran: list[int]) -> Callable[[list[tuple
     def keep(pairs: list[tuple[Sample, dict]]) -> None:
         for s, _ in pairs:
             try:
-                atomic_write(out / SAMPLES / f"{s.name}.toml", lambda f, s=s: f.write(scenario_mod.dumps(s.scenario)))
+                write_text(out / SAMPLES / f"{s.name}.toml", scenario_mod.dumps(s.scenario))
             except OSError as exc:
                 raise SweepIOError(f"{out / SAMPLES}: cannot write: {exc.strerror or exc}") from None
         journal.append([row for _, row in pairs])
@@ -352,7 +354,7 @@ def write_results(
         summary["fingerprint"] = fp
     try:
         write_parquet(out / PARQUET, run.rows)
-        atomic_write(out / SUMMARY, lambda f: json.dump(summary, f, indent=2))
+        write_text(out / SUMMARY, json.dumps(summary, indent=2))
     except OSError as exc:
         raise SweepIOError(f"{out}: cannot write the results: {exc.strerror or exc}") from None
     return summary

@@ -19,9 +19,8 @@ from __future__ import annotations
 
 import copy
 import math
-from typing import Callable, Optional
+from collections.abc import Callable
 
-from auvform_mj.sim import metrics
 from auvform_mj.config import scenario as scenario_mod
 from auvform_mj.sim.simulate import simulate
 
@@ -42,7 +41,7 @@ def gains(kind: str, omega: float, base: dict) -> dict:
     return g
 
 
-def settling(scn: dict) -> Optional[float]:
+def settling(scn: dict) -> float | None:
     """The slowest follower's settling time of a run, ``None`` if one never settles."""
     run = simulate(scn)
     if run.diverged:
@@ -80,7 +79,7 @@ def tune(
     out: dict = {"target_s": target, "scenario": spec, "duration_s": duration}
     for kind in kinds:
 
-        def trial(omega: float) -> Optional[float]:
+        def trial(omega: float, kind: str = kind) -> float | None:  # bound now: the loop moves on
             scn = copy.deepcopy(base)
             scn["controller"]["kind"] = kind
             scn["controller"][kind] = gains(kind, omega, base["controller"][kind])

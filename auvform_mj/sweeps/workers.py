@@ -199,7 +199,7 @@ class WorkerPool:
         for w in list(self.workers):
             if w.task is None and (t := self._take(w)) is not None:
                 self._send(w, t)
-        starting = []
+        starting: list[_Worker] = []
         while len(self.workers) + len(starting) < self.n and self._available(len(starting) + 1):
             starting.append(self._start())  # all start before any is sent to: they boot in parallel
         for w in starting:
@@ -249,6 +249,7 @@ class WorkerPool:
             if w.conn.poll():
                 result = w.conn.recv()
                 task, w.task = w.task, None
+                assert task is not None  # only busy workers are collected
                 yield task.items, result
                 return
         except (EOFError, OSError):
