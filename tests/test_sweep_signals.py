@@ -207,3 +207,40 @@ def test_an_io_failure_exits_4(base_file, tmp_path, monkeypatch, capsys):
     assert cli.main(args + ["--out", str(tmp_path)]) == 4
     err = capsys.readouterr().err.strip()
     assert err.count("\n") == 0 and sweep.JOURNAL in err and "No space left on device" in err
+
+
+# ------------------------------------------------------ resume, batched engine
+_STOP = {"at": None, "calls": 0}
+
+
+def batched_until_stopped(scns):
+    """The batched engine, interrupted (as by Ctrl-C) at call number ``_STOP["at"]``."""
+    if _STOP["calls"] == _STOP["at"]:
+        raise KeyboardInterrupt
+    _STOP["calls"] += 1
+    return sweep.run_batched(scns)
+
+
+def test_an_interrupted_batched_sweep_resumes_to_the_same_table(tmp_path, monkeypatch):
+    """Serial backend in this process, tasks of two samples; Ctrl-C arrives in the second task."""
+    base = short("paper_case1", 1.0)
+    args = (base, ["vehicles[0].eta0[0]=uniform(-5,-3)", "controller.lambda6=uniform(1.5,2.5)"], [], 6, 1)
+    kw = dict(backend="serial", run_many=batched_until_stopped)
+    monkeypatch.setitem(_STOP, "at", None)
+    whole, _ = sweep.sweep(*args, out=tmp_path / "whole", chunk_size=2, **kw)
+    monkeypatch.setitem(_STOP, "calls", 0)
+    monkeypatch.setitem(_STOP, "at", 1)
+    with pytest.raises(sweep.SweepInterrupted, match="interrupted: 2 of 6 samples done"):
+        sweep.sweep(*args, out=tmp_path / "cut", chunk_size=2, **kw)
+    partial = sweep.json.loads((tmp_path / "cut" / sweep.SUMMARY).read_text())
+    assert not partial["complete"] and partial["counts"]["pending"] == 4
+    assert sorted(p.name for p in (tmp_path / "cut" / "samples").iterdir()) == [
+        "paper_case1_s00000.toml", "paper_case1_s00001.toml"]
+    monkeypatch.setitem(_STOP, "at", None)
+    # Other task sizes on resuming: a batched row does not depend on which samples share its batch.
+    out, summary = sweep.sweep(*args, out=tmp_path / "cut", resume=True, chunk_size=3, **kw)
+    assert summary["complete"] and summary["throughput"]["runs"] == 4
+    want = pq.read_table(whole / sweep.PARQUET).drop(["wall_s"])
+    assert pq.read_table(out / sweep.PARQUET).drop(["wall_s"]).equals(want)
+    again, summary2 = sweep.sweep(*args, out=out, resume=True, **kw)  # complete: nothing runs
+    assert summary2 == summary
