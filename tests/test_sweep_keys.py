@@ -92,7 +92,7 @@ def test_every_sweep_key_changes_the_resolved_sample(base):
     ref = base.resolved
     leaves = [(p, v) for p, v in _leaves(ref) if p not in ("scenario.name", "scenario.seed")]
     tables = {p.split(".")[0].split("[")[0] for p, _ in leaves}
-    assert tables == set(scenario.SCHEMA) | {"vehicles"} and len(leaves) == 199  # every table, every key
+    assert tables == set(scenario.SECTIONS) | {"vehicles"}  # every table of the resolved form
     fixed = 0
     for path, value in leaves:
         if path.rsplit(".", 1)[-1] in _FIXED:

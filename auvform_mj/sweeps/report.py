@@ -162,18 +162,18 @@ def short_key(key: str) -> str:
 
 def key_label(key: str) -> str:
     """An axis label for a scenario key path: the path and the schema's description (which carries the unit)."""
-    from auvform_mj.config import scenario as scenario_mod
+    from auvform_mj.config import schema
 
     label = short_key(key)
     key = sweep_mod.linked(key)[0]
     try:
         tokens = [t for t in sweep_mod.parse_path(key) if isinstance(t, str)]
         if tokens[0] == "vehicles":
-            field = scenario_mod.VEHICLE_FIELDS[tokens[1]]
+            field = schema.VEHICLE_FIELDS[tokens[1]]
         elif len(tokens) == 3 and tokens[0] in ("leader_path", "disturbance"):
-            field = scenario_mod.TERM_FIELDS[tokens[2]]
+            field = schema.TERM_FIELDS[tokens[2]]
         else:
-            field = scenario_mod.SCHEMA[tokens[0]][tokens[1]]
+            field = schema.SCHEMA[tokens[0]][tokens[1]]
         doc = field.doc
     except (KeyError, IndexError, sweep_mod.SweepSpecError):
         doc = ""

@@ -14,10 +14,9 @@ sweep of 100,000 samples never holds 100,000 scenarios.
 from __future__ import annotations
 
 import copy
-import tomllib
 from collections.abc import Callable, Iterator, Sequence
 from collections.abc import Sequence as SequenceABC
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -40,22 +39,17 @@ _MISSING = object()
 _CHOICE_TRIES = 64
 
 
-def resolve(raw: dict, base_dir: Path | None) -> dict:
+def resolve(raw: dict, base_dir: Path | None) -> scenario_mod.Scenario:
     """The one door from a raw scenario to a resolved one (raises ``ScenarioError``)."""
-    return scenario_mod.resolve(raw, base_dir)
+    return scenario_mod.Scenario.from_dict(raw, base_dir)
 
 
 def read_raw(spec: str | Path) -> tuple[dict, Path]:
     """The parsed, unresolved TOML of a scenario file or shipped name, and its folder."""
-    path = scenario_mod.locate(str(spec))
     try:
-        return tomllib.loads(path.read_text(encoding="utf-8")), path.parent
-    except tomllib.TOMLDecodeError as exc:
-        raise scenario_mod.ScenarioError(f"{path}: not valid TOML: {exc}") from None
+        return scenario_mod.read(spec)
     except UnicodeDecodeError as exc:
-        raise scenario_mod.ScenarioError(f"{path}: not UTF-8 text ({exc.reason} at byte {exc.start})") from None
-    except OSError as exc:
-        raise scenario_mod.ScenarioError(f"{path}: {exc.strerror}") from None
+        raise scenario_mod.ScenarioError(f"{spec}: not UTF-8 text ({exc.reason} at byte {exc.start})") from None
 
 
 @dataclass(frozen=True)
@@ -65,17 +59,20 @@ class Base:
     Attributes:
         raw: the scenario as written (parsed TOML); samples vary this.
         base_dir: the folder relative vehicle model paths are taken from.
-        resolved: ``raw`` resolved; key paths are checked against it.
+        scenario: ``raw`` resolved.
+        resolved: the same as a nested dict; key paths are checked against it.
     """
 
     raw: dict
     base_dir: Path | None
-    resolved: dict
+    scenario: scenario_mod.Scenario = field(repr=False)
+    resolved: dict = field(repr=False)
 
     @classmethod
     def of(cls, raw: dict, base_dir: Path | None = None) -> Base:
         """A base from a raw (or resolved: that is a raw one with every default written) scenario."""
-        return cls(copy.deepcopy(raw), base_dir, resolve(raw, base_dir))
+        scn = resolve(raw, base_dir)
+        return cls(copy.deepcopy(raw), base_dir, scn, scn.to_dict())
 
     @classmethod
     def load(cls, spec: str | Path) -> Base:
@@ -85,7 +82,7 @@ class Base:
 
     @property
     def name(self) -> str:
-        return self.resolved["scenario"]["name"]
+        return self.scenario.name
 
 
 def as_base(base: Any, base_dir: Path | None = None) -> Base:
@@ -133,7 +130,8 @@ class Sample:
         name: ``<base name>_s00012``, also ``scenario.name``.
         seed: its ``scenario.seed``.
         values: key path -> value as resolved (the varied values).
-        scenario: the resolved scenario.
+        scenario: the resolved scenario as a nested dict (what the engines take).
+        typed: the same as a :class:`~auvform_mj.config.scenario.Scenario`.
     """
 
     index: int
@@ -141,6 +139,11 @@ class Sample:
     seed: int
     values: dict
     scenario: dict
+    typed: scenario_mod.Scenario | None = field(default=None, compare=False, repr=False)
+
+    def to_toml(self) -> str:
+        """The sample's scenario file (``auvform run`` on it reruns this row alone)."""
+        return (self.typed or scenario_mod.as_scenario(self.scenario)).to_toml()
 
 
 def sample_name(base_name: str, index: int, total: int) -> str:
@@ -227,7 +230,7 @@ class SamplePlan(SequenceABC):
     def seed_of(self, j: int) -> int:
         return int(np.random.SeedSequence(self.seed, spawn_key=(j, 1)).generate_state(1, np.uint32)[0])
 
-    def _resolved(self, set_to: dict, name: str, seed: int) -> dict:
+    def _resolved(self, set_to: dict, name: str, seed: int) -> scenario_mod.Scenario:
         raw = copy.deepcopy(self.base.raw)
         raw["scenario"]["name"], raw["scenario"]["seed"] = name, seed
         for key, value in set_to.items():
@@ -239,12 +242,13 @@ class SamplePlan(SequenceABC):
         """Sample ``j``, resolved; a value the scenario rejects is a :class:`SweepSpecError` naming it."""
         set_to, name, seed = self.values_of(j), sample_name(self.base.name, j, self.total), self.seed_of(j)
         try:
-            resolved = self._resolved(set_to, name, seed)
+            typed = self._resolved(set_to, name, seed)
         except (scenario_mod.ScenarioError, ModelError) as exc:
             vals = ", ".join(f"{k} = {v!r}" for k, v in set_to.items())
             raise SweepSpecError(f"sample {name} ({vals}): {exc}") from None
+        resolved = typed.to_dict()
         values = {k: get_value(resolved, linked(k)[0]) for k in self.keys}
-        return Sample(j, name, seed, values, resolved)
+        return Sample(j, name, seed, values, resolved, typed)
 
     def check(self, note: Callable[[str], None] | None = None) -> None:
         """Refuse the sweep now if any sample, or any ``choice(...)`` value even

@@ -132,7 +132,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from auvform_mj.config import scenario as scenario_mod
 from auvform_mj.sweeps.executors import (
     BACKENDS,
     MAX_BATCH,
@@ -313,7 +312,7 @@ def open_journal(out: Path, base: Base, total: int, fp: str, resume: bool) -> tu
             return Journal(path), done
         _clear(out, base.name)
         (out / SAMPLES).mkdir(exist_ok=True)
-        write_text(out / BASE, scenario_mod.dumps(base.resolved))
+        write_text(out / BASE, base.scenario.to_toml())
     except OSError as exc:
         raise SweepIOError(f"{out}: cannot write: {exc.strerror or exc}") from None
     return Journal(path, {"fingerprint": fp, "total": total, "scenario": base.name}), {}
@@ -335,7 +334,7 @@ def _keeper(out: Path, journal: Journal, ran: list[int]) -> Callable[[list[tuple
     def keep(pairs: list[tuple[Sample, dict]]) -> None:
         for s, _ in pairs:
             try:
-                write_text(out / SAMPLES / f"{s.name}.toml", scenario_mod.dumps(s.scenario))
+                write_text(out / SAMPLES / f"{s.name}.toml", s.to_toml())
             except OSError as exc:
                 raise SweepIOError(f"{out / SAMPLES}: cannot write: {exc.strerror or exc}") from None
         journal.append([row for _, row in pairs])
