@@ -1,4 +1,4 @@
-"""The MuJoCo plant against an independent plain-NumPy integration (SPEC §3, §10).
+"""The MuJoCo plant against an independent plain-NumPy integration (docs/model.md §3, §10).
 
 The twin reads the coefficients straight from the model files (rigid body
 from the MJCF's <inertial>, hydrodynamics from the .toml), writes eq. (11) out
@@ -14,8 +14,8 @@ import xml.etree.ElementTree as ET
 import numpy as np
 import pytest
 
-from auvform_mj.sim.plant import FormationPlant, VehicleSpec
 from auvform_mj.config.resources import load_vehicle_model, models_dir
+from auvform_mj.sim.plant import FormationPlant, VehicleSpec
 
 
 def twin_coefficients(model: str):
@@ -81,15 +81,49 @@ def test_mujoco_plant_matches_numpy_twin(model, scale, current):
     assert np.max(np.abs(qd[0] - eta_dot)) < 1e-9
 
 
-def test_lagged_added_mass_would_diverge_for_remus():
-    """Why SPEC §10 solves for nu' exactly: REMUS sway added mass 35.5 kg > rigid 30.48 kg.
+@pytest.mark.parametrize("model, axis", [("remus100", 1), ("remus100", 2), ("default_auv", 1), ("default_auv", 2)])
+def test_lagged_added_mass_diverges_in_mujoco_where_added_exceeds_rigid(model, axis):
+    """Why docs/model.md §10 solves for nu' exactly: REMUS's sway (35.5 > 30.48 kg) and yaw
+    (4.88 > 3.45 kg m^2) added inertia exceed the rigid one.
 
-    The classic scheme applies -M_A nu' with last step's acceleration; in sway
-    the recursion a_k = (f - M_A a_{k-1}) / m has gain -M_A/m, |gain| > 1.
+    The classic scheme applies ``-M_A a`` with last step's acceleration. Run it in MuJoCo itself:
+    from rest, a constant force ``f`` on one axis, and ``qfrc_applied = -M_A qacc`` of the previous
+    step. MuJoCo's rigid dynamics then make ``a_k = (f - M_A a_{k-1}) / m``, so the error against
+    the true ``a* = f / (m + M_A)`` is ``(f/m - a*) (-M_A/m)^k``: it diverges when ``M_A > m``.
+    The exact plant gives ``a*`` from the first step, whatever the ratio.
     """
-    vm = load_vehicle_model(models_dir() / "remus100.toml")
-    assert vm.added[1] > 30.48
-    a, f, m, ma = 0.0, 1.0, 30.48, vm.added[1]
-    for _ in range(200):
-        a = (f - ma * a) / m
-    assert abs(a) > 1e6 * f / (m + ma)
+    h, f = 0.001, 2.0
+    vm = load_vehicle_model(models_dir() / f"{model}.toml")
+    plant = FormationPlant([VehicleSpec("a", vm)], h)
+    m, ma = plant.hydro.rigid[0, axis], vm.added[axis]  # rigid from MuJoCo's mass matrix, added from the .toml
+    a_star = f / (m + ma)
+    tau = np.zeros((1, 3))
+    tau[0, axis] = f
+    zero = np.zeros((1, 3))
+
+    # The project's plant: exactly a* at rest (no damping yet), and never more under damping.
+    plant.set_state(zero, zero)
+    for k in range(50):
+        plant.step(tau, zero)
+        acc = plant.acceleration()[0]
+        if k == 0:
+            assert acc[axis] == pytest.approx(a_star, rel=1e-12)
+        assert 0 < acc[axis] <= a_star * (1 + 1e-12) and np.all(acc[np.arange(3) != axis] == 0.0)
+
+    # The lagged scheme, stepped by MuJoCo: enough steps for the error to change 1e6-fold.
+    ratio = ma / m
+    steps = int(np.ceil(6 * np.log(10) / abs(np.log(ratio))))
+    plant.set_state(zero, zero)
+    prev = np.zeros((1, 3))
+    for k in range(steps + 1):
+        plant.advance(tau, -vm.added * prev)  # psi stays 0: body and earth frames agree
+        prev = plant.acceleration().copy()
+        predicted = a_star + (f / m - a_star) * (-ratio) ** k
+        # Round-off grows with the same factor as the error: k ulps of relative error in each term.
+        assert prev[0, axis] == pytest.approx(predicted, rel=1e-12 * (k + 1), abs=1e-15 * a_star), k
+    assert not plant.diverged()
+    growth = abs(prev[0, axis] - a_star) / abs(f / m - a_star)
+    if ratio > 1:  # REMUS: the lagged acceleration blows up by 1e6 in ~90 steps (sway) or ~40 (yaw)
+        assert growth > 1e6 and abs(prev[0, axis]) > 1e5 * a_star
+    else:  # the default AUV (80 < 185 kg, 20 < 60 kg m^2): the lag only costs a short transient
+        assert growth < 1e-6
