@@ -1,6 +1,6 @@
-"""The discrete fixed-time observer (SPEC §6) on a known disturbance.
+"""The discrete fixed-time observer (docs/model.md §6) on a known disturbance.
 
-With the measured x2' from backward differences, SPEC §6 predicts exactly
+With the measured x2' from backward differences, docs/model.md §6 predicts exactly
 
     d_hat_k = d_{k-1} + xt_{k-1},   xt_k = xt_{k-1} - h (g3 g2 xt + (l1 sig^k1(xt) + l2 sig^k2(xt)) / N1(xt)),
 
@@ -11,8 +11,8 @@ decays at rate >= gamma3 gamma2 independently of d.
 import numpy as np
 
 from auvform_mj.config import scenario
-from auvform_mj.laws.observers.paper import ObserverParams, observer_init, observer_update
 from auvform_mj.core.primitives import fast_gain, sig, switch_exponent
+from auvform_mj.laws.observers.paper import ObserverParams, observer_init, observer_update
 
 OBS = scenario.load({"scenario": {"name": "t"}, "vehicles": [{"name": "l", "role": "leader"}]}).observer.params
 assert isinstance(OBS, ObserverParams)
@@ -32,7 +32,7 @@ def test_observer_tracks_known_disturbance_as_predicted():
     st = observer_init(x2)
     g_prev = g_of(0.0)
     p = OBS
-    xt = -p.gamma1 * x2  # SPEC §6: xt starts at -gamma1 x2(0)
+    xt = -p.gamma1 * x2  # docs/model.md §6: xt starts at -gamma1 x2(0)
     errs, lagged = [], []
     for k in range(1, steps + 1):
         t_prev = (k - 1) * h
@@ -42,7 +42,8 @@ def test_observer_tracks_known_disturbance_as_predicted():
         g_prev = g_of(k * h)
         np.testing.assert_allclose(d_hat - d_of(t_prev), xt, rtol=0, atol=1e-9)
         k1 = switch_exponent(xt, p.m1, p.n1)
-        xt = xt - h * (p.gamma3 * p.gamma2 * xt + (p.lambda1 * sig(xt, k1) + p.lambda2 * sig(xt, p.p1 / p.q1)) / fast_gain(xt, p.a1, p.b1, p.c1))
+        reach = (p.lambda1 * sig(xt, k1) + p.lambda2 * sig(xt, p.p1 / p.q1)) / fast_gain(xt, p.a1, p.b1, p.c1)
+        xt = xt - h * (p.gamma3 * p.gamma2 * xt + reach)
         errs.append((d_hat - d_of(k * h))[0])
         lagged.append((d_hat - d_of(t_prev))[0])
     errs, lagged = np.array(errs), np.array(lagged)

@@ -1,4 +1,4 @@
-"""Leader path derivatives and the APF reference (eqs. 3-9, SPEC §5) against finite differences."""
+"""Leader path derivatives and the APF reference (eqs. 3-9, docs/model.md §5) against finite differences."""
 
 import numpy as np
 import pytest
@@ -54,7 +54,7 @@ def test_flow_second_derivative_is_the_time_derivative_of_the_first(rep):
 
 
 def test_equilibrium_is_the_papers_4_m_spacing():
-    # SPEC §5: a = b r exp(-r^2/c) has its stable root at 4.0165 m.
+    # docs/model.md §5: a = b r exp(-r^2/c) has its stable root at 4.0165 m.
     r = PAPER.equilibrium_distance()
     assert r == pytest.approx(4.0165, abs=5e-5)
     e = np.array([[r * 0.6, -r * 0.8]])
@@ -76,6 +76,6 @@ def test_harmonic_series_derivatives_match_finite_differences():
         for j in range(3):
             fd = (hs.evaluate(t + eps, 3)[j] - hs.evaluate(t - eps, 3)[j]) / (2 * eps)
             np.testing.assert_allclose(d[j + 1], fd, atol=1e-7)
-    # The paper's path (SPEC §5) at t = 10.
+    # The paper's path (docs/model.md §5) at t = 10.
     paper = HarmonicSeries.from_terms([[{"c1": 0.1}], [{"c0": -2, "cos": 2, "omega": 0.1}], [{"c0": 2.5, "c1": 0.01}]])
     np.testing.assert_allclose(paper.evaluate(10.0, 0)[0], [1.0, 2 * np.cos(1.0) - 2, 2.6], rtol=1e-15)
