@@ -25,7 +25,11 @@ SETTLING = {"paper_case1": 1.12, "paper_case2": 2.32, "paper_case3": 1.83}
 
 @pytest.fixture(scope="module")
 def runs():
-    out = af.simulate_many([af.load(c) for c in CASES])
+    scns = [af.load(c) for c in CASES]
+    for s in scns:  # the constants this file derives its tolerances from
+        f, sc = s.formation, s.scenario
+        assert (f.a, f.b, f.c, sc.timestep, sc.control_every, s.output.log_every) == (APF.a, APF.b, APF.c, H, 1, 10)
+    out = af.simulate_many(scns)
     assert [r.scenario.name for r in out] == list(CASES)
     assert all(r.diverged is None for r in out)
     return dict(zip(CASES, out))
