@@ -8,11 +8,12 @@ are the top-level ``models/`` and ``scenarios/`` folders.
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+
+from auvform_mj.config.text import TextError, read_toml
 
 _PKG = Path(__file__).resolve().parent.parent  # the auvform_mj package
 
@@ -78,17 +79,31 @@ def resolve_model_path(model: str, base_dir: Path | None = None) -> Path:
     path = Path(model)
     if not path.is_absolute() and base_dir is not None:
         path = base_dir / path
-    if not path.is_file():
-        raise ModelError(f"vehicle model file not found: {path}")
+    _regular_file(path, "vehicle model file")
     return path.resolve()
 
 
+def _regular_file(path: Path, what: str) -> None:
+    """Raise :class:`ModelError` unless ``path`` is (or links to) a regular file."""
+    if path.is_dir():
+        raise ModelError(f"{what} {path} is a directory")
+    if not path.exists():
+        raise ModelError(f"{what} not found: {path}")
+    if not path.is_file():
+        raise ModelError(f"{what} {path} is not a regular file")
+
+
 def load_vehicle_model(path: Path) -> VehicleModel:
-    """Read a vehicle model ``.toml`` (see ``models/default_auv.toml``)."""
+    """Read a vehicle model ``.toml`` (see ``models/default_auv.toml``).
+
+    Every coefficient must be a finite number <= 0 and ``mjcf`` must name a
+    file beside it; the MJCF itself is compiled by the plant
+    (:func:`auvform_mj.sim.preflight.check_models` does it before a run).
+    """
     try:
-        data = tomllib.loads(path.read_text())
-    except (OSError, tomllib.TOMLDecodeError) as exc:
-        raise ModelError(f"{path}: {exc}") from None
+        data = read_toml(path, "vehicle model")
+    except TextError as exc:
+        raise ModelError(str(exc)) from None
 
     def num(table: str, key: str) -> float:
         try:
@@ -101,22 +116,33 @@ def load_vehicle_model(path: Path) -> VehicleModel:
             raise ModelError(f"{path}: {table}.{key} = {val!r}: hydrodynamic derivatives are <= 0")
         return -float(val)
 
-    mjcf = path.parent / str(data.get("mjcf", f"{path.stem}.xml"))
-    if not mjcf.is_file():
-        raise ModelError(f"{path}: mjcf file not found: {mjcf}")
+    for table in ("added_mass", "damping"):
+        if not isinstance(data.get(table), dict):
+            raise ModelError(f"{path}: {table} = {data.get(table)!r}: expected a table of hydrodynamic derivatives")
+    for key in ("mjcf", "name", "source"):
+        if key in data and not isinstance(data[key], str):
+            raise ModelError(f"{path}: {key} = {data[key]!r}: expected a string")
+    mjcf = path.parent / data.get("mjcf", f"{path.stem}.xml")
+    try:
+        _regular_file(mjcf, "mjcf file")
+    except ModelError as exc:
+        raise ModelError(f"{path}: {exc}") from None
     return VehicleModel(
-        name=str(data.get("name", path.stem)),
+        name=data.get("name", path.stem),
         mjcf=mjcf,
         added=np.array([num("added_mass", k) for k in ("X_udot", "Y_vdot", "N_rdot")]),
         d_lin=np.array([num("damping", k) for k in ("X_u", "Y_v", "N_r")]),
         d_quad=np.array([num("damping", k) for k in ("X_uu", "Y_vv", "N_rr")]),
-        source=str(data.get("source", "")),
+        source=data.get("source", ""),
         max_thrust=_max_thrust(path, data),
     )
 
 
 def _max_thrust(path: Path, data: dict) -> np.ndarray | None:
-    lim = data.get("limits", {}).get("max_thrust")
+    limits = data.get("limits", {})
+    if not isinstance(limits, dict):
+        raise ModelError(f"{path}: limits = {limits!r}: expected a table with max_thrust")
+    lim = limits.get("max_thrust")
     if lim is None:
         return None
     if (
