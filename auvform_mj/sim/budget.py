@@ -1,0 +1,168 @@
+"""How big a run is before it runs: steps, recorded samples, memory, disk.
+
+Pure arithmetic on a resolved scenario (no MuJoCo), so ``auvform check`` and
+``auvform run`` refuse an absurd request before allocating anything:
+
+- the **recording** is preallocated by the loop: ``samples x vehicles x
+  series x 3`` float64 values, ``samples = n_steps // log_every + 1``;
+- the **steps** bound the wall time (about 230 us per step for three vehicles
+  on one core, so :data:`DEFAULT_MAX_STEPS` = 1e8 steps is about 6 hours).
+
+Limits: the recording may take at most :data:`MEMORY_SHARE` of the memory
+available now (``MemAvailable`` in ``/proc/meminfo``), unless a larger limit
+is given (``--max-memory``); the steps at most :data:`DEFAULT_MAX_STEPS`
+unless ``--max-steps`` raises it.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+from dataclasses import dataclass
+from typing import Any
+
+#: Share of the available memory that a run's recording may take by default.
+MEMORY_SHARE = 0.5
+#: Most physics steps a run takes by default (100 s at 1 ms is 1e5).
+DEFAULT_MAX_STEPS = 10**8
+#: Bytes of a run folder besides the recorded series (scenario.toml,
+#: metrics.json, npz headers and names): a generous round figure.
+FOLDER_OVERHEAD = 1 << 20
+#: The recorded series, ``SERIES`` of :mod:`auvform_mj.sim.loop` (16); kept as a
+#: number here so that this module needs no simulation import.
+N_SERIES = 16
+
+
+class BudgetError(ValueError):
+    """A run is bigger than its limits allow; ``str()`` is one line with the remedy."""
+
+
+def _get(obj: Any, *keys: str) -> Any:
+    """``scn.scenario.duration`` or ``scn["scenario"]["duration"]``, whichever the scenario offers."""
+    for k in keys:
+        obj = obj[k] if isinstance(obj, dict) else getattr(obj, k)
+    return obj
+
+
+@dataclass(frozen=True)
+class Budget:
+    """The size of one run.
+
+    Attributes:
+        n_steps: physics steps after ``t = 0`` (the loop runs ``n_steps + 1``).
+        n_samples: recorded samples (``t = 0`` included).
+        n_vehicles: vehicles.
+        n_series: recorded series of shape ``(samples, vehicles, 3)``.
+    """
+
+    n_steps: int
+    n_samples: int
+    n_vehicles: int
+    n_series: int = N_SERIES
+
+    @property
+    def recording_bytes(self) -> int:
+        """The loop's preallocated recording: ``samples x vehicles x series x 3 x 8`` bytes, plus ``t``."""
+        return self.n_samples * (self.n_vehicles * self.n_series * 3 + 1) * 8
+
+    @property
+    def folder_bytes(self) -> int:
+        """A run folder of a run that ends (``timeseries.npz`` is uncompressed) with its other files."""
+        return self.recording_bytes + FOLDER_OVERHEAD
+
+
+def estimate(scn: Any) -> Budget:
+    """The :class:`Budget` of a resolved scenario (dict or typed ``Scenario``)."""
+    h = _get(scn, "scenario", "timestep")
+    n_steps = round(_get(scn, "scenario", "duration") / h)
+    log_every = _get(scn, "output", "log_every")
+    return Budget(n_steps, n_steps // log_every + 1, len(_get(scn, "vehicles")))
+
+
+def available_memory() -> int | None:
+    """Bytes of memory available now (``MemAvailable``), or ``None`` where unknown."""
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    try:
+        return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):
+        return None
+
+
+def default_memory_limit() -> int | None:
+    """:data:`MEMORY_SHARE` of :func:`available_memory` (``None``: no limit known)."""
+    avail = available_memory()
+    return None if avail is None else int(avail * MEMORY_SHARE)
+
+
+_UNITS = {"": 1, "K": 1 << 10, "M": 1 << 20, "G": 1 << 30, "T": 1 << 40}
+_SIZE = re.compile(r"^\s*([0-9]+(?:\.[0-9]*)?(?:[eE][+-]?[0-9]+)?)\s*([KMGT]?)(?:i?B)?\s*$", re.IGNORECASE)
+
+
+def parse_size(text: str) -> int:
+    """``"8G"``, ``"500M"``, ``"2.5GiB"``, ``"1e9"`` -> bytes (units are powers of 1024).
+
+    Raises:
+        ValueError: one line for users.
+    """
+    m = _SIZE.match(text)
+    if not m:
+        raise ValueError(f"{text!r}: expected a size such as 8G, 500M or 1e9 (bytes)")
+    value = float(m.group(1)) * _UNITS[m.group(2).upper()]
+    if not 0 < value < 2**63:
+        raise ValueError(f"{text!r}: expected a size above 0 and below 8 EiB")
+    return int(value)
+
+
+def human(n: float) -> str:
+    """Bytes as ``1.2 GiB``."""
+    for unit in ("B", "KiB", "MiB", "GiB", "TiB", "PiB"):
+        if abs(n) < 1024 or unit == "PiB":
+            return f"{n:.0f} {unit}" if unit == "B" else f"{n:.1f} {unit}"
+        n /= 1024
+    raise AssertionError("unreachable")
+
+
+def check(
+    scn: Any, max_memory: int | None = None, max_steps: int | None = None
+) -> Budget:
+    """Refuse a run above its limits, before anything is allocated.
+
+    Args:
+        scn: the resolved scenario.
+        max_memory: most bytes for the recording (default :func:`default_memory_limit`).
+        max_steps: most physics steps (default :data:`DEFAULT_MAX_STEPS`).
+
+    Returns:
+        The run's :class:`Budget`.
+
+    Raises:
+        BudgetError: one line giving the estimate and how to reduce it.
+    """
+    b = estimate(scn)
+    duration, h = _get(scn, "scenario", "duration"), _get(scn, "scenario", "timestep")
+    log_every = _get(scn, "output", "log_every")
+    limit_steps = DEFAULT_MAX_STEPS if max_steps is None else max_steps
+    if b.n_steps > limit_steps:
+        raise BudgetError(
+            f"scenario.duration = {duration:g} s at scenario.timestep = {h:g} s is {b.n_steps:.3g} steps, "
+            f"above the limit of {limit_steps:.3g}; shorten the duration, lengthen the timestep, "
+            f"or allow it with --max-steps {b.n_steps}"
+        )
+    if max_memory is None:
+        limit_mem, whose = default_memory_limit(), f"{MEMORY_SHARE:.0%} of the memory available now"
+    else:
+        limit_mem, whose = max_memory, "--max-memory"
+    if limit_mem is not None and b.recording_bytes > limit_mem:
+        raise BudgetError(
+            f"the recording needs {human(b.recording_bytes)} ({b.n_samples} samples x {b.n_vehicles} vehicles x "
+            f"{b.n_series} series x 3 x 8 bytes), above the limit of {human(limit_mem)} ({whose}); "
+            f"raise output.log_every (now {log_every}), shorten scenario.duration (now {duration:g} s), "
+            f"or allow it with --max-memory"
+        )
+    return b

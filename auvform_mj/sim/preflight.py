@@ -1,0 +1,95 @@
+"""Checks before the first step that need MuJoCo: what ``check`` and ``run`` share.
+
+:func:`preflight` refuses, each with one :class:`PreflightError` line, what
+would otherwise fail minutes into a run or as a traceback:
+
+- a run too big for its limits (:func:`auvform_mj.sim.budget.check`);
+- an initial state MuJoCo would reject (a coordinate beyond ``mjMAXVAL``,
+  1e10: MuJoCo resets such a state, so a run could not say which vehicle);
+- a vehicle model file that does not load, or whose MJCF does not compile
+  through the plant (mass 0 or negative, not an MJCF, no planar root, missing
+  joints or actuators), each vehicle model compiled once on its own.
+
+It then builds the run's :class:`~auvform_mj.sim.loop.Setup`, which
+:func:`~auvform_mj.sim.loop.simulate` takes, so the plant is compiled once.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any
+
+from auvform_mj.config.resources import ModelError, load_vehicle_model, resolve_model_path
+from auvform_mj.sim import budget as budget_mod
+
+#: MuJoCo's mjMAXVAL: it treats a position, velocity or control beyond it as diverged.
+MJ_MAXVAL = 1e10
+
+
+class PreflightError(ValueError):
+    """A scenario that would fail in the run; ``str()`` is one line with the key path."""
+
+
+def _get(obj: Any, key: str) -> Any:
+    return obj[key] if isinstance(obj, dict) else getattr(obj, key)
+
+
+def check_state(scn: Any) -> None:
+    """Initial poses and velocities within MuJoCo's range."""
+    for i, v in enumerate(_get(scn, "vehicles")):
+        for key in ("eta0", "eta_dot0"):
+            for j, x in enumerate(_get(v, key)):
+                if not abs(x) <= MJ_MAXVAL:
+                    raise PreflightError(
+                        f"vehicles[{i}].{key}[{j}] = {x!r}: beyond MuJoCo's limit of {MJ_MAXVAL:g} on a coordinate"
+                    )
+
+
+def check_models(scn: Any) -> None:
+    """Load each vehicle's model file and compile its MJCF alone through the plant."""
+    from auvform_mj.sim.plant import FormationPlant, VehicleSpec
+
+    h = _get(_get(scn, "scenario"), "timestep")
+    done: set[Path] = set()
+    for i, v in enumerate(_get(scn, "vehicles")):
+        where = f"vehicles[{i}].model = {_get(v, 'model')!r}"
+        try:
+            model = load_vehicle_model(resolve_model_path(_get(v, "model")))
+        except ModelError as exc:
+            raise PreflightError(f"{where}: {exc}") from None
+        if model.mjcf in done:
+            continue
+        done.add(model.mjcf)
+        try:
+            # MjSpec.from_file and compile raise ValueError for a file that is not MJCF or does
+            # not compile (mass 0); the plant raises ValueError without a planar root and
+            # KeyError where the vehicle's joints or actuators are not named as it needs.
+            plant = FormationPlant([VehicleSpec("probe", model, None)], h)
+        except (ValueError, KeyError) as exc:
+            text = " ".join(str(exc).strip("'\"").split())
+            raise PreflightError(f"{where}: {model.mjcf}: {text}") from None
+        rigid = plant.hydro.rigid[0]
+        if not all(math.isfinite(x) and x > 0 for x in rigid):
+            raise PreflightError(f"{where}: {model.mjcf}: rigid inertia (m, m, I_z) = {list(rigid)} must be > 0")
+
+
+def preflight(scn: Any, max_memory: int | None = None, max_steps: int | None = None):
+    """Every check before the first step; returns ``(budget, setup)``.
+
+    Args:
+        scn: the resolved scenario.
+        max_memory, max_steps: limits for :func:`auvform_mj.sim.budget.check`.
+
+    Raises:
+        PreflightError: one line.
+    """
+    try:
+        b = budget_mod.check(scn, max_memory, max_steps)
+    except budget_mod.BudgetError as exc:
+        raise PreflightError(str(exc)) from None
+    check_state(scn)
+    check_models(scn)
+    from auvform_mj.sim.loop import build
+
+    return b, build(scn)
