@@ -53,7 +53,8 @@ def test_run_writes_the_contract(tmp_path):
     assert set(met) >= {"scenario", "duration_s", "timestep_s", "bounds_s", "min_pairwise_distance_m", "vehicles"}
     assert set(met["bounds_s"]) == {"T0", "T1", "T2", "T"}
     assert set(met["vehicles"]["auv1"]) == {
-        "role", "settling_time_s", "final_distance_to_leader_m", "max_abs_x1_after_settling", "observer_rms"}
+        "role", "settling_time_s", "spacing_settling_time_s", "final_distance_to_leader_m", "max_abs_x1_after_settling",
+        "observer_rms"}
     assert met["vehicles"]["auv3"]["final_distance_to_leader_m"] is None
     # The resolved scenario re-runs the same thing.
     again = tmp_path / "again"

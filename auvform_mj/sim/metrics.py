@@ -26,6 +26,41 @@ def settling_time(t: np.ndarray, x1: np.ndarray, tol: float) -> float | None:
     return float(t[above[-1] + 1])
 
 
+def spacing_settling_time(t: np.ndarray, distance: np.ndarray, spacing: float, rel: float = 0.01) -> float | None:
+    """First recorded time after which ``|distance - spacing| <= rel * spacing`` holds to the end.
+
+    Args:
+        t: sample times ``(T,)``.
+        distance: one follower's planar distance to the leader ``(T,)``, m.
+        spacing: the APF equilibrium spacing, m.
+        rel: relative band (default 1 %).
+
+    Returns:
+        The time in s, or ``None`` if the last sample lies outside the band.
+    """
+    outside = np.nonzero(~(np.abs(distance - spacing) <= rel * spacing))[0]
+    if len(outside) == 0:
+        return float(t[0])
+    if outside[-1] == len(t) - 1:
+        return None
+    return float(t[outside[-1] + 1])
+
+
+def apf_spacing(scenario: Any) -> float | None:
+    """The APF equilibrium leader-follower spacing of a scenario's formation, m (``None`` if it has none)."""
+    from auvform_mj.core.reference import ApfParams
+
+    fr = scenario.formation
+    try:
+        return float(ApfParams(fr.a, fr.b, fr.c).equilibrium_distance())
+    except ValueError:  # a >= b sqrt(c/2) exp(-1/2): no equilibrium (the scenario schema refuses it)
+        return None
+
+
+#: Relative band of :func:`spacing_settling_time` in the metrics (1 %).
+SPACING_BAND = 0.01
+
+
 def compute(arrays: dict, scenario: Any, bounds: dict, diverged: dict | None = None) -> dict:
     """The ``metrics.json`` document of a run.
 
@@ -49,6 +84,7 @@ def compute(arrays: dict, scenario: Any, bounds: dict, diverged: dict | None = N
     else:
         dmin = None
     late = t >= 10.0
+    spacing = apf_spacing(scenario)
     vehicles = {}
     for i, (name, role) in enumerate(zip(names, roles)):
         ts = settling_time(t, x1[:, i], tol) if len(t) else None
@@ -57,9 +93,15 @@ def compute(arrays: dict, scenario: Any, bounds: dict, diverged: dict | None = N
         else:
             after = None
         err = arrays["d_hat"][late, i] - arrays["d_true"][late, i]
+        if role == "leader" or spacing is None or not len(t):
+            t_spacing = None
+        else:
+            dist = np.linalg.norm(eta[:, i, :2] - eta[:, leader, :2], axis=1)
+            t_spacing = spacing_settling_time(t, dist, spacing, SPACING_BAND)
         vehicles[name] = {
             "role": role,
             "settling_time_s": ts,
+            "spacing_settling_time_s": t_spacing,
             "final_distance_to_leader_m": (
                 None if role == "leader" or not len(t) else float(np.linalg.norm(eta[-1, i, :2] - eta[-1, leader, :2]))
             ),
@@ -71,6 +113,7 @@ def compute(arrays: dict, scenario: Any, bounds: dict, diverged: dict | None = N
         "duration_s": scenario.scenario.duration,
         "timestep_s": scenario.scenario.timestep,
         "bounds_s": {k: float(v) for k, v in bounds.items()},
+        "apf_spacing_m": spacing,
         "min_pairwise_distance_m": dmin,
         "vehicles": vehicles,
     }
@@ -83,9 +126,14 @@ def _fmt(x: float | None, unit: str = "", digits: int = 4) -> str:
     return "-" if x is None else f"{x:.{digits}g}{unit}"
 
 
-def summary_table(metrics: dict) -> str:
-    """Per-vehicle settling time, final distance to the leader and observer RMS, as text."""
-    rows = [("vehicle", "role", "settling", "dist. to leader", "observer RMS (x, y, psi)")]
+def summary_table(metrics: dict, settle_tol: float | None = None) -> str:
+    """Per-vehicle settling times, final distance to the leader and observer RMS, as text.
+
+    Args:
+        metrics: the ``metrics.json`` document.
+        settle_tol: ``output.settle_tol``, named in the legend line (omitted if ``None``).
+    """
+    rows = [("vehicle", "role", "settling", "spacing 1 %", "dist. to leader", "observer RMS (x, y, psi)")]
     for name, v in metrics["vehicles"].items():
         rms = v["observer_rms"]
         rows.append(
@@ -93,6 +141,7 @@ def summary_table(metrics: dict) -> str:
                 name,
                 v["role"],
                 _fmt(v["settling_time_s"], " s"),
+                _fmt(v.get("spacing_settling_time_s"), " s"),
                 _fmt(v["final_distance_to_leader_m"], " m", 6),
                 "-" if rms is None else ", ".join(f"{x:.2e}" for x in rms),
             )
@@ -101,5 +150,12 @@ def summary_table(metrics: dict) -> str:
     lines = ["  ".join(c.ljust(w) for c, w in zip(r, widths)).rstrip() for r in rows]
     lines.insert(1, "  ".join("-" * w for w in widths))
     b = metrics["bounds_s"]
-    lines.append(f"fixed-time bound T = {b['T']:.1f} s; min pairwise distance {_fmt(metrics['min_pairwise_distance_m'], ' m')}")
+    tol = "" if settle_tol is None else f" < {settle_tol:g}"
+    lines.append(f"settling: tracking the APF-shaped reference, max |x1|{tol} from then on")
+    spacing = metrics.get("apf_spacing_m")
+    if spacing is not None:
+        lines.append(f"spacing 1 %: distance to the leader within 1 % of the APF equilibrium {spacing:.4f} m "
+                     "from then on")
+    dmin = _fmt(metrics["min_pairwise_distance_m"], " m")
+    lines.append(f"fixed-time bound T = {b['T']:.1f} s; min pairwise distance {dmin}")
     return "\n".join(lines)
