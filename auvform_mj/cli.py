@@ -1,27 +1,65 @@
-"""Command line: ``auvform run | list | bounds | check``.
+"""Command line: ``auvform run | check | list | bounds | render | plot | view | sweep | study | report``.
 
-Bad input prints one line on stderr and exits with status 2, no traceback.
-A run that diverges prints where, writes what it recorded and exits with 1.
+Exit status (documented in README.md, "Exit status"):
+
+====  ==========================================================================
+0     ok
+1     the run diverged (it says where, and writes what it recorded)
+2     bad input or usage: one line naming the key path or option, no traceback
+3     warnings under ``--strict`` (reserved)
+4     I/O failure: a run folder could not be written (full disk, I/O error), the
+      previous one is unchanged
+70    internal error, a bug: the traceback is printed (``EX_SOFTWARE``), so that
+      it is not taken for "diverged"
+130   interrupted (Ctrl-C)
+143   terminated (SIGTERM)
+====  ==========================================================================
+
+Heavy modules (MuJoCo, Rerun, matplotlib, tqdm) are imported by the commands
+that need them, so ``list``, ``bounds`` and ``--help`` start fast.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import errno
 import os
+import signal
 import sys
+import threading
 import time
+import traceback
 from pathlib import Path
-from typing import Optional, Sequence
+from collections.abc import Sequence
+from typing import Optional
 
 from auvform_mj.config import scenario as scenario_mod
 from auvform_mj.config.resources import ModelError, shipped_scenarios
 
-EXIT_BAD_INPUT = 2
+EXIT_OK = 0
 EXIT_DIVERGED = 1
+EXIT_BAD_INPUT = 2
+EXIT_WARNINGS = 3  # reserved for --strict
+EXIT_IO = 4
+EXIT_SOFTWARE = 70
+EXIT_INTERRUPTED = 130
+EXIT_TERMINATED = 143
+
+#: OSError numbers that mean the machine, not the program, failed a write: one line, exit 4.
+_IO_ERRNOS = {errno.ENOSPC, errno.EDQUOT, errno.EIO, errno.EROFS, errno.EFBIG}
 
 
 class UsageError(Exception):
     """A user-facing error; the CLI prints it as one line and exits 2."""
+
+
+class IOFailure(Exception):
+    """Writing results failed; the CLI prints it as one line and exits 4."""
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised where the process is, so that cleanup runs as for Ctrl-C."""
 
 
 class _ArgParser(argparse.ArgumentParser):
@@ -31,43 +69,72 @@ class _ArgParser(argparse.ArgumentParser):
 
 
 class ProgressBar:
-    """A one-line progress bar on a terminal; silent when stderr is not one."""
+    """A tqdm progress bar with an ETA on a terminal, fed fractions done; silent when stderr is not one.
+
+    ``bar(frac)`` updates it; it closes itself at 1.0. :meth:`close_all` ends
+    the bars still open (on an interrupt), so that the next line starts on a
+    line of its own.
+    """
+
+    _open: set = set()
 
     def __init__(self, label: str, stream=None):
         self.stream = stream or sys.stderr
         self.enabled = self.stream.isatty()
-        self.label, self.t0, self.last = label, time.perf_counter(), -1
+        self.label, self._bar = label, None
 
     def __call__(self, frac: float) -> None:
         if not self.enabled:
             return
-        pct = int(frac * 100)
-        if pct == self.last:
-            return
-        self.last = pct
-        n = int(frac * 30)
-        el = time.perf_counter() - self.t0
-        self.stream.write(f"\r{self.label} [{'#' * n}{'.' * (30 - n)}] {pct:3d}%  {el:6.1f} s")
+        if self._bar is None:
+            from tqdm import tqdm
+
+            tqdm.monitor_interval = 0  # no monitor thread: the bar is updated from the loop
+            self._bar = tqdm(
+                total=1000, desc=self.label, file=self.stream, leave=True, dynamic_ncols=True,
+                bar_format="{desc} {bar} {percentage:3.0f}% [{elapsed} elapsed, {remaining} left]",
+            )
+            ProgressBar._open.add(self)
+        n = min(1000, int(frac * 1000))
+        if n > self._bar.n:
+            self._bar.update(n - self._bar.n)
         if frac >= 1.0:
-            self.stream.write("\n")
-        self.stream.flush()
+            self.close()
+
+    def close(self) -> None:
+        if self._bar is not None:
+            self._bar.close()
+            self._bar = None
+        ProgressBar._open.discard(self)
+
+    @classmethod
+    def close_all(cls) -> None:
+        for bar in list(cls._open):
+            bar.close()
 
 
-def _load(spec: str) -> "scenario_mod.Scenario":
+def _load(spec: str) -> scenario_mod.Scenario:
+    """The scenario of a file or shipped name; every problem is one :class:`UsageError` line naming the input once."""
     try:
-        return scenario_mod.load(spec)
+        path = scenario_mod.locate(spec)
+    except scenario_mod.ScenarioError as exc:
+        raise UsageError(str(exc)) from None  # names the input itself
+    try:
+        return scenario_mod.load(path)
     except (scenario_mod.ScenarioError, ModelError) as exc:
-        raise UsageError(f"{spec}: {exc}") from None
+        msg = str(exc)  # a file that cannot be read names itself; a bad key gets the input in front
+        raise UsageError(msg if msg.startswith(f"{path}:") else f"{spec}: {msg}") from None
 
 
 def _rerun_output(args, scn: dict):
-    """``--rerun MODE [URL]`` -> a :class:`rerun_log.Output`, or ``None`` (then Rerun is never imported)."""
-    if not getattr(args, "rerun", None):
+    """``--rerun MODE [--rerun-url URL]`` -> a :class:`rerun_log.Output`, or ``None`` (then Rerun is never imported)."""
+    mode, url = getattr(args, "rerun", None), getattr(args, "rerun_url", None)
+    if mode is None and url is None:
         return None
     from auvform_mj.outputs import rerun_log
 
     try:
-        mode, url = rerun_log.parse_target(args.rerun)
+        mode, url = rerun_log.parse_target([mode or "connect"] + ([url] if url else []))
         return rerun_log.Output(mode, url, scn)
     except (ValueError, rerun_log.ViewerError) as exc:  # a bad mode or URL, or no viewer listening
         raise UsageError(str(exc)) from None
@@ -83,43 +150,104 @@ def _need_mujoco() -> None:
         raise UsageError(f"MuJoCo failed to load: {exc}{hint}") from None
 
 
+@contextlib.contextmanager
+def _quiet_numerics():
+    """Floating-point overflow in a diverging run is reported by the loop (time and vehicle), not by NumPy."""
+    import warnings
+
+    import numpy as np
+
+    with np.errstate(all="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        yield
+
+
+def _limits(args) -> tuple[int | None, int | None]:
+    """``--max-memory`` (bytes) and ``--max-steps``."""
+    from auvform_mj.sim.budget import parse_size
+
+    mem = None
+    if getattr(args, "max_memory", None) is not None:
+        try:
+            mem = parse_size(args.max_memory)
+        except ValueError as exc:
+            raise UsageError(f"--max-memory {exc}") from None
+    steps = getattr(args, "max_steps", None)
+    if steps is not None and steps < 1:
+        raise UsageError(f"--max-steps {steps}: expected a positive number of steps")
+    return mem, steps
+
+
+def _preflight(scn, args):
+    """Every check before the first step (:func:`auvform_mj.sim.preflight.preflight`); returns the run's budget."""
+    from auvform_mj.sim.plant import silence_mujoco_warnings
+    from auvform_mj.sim.preflight import PreflightError, preflight
+
+    silence_mujoco_warnings()
+    try:
+        with _quiet_numerics():
+            return preflight(scn, *_limits(args))
+    except PreflightError as exc:
+        raise UsageError(f"{args.scenario}: {exc}") from None
+
+
+def _claim(out: Path, need_bytes: int):
+    """Claim the run folder before simulating: not a file, writable, free, with room."""
+    from auvform_mj.outputs import runfolder
+
+    try:
+        return runfolder.claim(out, need_bytes)
+    except runfolder.RunFolderError as exc:
+        raise UsageError(f"--out {exc}") from None
+    except runfolder.WriteFailed as exc:
+        raise IOFailure(f"--out {exc.strerror}") from None
+
+
 def cmd_run(args) -> int:
     if getattr(args, "video", False):
         _video_preflight(args)  # before mujoco is imported, and before minutes of simulation
     _need_mujoco()
+    from auvform_mj.outputs import runfolder
     from auvform_mj.sim import metrics as metrics_mod
-    from auvform_mj.sim.plant import silence_mujoco_warnings
-    from auvform_mj.outputs.runfolder import write_run
     from auvform_mj.sim.simulate import simulate
 
     scn = _load(args.scenario)
-    out = Path(args.out) if args.out else Path("renders") / scn["scenario"]["name"]
-    silence_mujoco_warnings()
-    rr_out = _rerun_output(args, scn)
-    bar = ProgressBar(scn["scenario"]["name"])
-    t0 = time.perf_counter()
-    run = simulate(scn, progress=bar, sinks=rr_out.sinks if rr_out else ())
-    wall = time.perf_counter() - t0
-    arrays, met = run.arrays(), run.metrics
-    write_run(out, scn, arrays, met)
-    if run.diverged:
-        print(f"auvform: {run.diverged['message']}; wrote what was recorded to {out}/", file=sys.stderr)
-    else:  # the result first; video and figures take minutes
-        print(metrics_mod.summary_table(met))
-        dur = scn["scenario"]["duration"]
-        print(f"simulated {dur:g} s in {wall:.1f} s ({dur / wall:.2f}x real time); run folder: {out}/")
-    if rr_out is not None:  # before the video, so a live viewer gets the end of the run at once
-        rrd = rr_out.finish(out, arrays, met)
-        print(f"rerun: wrote {rrd} (open it with 'auvform view {out}')" if rrd else "rerun: stream closed")
-    _video_and_figures(args, out)
-    return EXIT_DIVERGED if run.diverged else 0
+    budget = _preflight(scn, args)
+    out = Path(args.out) if args.out else Path("renders") / scn.name
+    claim = _claim(out, budget.folder_bytes)
+    try:
+        rr_out = _rerun_output(args, scn)
+        bar = ProgressBar(scn.name)
+        t0 = time.perf_counter()
+        with _quiet_numerics():
+            run = simulate(scn, progress=bar, sinks=rr_out.sinks if rr_out else ())
+        wall = time.perf_counter() - t0
+        bar.close()
+        arrays, met = run.arrays(), run.metrics
+        try:
+            runfolder.write_run(out, scn, arrays, met)
+        except runfolder.WriteFailed as exc:
+            raise IOFailure(exc.strerror) from None
+        if run.diverged:
+            print(f"auvform: {run.diverged['message']}; wrote what was recorded to {out}/", file=sys.stderr)
+        else:  # the result first; video and figures take minutes
+            print(metrics_mod.summary_table(met, scn.output.settle_tol))
+            dur = scn.scenario.duration
+            print(f"simulated {dur:g} s in {wall:.1f} s ({dur / wall:.2f}x real time); run folder: {out}/")
+        if rr_out is not None:  # before the video, so a live viewer gets the end of the run at once
+            rrd = rr_out.finish(out, arrays, met)
+            print(f"rerun: wrote {rrd} (open it with 'auvform view {out}')" if rrd else "rerun: stream closed")
+        _video_and_figures(args, out)
+    finally:
+        claim.release()
+    return EXIT_DIVERGED if run.diverged else EXIT_OK
 
 
 def cmd_list(args) -> int:
     for name, path in shipped_scenarios().items():
-        desc = scenario_mod.load(path)["scenario"]["description"]
-        print(f"{name:28s} {desc}")
-    return 0
+        desc = scenario_mod.load(path).scenario.description
+        print(f"{name:14s} {desc}")
+    return EXIT_OK
 
 
 def cmd_bounds(args) -> int:
@@ -151,9 +279,17 @@ def _locate(spec: str):
 
 
 def cmd_check(args) -> int:
+    """What ``run`` checks before its first step, without running: the scenario, its limits, its vehicle models."""
+    from auvform_mj.sim.budget import human
+
+    _need_mujoco()
     scn = _load(args.scenario)
-    print(f"{args.scenario}: ok ({scn.name}, {len(scn.vehicles)} vehicles)")
-    return 0
+    budget = _preflight(scn, args)
+    print(
+        f"{args.scenario}: ok ({scn.name}, {len(scn.vehicles)} vehicles, "
+        f"{budget.n_steps} steps, recording {human(budget.recording_bytes)})"
+    )
+    return EXIT_OK
 
 
 # ------------------------------------------------------------ video and figures
@@ -220,7 +356,21 @@ def _video_and_figures(args, out: Path) -> None:
     if getattr(args, "video", False):
         _render(args, out)
     if getattr(args, "plots", False):
-        _plot([out], None)
+        _run_figures(out)
+
+
+def _run_figures(out: Path) -> None:
+    """``run --plots``: the figures of one run, listed by name."""
+    from auvform_mj.outputs import plots
+
+    try:
+        per_run, _ = plots.plot_folders([out], None)
+    except (FileNotFoundError, ValueError, ModelError) as exc:  # ScenarioError is a ValueError
+        raise UsageError(str(exc)) from None
+    print(f"figures: {out / plots.FIGURES}/ ({len(per_run)} PNG)")
+    for path in per_run:
+        print(f"  {path.name}")
+    print("  ('auvform plot' on the run folders of paper_case1, 2 and 3 together adds Figs. 4-7, which compare them)")
 
 
 def cmd_render(args) -> int:
@@ -392,29 +542,43 @@ def _add_sweep_parsers(sub) -> None:
     st.set_defaults(func=cmd_study)
 
 
+def _add_limit_options(p: argparse.ArgumentParser) -> None:
+    """The resource limits shared by ``run`` and ``check`` (see :mod:`auvform_mj.sim.budget`)."""
+    g = p.add_argument_group("limits")
+    g.add_argument("--max-memory", metavar="SIZE",
+                   help="most memory for the recording, e.g. 8G (default: 50%% of the memory available now)")
+    g.add_argument("--max-steps", type=int, metavar="N", help="most physics steps (default 100000000)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = _ArgParser(prog="auvform", description="Fixed-time AUV formation control in MuJoCo.")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_ArgParser)
-    r = sub.add_parser("run", help="run a scenario headless and write its run folder")
+    r = sub.add_parser("run", help="run a scenario headless and write its run folder",
+                       description="Run a scenario headless, print its summary and write its run folder "
+                                   "(scenario.toml, timeseries.npz, metrics.json) as one set.")
     r.add_argument("scenario", help="scenario file, or the name of a shipped scenario")
-    r.add_argument("--out", help="run folder (default: renders/<scenario name>/)")
-    r.add_argument(
-        "--rerun",
-        nargs="+",
-        metavar=("MODE", "URL"),
-        help="Rerun viewer output, after the scenario: 'save' writes run.rrd into the run folder, "
-        "'spawn' opens a viewer and streams live, 'connect [URL]' streams to a running viewer",
-    )
+    r.add_argument("--out", help="run folder (default: renders/<scenario name>/); a new run replaces it whole")
     r.add_argument("--video", action="store_true", help="then render the run to video.mp4 in the run folder")
     r.add_argument("--plots", action="store_true", help="then write the paper's figures into the run folder's figures/")
-    _add_render_options(r)
+    rr = r.add_argument_group("Rerun")
+    rr.add_argument(
+        "--rerun", choices=("save", "spawn", "connect"), metavar="MODE",
+        help="Rerun output: 'save' writes run.rrd into the run folder, 'spawn' opens a viewer and streams live, "
+        "'connect' streams to a running viewer (at --rerun-url)",
+    )
+    rr.add_argument("--rerun-url", metavar="URL",
+                    help="viewer address for --rerun connect (default rerun+http://127.0.0.1:9876/proxy); "
+                    "alone it implies --rerun connect")
+    _add_limit_options(r)
+    _add_render_options(r.add_argument_group("video (with --video)"))
     r.set_defaults(func=cmd_run)
     sub.add_parser("list", help="list the shipped scenarios").set_defaults(func=cmd_list)
     b = sub.add_parser("bounds", help="print the fixed-time bounds T0, T1, T2, T")
     b.add_argument("scenario")
     b.set_defaults(func=cmd_bounds)
-    c = sub.add_parser("check", help="validate a scenario only")
+    c = sub.add_parser("check", help="check a scenario as run would before its first step, without running it")
     c.add_argument("scenario")
+    _add_limit_options(c)
     c.set_defaults(func=cmd_check)
     rd = sub.add_parser("render", help="render a run folder offscreen to video.mp4 in it")
     rd.add_argument("run", help="run folder (scenario.toml + timeseries.npz)")
@@ -449,16 +613,50 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def main(argv: Optional[Sequence[str]] = None) -> int:
+def _raise_terminated(signum, frame):
+    raise Terminated()
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run ``auvform ARGS``; returns the exit status (see the module docstring)."""
     args = build_parser().parse_args(argv)
+    in_main = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGTERM, _raise_terminated) if in_main else None
     try:
         return args.func(args)
     except UsageError as exc:
         print(f"auvform: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    except KeyboardInterrupt:
+    except IOFailure as exc:
+        print(f"auvform: error: {exc}", file=sys.stderr)
+        return EXIT_IO
+    except KeyboardInterrupt as exc:  # Ctrl-C, or SIGTERM as Terminated
+        ProgressBar.close_all()
+        sys.stderr.flush()
+        if isinstance(exc, Terminated):
+            print("auvform: terminated", file=sys.stderr)
+            return EXIT_TERMINATED
         print("auvform: interrupted", file=sys.stderr)
-        return 130
+        return EXIT_INTERRUPTED
+    except OSError as exc:
+        if exc.errno not in _IO_ERRNOS:
+            return _internal_error()
+        ProgressBar.close_all()
+        where = f" ({exc.filename})" if exc.filename else ""
+        print(f"auvform: error: {exc.strerror}{where}", file=sys.stderr)
+        return EXIT_IO
+    except Exception:  # noqa: BLE001 - a bug: keep its traceback, but exit apart from "diverged"
+        return _internal_error()
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
+
+
+def _internal_error() -> int:
+    ProgressBar.close_all()
+    traceback.print_exc()
+    print(f"auvform: internal error (a bug, see the traceback above); exit status {EXIT_SOFTWARE}", file=sys.stderr)
+    return EXIT_SOFTWARE
 
 
 if __name__ == "__main__":
