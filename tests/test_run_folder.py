@@ -1,21 +1,29 @@
 """Run folder contract, determinism, divergence handling and the CLI's plain commands."""
 
+import contextlib
+import errno
 import json
+import os
+import shutil
+import signal
+import socket
 import subprocess
 import sys
+import time
+from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import SCENARIOS, short
 
-from auvform_mj.sim import metrics
-from auvform_mj.outputs import runfolder
+from auvform_mj import cli
 from auvform_mj.config import scenario
-from auvform_mj.sim.recording import SERIES
 from auvform_mj.config.scenario import as_scenario
+from auvform_mj.outputs import runfolder
+from auvform_mj.sim import metrics
+from auvform_mj.sim.recording import SERIES
 from auvform_mj.sim.setup import build
 from auvform_mj.sim.simulate import simulate
-
-from conftest import SCENARIOS, short
 
 
 def run_cli(*args, cwd=None):
@@ -70,7 +78,8 @@ def test_same_scenario_twice_is_bit_identical(tmp_path):
     for i in range(2):
         scn = short("paper_case3", 3.0)
         run = simulate(scn)
-        folder = runfolder.write_run(tmp_path / str(i), scn, run.arrays(), metrics.compute(run.arrays(), scn, run.bounds))
+        met = metrics.compute(run.arrays(), scn, run.bounds)
+        folder = runfolder.write_run(tmp_path / str(i), scn, run.arrays(), met)
         outs.append(runfolder.read_timeseries(folder))
     for key in outs[0]:
         assert outs[0][key].tobytes() == outs[1][key].tobytes(), key
@@ -131,3 +140,244 @@ def test_thrust_limits_clip_the_delivered_wrench():
     # The unlimited command asks for more than the limit early on, so the clip is active.
     assert np.any(np.abs(ts["tau_cmd"][:, :2, 1]) > 300.0)
     assert np.any(np.isclose(np.abs(ts["tau_applied"][:, :2, 1]), 300.0))
+
+
+# --------------------------------------------------------- the run folder as a set
+# A run folder holds one run's three files, never a mix: the signal, disk-full and
+# concurrency cases below each end with the previous set or the new one whole.
+# Old and new sets differ in duration (0.5 s against 0.3 s), so which one a folder
+# holds is read off the length of its time series and its metrics.
+
+OLD_S, NEW_S = 0.5, 0.3  # s; 51 and 31 samples at 100 Hz
+
+
+def which_set(folder: Path) -> float:
+    """The duration of the one run a folder holds, after checking that its three files agree."""
+    assert sorted(p.name for p in folder.iterdir()) == ["metrics.json", "scenario.toml", "timeseries.npz"]
+    dur = scenario.load(folder / "scenario.toml").scenario.duration
+    met = runfolder.read_metrics(folder)
+    ts = runfolder.read_timeseries(folder)
+    assert met["duration_s"] == dur and ts["t"][-1] == pytest.approx(dur) and len(ts["t"]) == round(dur * 100) + 1
+    return dur
+
+
+def leftovers(folder: Path) -> list[str]:
+    return sorted(p.name for p in folder.parent.iterdir() if p.name.startswith(f".{folder.name}."))
+
+
+@pytest.fixture
+def old_run(tmp_path):
+    """A run folder holding a 0.5 s run of paper case 2, and a 0.3 s scenario to run over it."""
+    folder = tmp_path / "out"
+    assert cli.main(["run", str(write_short(tmp_path, duration=OLD_S)), "--out", str(folder)]) == 0
+    new = tmp_path / "new"
+    new.mkdir()
+    return folder, write_short(new, duration=NEW_S)
+
+
+# Holds a run inside its final write: after timeseries.npz, the hook writes a marker
+# and waits for a release file (or forever). It is set in this driver process only.
+DRIVER = """
+import pathlib, sys, time
+from auvform_mj.outputs import runfolder
+marker, release = pathlib.Path(sys.argv[1]), pathlib.Path(sys.argv[2])
+def hold(name):
+    if name == runfolder.TIMESERIES:
+        marker.write_text("in the write")
+        while not release.exists():
+            time.sleep(0.02)
+runfolder._after_file = hold
+from auvform_mj.cli import main
+sys.exit(main(sys.argv[3:]))
+"""
+
+
+def start_held(tmp_path, *args):
+    marker, release = tmp_path / "marker", tmp_path / "release"
+    proc = subprocess.Popen([sys.executable, "-c", DRIVER, str(marker), str(release), *args],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    t0 = time.monotonic()
+    while not marker.exists():
+        assert proc.poll() is None, proc.communicate()
+        assert time.monotonic() - t0 < 60, "the held run never reached its final write"
+        time.sleep(0.02)
+    return proc, release
+
+
+@pytest.mark.parametrize("sig, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143), (signal.SIGKILL, -9)])
+def test_a_signal_in_the_final_write_leaves_the_old_set(old_run, tmp_path, sig, code):
+    import psutil
+
+    folder, new_scn = old_run
+    proc, _ = start_held(tmp_path, "run", str(new_scn), "--out", str(folder))
+    children = psutil.Process(proc.pid).children(recursive=True)
+    proc.send_signal(sig)
+    out, err = proc.communicate(timeout=30)
+    assert proc.returncode == code, err
+    assert "Traceback" not in err
+    assert which_set(folder) == OLD_S
+    assert not [c for c in children if c.is_running()]  # no stray process
+    if sig == signal.SIGKILL:  # nothing ran on the way out: the new set lies hidden beside the folder,
+        # with the lock file (its flock went with the process)
+        assert leftovers(folder) == [".out.lock", f".out.new-{proc.pid}"]
+    else:
+        assert leftovers(folder) == []
+        assert err.strip().splitlines()[-1] == ("auvform: interrupted" if code == 130 else "auvform: terminated")
+    # The next run into the folder removes what a killed one left, and its own set replaces the old one.
+    assert cli.main(["run", str(new_scn), "--out", str(folder)]) == 0
+    assert which_set(folder) == NEW_S and leftovers(folder) == []
+
+
+def test_a_second_run_into_a_held_folder_exits_2_naming_the_holder(old_run, tmp_path, capsys):
+    folder, new_scn = old_run
+    proc, release = start_held(tmp_path, "run", str(new_scn), "--out", str(folder))
+    try:
+        t0 = time.monotonic()
+        rc = cli.main(["run", "paper_case1", "--out", str(folder)])  # 100 s: 25 s, were it not refused first
+        took = time.monotonic() - t0
+        err = capsys.readouterr().err
+    finally:
+        release.write_text("go")
+    assert proc.wait(timeout=30) == 0
+    assert rc == 2 and took < 5.0  # refused before simulating 100 s (about 25 s)
+    line = err.strip()
+    assert "\n" not in line and f"pid {proc.pid} on {socket.gethostname()}, started " in line, err
+    assert which_set(folder) == NEW_S  # the holder's set, whole
+
+
+def test_two_concurrent_runs_never_mix_the_folder(tmp_path):
+    folder = tmp_path / "out"
+    files = []
+    for sub, dur in (("a", OLD_S), ("b", NEW_S)):
+        (tmp_path / sub).mkdir()
+        files.append(write_short(tmp_path / sub, duration=dur))
+    procs = [subprocess.Popen([sys.executable, "-m", "auvform_mj", "run", str(f), "--out", str(folder)],
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for f in files]
+    results = [(p.wait(timeout=60), p.communicate()[1]) for p in procs]
+    codes = sorted(rc for rc, _ in results)
+    assert codes in ([0, 0], [0, 2]), results  # in turn, or the second refused
+    for rc, err in results:
+        assert rc == 0 or "another auvform run is writing it (pid " in err
+    assert which_set(folder) in (OLD_S, NEW_S) and leftovers(folder) == []
+
+
+def test_a_full_disk_in_the_write_keeps_the_old_set_and_exits_4(old_run, monkeypatch, capsys):
+    folder, new_scn = old_run
+
+    def full(name):
+        if name == runfolder.SCENARIO:  # the disk fills up after the first file of the new set
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+    monkeypatch.setattr(runfolder, "_after_file", full)
+    assert cli.main(["run", str(new_scn), "--out", str(folder)]) == 4
+    err = capsys.readouterr().err.strip()
+    assert err == f"auvform: error: writing {folder}: No space left on device; the previous run folder is unchanged"
+    assert which_set(folder) == OLD_S and leftovers(folder) == []
+
+
+def _can_mount() -> bool:
+    return os.geteuid() == 0 and shutil.which("mount") is not None
+
+
+@pytest.fixture
+def tiny_disk(tmp_path):
+    """A 4 MiB tmpfs (root only): a real full disk."""
+    mnt = tmp_path / "disk"
+    mnt.mkdir()
+    if not _can_mount() or subprocess.run(["mount", "-t", "tmpfs", "-o", "size=4m", "tmpfs", str(mnt)]).returncode:
+        pytest.skip("mounting a tmpfs needs root (the injected-ENOSPC test covers the same path)")
+    try:
+        yield mnt
+    finally:
+        subprocess.run(["umount", "-l", str(mnt)], check=False)
+
+
+def test_a_really_full_disk_keeps_the_old_set(tiny_disk, tmp_path, monkeypatch, capsys):
+    folder = tiny_disk / "out"
+    assert cli.main(["run", str(write_short(tmp_path, duration=OLD_S)), "--out", str(folder)]) == 0
+
+    def fill(name):  # after the new scenario.toml, fill the disk: the time series then fails for real
+        if name == runfolder.SCENARIO:
+            with open(tiny_disk / "filler", "wb") as f, contextlib.suppress(OSError):
+                while True:
+                    f.write(b"\0" * 65536)
+                    f.flush()
+
+    monkeypatch.setattr(runfolder, "_after_file", fill)
+    (tmp_path / "n").mkdir()
+    assert cli.main(["run", str(write_short(tmp_path / "n", duration=NEW_S)), "--out", str(folder)]) == 4
+    assert "No space left on device; the previous run folder is unchanged" in capsys.readouterr().err
+    assert which_set(folder) == OLD_S and leftovers(folder) == []
+
+
+def test_out_is_checked_before_simulating(tmp_path, capsys):
+    a_file = tmp_path / "a_file"
+    a_file.write_text("not a folder")
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    (mine / "notes.txt").write_text("keep me")
+    for out, needle in ((a_file, "is a file, not a folder"), (a_file / "sub", "is a file, not a folder"),
+                        (mine, "is not a run folder (no scenario.toml)")):
+        t0 = time.monotonic()
+        assert cli.main(["run", "paper_case1", "--out", str(out)]) == 2
+        assert time.monotonic() - t0 < 5.0  # before 100 s of simulation (about 25 s)
+        err = capsys.readouterr().err.strip()
+        assert "\n" not in err and needle in err, err
+    assert (mine / "notes.txt").read_text() == "keep me"
+
+
+def test_out_with_no_room_exits_4_before_simulating(tmp_path, monkeypatch, capsys):
+    # paper case 1 records 10001 samples x (3 vehicles x 16 series x 3 + 1 for t) x 8 bytes = 11.06 MiB,
+    # plus 1 MiB for the other files: 12.06 MiB
+    free = 5 << 20
+    monkeypatch.setattr(runfolder.shutil, "disk_usage", lambda p: shutil._ntuple_diskusage(1 << 30, 0, free))
+    t0 = time.monotonic()
+    assert cli.main(["run", "paper_case1", "--out", str(tmp_path / "out")]) == 4
+    assert time.monotonic() - t0 < 5.0
+    err = capsys.readouterr().err.strip()
+    assert "needs about 12.1 MiB, only 5.0 MiB is free there" in err, err
+    assert not (tmp_path / "out").exists() and leftovers(tmp_path / "out") == []
+
+
+def test_a_read_only_out_exits_2_before_simulating(tmp_path, capsys):
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    mount = ["mount", "-t", "tmpfs", "-o", "ro,size=1m", "tmpfs", str(ro)]
+    mounted = _can_mount() and not subprocess.run(mount).returncode
+    if not mounted:
+        if os.geteuid() == 0:
+            pytest.skip("root ignores permissions and cannot mount here")
+        ro.chmod(0o555)
+    try:
+        assert cli.main(["run", "paper_case1", "--out", str(ro / "out")]) == 2
+        err = capsys.readouterr().err.strip()
+        assert "\n" not in err and ("cannot create its parent folder" in err or "not writable" in err), err
+    finally:
+        if mounted:
+            subprocess.run(["umount", "-l", str(ro)], check=False)
+        else:
+            ro.chmod(0o755)
+
+
+def test_write_run_replaces_a_run_folder_whole(tmp_path):
+    run = simulate(short("paper_case2", 0.1))
+    scn, arrays, met = run.scenario, run.arrays(), run.metrics
+    folder = runfolder.write_run(tmp_path / "run", scn, arrays, met)
+    (folder / "video.mp4").write_bytes(b"the previous run's video")
+    runfolder.write_run(folder, scn, arrays, met)
+    # The video belonged to the previous run: it goes with it. No lock file or hidden folder stays.
+    assert sorted(p.name for p in folder.iterdir()) == ["metrics.json", "scenario.toml", "timeseries.npz"]
+    assert leftovers(folder) == []
+    # The fallback swap (two renames) where renameat2 is not offered gives the same result.
+    runfolder._exchange, exchange = (lambda a, b: False), runfolder._exchange
+    try:
+        (folder / "video.mp4").write_bytes(b"x")
+        runfolder.write_run(folder, scn, arrays, met)
+    finally:
+        runfolder._exchange = exchange
+    assert sorted(p.name for p in folder.iterdir()) == ["metrics.json", "scenario.toml", "timeseries.npz"]
+    assert leftovers(folder) == []
+    # A kill between the fallback's two renames leaves the folder under its .old name: the next claim restores it.
+    os.rename(folder, folder.parent / ".run.old-123")
+    runfolder.claim(folder).release()
+    assert which_set(folder) == pytest.approx(0.1) and leftovers(folder) == []
