@@ -117,8 +117,10 @@ def load_vehicle_model(path: Path) -> VehicleModel:
         return -float(val)
 
     for table in ("added_mass", "damping"):
-        if not isinstance(data.get(table), dict):
-            raise ModelError(f"{path}: {table} = {data.get(table)!r}: expected a table of hydrodynamic derivatives")
+        if table not in data:
+            raise ModelError(f"{path}: missing table [{table}] of hydrodynamic derivatives")
+        if not isinstance(data[table], dict):
+            raise ModelError(f"{path}: {table} = {data[table]!r}: expected a table of hydrodynamic derivatives")
     for key in ("mjcf", "name", "source"):
         if key in data and not isinstance(data[key], str):
             raise ModelError(f"{path}: {key} = {data[key]!r}: expected a string")
