@@ -10,8 +10,8 @@ would otherwise fail minutes into a run or as a traceback:
   through the plant (mass 0 or negative, not an MJCF, no planar root, missing
   joints or actuators), each vehicle model compiled once on its own.
 
-It then builds the run's :class:`~auvform_mj.sim.loop.Setup`, which
-:func:`~auvform_mj.sim.loop.simulate` takes, so the plant is compiled once.
+It then builds the run's :class:`~auvform_mj.sim.setup.Setup` (the whole
+plant compiled, the fault timeline converted to steps), as the run will.
 """
 
 from __future__ import annotations
@@ -74,8 +74,8 @@ def check_models(scn: Any) -> None:
             raise PreflightError(f"{where}: {model.mjcf}: rigid inertia (m, m, I_z) = {list(rigid)} must be > 0")
 
 
-def preflight(scn: Any, max_memory: int | None = None, max_steps: int | None = None):
-    """Every check before the first step; returns ``(budget, setup)``.
+def preflight(scn: Any, max_memory: int | None = None, max_steps: int | None = None) -> budget_mod.Budget:
+    """Every check before the first step; returns the run's :class:`~auvform_mj.sim.budget.Budget`.
 
     Args:
         scn: the resolved scenario.
@@ -90,6 +90,7 @@ def preflight(scn: Any, max_memory: int | None = None, max_steps: int | None = N
         raise PreflightError(str(exc)) from None
     check_state(scn)
     check_models(scn)
-    from auvform_mj.sim.loop import build
+    from auvform_mj.sim.setup import build
 
-    return b, build(scn)
+    build(scn)
+    return b
