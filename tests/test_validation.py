@@ -58,6 +58,14 @@ CASES = [
      "faults.events[0].channel = 'heave': must be one of"),
     (edit("output.log_every", 0), "output.log_every = 0: must be > 0"),
     (edit("scenario.duration", 0.0015), "scenario.duration = 0.0015: must be a whole number of timesteps"),
+    # Times converted to step counts: refused where the count overflows (these once raised OverflowError)
+    (edit("scenario.duration", 1e300), "scenario.duration = 1e+300: it spans more than 2**53 timesteps of 0.001 s"),
+    (edit("sensors.velocity_rate", 1e-320), "sensors.velocity_rate = 1e-320: its period spans more than 2**53"),
+    (edit("sensors.velocity_rate", 5e-324), "sensors.velocity_rate = 5e-324: its period spans more than 2**53"),
+    (edit("faults.events", [{"after": 1e308, "channel": "surge", "effectiveness": 1.2}]),
+     "faults.events[0].after = 1e+308: it spans more than 2**53 timesteps of 0.001 s"),
+    (edit("vehicles.0.faults", {"events": [{"after": 1e20, "channel": "yaw", "bias": 1.0}]}),
+     "vehicles[0].faults.events[0].after = 1e+20: it spans more than 2**53 timesteps"),
 ]
 
 

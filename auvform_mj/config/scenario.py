@@ -15,7 +15,6 @@ from __future__ import annotations
 import copy
 import math
 import re
-import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -34,6 +33,7 @@ from auvform_mj.config.resources import (
     shipped_scenarios,
 )
 from auvform_mj.config.schema import AXES, SCHEMA, VEHICLE_FIELDS, law_table
+from auvform_mj.config.text import TextError, read_toml
 from auvform_mj.core.faults import CHANNELS
 
 __all__ = ["AXES", "CHANNELS", "Scenario", "ScenarioError", "load", "locate", "resolve", "dumps"]
@@ -41,6 +41,9 @@ __all__ = ["AXES", "CHANNELS", "Scenario", "ScenarioError", "load", "locate", "r
 #: Tables of a resolved scenario, in file order.
 SECTIONS = ("scenario", "output", "leader_path", "disturbance", "uncertainty", "formation",
             "observer", "controller", "sensors", "faults")
+#: Most physics steps any time in a scenario may span: step counts stay exact
+#: integers in float64 (the run's own limit is far lower, see auvform_mj.sim.budget).
+MAX_STEPS = 2**53
 HEADER = "# Resolved scenario: every default filled in. Re-run with 'auvform run <this file>'.\n"
 
 
@@ -78,7 +81,8 @@ def resolve(data: dict, base_dir: Path | None = None) -> dict:
     if sen["velocity_rate"] < 0:
         fail("sensors.velocity_rate", sen["velocity_rate"], "must be >= 0 (0: every control step)")
     if sen["velocity_rate"] > 0:
-        period = 1.0 / (sen["velocity_rate"] * out["scenario"]["timestep"])
+        rate = sen["velocity_rate"]
+        period = _steps("sensors.velocity_rate", rate, 1.0 / rate, out["scenario"]["timestep"], "its period")
         ce = out["scenario"]["control_every"]
         if abs(period - round(period)) > 1e-6 * period or round(period) % ce:
             fail("sensors.velocity_rate", sen["velocity_rate"],
@@ -87,12 +91,30 @@ def resolve(data: dict, base_dir: Path | None = None) -> dict:
     if f["a"] >= f["b"] * math.sqrt(f["c"] / 2.0) * math.exp(-0.5):
         fail("formation.a", f["a"], "too large for formation.b and .c: the APF has no equilibrium distance")
     out["vehicles"] = _vehicles(data.get("vehicles"), out, base_dir)  # type: ignore[assignment]
+    _check_event_steps(out)
     return out
+
+
+def _steps(path: str, value: float, t: float, h: float, what: str = "it") -> float:
+    """``t / h``: a time ``t`` in steps of ``h``, refused (one line) where that overflows or exceeds 2**53."""
+    n = t / h
+    if not n < MAX_STEPS:
+        fail(path, value, f"{what} spans more than 2**53 timesteps of {h:g} s: too many to count")
+    return n
+
+
+def _check_event_steps(out: dict) -> None:
+    h = out["scenario"]["timestep"]
+    where = [("faults", out["faults"])]
+    where += [(f"vehicles[{i}].faults", v["faults"]) for i, v in enumerate(out["vehicles"])]
+    for path, faults in where:
+        for j, ev in enumerate(faults["events"]):
+            _steps(f"{path}.events[{j}].after", ev["after"], ev["after"], h)
 
 
 def _check_steps(out: dict) -> None:
     sc, h = out["scenario"], out["scenario"]["timestep"]
-    n = round(sc["duration"] / h)
+    n = round(_steps("scenario.duration", sc["duration"], sc["duration"], h))
     if n < 1 or abs(n * h - sc["duration"]) > 1e-9 * max(1.0, sc["duration"]):
         fail("scenario.duration", sc["duration"], f"must be a whole number of timesteps ({h} s)")
     if out["output"]["log_every"] % sc["control_every"]:
@@ -170,11 +192,9 @@ def read(spec: str | Path) -> tuple[dict, Path]:
     """The parsed TOML document of a scenario file or shipped name, and its folder."""
     path = locate(str(spec))
     try:
-        data = tomllib.loads(path.read_text())
-    except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError(f"{path}: not valid TOML: {exc}") from None
-    except OSError as exc:
-        raise ScenarioError(f"{path}: {exc.strerror}") from None
+        data = read_toml(path, "scenario")  # UTF-8, bounded nesting, TOML: each failure one line
+    except TextError as exc:
+        raise ScenarioError(str(exc)) from None
     return data, path.parent
 
 
