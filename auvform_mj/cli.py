@@ -25,6 +25,7 @@ import argparse
 import contextlib
 import errno
 import os
+import shutil
 import signal
 import sys
 import threading
@@ -90,8 +91,10 @@ class ProgressBar:
             from tqdm import tqdm
 
             tqdm.monitor_interval = 0  # no monitor thread: the bar is updated from the loop
+            # A terminal that reports a size of 0 x 0 (a fresh pty) would get no bar from tqdm at all.
+            size = shutil.get_terminal_size((100, 24))
             self._bar = tqdm(
-                total=1000, desc=self.label, file=self.stream, leave=True, dynamic_ncols=True,
+                total=1000, desc=self.label, file=self.stream, leave=True, ncols=size.columns, nrows=size.lines,
                 bar_format="{desc} {bar} {percentage:3.0f}% [{elapsed} elapsed, {remaining} left]",
             )
             ProgressBar._open.add(self)
