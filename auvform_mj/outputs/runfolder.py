@@ -120,7 +120,8 @@ class Claim:
         self.depth -= 1
         if self.depth > 0 or self._fd < 0:
             return
-        _held.pop(self.folder, None)
+        with _held_guard:
+            _held.pop(self.folder, None)
         with contextlib.suppress(OSError):
             os.unlink(self._lock)  # unlinked while still locked: the next claimer re-checks the inode
         os.close(self._fd)
@@ -254,15 +255,15 @@ def _check_target(folder: Path, shown: Path) -> None:
 
 def _clean_leftovers(folder: Path) -> None:
     """Remove hidden new/old siblings of killed writers (we hold the lock, so none is live)."""
-    olds = sorted(folder.parent.glob(f".{glob_escape(folder.name)}.old-*"))
+    olds = sorted(folder.parent.glob(f".{_glob_escape(folder.name)}.old-*"))
     if not folder.exists() and olds:
         os.rename(olds[-1], folder)  # killed between the two renames of the fallback swap
         olds = olds[:-1]
-    for p in [*olds, *folder.parent.glob(f".{glob_escape(folder.name)}.new-*")]:
+    for p in [*olds, *folder.parent.glob(f".{_glob_escape(folder.name)}.new-*")]:
         shutil.rmtree(p, ignore_errors=True)
 
 
-def glob_escape(name: str) -> str:
+def _glob_escape(name: str) -> str:
     return "".join(f"[{c}]" if c in "*?[" else c for c in name)
 
 
@@ -284,7 +285,6 @@ def write_run(folder: Path, resolved: Any, arrays: dict, metrics: dict) -> Path:
         shutil.rmtree(new, ignore_errors=True)
         try:
             new.mkdir()
-            os.chmod(new, 0o777 & ~_umask())
             _write_file(new / SCENARIO, lambda f: f.write(scenario_mod.dumps(resolved).encode()))
             _write_file(new / TIMESERIES, lambda f: np.savez(f, **arrays))
             _write_file(new / METRICS, lambda f: f.write(json.dumps(metrics, indent=2).encode()))
