@@ -31,9 +31,9 @@ import sys
 import threading
 import time
 import traceback
-from pathlib import Path
 from collections.abc import Sequence
-from typing import Optional
+from pathlib import Path
+from typing import Any, Optional
 
 from auvform_mj.config import scenario as scenario_mod
 from auvform_mj.config.resources import ModelError, shipped_scenarios
@@ -82,7 +82,8 @@ class ProgressBar:
     def __init__(self, label: str, stream=None):
         self.stream = stream or sys.stderr
         self.enabled = self.stream.isatty()
-        self.label, self._bar = label, None
+        self.label = label
+        self._bar: Any = None  # a tqdm bar once the first fraction arrives
 
     def __call__(self, frac: float) -> None:
         if not self.enabled:
@@ -129,7 +130,7 @@ def _load(spec: str) -> scenario_mod.Scenario:
         raise UsageError(msg if msg.startswith(f"{path}:") else f"{spec}: {msg}") from None
 
 
-def _rerun_output(args, scn: dict):
+def _rerun_output(args, scn: Any):
     """``--rerun MODE [--rerun-url URL]`` -> a :class:`rerun_log.Output`, or ``None`` (then Rerun is never imported)."""
     mode, url = getattr(args, "rerun", None), getattr(args, "rerun_url", None)
     if mode is None and url is None:
@@ -573,7 +574,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="viewer address for --rerun connect (default rerun+http://127.0.0.1:9876/proxy); "
                     "alone it implies --rerun connect")
     _add_limit_options(r)
-    _add_render_options(r.add_argument_group("video (with --video)"))
+    _add_render_options(r.add_argument_group("video (with --video)"))  # type: ignore[arg-type]  # same add_argument
     r.set_defaults(func=cmd_run)
     sub.add_parser("list", help="list the shipped scenarios").set_defaults(func=cmd_list)
     b = sub.add_parser("bounds", help="print the fixed-time bounds T0, T1, T2, T")
