@@ -290,8 +290,8 @@ def cmd_check(args) -> int:
     scn = _load(args.scenario)
     budget = _preflight(scn, args)
     print(
-        f"{args.scenario}: ok ({scn.name}, {len(scn.vehicles)} vehicles, "
-        f"{budget.n_steps} steps, recording {human(budget.recording_bytes)})"
+        f"{args.scenario}: ok ({scn.name}, {len(scn.vehicles)} vehicles); "
+        f"{budget.n_steps} steps, recording {human(budget.recording_bytes)}"
     )
     return EXIT_OK
 

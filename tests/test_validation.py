@@ -206,8 +206,8 @@ def test_the_shipped_vehicles_compile(capsys):
     for name in ("paper_case1", "five_circle"):
         assert cli.main(["check", name]) == 0
     out = capsys.readouterr().out
-    assert "paper_case1: ok (paper_case1, 3 vehicles, 100000 steps, recording 11.1 MiB)" in out
-    assert "five_circle: ok (five_circle, 5 vehicles, 60000 steps, recording 11.0 MiB)" in out
+    assert "paper_case1: ok (paper_case1, 3 vehicles); 100000 steps, recording 11.1 MiB" in out
+    assert "five_circle: ok (five_circle, 5 vehicles); 60000 steps, recording 11.0 MiB" in out
 
 
 def test_text_that_is_not_utf8_or_nests_too_deep(tmp_path, capsys):
