@@ -130,17 +130,32 @@ def _load(spec: str) -> scenario_mod.Scenario:
         raise UsageError(msg if msg.startswith(f"{path}:") else f"{spec}: {msg}") from None
 
 
-def _rerun_output(args, scn: Any):
-    """``--rerun MODE [--rerun-url URL]`` -> a :class:`rerun_log.Output`, or ``None`` (then Rerun is never imported)."""
+def _rerun_target(args) -> tuple[str, str | None] | None:
+    """``--rerun MODE [--rerun-url URL]`` checked: ``(mode, url)``, or ``None`` without them.
+
+    ``--rerun-url`` alone means ``--rerun connect``. Nothing of Rerun's is imported for this.
+    """
     mode, url = getattr(args, "rerun", None), getattr(args, "rerun_url", None)
     if mode is None and url is None:
+        return None
+    from auvform_mj.outputs.rerun_log import parse_target
+
+    try:
+        return parse_target([mode or "connect"] + ([url] if url else []))
+    except ValueError as exc:  # a bad mode, or a URL where none belongs
+        raise UsageError(str(exc)) from None
+
+
+def _rerun_output(args, scn: Any):
+    """A :class:`rerun_log.Output` for ``--rerun``, or ``None`` (then Rerun is never imported)."""
+    target = _rerun_target(args)
+    if target is None:
         return None
     from auvform_mj.outputs import rerun_log
 
     try:
-        mode, url = rerun_log.parse_target([mode or "connect"] + ([url] if url else []))
-        return rerun_log.Output(mode, url, scn)
-    except (ValueError, rerun_log.ViewerError) as exc:  # a bad mode or URL, or no viewer listening
+        return rerun_log.Output(*target, scn)
+    except rerun_log.ViewerError as exc:  # no viewer listening
         raise UsageError(str(exc)) from None
 
 
@@ -208,6 +223,7 @@ def _claim(out: Path, need_bytes: int):
 
 
 def cmd_run(args) -> int:
+    _rerun_target(args)  # a bad --rerun is refused before anything else
     if getattr(args, "video", False):
         _video_preflight(args)  # before mujoco is imported, and before minutes of simulation
     _need_mujoco()
@@ -566,7 +582,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--plots", action="store_true", help="then write the paper's figures into the run folder's figures/")
     rr = r.add_argument_group("Rerun")
     rr.add_argument(
-        "--rerun", choices=("save", "spawn", "connect"), metavar="MODE",
+        "--rerun", metavar="MODE",
         help="Rerun output: 'save' writes run.rrd into the run folder, 'spawn' opens a viewer and streams live, "
         "'connect' streams to a running viewer (at --rerun-url)",
     )

@@ -97,9 +97,9 @@ def test_rerun_bad_mode_or_url_is_one_line(tmp_path, capsys):
     assert capsys.readouterr().err.strip() == "auvform: error: --rerun save takes no URL, got 'rerun+http://h:1/proxy'"
     assert cli.main(["run", scn, "--rerun-url", "http://h:1", "--out", str(tmp_path / "o")]) == 2
     assert "expected a URL starting with rerun://" in capsys.readouterr().err
-    with pytest.raises(SystemExit) as exc:
-        cli.main(["run", scn, "--rerun", "sav"])
-    assert exc.value.code == 2 and "invalid choice: 'sav'" in capsys.readouterr().err
+    assert cli.main(["run", scn, "--rerun", "sav", "--out", str(tmp_path / "o")]) == 2
+    assert capsys.readouterr().err.strip() == "auvform: error: --rerun 'sav': expected one of save, spawn, connect"
+    assert not (tmp_path / "o").exists()
 
 
 # ------------------------------------------------------------- terminal lines

@@ -267,8 +267,9 @@ def test_cli_bad_input_exits_2(short_run, tmp_path, capsys):
     spec.write_text(scenario.dumps(short_scenario()))
     for argv, needle in (
         (["run", str(spec), "--rerun", "bogus"], "expected one of save, spawn, connect"),
-        (["run", str(spec), "--rerun", "save", "rerun+http://x/proxy"], "takes no URL"),
-        (["run", str(spec), "--rerun", "connect", "http://127.0.0.1:9876"], "expected a URL starting with"),
+        (["run", str(spec), "--rerun", "save", "--rerun-url", "rerun+http://x/proxy"], "takes no URL"),
+        (["run", str(spec), "--rerun", "connect", "--rerun-url", "http://127.0.0.1:9876"],
+         "expected a URL starting with"),
         (["view", str(tmp_path / "nothing")], "not a run folder"),
         (["view", str(tmp_path)], "no timeseries.npz"),
     ):
