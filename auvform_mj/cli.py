@@ -9,10 +9,10 @@ Exit status (documented in README.md, "Exit status"):
 3     warnings under ``--strict`` (reserved)
 4     I/O failure: a run folder could not be written (full disk, I/O error), the
       previous one is unchanged
+5     ``sweep``/``study`` only: some sample has no result (``auvform_mj.sweeps.sweep``)
 70    internal error, a bug: the traceback is printed (``EX_SOFTWARE``), so that
       it is not taken for "diverged"
-130   interrupted (Ctrl-C)
-143   terminated (SIGTERM)
+130   interrupted (Ctrl-C) or terminated (SIGTERM)
 ====  ==========================================================================
 
 Heavy modules (MuJoCo, Rerun, matplotlib, tqdm) are imported by the commands
@@ -44,8 +44,7 @@ EXIT_BAD_INPUT = 2
 EXIT_WARNINGS = 3  # reserved for --strict
 EXIT_IO = 4
 EXIT_SOFTWARE = 70
-EXIT_INTERRUPTED = 130
-EXIT_TERMINATED = 143
+EXIT_INTERRUPTED = 130  # Ctrl-C or SIGTERM, as for sweeps
 
 #: OSError numbers that mean the machine, not the program, failed a write: one line, exit 4.
 _IO_ERRNOS = {errno.ENOSPC, errno.EDQUOT, errno.EIO, errno.EROFS, errno.EFBIG}
@@ -653,10 +652,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt as exc:  # Ctrl-C, or SIGTERM as Terminated
         ProgressBar.close_all()
         sys.stderr.flush()
-        if isinstance(exc, Terminated):
-            print("auvform: terminated", file=sys.stderr)
-            return EXIT_TERMINATED
-        print("auvform: interrupted", file=sys.stderr)
+        print(f"auvform: {'terminated' if isinstance(exc, Terminated) else 'interrupted'}", file=sys.stderr)
         return EXIT_INTERRUPTED
     except OSError as exc:
         if exc.errno not in _IO_ERRNOS:

@@ -64,9 +64,13 @@ def test_readme_list_block_is_what_the_tool_prints():
 def test_readme_exit_status_table_matches_the_cli():
     text = (ROOT / "README.md").read_text()
     rows = dict(re.findall(r"^\| (\d+) \| (.+?) \|$", text[text.index("## Exit status"):], re.M))
+    from auvform_mj.sweeps import sweep
+
     codes = {cli.EXIT_OK, cli.EXIT_DIVERGED, cli.EXIT_BAD_INPUT, cli.EXIT_WARNINGS, cli.EXIT_IO, cli.EXIT_SOFTWARE,
-             cli.EXIT_INTERRUPTED, cli.EXIT_TERMINATED}
+             cli.EXIT_INTERRUPTED, sweep.EXIT_NO_RESULT}
     assert {int(c) for c in rows} == codes
+    # sweeps share the codes they have in common with run
+    assert (sweep.EXIT_IO, sweep.EXIT_INTERRUPTED) == (cli.EXIT_IO, cli.EXIT_INTERRUPTED)
 
 
 # ------------------------------------------------------------------ --rerun
