@@ -105,12 +105,13 @@ class Loop:
         self.plant.advance(tau, force)
         return tau
 
-    def rejected(self, t: float) -> bool:
+    def rejected(self, t: float, eta: np.ndarray, eta_dot: np.ndarray) -> bool:
         """MuJoCo's own flags (~1 us per model; read before each record is enough:
-        a reset state is never recorded, the run stops there)."""
+        a reset state is never recorded, the run stops there). The vehicle named
+        is the one with the largest state before the step (``eta``, ``eta_dot``):
+        after it, MuJoCo has already reset the state."""
         if not self.plant.diverged():
             return False
-        eta, eta_dot = self.plant.state()
         mag = np.nan_to_num(np.abs(eta) + np.abs(eta_dot), nan=np.inf).max(axis=1)
         who = [self.setup.names[rows[int(np.argmax(mag[rows]))]] for rows in map(self.setup.members,
                                                                                range(len(self.counts)))]
@@ -164,7 +165,7 @@ class Loop:
             if tau is None:
                 break
             recording = k % le == 0
-            if (recording or k == n_steps) and self.rejected(t):
+            if (recording or k == n_steps) and self.rejected(t, eta, eta_dot):
                 break
             if recording:
                 self.record(t, eta, eta_dot, nu, tau, sinks)
