@@ -48,7 +48,10 @@ _EXPORTS = {
     "LawSpec": "auvform_mj.laws.registry",
     "gain": "auvform_mj.laws.gains",
 }
-__all__ = ["__version__", *_EXPORTS]
+__all__ = [
+    "SERIES", "ControlOutput", "Controller", "LawContext", "LawSpec", "Observer", "Run", "Scenario",
+    "ScenarioError", "__version__", "gain", "load", "simulate", "simulate_many",
+]
 
 if TYPE_CHECKING:
     from auvform_mj.config.scenario import Scenario, ScenarioError, load
@@ -58,6 +61,9 @@ if TYPE_CHECKING:
     from auvform_mj.sim.recording import SERIES
     from auvform_mj.sim.run import Run
     from auvform_mj.sim.simulate import simulate, simulate_many
+
+
+assert set(__all__) == {"__version__", *_EXPORTS}
 
 
 def __getattr__(name: str) -> Any:

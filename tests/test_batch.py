@@ -4,14 +4,13 @@ import copy
 
 import numpy as np
 import pytest
+from conftest import short
 
 from auvform_mj.config import scenario
-from auvform_mj.sim.recording import SERIES
 from auvform_mj.config.scenario import as_scenario
+from auvform_mj.sim.recording import SERIES
 from auvform_mj.sim.setup import build
 from auvform_mj.sim.simulate import simulate, simulate_many
-
-from conftest import short
 
 
 def variants(duration=2.0):
