@@ -316,7 +316,9 @@ def _add_render_options(p: argparse.ArgumentParser) -> None:
     """The video options shared by ``render`` and ``run --video``."""
     p.add_argument("--fps", type=float, default=30.0, help="frames per second (default 30)")
     p.add_argument("--size", default="1280x720", metavar="WxH", help="frame size in pixels, even numbers (default 1280x720)")
-    p.add_argument("--camera", default="top", help="top (follows the formation from above), chase (oblique, behind), or overview")
+    p.add_argument("--camera", default="top",
+                   help="top (follows the formation from above), top_fixed (from above, framing the whole range), "
+                   "chase (oblique, behind), or overview")
     p.add_argument("--start", type=float, default=0.0, help="first frame time, s (default 0)")
     p.add_argument("--end", type=float, default=None, help="end time, s (default: end of the run)")
 
@@ -342,12 +344,13 @@ def _video_preflight(args) -> None:
         raise UsageError(str(exc)) from None
 
 
-def _render(args, folder: Path) -> None:
+def _render(args, folder: Path, out: Path | None = None) -> None:
+    """Render ``folder`` to ``out`` (default: its ``video.mp4``, what ``run --video`` writes)."""
     from auvform_mj.outputs.render import GLUnavailable, RenderError, render_video
 
     opts = _render_options(args)
     try:
-        res = render_video(folder, opts, progress=ProgressBar("render"))
+        res = render_video(folder, opts, out=out, progress=ProgressBar("render"))
     except (FileNotFoundError, RenderError, GLUnavailable, ModelError, scenario_mod.ScenarioError) as exc:
         raise UsageError(str(exc)) from None
     print(
@@ -393,7 +396,18 @@ def _run_figures(out: Path) -> None:
 
 
 def cmd_render(args) -> int:
-    _render(args, Path(args.run))
+    """``auvform render RUN``: a new file named after camera, size and range (or ``--out``),
+    never over an existing video without ``--force``."""
+    from auvform_mj.outputs.render import RenderError, default_video_path
+
+    folder = Path(args.run)
+    try:
+        out = Path(args.out) if args.out else default_video_path(folder, _render_options(args))
+    except (FileNotFoundError, RenderError) as exc:
+        raise UsageError(str(exc)) from None
+    if out.exists() and not args.force:
+        raise UsageError(f"{out} exists; --force replaces it, --out FILE writes elsewhere")
+    _render(args, folder, out)
     return 0
 
 
@@ -403,23 +417,28 @@ def cmd_plot(args) -> int:
 
 
 def cmd_view(args) -> int:
-    from auvform_mj.outputs import rerun_log
+    from auvform_mj.outputs import rerun as rerun_out
 
+    if args.screenshot:
+        try:  # before building anything: without a Vulkan driver the headless viewer cannot start
+            rerun_out.check_screenshot_support()
+        except rerun_out.ScreenshotError as exc:
+            raise UsageError(str(exc)) from None
     try:
-        rrd = rerun_log.resolve_recording(Path(args.run), rebuild=args.rebuild)
+        rrd = rerun_out.resolve_recording(Path(args.run), rebuild=args.rebuild)
     except (FileNotFoundError, ValueError) as exc:
         raise UsageError(str(exc)) from None
     if args.screenshot:
         try:
-            print(f"screenshot: {rerun_log.screenshot(rrd, Path(args.screenshot))}")
-        except RuntimeError as exc:
+            print(f"screenshot: {rerun_out.screenshot(rrd, Path(args.screenshot))}")
+        except rerun_out.ScreenshotError as exc:
             raise UsageError(str(exc)) from None
     elif args.no_spawn:
         print(rrd)
     else:
         try:
-            rerun_log.open_viewer(rrd)
-        except rerun_log.ViewerError as exc:
+            rerun_out.open_viewer(rrd)
+        except rerun_out.ViewerError as exc:
             raise UsageError(str(exc)) from None
         print(f"opening {rrd} in the Rerun viewer")
     return 0
@@ -599,9 +618,12 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("scenario")
     _add_limit_options(c)
     c.set_defaults(func=cmd_check)
-    rd = sub.add_parser("render", help="render a run folder offscreen to video.mp4 in it")
+    rd = sub.add_parser("render", help="render a run folder offscreen to a new video in it, "
+                        "named after camera, size and range (e.g. video_chase_640x480_0-10s.mp4)")
     rd.add_argument("run", help="run folder (scenario.toml + timeseries.npz)")
     _add_render_options(rd)
+    rd.add_argument("--out", metavar="FILE", help="video file (default: RUN/video_<camera>_<W>x<H>_<start>-<end>s.mp4)")
+    rd.add_argument("--force", action="store_true", help="replace the video file if it exists")
     rd.set_defaults(func=cmd_render)
     pl = sub.add_parser("plot", help="the paper's figures (Figs. 2-12) of run folders, as PNG")
     pl.add_argument("runs", nargs="+", metavar="RUN", help="run folders; two or more of one formation also get Figs. 4-7")
@@ -620,7 +642,8 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("run", help="run folder (run.rrd is built from timeseries.npz if missing or older) or .rrd file")
     v.add_argument("--rebuild", action="store_true", help="rebuild run.rrd from the run folder first")
     v.add_argument("--no-spawn", action="store_true", help="only build the recording if needed and print its path")
-    v.add_argument("--screenshot", metavar="PNG", help="render the layout headless to PNG (needs a GPU or lavapipe)")
+    v.add_argument("--screenshot", metavar="PNG",
+                   help="render the layout headless to PNG (needs a Vulkan driver: a GPU's or Mesa's lavapipe)")
     v.set_defaults(func=cmd_view)
     _add_sweep_parsers(sub)
     rp = sub.add_parser("report", help="figures of a sweep folder into <SWEEP_DIR>/figures/")

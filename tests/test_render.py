@@ -18,13 +18,16 @@ import numpy as np
 import pytest
 
 from auvform_mj import cli
-from auvform_mj.sim import metrics
-from auvform_mj.outputs import render
-from auvform_mj.outputs import runfolder
 from auvform_mj.config import scenario
+from auvform_mj.core.faults import FaultSchedule, fault_events
+from auvform_mj.outputs import render, runfolder, style
+from auvform_mj.outputs.render import overlay
 from auvform_mj.sim import simulate as simulation
+from auvform_mj.sim import metrics
 
 FPS, W, H, DURATION = 10, 320, 240, 2.0
+#: What ``auvform render RUN`` names the video of the options the fixture uses.
+NAMED = f"video_top_{W}x{H}_0-{DURATION:g}s.mp4"
 
 
 @pytest.fixture(scope="module")
@@ -42,7 +45,7 @@ def run_dir(tmp_path_factory) -> Path:
 def video(run_dir) -> tuple[Path, list[np.ndarray]]:
     rc = cli.main(["render", str(run_dir), "--fps", str(FPS), "--size", f"{W}x{H}", "--end", str(DURATION)])
     assert rc == 0
-    path = run_dir / render.VIDEO
+    path = run_dir / NAMED
     with imageio.get_reader(path) as reader:
         frames = [np.asarray(f) for f in reader]
     return path, frames
@@ -54,7 +57,7 @@ def test_video_decodes_to_the_expected_frames(video, run_dir):
     assert len(frames) == round(DURATION * FPS)
     assert all(f.shape == (H, W, 3) for f in frames)
     # Written under a temporary name, then renamed: nothing else is left behind.
-    assert [p.name for p in run_dir.iterdir() if "video" in p.name] == [render.VIDEO]
+    assert [p.name for p in run_dir.iterdir() if "video" in p.name] == [NAMED]
 
 
 def test_frames_are_not_blank(video):
@@ -157,12 +160,34 @@ def test_no_gl_backend_is_one_clear_line_exit_2(run_dir, env):
 
 
 def test_active_faults_follow_the_event_times():
-    scn = scenario.load("paper_case1").to_dict()
-    assert render.active_faults(scn["vehicles"], 0.0) == ["bias 0.3/0.4/0.2"]
-    # "after t0" counts from the first time past t0 (SPEC §4).
-    assert render.active_faults(scn["vehicles"], 20.0) == ["bias 0.3/0.4/0.2"]
-    lines = render.active_faults(scn["vehicles"], 30.5)
-    assert lines == ["surge e=1.2 (t>30 s)", "sway e=1.15 (t>28 s)", "yaw e=0.9 (t>20 s)", "bias 0.3/0.4/0.2"]
+    scn = scenario.load("paper_case1")
+    h = scn["scenario"]["timestep"]
+    assert render.active_faults(scn["vehicles"], h, 0.0) == ["bias 0.3/0.4/0.2"]
+    # "after t0" applies from the first step k with k h > t0 (docs/model.md §4): 20.001 s for 20 s.
+    assert render.active_faults(scn["vehicles"], h, 20.0) == ["bias 0.3/0.4/0.2"]
+    assert render.active_faults(scn["vehicles"], h, 20.0009) == ["bias 0.3/0.4/0.2"]
+    assert render.active_faults(scn["vehicles"], h, 20.001) == ["yaw e=0.9 (from 20.001 s)", "bias 0.3/0.4/0.2"]
+    lines = render.active_faults(scn["vehicles"], h, 30.5)
+    assert lines == ["surge e=1.2 (from 30.001 s)", "sway e=1.15 (from 28.001 s)", "yaw e=0.9 (from 20.001 s)",
+                     "bias 0.3/0.4/0.2"]
+
+
+def test_overlay_faults_switch_at_the_loops_step():
+    """The overlay's fault stretch at t is the loop's schedule entry of the step holding t, for
+    every onset, at the onset step time k h and one step before it (follower-only events here)."""
+    scn = scenario.load("paper_case1")
+    h = 0.001
+    scn["vehicles"][0]["faults"]["events"] = [{"after": 0.3, "channel": "sway", "bias": 5.0},
+                                              {"after": 0.0305, "channel": "yaw", "effectiveness": 0.5}]
+    ft = render.FaultText(scn["vehicles"], h)
+    sched = FaultSchedule.from_vehicles(scn["vehicles"], h)
+    events = fault_events(scn["vehicles"], h)
+    assert [e.step for e in events if e.name == "auv1"] == [31, 301]  # 0.3 / 0.001 lands a hair under 300
+    for e in events:
+        for k in (e.step - 1, e.step, e.step + 1):
+            assert ft.entry_at(k * h) == sched.index(k), (e, k)
+    assert "auv1: bias 0.3/5/0.2" not in ft.lines(ft.entry_at(0.3))  # step 300 still runs without it
+    assert "auv1: bias 0.3/5/0.2" in ft.lines(ft.entry_at(0.301))
 
 
 def test_frame_times_cover_the_range():
@@ -170,6 +195,7 @@ def test_frame_times_cover_the_range():
     np.testing.assert_allclose(t, 0.5 + np.arange(15) / 10)
 
 
+@pytest.mark.slow  # a run, a video and eight figures: about 7 s
 def test_run_with_video_and_plots(tmp_path, capsys):
     """``auvform run SCENARIO --video --plots`` ends with a run folder holding the video and the figures."""
     text = (Path(scenario.locate("paper_case1"))).read_text().replace("duration = 100.0", "duration = 1.0")
@@ -179,9 +205,9 @@ def test_run_with_video_and_plots(tmp_path, capsys):
     out = tmp_path / "run"
     argv = ["run", str(scn_file), "--out", str(out), "--video", "--plots", "--fps", "10", "--size", f"{W}x{H}"]
     assert cli.main(argv) == 0
-    with imageio.get_reader(out / render.VIDEO) as reader:
+    with imageio.get_reader(out / render.VIDEO) as reader:  # run --video keeps writing video.mp4
         assert sum(1 for _ in reader) == 10
-    assert len(list((out / "figures").glob("fig*.png"))) == 7
+    assert len(list((out / "figures").glob("fig*.png"))) == 8
     printed = capsys.readouterr().out
     assert "video:" in printed and "figures:" in printed
 
@@ -191,3 +217,119 @@ def test_run_video_rejects_bad_options_before_simulating(tmp_path, capsys):
     assert cli.main(["run", "paper_case1", "--out", str(out), "--video", "--camera", "sideways"]) == cli.EXIT_BAD_INPUT
     assert "camera 'sideways'" in capsys.readouterr().err
     assert not out.exists()
+
+
+# ------------------------------------------------------------ render never destroys a result (issue 13.1)
+def _mtime_and_bytes(path: Path) -> tuple[int, bytes]:
+    return path.stat().st_mtime_ns, path.read_bytes()
+
+
+def test_render_writes_a_new_name_and_never_overwrites_without_force(run_dir, capsys):
+    """``render`` leaves the run's video.mp4 alone, names its file after camera, size and range,
+    refuses (exit 2, one line) to replace an existing video, and replaces it with --force."""
+    run_video = run_dir / render.VIDEO
+    run_video.write_bytes(b"the run's own 100 s video")
+    argv = ["render", str(run_dir), "--fps", "5", "--size", "64x48", "--camera", "chase", "--start", "0.2",
+            "--end", "0.6"]
+    assert cli.main(argv) == 0
+    named = run_dir / "video_chase_64x48_0.2-0.6s.mp4"
+    assert named.is_file() and run_video.read_bytes() == b"the run's own 100 s video"
+    before = _mtime_and_bytes(named)
+    capsys.readouterr()
+    assert cli.main(argv) == cli.EXIT_BAD_INPUT
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and str(named) in err[0] and "--force" in err[0]
+    assert _mtime_and_bytes(named) == before
+    # --out onto an existing video is refused the same way; --force replaces it.
+    assert cli.main([*argv[:2], "--out", str(run_video), *argv[2:]]) == cli.EXIT_BAD_INPUT
+    assert run_video.read_bytes() == b"the run's own 100 s video"
+    assert cli.main([*argv, "--out", str(run_video), "--force"]) == 0
+    with imageio.get_reader(run_video) as reader:
+        assert sum(1 for _ in reader) == 2  # 0.2 s and 0.4 s at 5 fps
+    run_video.unlink()
+    named.unlink()
+
+
+def test_video_name_is_camera_size_and_range():
+    opts = render.RenderOptions(width=640, height=480, camera="chase", start=0.0, end=10.0)
+    assert render.video_name(opts, t_end=100.0) == "video_chase_640x480_0-10s.mp4"
+    # An open end is the run's end.
+    assert render.video_name(render.RenderOptions(camera="top_fixed"), 100.0) == "video_top_fixed_1280x720_0-100s.mp4"
+
+
+# ------------------------------------------------------------ what a frame shows (issue 13.11)
+def _overlaps(a: np.ndarray, b: np.ndarray) -> bool:
+    return bool(a[0] < b[2] and b[0] < a[2] and a[1] < b[3] and b[1] < a[3])
+
+
+@pytest.mark.parametrize("camera", ["top", "chase"])
+def test_hull_labels_never_cover_a_hull(run_dir, camera):
+    """At the end of the run (the formation settled and tight) every label box lies clear of
+    every hull's screen box and of the other labels."""
+    with render.Replay(run_dir, render.RenderOptions(width=640, height=480, camera=camera)) as rp:
+        t = rp.t_end
+        rp.frame(t)
+        eta = rp.state_at(t).eta
+        pos, boxes, _ = rp.label_layout(eta, np.zeros((0, 4)))
+        labels = [np.array([x, y, x + sp.size[0], y + sp.size[1]], float) for (x, y), sp in zip(pos, rp._label_sprites)]
+    for i, lb in enumerate(labels):
+        for j, hb in enumerate(boxes):
+            assert not _overlaps(lb, hb), (camera, rp.names[i], rp.names[j])
+        for k in range(i):
+            assert not _overlaps(lb, labels[k])
+        if i != rp.leader:  # and beside its own hull: within the 5 px gap (+1 px rounding), not just anywhere
+            gap_x = max(boxes[i, 0] - lb[2], lb[0] - boxes[i, 2], 0.0)
+            gap_y = max(boxes[i, 1] - lb[3], lb[1] - boxes[i, 3], 0.0)
+            assert max(gap_x, gap_y) <= 6.0, (camera, rp.names[i], gap_x, gap_y)
+
+
+def test_label_placement_moves_off_an_obstacle():
+    """The first candidate (above the hull) is taken when free, the next one when an obstacle covers it."""
+    anchors = np.array([[100.0, 100.0, 140.0, 110.0]])
+    free = overlay.place_labels([(30, 10)], anchors, np.zeros((0, 4)), 640, 480)
+    np.testing.assert_array_equal(free, [[105, 85]])  # centred above, 5 px gap
+    blocked = overlay.place_labels([(30, 10)], anchors, np.array([[90.0, 70.0, 150.0, 99.0]]), 640, 480)
+    assert blocked[0, 1] >= 110  # below the hull, not over the obstacle
+
+
+def test_top_fixed_camera_holds_still_and_frames_the_whole_run(run_dir):
+    with render.Replay(run_dir, render.RenderOptions(width=160, height=120, camera="top_fixed")) as rp:
+        poses = [rp.camera_path.at(t) for t in (0.0, 0.7, rp.t_end)]
+        for p in poses[1:]:
+            np.testing.assert_array_equal(p.lookat, poses[0].lookat)
+            assert p.distance == poses[0].distance
+        rp.frame(1.0)
+        px = rp.project(np.column_stack([rp.eta[:, :, :2].reshape(-1, 2), np.zeros(rp.eta[:, :, 0].size)]))
+    assert px[:, 0].min() > 0 and px[:, 0].max() < 160 and px[:, 1].min() > 0 and px[:, 1].max() < 120
+
+
+def test_scale_bar_matches_the_projection(run_dir):
+    """The bar's pixels per metre equal the projection of 1 m in the vehicles' plane (top view).
+    Tolerance 1e-6 relative: both are exact pinhole geometry, in float64."""
+    with render.Replay(run_dir, render.RenderOptions(width=320, height=240, camera="top")) as rp:
+        rp.frame(1.0)
+        pose = rp.camera_path.at(1.0)
+        a, b = rp.project(np.array([[*pose.lookat[:2], 0.0], [pose.lookat[0] + 1.0, pose.lookat[1], 0.0]]))
+        assert np.hypot(*(b - a)) == pytest.approx(rp.px_per_m(pose), rel=1e-6)
+        length = overlay.scale_bar_length(rp.px_per_m(pose), 320)
+        assert length * rp.px_per_m(pose) <= 0.18 * 320 and length in overlay.SCALE_LENGTHS
+
+
+def test_legend_names_the_follower_edge_in_its_drawn_colour(run_dir):
+    with render.Replay(run_dir, render.RenderOptions(width=640, height=480)) as rp:
+        _, edges = rp.legend_lines()
+    colours = dict(edges)
+    assert colours["follower-follower edge"] == pytest.approx(style.FOLLOWER_EDGE[:3])
+    assert colours["edge at APF radius"] == pytest.approx(tuple(render.edge_rgba(4.0, 4.0)[:3]))
+
+
+def test_sea_floor_is_one_depth_in_video_scene_and_rerun(run_dir):
+    """models/scene.xml's floor (z = -4) is what the video and the Rerun scene both draw."""
+    from auvform_mj.outputs import rerun as rerun_out
+
+    scn = scenario.load(run_dir / runfolder.SCENARIO)
+    with render.Replay(run_dir, render.RenderOptions(width=64, height=48)) as rp:
+        video_z = rp._floor_z
+    scene = rerun_out.Scene.from_scenario(scn, scenario.dumps(scn))
+    assert video_z == scene.floor_z == -style.SEAFLOOR_DEPTH == -4.0
+    assert scene.floor_center[2] + scene.floor_half[2] == pytest.approx(-4.0, abs=1e-12)

@@ -23,13 +23,15 @@ import rerun as rr
 from rerun.chunk import RrdReader
 
 from auvform_mj import cli
-from auvform_mj.sim import metrics
-from auvform_mj.outputs import rerun_log
-from auvform_mj.outputs import runfolder
 from auvform_mj.config import scenario
-from auvform_mj.sim import simulate as simulation
-from auvform_mj.config.resources import shipped_scenarios
+from auvform_mj.config.resources import models_dir, shipped_scenarios
 from auvform_mj.config.scenario import AXES, CHANNELS
+from auvform_mj.outputs import rerun as rerun_out
+from auvform_mj.outputs import runfolder, style
+from auvform_mj.outputs.rerun import scene as scene_mod
+from auvform_mj.outputs.rerun import senders, viewer
+from auvform_mj.sim import simulate as simulation
+from auvform_mj.sim import metrics
 
 DURATION = 2.0
 
@@ -109,16 +111,16 @@ def assert_series_equal(batches: dict, arrays: dict) -> None:
 def test_times_round_to_nanoseconds():
     """``k h`` s maps to ``k h`` ns exactly; truncating ``t * 1e9`` (Rerun's float path) misses 1262 of these."""
     k = np.arange(100_001)
-    np.testing.assert_array_equal(rerun_log._ns(k * 0.001), k * 1_000_000)
+    np.testing.assert_array_equal(rerun_out._ns(k * 0.001), k * 1_000_000)
 
 
 def test_saved_recording_equals_run_folder(short_run):
     scn, folder, arrays, met = short_run
-    rrd = rerun_log.save_run(folder, scn, arrays, met)
+    rrd = rerun_out.save_run(folder, scn, arrays, met)
     assert rrd == folder / "run.rrd"
     assert not list(folder.glob(".run.rrd.*")), "temporary file left behind"
     reader = RrdReader(rrd)
-    assert [r.application_id for r in reader.recordings()] == [rerun_log.APP_ID]
+    assert [r.application_id for r in reader.recordings()] == [rerun_out.APP_ID]
     assert len(reader.blueprints()) == 1, "the layout travels with the recording"
     b = read_rrd(rrd)
     z = runfolder.read_timeseries(folder)  # compare with what is on disk, not with memory
@@ -128,7 +130,7 @@ def test_saved_recording_equals_run_folder(short_run):
 
 def test_entity_paths_for_every_vehicle(short_run):
     scn, folder, arrays, met = short_run
-    b = read_rrd(rerun_log.save_run(folder, scn, arrays, met))
+    b = read_rrd(rerun_out.save_run(folder, scn, arrays, met))
     names = [v["name"] for v in scn["vehicles"]]
     followers = [v["name"] for v in scn["vehicles"] if v["role"] == "follower"]
     expected = {"world", "world/sea_floor", "world/reference_path", "scenario", "summary", "log/summary",
@@ -149,7 +151,7 @@ def test_entity_paths_for_every_vehicle(short_run):
 def test_scene_follows_the_poses(short_run):
     """Vehicle transforms, ghosts and trail ends sit where the run says (float32 in Rerun)."""
     scn, folder, arrays, met = short_run
-    b = read_rrd(rerun_log.save_run(folder, scn, arrays, met))
+    b = read_rrd(rerun_out.save_run(folder, scn, arrays, met))
     t, eta, eta_d = arrays["t"], arrays["eta"], arrays["eta_d"]
     names = [str(x) for x in arrays["names"]]
     f32 = 4 * np.finfo(np.float32).eps * (1.0 + np.max(np.abs(eta[..., :2])))
@@ -181,7 +183,7 @@ def test_reference_lines_and_text_log(short_run, tmp_path):
                                  {"after": 50.0, "channel": "yaw", "effectiveness": 0.9}]  # beyond the run: left out
     met2 = dict(met, bounds_s=dict(met["bounds_s"], T=1.25),
                 diverged={"t": 1.5, "vehicle": "auv1", "message": "state became non-finite at t = 1.500 s"})
-    rrd = rerun_log.write_recording(tmp_path / "x.rrd", rerun_log.Scene.from_scenario(scn2, scenario.dumps(scn2)),
+    rrd = rerun_out.write_recording(tmp_path / "x.rrd", rerun_out.Scene.from_scenario(scn2, scenario.dumps(scn2)),
                                     arrays, met2)
     b = read_rrd(rrd)
     tol = scn["output"]["settle_tol"]
@@ -193,32 +195,34 @@ def test_reference_lines_and_text_log(short_run, tmp_path):
     np.testing.assert_array_equal(np.sort(vert), [arrays["x1"][..., 0].min(), arrays["x1"][..., 0].max()])
     ns, text = column(b, "log/events", "TextLog:text")
     _, level = column(b, "log/events", "TextLog:level")
-    assert ns.tolist() == expected_ns(np.array([0.5, 1.25, 1.5])).tolist()
-    assert "surge effectiveness -> 1.2 on auv1, auv2, auv3" in text[0][0] and level[0] == ["WARN"]
+    # The onset sits at the step the loop applies it: k = 501 (k h > 0.5 s), t = 0.501 s.
+    assert ns.tolist() == expected_ns(np.array([0.501, 1.25, 1.5])).tolist()
+    assert "surge effectiveness -> 1.2 on auv1, auv2, auv3, from step 501" in text[0][0] and level[0] == ["WARN"]
     assert "T = 1.25 s" in text[1][0]
     assert "non-finite" in text[2][0] and level[2] == ["ERROR"]
     ns, summary = column(b, "log/summary", "TextLog:text")
     assert ns.tolist() == expected_ns(arrays["t"][-1:]).tolist()
     assert "fixed-time bound T" in summary[0][0]
     # Without the bound inside the run, no vertical line (it would stretch the time axis).
-    assert "plots/reference/bound_T/x1/x" not in read_rrd(rerun_log.save_run(folder, scn, arrays, met))
+    assert "plots/reference/bound_T/x1/x" not in read_rrd(rerun_out.save_run(folder, scn, arrays, met))
 
 
+@pytest.mark.slow  # a 2 s run flushing after every sample: about 5 s
 def test_live_stream_equals_run_folder(short_run, tmp_path):
     """The sink path (flushing after every sample, the worst case for chunk seams) sends the same series."""
     scn, folder, arrays, met = short_run
-    rec = rr.RecordingStream(rerun_log.APP_ID, recording_id="live-test")
+    rec = rr.RecordingStream(rerun_out.APP_ID, recording_id="live-test")
     rec.save(tmp_path / "live.rrd")
-    live = rerun_log.LiveStream(rec, rerun_log.Scene.from_scenario(scn, scenario.dumps(scn)), period_s=0.0,
+    live = rerun_out.LiveStream(rec, rerun_out.Scene.from_scenario(scn, scenario.dumps(scn)), period_s=0.0,
                                   budget=None)
     again = simulation.simulate(scn, sinks=(live,))
     live.close(met)
     # The sink did not disturb the loop: the same run, bit for bit.
-    for k in rerun_log.LOGGED:
+    for k in rerun_out.LOGGED:
         np.testing.assert_array_equal(again.arrays()[k], arrays[k], err_msg=k)
     b = read_rrd(tmp_path / "live.rrd")
     assert_series_equal(b, arrays)
-    saved = read_rrd(rerun_log.save_run(folder, scn, arrays, met))
+    saved = read_rrd(rerun_out.save_run(folder, scn, arrays, met))
     for v in [str(x) for x in arrays["names"]]:
         ns_live, s_live = column(b, f"world/trails/{v}", "LineStrips3D:strips")
         ns_saved, s_saved = column(saved, f"world/trails/{v}", "LineStrips3D:strips")
@@ -238,14 +242,14 @@ def test_view_builds_missing_recording(short_run, tmp_path, capsys):
     assert_series_equal(read_rrd(run / "run.rrd"), arrays)
     # An existing, newer run.rrd is opened as is; an .rrd path too.
     stamp = (run / "run.rrd").stat().st_mtime_ns
-    assert rerun_log.resolve_recording(run) == run / "run.rrd"
-    assert rerun_log.resolve_recording(run / "run.rrd") == run / "run.rrd"
+    assert rerun_out.resolve_recording(run) == run / "run.rrd"
+    assert rerun_out.resolve_recording(run / "run.rrd") == run / "run.rrd"
     assert (run / "run.rrd").stat().st_mtime_ns == stamp
     # A later run without --rerun save leaves a stale run.rrd: rebuilt.
     import os
 
     os.utime(run / runfolder.TIMESERIES, ns=(stamp + 10**9, stamp + 10**9))
-    rerun_log.resolve_recording(run)
+    rerun_out.resolve_recording(run)
     assert (run / "run.rrd").stat().st_mtime_ns > stamp
 
 
@@ -255,9 +259,9 @@ def test_failed_write_leaves_no_file(short_run, tmp_path, monkeypatch):
     def boom(*a, **k):
         raise RuntimeError("disk full")
 
-    monkeypatch.setattr(rerun_log, "_send_rows", boom)
+    monkeypatch.setattr(senders, "_send_rows", boom)
     with pytest.raises(RuntimeError, match="disk full"):
-        rerun_log.save_run(tmp_path, scn, arrays, met)
+        rerun_out.save_run(tmp_path, scn, arrays, met)
     assert list(tmp_path.iterdir()) == []
 
 
@@ -287,7 +291,7 @@ def run_cli_in_subprocess(argv: list[str]) -> set[str]:
         rc = cli.main({argv!r})
         assert rc == 0, rc
         print("MODULES=" + ",".join(sorted(m for m in sys.modules if m.split(".")[0] in ("rerun", "rerun_bindings")
-                              or m == "auvform_mj.outputs.rerun_log")))
+                              or m.startswith("auvform_mj.outputs.rerun"))))
         """
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
@@ -295,6 +299,7 @@ def run_cli_in_subprocess(argv: list[str]) -> set[str]:
     return set(filter(None, line.removeprefix("MODULES=").split(",")))
 
 
+@pytest.mark.slow  # two runs in fresh interpreters: about 7 s
 def test_no_rerun_without_the_flag(tmp_path):
     spec = tmp_path / "short.toml"
     spec.write_text(scenario.dumps(short_scenario()))
@@ -302,5 +307,144 @@ def test_no_rerun_without_the_flag(tmp_path):
     assert not (tmp_path / "plain" / "run.rrd").exists()
     # The control: with the flag the same probe sees Rerun, and run.rrd is written.
     mods = run_cli_in_subprocess(["run", str(spec), "--out", str(tmp_path / "saved"), "--rerun", "save"])
-    assert {"rerun", "auvform_mj.outputs.rerun_log"} <= mods
+    assert {"rerun", "auvform_mj.outputs.rerun"} <= mods
     assert_series_equal(read_rrd(tmp_path / "saved" / "run.rrd"), runfolder.read_timeseries(tmp_path / "saved"))
+
+
+# ------------------------------------------------------------ the scene, read from the compiled model
+def test_geom_codes_are_mujocos():
+    import mujoco
+
+    G = mujoco.mjtGeom
+    assert style._GEOM_PLANE == int(G.mjGEOM_PLANE)
+    assert (scene_mod.GEOM_SPHERE, scene_mod.GEOM_CAPSULE, scene_mod.GEOM_ELLIPSOID, scene_mod.GEOM_CYLINDER,
+            scene_mod.GEOM_BOX) == tuple(int(g) for g in (G.mjGEOM_SPHERE, G.mjGEOM_CAPSULE, G.mjGEOM_ELLIPSOID,
+                                                            G.mjGEOM_CYLINDER, G.mjGEOM_BOX))
+
+
+#: A pod on a body turned 90 deg about z, holding a box tilted 30 deg about x by ``euler``
+#: (a geom the hand-written MJCF parser used to skip) and a capsule placed by ``fromto``.
+POD = """
+      <body name="pod" pos="0.2 0 0.3" euler="0 0 90">
+        <geom name="tilted" class="visual" type="box" size="0.1 0.05 0.02" euler="30 0 0" rgba="1 0 0 1"/>
+        <geom name="rod" class="visual" type="capsule" fromto="0 0 0 0 0 0.4" size="0.03" rgba="0 0 1 1"/>
+      </body>
+"""
+
+
+@pytest.fixture
+def pod_vehicle(tmp_path) -> Path:
+    xml = (models_dir() / "default_auv.xml").read_text()
+    assert '<site name="thrust"' in xml
+    (tmp_path / "pod_auv.xml").write_text(xml.replace('<site name="thrust"', POD + '      <site name="thrust"'))
+    toml = (models_dir() / "default_auv.toml").read_text().replace('mjcf = "default_auv.xml"', 'mjcf = "pod_auv.xml"')
+    (tmp_path / "pod_auv.toml").write_text(toml)
+    return tmp_path / "pod_auv.toml"
+
+
+def _mat_quat(mat: np.ndarray) -> np.ndarray:
+    import mujoco
+
+    q = np.zeros(4)
+    mujoco.mju_mat2Quat(q, np.asarray(mat, dtype=float).ravel())
+    return q
+
+
+def _same_rotation(qa: np.ndarray, qb: np.ndarray) -> bool:
+    return abs(abs(float(np.dot(qa, qb))) - 1.0) < 1e-12  # q and -q are one rotation
+
+
+def test_scene_reads_every_geom_pose_size_and_colour_from_the_compiled_model(pod_vehicle):
+    """The hull equals MuJoCo's own forward kinematics at qpos = 0, geom by geom: centres to 1e-12 m
+    and orientations to 1e-12 (float64 products of unit quaternions), sizes exactly model.geom_size;
+    the euler-oriented box is there with the quaternion of 90 deg about z, then 30 deg about x."""
+    import mujoco
+
+    scn = short_scenario()
+    scn["vehicles"][0]["model"] = str(pod_vehicle)
+    model = scene_mod.compiled_model(scn)
+    name = scn["vehicles"][0]["name"]
+    hull = scene_mod.hull_from_model(model, name)
+    data = mujoco.MjData(model)
+    mujoco.mj_kinematics(model, data)
+    geoms = scene_mod.vehicle_geoms(model, name)
+    assert len(geoms) == 11  # the default hull's nine and the pod's two
+    G = mujoco.mjtGeom
+    kind_of = {int(G.mjGEOM_BOX): "boxes", int(G.mjGEOM_ELLIPSOID): "ellipsoids",
+               int(G.mjGEOM_CYLINDER): "cylinders", int(G.mjGEOM_CAPSULE): "capsules"}
+    seen = {k: 0 for k in hull.shapes}
+    for g in geoms:  # shapes keep the geoms' model order within each kind
+        kind = kind_of[int(model.geom_type[g])]
+        arr, k = hull.shapes[kind], seen[kind]
+        seen[kind] += 1
+        q = np.r_[arr["quaternions"][k][3], arr["quaternions"][k][:3]]  # xyzw -> wxyz
+        assert _same_rotation(q, _mat_quat(data.geom_xmat[g])), model.geom(g).name
+        centre = arr["centers"][k]
+        if kind == "capsules":  # Rerun's capsule starts at one end: half a length back along its axis
+            centre = centre + scene_mod.quat_matrix(q) @ np.array([0.0, 0.0, model.geom_size[g, 1]])
+        np.testing.assert_allclose(centre, data.geom_xpos[g], rtol=0, atol=1e-12)
+        if kind in ("boxes", "ellipsoids"):
+            np.testing.assert_array_equal(arr["half_sizes"][k], model.geom_size[g])
+        else:
+            assert (arr["radii"][k], arr["lengths"][k]) == (model.geom_size[g, 0], 2 * model.geom_size[g, 1])
+    tilted = model.geom(f"{name}/tilted").id
+    k = [int(g) for g in geoms if model.geom_type[g] == G.mjGEOM_BOX].index(tilted)
+    box_q = hull.shapes["boxes"]["quaternions"][k]
+    c45, s45, c15, s15 = np.cos(np.pi / 4), np.sin(np.pi / 4), np.cos(np.pi / 12), np.sin(np.pi / 12)
+    expected = scene_mod.qmul(np.array([c45, 0, 0, s45]), np.array([c15, s15, 0, 0]))
+    assert _same_rotation(np.r_[box_q[3], box_q[:3]], expected)
+    assert hull.shapes["boxes"]["colors"][k].tolist() == [255, 0, 0, 255]
+    assert hull.shapes["capsules"]["colors"][0].tolist() == [0, 0, 255, 255]
+    # The bounding box holds the pod's rod (its top at 0.3 + 0.4 + 0.03 m).
+    assert hull.hi[2] == pytest.approx(0.73, abs=1e-12)
+
+
+def test_scene_colours_are_the_figures_colours():
+    scn = short_scenario()
+    s = rerun_out.Scene.from_scenario(scn, scenario.dumps(scn))
+    for i in range(len(s.names)):
+        assert s.colors[i].tolist() == style.vehicle_rgb8(i).tolist()
+
+
+# ------------------------------------------------------------ view --screenshot without Vulkan (issue 13.8)
+def test_screenshot_without_vulkan_is_one_line_exit_2(short_run, tmp_path, monkeypatch, capsys):
+    """No Vulkan driver: one line naming the package, exit 2, and no viewer process (no listener) started."""
+    scn, folder, arrays, met = short_run
+    monkeypatch.setattr(viewer, "vulkan_drivers", lambda: [])
+    monkeypatch.setattr(viewer.sys, "platform", "linux")
+    monkeypatch.delenv("WGPU_BACKEND", raising=False)
+
+    def no_process(*a, **k):
+        raise AssertionError("a viewer was started")
+
+    monkeypatch.setattr(viewer.subprocess, "Popen", no_process)
+    png = tmp_path / "shot.png"
+    assert cli.main(["view", str(folder), "--screenshot", str(png)]) == cli.EXIT_BAD_INPUT
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "no Vulkan driver" in err and "mesa-vulkan-drivers" in err, err
+    assert not png.exists()
+    with pytest.raises(viewer.ScreenshotError, match="no Vulkan driver"):
+        viewer.screenshot(folder / "run.rrd", png)
+
+
+def test_vulkan_drivers_follow_the_loader_paths(tmp_path, monkeypatch):
+    for var in ("VK_DRIVER_FILES", "VK_ICD_FILENAMES", "VK_ADD_DRIVER_FILES"):
+        monkeypatch.delenv(var, raising=False)
+    monkeypatch.setenv("HOME", str(tmp_path / "home"))
+    for var, sub in (("XDG_CONFIG_HOME", "cfg"), ("XDG_CONFIG_DIRS", "etcxdg"), ("XDG_DATA_HOME", "data")):
+        monkeypatch.setenv(var, str(tmp_path / sub))
+    monkeypatch.setenv("XDG_DATA_DIRS", str(tmp_path / "share"))
+    real_etc = [p for p in viewer.vulkan_drivers() if str(p).startswith("/etc/")]  # the machine's own /etc
+    icd = tmp_path / "share" / "vulkan" / "icd.d"
+    icd.mkdir(parents=True)
+    (icd / "lvp_icd.x86_64.json").write_text("{}")
+    assert viewer.vulkan_drivers() == [*real_etc, icd / "lvp_icd.x86_64.json"]
+    monkeypatch.setenv("VK_ICD_FILENAMES", str(tmp_path / "missing.json"))  # replaces the search
+    assert viewer.vulkan_drivers() == []
+
+
+def test_viewers_started_here_listen_on_localhost_only():
+    from auvform_mj.outputs.rerun import live
+
+    cmd = live.viewer_command("--port", "1")
+    assert cmd[cmd.index("--bind") + 1] == "127.0.0.1"

@@ -10,12 +10,14 @@ vehicles whose role is ``follower``, AUV1 and AUV2 in the paper):
 
 =================================  ==========================================
 ``fig02_trajectories.png``         paths in the plane, triangle at instants [2]
-``fig03_distances.png``            leader-follower distances, APF radius [3]
+``fig03_distances.png``            leader-follower distances, APF radius, and the
+                                   follower-follower distances [3]
 ``fig08_position_errors.png``      ``x1 = eta - eta_d`` of the followers [8]
 ``fig09_velocity_errors.png``      ``x2 = eta' - eta_d'`` of the followers [9]
 ``fig10_control_inputs.png``       ``tau_cmd`` and ``tau_applied`` [10]
 ``fig11_disturbance_<name>.png``   ``d_hat`` against ``d_true``, 1st follower [11]
 ``fig12_disturbance_<name>.png``   the same, 2nd follower [12] (and so on)
+``figS_sliding_variable.png``      sliding variable ``S`` (eq. 32) of the followers
 =================================  ==========================================
 
 Across several runs of the same formation (the paper's three initial-condition
@@ -23,43 +25,39 @@ cases), into one comparison folder: ``fig04``/``fig05`` position errors of the
 1st/2nd follower and ``fig06``/``fig07`` velocity errors, one line per run
 (:func:`plot_cases`).
 
-Every time axis marks the fault onsets (the ``after`` times of
-``vehicles[i].faults.events``) as dotted vertical lines.
+Every time axis marks the fault onsets of the vehicles it shows, and only
+theirs, as dotted vertical lines at the step time ``k h`` the loop applies
+them (:func:`auvform_mj.core.faults.fault_onsets`); their labels sit in a strip
+above the axes, clear of the curves. Log panels shade the display floor
+(:data:`LOG_FLOOR`) where a magnitude was raised to it. Colours are
+:mod:`auvform_mj.outputs.style`'s, shared with the video and Rerun.
 """
 
 from __future__ import annotations
 
 import io
 import os
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Sequence
 
 import matplotlib
 
 matplotlib.use("Agg")  # headless; must precede pyplot
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+from matplotlib import transforms  # noqa: E402
+from matplotlib.ticker import MaxNLocator  # noqa: E402
 
-from auvform_mj.outputs import runfolder  # noqa: E402
 from auvform_mj.config import scenario as scenario_mod  # noqa: E402
+from auvform_mj.core import faults as faults_mod  # noqa: E402
 from auvform_mj.core.reference import ApfParams  # noqa: E402
+from auvform_mj.outputs import runfolder  # noqa: E402
+from auvform_mj.outputs.style import VEHICLE_COLOURS, vehicle_colour, vehicle_rgb  # noqa: E402, F401
 
 FIGURES = "figures"
-
-#: One colour per vehicle, by position in the scenario (matplotlib's tab10), shared with the video.
-VEHICLE_COLOURS = (
-    "#1f77b4",
-    "#ff7f0e",
-    "#2ca02c",
-    "#d62728",
-    "#9467bd",
-    "#8c564b",
-    "#e377c2",
-    "#7f7f7f",
-    "#bcbd22",
-    "#17becf",
-)
+#: The sliding-variable figure (no number: the paper does not plot S).
+SLIDING = "figS_sliding_variable.png"
 
 #: Line styles of the runs in a comparison (Figs. 4-7): colour, dash.
 CASE_STYLES = (("#000000", "-"), ("#d62728", "--"), ("#1f77b4", ":"), ("#2ca02c", "-."), ("#9467bd", (0, (5, 1, 1, 1))))
@@ -75,17 +73,10 @@ ACC_UNITS = ("m/s$^2$", "m/s$^2$", "rad/s$^2$")
 FORCE_NAMES = (r"\tau_u", r"\tau_v", r"\tau_r")
 FORCE_UNITS = ("N", "N", "N m")
 DPI = 110
-
-
-def vehicle_colour(i: int) -> str:
-    """Hex colour of the ``i``-th vehicle (cycles after ten)."""
-    return VEHICLE_COLOURS[i % len(VEHICLE_COLOURS)]
-
-
-def vehicle_rgb(i: int) -> tuple[float, float, float]:
-    """The ``i``-th vehicle colour as RGB in ``[0, 1]``."""
-    h = vehicle_colour(i).lstrip("#")
-    return tuple(int(h[k : k + 2], 16) / 255.0 for k in (0, 2, 4))
+#: A log axis cannot show 0: magnitudes below this are drawn at it (and the floor is shaded).
+LOG_FLOOR = 1e-9
+#: Marks of the fault onsets on the data axes (for tests: ``line.get_gid()``).
+FAULT_GID = "fault-onset"
 
 
 @dataclass(frozen=True)
@@ -119,9 +110,17 @@ class Run:
         f = [i for i, r in enumerate(self.roles) if r == "follower"]
         return f or list(range(len(self.names)))
 
-    def fault_onsets(self) -> list[tuple[float, str]]:
-        """Fault onsets ``(time s, label)``, one per distinct time, sorted; labels merge vehicles."""
-        return fault_onsets(self.scenario)
+    @property
+    def timestep(self) -> float:
+        return float(self.scenario["scenario"]["timestep"])
+
+    def onsets(self, vehicles: Sequence[int]) -> list[Onset]:
+        """The fault onsets of the given vehicles (indices), for a figure that shows them.
+
+        An onset all of them share is marked once in grey; one of only some is
+        marked in the first one's colour, its label prefixed with their names.
+        """
+        return figure_onsets([self], [self.names[i] for i in vehicles])
 
 
 def load_run(folder: Path) -> Run:
@@ -146,26 +145,41 @@ def load_run(folder: Path) -> Run:
     )
 
 
-def fault_onsets(scn: dict) -> list[tuple[float, str]]:
-    """Distinct fault-event times of a resolved scenario with short labels.
+@dataclass(frozen=True)
+class Onset:
+    """One fault onset to mark: ``t`` (s, the step time ``k h``), its ``label`` and line ``colour``."""
 
-    Returns:
-        ``[(after, "yaw e=0.9"), ...]`` sorted by time; events that several
-        vehicles share at one time appear once.
+    t: float
+    label: str
+    colour: str
+
+
+def figure_onsets(runs: Sequence[Run], names: Sequence[str]) -> list[Onset]:
+    """The fault onsets of the vehicles ``names`` over ``runs``, merged for one figure.
+
+    Each vehicle's own events only (:func:`auvform_mj.core.faults.fault_onsets`
+    with ``vehicle=``): a follower's figure never shows another vehicle's
+    faults. An onset (time and label) every named vehicle has is one grey mark;
+    one that only some have is drawn in the first one's colour and labelled
+    ``"auv1: yaw e=0.9"``.
     """
-    by_time: dict[float, list[str]] = {}
-    for v in scn["vehicles"]:
-        for e in v["faults"]["events"]:
-            parts = []
-            if "effectiveness" in e:
-                parts.append(f"e={e['effectiveness']:g}")
-            if "bias" in e:
-                parts.append(f"bias={e['bias']:g}")
-            label = f"{e['channel']} {' '.join(parts)}"
-            labels = by_time.setdefault(float(e["after"]), [])
-            if label not in labels:
-                labels.append(label)
-    return [(t, ", ".join(lbls)) for t, lbls in sorted(by_time.items())]
+    have: dict[tuple[float, str], list[str]] = {}
+    for r in runs:
+        for name in names:
+            if name not in r.names:
+                continue
+            for t, label in faults_mod.fault_onsets(r.scenario["vehicles"], r.timestep, vehicle=name):
+                who = have.setdefault((t, label), [])
+                if name not in who:
+                    who.append(name)
+    out = []
+    for (t, label), who in sorted(have.items()):
+        if len(who) == len(names):
+            out.append(Onset(t, label, "0.35"))
+        else:
+            i = runs[0].names.index(who[0]) if who[0] in runs[0].names else 0
+            out.append(Onset(t, f"{', '.join(who)}: {label}", vehicle_colour(i)))
+    return out
 
 
 # ------------------------------------------------------------------- helpers
@@ -178,30 +192,60 @@ def _save(fig, path: Path) -> Path:
     return path
 
 
-def _mark_faults(ax, onsets: Sequence[tuple[float, str]], t_max: float, label: bool) -> None:
-    """Dotted vertical lines at the fault onsets inside ``[0, t_max]``; text on top axes only.
+def _in_range(onsets: Sequence[Onset], t_lo: float, t_hi: float) -> list[Onset]:
+    return [o for o in onsets if t_lo <= o.t <= t_hi]
 
-    A label goes right of its line, or left of it when the next onset is too
-    close for the text to fit (the paper's 28 s and 30 s).
+
+def _mark_faults(ax, onsets: Sequence[Onset], t_lo: float, t_hi: float) -> None:
+    """Dotted vertical lines at the fault onsets inside ``[t_lo, t_hi]`` (labels go in the strip)."""
+    for o in _in_range(onsets, t_lo, t_hi):
+        ax.axvline(o.t, color=o.colour, lw=0.8, ls=":", zorder=0, gid=FAULT_GID)
+
+
+#: Height of the fault-label strip above a figure's axes, in.
+STRIP_IN = 0.5
+#: Label rows in the strip, top down, as fractions of its height.
+_STRIP_LEVELS = (0.66, 0.36, 0.06)
+
+
+def _fill_strip(strip, onsets: Sequence[Onset], t_lo: float, t_hi: float, below=None) -> None:
+    """Write the fault labels into the strip above a column of time axes, clear of each other.
+
+    Call after the figure's layout is final: a label is measured where it is
+    drawn, goes right of its onset (left of it near the right edge), and drops
+    to the next row down when it would overlap one already placed (the paper's
+    28 s and 30 s onsets share a row only when they fit). A dotted stem joins
+    each label to the axes below; a later label sits lower, so no stem crosses
+    another label.
     """
-    shown = [(t0, text) for t0, text in onsets if t0 <= t_max]
-    for j, (t0, text) in enumerate(shown):
-        ax.axvline(t0, color="0.35", lw=0.8, ls=":", zorder=0)
-        if not label:
-            continue
-        crowded = j + 1 < len(shown) and shown[j + 1][0] - t0 < 0.04 * t_max
-        ax.annotate(
-            text,
-            (t0, 1.0),
-            xycoords=("data", "axes fraction"),
-            xytext=(-2 if crowded else 2, -2),
-            textcoords="offset points",
-            rotation=90,
-            va="top",
-            ha="right" if crowded else "left",
-            fontsize=7,
-            color="0.3",
-        )
+    strip.set_xlim(t_lo, t_hi)
+    strip.set_ylim(0.0, 1.0)
+    strip.axis("off")
+    renderer = strip.figure.canvas.get_renderer()
+    box = strip.get_window_extent(renderer)
+    # Stems reach down to the top of the axes ``below`` (across the gap between them).
+    foot = 0.0
+    if below is not None:
+        foot = float(strip.transAxes.inverted().transform(below.transAxes.transform((0.0, 1.0)))[1])
+    rows: list[list[tuple[float, float]]] = [[] for _ in _STRIP_LEVELS]
+    stems: list[tuple[float, int]] = []  # (x px, level) of each stem drawn
+    for o in _in_range(onsets, t_lo, t_hi):
+        txt = strip.text(o.t, _STRIP_LEVELS[0], f" {o.label}", fontsize=7, color=o.colour, ha="left", va="bottom",
+                         clip_on=False)
+        ext = txt.get_window_extent(renderer)
+        if ext.x1 > box.x1:
+            txt.set_text(f"{o.label} ")
+            txt.set_horizontalalignment("right")
+            ext = txt.get_window_extent(renderer)
+        level = next((k for k, row in enumerate(rows) if all(ext.x1 < a or ext.x0 > b for a, b in row)),
+                     len(rows) - 1)
+        # A stem of an earlier label must not pass through this one either.
+        while level < len(rows) - 1 and any(ext.x0 <= x <= ext.x1 for x, lv in stems if lv < level):
+            level += 1
+        rows[level].append((ext.x0 - 2, ext.x1 + 2))
+        stems.append((strip.transData.transform((o.t, 0.0))[0], level))
+        txt.set_y(_STRIP_LEVELS[level])
+        strip.plot([o.t, o.t], [foot, _STRIP_LEVELS[level]], color=o.colour, lw=0.8, ls=":", clip_on=False)
 
 
 def _zoom_window(runs: Sequence[Run], key: str = "x1") -> float:
@@ -220,35 +264,95 @@ def _zoom_window(runs: Sequence[Run], key: str = "x1") -> float:
     return float(min(t_end, max(5.0, 2.0 * need)))
 
 
-def _log_abs(y: np.ndarray, floor: float = 1e-9) -> np.ndarray:
+def _log_abs(y: np.ndarray, floor: float = LOG_FLOOR) -> np.ndarray:
     """``|y|`` for a log axis, exact zeros raised to ``floor`` (a log axis cannot show 0)."""
     return np.maximum(np.abs(y), floor)
 
 
-def _time_axes(nrows: int, ncols: int, title: str, width: float = 10.0):
-    fig, axes = plt.subplots(nrows, ncols, figsize=(width, 1.9 * nrows + 0.9), squeeze=False, sharex="col")
+def _mark_floor(ax, clipped: bool) -> None:
+    """Shade the log panel's display floor where some magnitude was raised to :data:`LOG_FLOOR`,
+    so that a flat line there reads as "below 1e-9", not as data."""
+    if not clipped:
+        return
+    lo = LOG_FLOOR / 10.0
+    ax.set_ylim(bottom=lo)
+    ax.axhspan(lo, LOG_FLOOR, color="0.9", zorder=0, lw=0)
+    ax.axhline(LOG_FLOOR, color="0.45", lw=0.8, ls="-.", zorder=1)
+    ax.text(0.995, LOG_FLOOR, "display floor 1e-9: smaller values drawn here", fontsize=6.5, color="0.3",
+            ha="right", va="top", transform=transforms.blended_transform_factory(ax.transAxes, ax.transData))
+
+
+def _time_axes(nrows: int, ncols: int, title: str, width: float = 10.0, strip: bool = False):
+    """A grid of time axes sharing x per column, with a fault-label strip above it when ``strip``.
+
+    Returns:
+        ``(fig, axes (nrows, ncols), strips (ncols,) or None)``.
+    """
+    row_in = 1.9
+    fig = plt.figure(figsize=(width, row_in * nrows + 0.9 + (STRIP_IN if strip else 0.0)))
+    ratios = ([STRIP_IN / row_in] if strip else []) + [1.0] * nrows
+    gs = fig.add_gridspec(len(ratios), ncols, height_ratios=ratios)
+    off = 1 if strip else 0
+    axes = np.empty((nrows, ncols), dtype=object)
+    for c in range(ncols):
+        for r in range(nrows):
+            axes[r, c] = fig.add_subplot(gs[r + off, c], sharex=axes[0, c] if r else None)
+            if r < nrows - 1:
+                axes[r, c].tick_params(labelbottom=False)
+    strips = np.array([fig.add_subplot(gs[0, c]) for c in range(ncols)], dtype=object) if strip else None
+    if strips is not None:
+        for st in strips:
+            st.axis("off")
     fig.suptitle(title, fontsize=11)
-    return fig, axes
+    return fig, axes, strips
+
+
+def _col_title(axes, strips, col: int, text: str) -> None:
+    """A column's title: above its fault strip when it has one, else above its top axes."""
+    (strips[col] if strips is not None else axes[0, col]).set_title(text, fontsize=9)
+
+
+def _label_onsets(axes, strips, onsets: Sequence[Onset], ranges: Sequence[tuple[float, float]]) -> None:
+    """Label each onset once (after the layout): in the strip of the last column showing it."""
+    if strips is None:
+        return
+    left = list(onsets)
+    for c in reversed(range(len(ranges))):
+        mine = _in_range(left, *ranges[c])
+        if mine:
+            _fill_strip(strips[c], mine, *ranges[c], below=axes[0, c])
+            left = [o for o in left if o not in mine]
+
+
+def _finish(fig, axes, strips, onsets: Sequence[Onset], ranges: Sequence[tuple[float, float]]) -> None:
+    """Lay the figure out, then label the onsets in the strip."""
+    fig.tight_layout()
+    _label_onsets(axes, strips, onsets, ranges)
+
+
+def _needs_strip(onsets: Sequence[Onset], ranges: Sequence[tuple[float, float]]) -> bool:
+    return any(_in_range(onsets, lo, hi) for lo, hi in ranges)
 
 
 # ------------------------------------------------------------------- figures
-def fig_trajectories(run: Run, path: Path, instants: int = 5) -> Path:
+def draw_trajectories(run: Run, instants: int = 5):
     """Fig. 2: every vehicle's path in the plane, the formation drawn at ``instants`` times.
 
-    The leader's reference path is dashed; each drawn formation joins the leader
-    to every follower and the followers in order (the paper's triangle), with
-    heading arrows on the vehicles.
+    The leader's reference path is dashed black, drawn above the leader's own
+    path (which covers it once the leader tracks); each drawn formation joins
+    the leader to every follower and the followers in order (the paper's
+    triangle), with heading arrows on the vehicles.
     """
     eta, eta_d, t = run.series["eta"], run.series["eta_d"], run.t
     fig, ax = plt.subplots(figsize=(8.0, 6.0))
     L, F = run.leader, [i for i, r in enumerate(run.roles) if r == "follower"]
-    ax.plot(eta_d[:, L, 0], eta_d[:, L, 1], color="0.5", lw=1.0, ls="--", label="leader reference", zorder=1)
     for i, name in enumerate(run.names):
         tag = f"{name} ({run.roles[i]})"
         ax.plot(eta[:, i, 0], eta[:, i, 1], color=vehicle_colour(i), lw=1.6, label=tag, zorder=2)
+    ax.plot(eta_d[:, L, 0], eta_d[:, L, 1], color="k", lw=1.1, ls=(0, (4, 3)), label="leader reference", zorder=6)
     span = np.ptp(eta[:, :, :2].reshape(-1, 2), axis=0).max()
     arrow = 0.06 * max(span, 1.0)
-    for j, k in enumerate(np.linspace(0, len(t) - 1, instants).round().astype(int)):
+    for k in np.linspace(0, len(t) - 1, instants).round().astype(int):
         p = eta[k, :, :2]
         edges = [(L, f) for f in F] + list(zip(F[:-1], F[1:]))
         for a, b in edges:
@@ -256,7 +360,8 @@ def fig_trajectories(run: Run, path: Path, instants: int = 5) -> Path:
         for i in range(len(run.names)):
             ax.plot(*p[i], marker="o", ms=5, color=vehicle_colour(i), mec="k", mew=0.6, zorder=4)
             c, s = np.cos(eta[k, i, 2]), np.sin(eta[k, i, 2])
-            ax.annotate("", p[i] + arrow * np.array([c, s]), p[i], arrowprops=dict(arrowstyle="->", lw=0.8, color="k"), zorder=4)
+            ax.annotate("", p[i] + arrow * np.array([c, s]), p[i], arrowprops=dict(arrowstyle="->", lw=0.8, color="k"),
+                        zorder=4)
         ax.annotate(f"t = {t[k]:.3g} s", p[L], xytext=(6, 6), textcoords="offset points", fontsize=8, zorder=5)
     ax.set_aspect("equal", adjustable="datalim")
     ax.set_xlabel("x [m]")
@@ -265,32 +370,41 @@ def fig_trajectories(run: Run, path: Path, instants: int = 5) -> Path:
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8, loc="best")
     fig.tight_layout()
-    return _save(fig, path)
+    return fig
 
 
-def fig_distances(run: Run, path: Path) -> Path:
-    """Fig. 3: distance of each follower to the leader, m, with the APF equilibrium radius."""
+def draw_distances(run: Run):
+    """Fig. 3: distance of each follower to the leader, m, with the APF equilibrium radius,
+    and the distance between consecutive followers (the third side of the paper's triangle)."""
     eta, t, L = run.series["eta"], run.t, run.leader
-    fig, ax = plt.subplots(figsize=(9.0, 4.2))
-    for k, i in enumerate(f for f in run.followers if f != L):
+    F = [f for f in run.followers if f != L]
+    onsets = run.onsets(F)
+    rng = [(float(t[0]), float(t[-1]))]
+    fig, axes, strips = _time_axes(1, 1, f"Distances between the AUVs ({run.name})", width=9.0,
+                                   strip=_needs_strip(onsets, rng))
+    fig.set_size_inches(9.0, 4.2 + (STRIP_IN if strips is not None else 0.0))
+    ax = axes[0, 0]
+    for k, i in enumerate(F):
         d = np.linalg.norm(eta[:, i, :2] - eta[:, L, :2], axis=1)
         dash = FOLLOWER_DASHES[k % len(FOLLOWER_DASHES)]
         ax.plot(t, d, color=vehicle_colour(i), lw=1.5, ls=dash, label=f"{run.names[i]} to {run.names[L]}")
+    for a, b in zip(F[:-1], F[1:]):
+        d = np.linalg.norm(eta[:, a, :2] - eta[:, b, :2], axis=1)
+        ax.plot(t, d, color="k", lw=1.2, ls="-.", label=f"{run.names[a]} to {run.names[b]} (followers)")
     fr = run.scenario["formation"]
     try:
         r_eq = ApfParams(fr["a"], fr["b"], fr["c"]).equilibrium_distance()
         ax.axhline(r_eq, color="0.3", lw=1.0, ls="--", label=f"APF equilibrium {r_eq:.4f} m")
     except ValueError:  # an APF without an equilibrium has no reference line to draw
         pass
-    _mark_faults(ax, run.fault_onsets(), t[-1], label=True)
-    ax.set_xlim(t[0], t[-1])
+    _mark_faults(ax, onsets, *rng[0])
+    ax.set_xlim(*rng[0])
     ax.set_xlabel("time [s]")
-    ax.set_ylabel("leader-follower distance [m]")
-    ax.set_title(f"Distance between the AUVs ({run.name})", fontsize=11)
+    ax.set_ylabel("distance [m]")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    return _save(fig, path)
+    _finish(fig, axes, strips, onsets, rng)
+    return fig
 
 
 def _error_panels(
@@ -299,7 +413,8 @@ def _error_panels(
     lines: Sequence[tuple[np.ndarray, np.ndarray, str, str, object]],
     names: Sequence[str],
     units: Sequence[str],
-    onsets,
+    onsets: Sequence[Onset],
+    strips=None,
 ) -> None:
     """Fill a 3 x 2 grid: left the signal over ``[0, t_zoom]``, right ``|signal|`` (log) over the run.
 
@@ -309,94 +424,178 @@ def _error_panels(
     t_end = max(float(tt[-1]) for tt, *_ in lines)
     for row in range(3):
         a0, a1 = axes[row]
+        clipped = False
         for tt, y, label, colour, dash in lines:
             m = tt <= t_zoom
             a0.plot(tt[m], y[m, row], color=colour, ls=dash, lw=1.4, label=label)
             a1.semilogy(tt, _log_abs(y[:, row]), color=colour, ls=dash, lw=1.0, label=label)
+            clipped |= bool(np.any(np.abs(y[:, row]) < LOG_FLOOR))
+        _mark_floor(a1, clipped)
         a0.set_ylabel(f"${names[row]}$ [{units[row]}]")
         a1.set_ylabel(f"$|{names[row]}|$ [{units[row]}]")
         a0.set_xlim(0.0, t_zoom)
         a1.set_xlim(0.0, t_end)
-        _mark_faults(a0, onsets, t_zoom, label=False)
-        _mark_faults(a1, onsets, t_end, label=row == 0)
+        _mark_faults(a0, onsets, 0.0, t_zoom)
+        _mark_faults(a1, onsets, 0.0, t_end)
         for a in (a0, a1):
             a.grid(alpha=0.3)
-    axes[0, 0].set_title(f"transient (first {t_zoom:.3g} s)", fontsize=9)
-    axes[0, 1].set_title("whole run, magnitude (log)", fontsize=9)
+    _col_title(axes, strips, 0, f"transient (first {t_zoom:.3g} s)")
+    _col_title(axes, strips, 1, "whole run, magnitude (log)")
     axes[-1, 0].set_xlabel("time [s]")
     axes[-1, 1].set_xlabel("time [s]")
     axes[0, 0].legend(fontsize=8, loc="best")
 
 
-def fig_errors(run: Run, key: str, path: Path) -> Path:
+def _error_figure(runs: Sequence[Run], lines, title: str, names, units, onsets, t_zoom: float):
+    t_end = max(float(tt[-1]) for tt, *_ in lines)
+    ranges = [(0.0, t_zoom), (0.0, t_end)]
+    fig, axes, strips = _time_axes(3, 2, title, strip=_needs_strip(onsets, ranges))
+    _error_panels(axes, t_zoom, lines, names, units, onsets, strips)
+    _finish(fig, axes, strips, onsets, ranges)
+    return fig
+
+
+def draw_errors(run: Run, key: str):
     """Figs. 8-9: position (``key="x1"``) or velocity (``"x2"``) errors of the followers."""
     sym, units, what = ("e", POSE_UNITS, "Position") if key == "x1" else ("\\dot e", VEL_UNITS, "Velocity")
     names = [f"{sym}_{a}" for a in ("x", "y", r"\psi")]
-    fig, axes = _time_axes(3, 2, f"{what} errors {key} of the followers ({run.name})")
     lines = [
         (run.t, run.series[key][:, i], run.names[i], vehicle_colour(i), FOLLOWER_DASHES[k % len(FOLLOWER_DASHES)])
         for k, i in enumerate(run.followers)
     ]
-    _error_panels(axes, _zoom_window([run]), lines, names, units, run.fault_onsets())
-    fig.tight_layout()
-    return _save(fig, path)
+    return _error_figure([run], lines, f"{what} errors {key} of the followers ({run.name})", names, units,
+                         run.onsets(run.followers), _zoom_window([run]))
 
 
-def fig_controls(run: Run, path: Path) -> Path:
+def draw_sliding(run: Run):
+    """The sliding variable ``S`` (eq. 32) of the followers: it reaches zero in the fixed
+    time ``T1`` (eq. 38), after which the errors slide to zero within ``T2`` (eq. 39)."""
+    names = [f"S_{a}" for a in ("x", "y", r"\psi")]
+    lines = [
+        (run.t, run.series["s"][:, i], run.names[i], vehicle_colour(i), FOLLOWER_DASHES[k % len(FOLLOWER_DASHES)])
+        for k, i in enumerate(run.followers)
+    ]
+    return _error_figure([run], lines, f"Sliding variable S (eq. 32) of the followers ({run.name})", names,
+                         VEL_UNITS, run.onsets(run.followers), _zoom_window([run]))
+
+
+def _transient_limits(t: np.ndarray, ys: Sequence[np.ndarray], t_zoom: float) -> tuple[float, float] | None:
+    """y-limits of a transient panel without its start-up peak: the range of the signals over
+    the last 85 % of ``[0, t_zoom]``, padded; ``None`` when the peak does not dominate."""
+    late = (t >= 0.15 * t_zoom) & (t <= t_zoom)
+    whole = t <= t_zoom
+    if not late.any():
+        return None
+    lo, hi = min(y[late].min() for y in ys), max(y[late].max() for y in ys)
+    full = max(y[whole].max() for y in ys) - min(y[whole].min() for y in ys)
+    span = hi - lo
+    if span <= 0 or full < 3.0 * span:
+        return None
+    pad = 0.15 * span
+    return lo - pad, hi + pad
+
+
+def _emptiest_corner(ax, t: np.ndarray, ys: Sequence[np.ndarray], ylim: tuple[float, float]) -> str:
+    """Of the four corners of ``ax``, the one (matplotlib ``loc``) the curves cross least."""
+    x0, x1 = ax.get_xlim()
+    counts = {}
+    corners = {"upper right": (1, 1), "lower right": (1, 0), "upper left": (0, 1), "lower left": (0, 0)}
+    for loc, (ux, uy) in corners.items():
+        n = 0
+        for y in ys:
+            u = (t - x0) / (x1 - x0)
+            v = (y - ylim[0]) / (ylim[1] - ylim[0])
+            inx = (u >= 0.55) if ux else (u <= 0.45)
+            iny = (v >= 0.45) if uy else (v <= 0.55)
+            n += int(np.count_nonzero(inx & iny & (u >= 0) & (u <= 1) & (v >= 0) & (v <= 1)))
+        counts[loc] = n
+    return min(counts, key=counts.get)
+
+
+def draw_controls(run: Run):
     """Fig. 10: body-frame command ``tau_cmd`` (solid) and delivered ``tau_applied`` (dashed).
 
-    Left: the transient; right: the rest of the run, on its own scale (the
-    start-up peak would otherwise flatten it), where the fault onsets show.
+    Left: the transient, scaled to the signals after the start-up peak so that
+    command and applied can be told apart, with the whole transient (peak
+    included) in an inset; right: the rest of the run, on its own scale,
+    where the fault onsets show.
     """
+    from mpl_toolkits.axes_grid1.inset_locator import inset_axes
+
     t, t_zoom = run.t, _zoom_window([run])
-    fig, axes = _time_axes(3, 2, f"Control inputs of the followers ({run.name})")
-    onsets = run.fault_onsets()
+    onsets = run.onsets(run.followers)
     late = t >= min(t_zoom, t[-1] * 0.5)
+    ranges = [(0.0, t_zoom), (float(t[late][0]), float(t[-1]))]
+    fig, axes, strips = _time_axes(3, 2, f"Control inputs of the followers ({run.name})",
+                                   strip=_needs_strip(onsets, ranges))
+    m = t <= t_zoom
+    insets = []
     for row in range(3):
         a0, a1 = axes[row]
         lo, hi = np.inf, -np.inf
+        drawn = []
         for i in run.followers:
             c = vehicle_colour(i)
             for key, dash, lw, tag in (("tau_cmd", "-", 1.4, "command"), ("tau_applied", "--", 1.0, "applied")):
                 y = run.series[key][:, i, row]
-                m = t <= t_zoom
                 a0.plot(t[m], y[m], color=c, ls=dash, lw=lw, label=f"{run.names[i]} {tag}")
                 a1.plot(t[late], y[late], color=c, ls=dash, lw=lw)
                 lo, hi = min(lo, y[late].min()), max(hi, y[late].max())
+                drawn.append((y, c, dash, lw))
         pad = 0.08 * (hi - lo) if hi > lo else 1.0
         a1.set_ylim(lo - pad, hi + pad)
         a0.set_xlim(0.0, t_zoom)
-        a1.set_xlim(t[late][0], t[-1])
+        a1.set_xlim(*ranges[1])
+        ys = [y for y, *_ in drawn]
+        lim = _transient_limits(t, ys, t_zoom)
+        if lim is not None:
+            a0.set_ylim(*lim)
+            insets.append((a0, _emptiest_corner(a0, t[m], [y[m] for y in ys], lim), drawn))
         for a in (a0, a1):
             a.set_ylabel(f"${FORCE_NAMES[row]}$ [{FORCE_UNITS[row]}]")
             a.grid(alpha=0.3)
-        _mark_faults(a0, onsets, t_zoom, label=False)
-        _mark_faults(a1, [o for o in onsets if o[0] >= t[late][0]], t[-1], label=row == 0)
-    axes[0, 0].set_title(f"transient (first {t_zoom:.3g} s)", fontsize=9)
-    axes[0, 1].set_title(f"from {t[late][0]:.3g} s", fontsize=9)
+        _mark_faults(a0, onsets, *ranges[0])
+        _mark_faults(a1, onsets, *ranges[1])
+    _col_title(axes, strips, 0, f"transient (first {t_zoom:.3g} s; insets: with the start-up peak)")
+    _col_title(axes, strips, 1, f"from {t[late][0]:.3g} s")
     axes[-1, 0].set_xlabel("time [s]")
     axes[-1, 1].set_xlabel("time [s]")
-    axes[0, 0].legend(fontsize=7, loc="best", ncol=2)
-    fig.tight_layout()
-    return _save(fig, path)
+    handles, labels = axes[0, 0].get_legend_handles_labels()
+    fig.legend(handles, labels, fontsize=7, loc="lower center", ncol=min(4, len(labels)), frameon=False)
+    fig.tight_layout(rect=(0, 0.04, 1, 1))
+    for a0, loc, drawn in insets:  # after the layout: tight_layout cannot place inset axes
+        ins = inset_axes(a0, width="34%", height="42%", loc=loc, borderpad=0.8)
+        for y, c, dash, _ in drawn:
+            ins.plot(t[m], y[m], color=c, ls=dash, lw=0.8)
+        ins.set_xlim(0.0, t_zoom)
+        ins.yaxis.set_major_locator(MaxNLocator(3))
+        ins.tick_params(labelsize=6, length=2, pad=1)
+        ins.grid(alpha=0.3)
+    _label_onsets(axes, strips, onsets, ranges)
+    return fig
 
 
-def fig_disturbance(run: Run, i: int, path: Path) -> Path:
+def draw_disturbance(run: Run, i: int):
     """Figs. 11-12: vehicle ``i``'s observer estimate ``d_hat`` against the truth ``d_true``.
 
     Left: both signals, earth frame, acceleration units; right: the estimation
-    error ``|d_hat - d_true|`` on a log axis (it should stay small through the faults).
+    error ``|d_hat - d_true|`` on a log axis (it should stay small through the
+    faults). Only vehicle ``i``'s own fault onsets are marked.
     """
     t = run.t
     d_hat, d_true = run.series["d_hat"][:, i], run.series["d_true"][:, i]
-    fig, axes = _time_axes(3, 2, f"Disturbance estimation of {run.names[i]} ({run.name})")
-    onsets = run.fault_onsets()
+    onsets = run.onsets([i])
+    ranges = [(float(t[0]), float(t[-1]))] * 2
+    fig, axes, strips = _time_axes(3, 2, f"Disturbance estimation of {run.names[i]} ({run.name})",
+                                   strip=_needs_strip(onsets, ranges))
     c = vehicle_colour(i)
     for row in range(3):
         a0, a1 = axes[row]
         a0.plot(t, d_true[:, row], color="k", lw=1.6, label="composite disturbance $d$")
         a0.plot(t, d_hat[:, row], color=c, lw=1.1, ls="--", label=r"estimate $\hat d$")
-        a1.semilogy(t, _log_abs(d_hat[:, row] - d_true[:, row]), color=c, lw=0.9)
+        err = d_hat[:, row] - d_true[:, row]
+        a1.semilogy(t, _log_abs(err), color=c, lw=0.9)
+        _mark_floor(a1, bool(np.any(np.abs(err) < LOG_FLOOR)))
         a0.set_ylabel(f"$d_{{{AXIS_NAMES[row]}}}$ [{ACC_UNITS[row]}]")
         a1.set_ylabel(f"$|\\hat d_{{{AXIS_NAMES[row]}}} - d_{{{AXIS_NAMES[row]}}}|$ [{ACC_UNITS[row]}]")
         # The start-up estimate error (-gamma1 x2(0)) dwarfs the signal; scale the
@@ -408,19 +607,48 @@ def fig_disturbance(run: Run, i: int, path: Path) -> Path:
         for a in (a0, a1):
             a.set_xlim(t[0], t[-1])
             a.grid(alpha=0.3)
-        _mark_faults(a0, onsets, t[-1], label=False)
-        _mark_faults(a1, onsets, t[-1], label=row == 0)  # the log panel has room at the top
+            _mark_faults(a, onsets, *ranges[0])
     axes[0, 0].legend(fontsize=8, loc="lower left")
-    axes[0, 1].set_title("estimation error (log)", fontsize=9)
+    _col_title(axes, strips, 1, "estimation error (log)")
     axes[-1, 0].set_xlabel("time [s]")
     axes[-1, 1].set_xlabel("time [s]")
-    fig.tight_layout()
-    return _save(fig, path)
+    _finish(fig, axes, strips, onsets, ranges)
+    return fig
+
+
+def fig_trajectories(run: Run, path: Path, instants: int = 5) -> Path:
+    """Fig. 2 to ``path`` (:func:`draw_trajectories`)."""
+    return _save(draw_trajectories(run, instants), path)
+
+
+def fig_distances(run: Run, path: Path) -> Path:
+    """Fig. 3 to ``path`` (:func:`draw_distances`)."""
+    return _save(draw_distances(run), path)
+
+
+def fig_errors(run: Run, key: str, path: Path) -> Path:
+    """Figs. 8-9 to ``path`` (:func:`draw_errors`)."""
+    return _save(draw_errors(run, key), path)
+
+
+def fig_controls(run: Run, path: Path) -> Path:
+    """Fig. 10 to ``path`` (:func:`draw_controls`)."""
+    return _save(draw_controls(run), path)
+
+
+def fig_disturbance(run: Run, i: int, path: Path) -> Path:
+    """Figs. 11-12 to ``path`` (:func:`draw_disturbance`)."""
+    return _save(draw_disturbance(run, i), path)
+
+
+def fig_sliding(run: Run, path: Path) -> Path:
+    """The sliding-variable figure to ``path`` (:func:`draw_sliding`)."""
+    return _save(draw_sliding(run), path)
 
 
 # --------------------------------------------------------------- entry points
 def plot_run(folder: Path | Run, out: Path | None = None) -> list[Path]:
-    """Write the per-run figures (Figs. 2, 3, 8-12) of a run folder.
+    """Write the per-run figures (Figs. 2, 3, 8-12 and the sliding variable) of a run folder.
 
     Args:
         folder: the run folder (or a :class:`Run` already loaded from it).
@@ -440,6 +668,7 @@ def plot_run(folder: Path | Run, out: Path | None = None) -> list[Path]:
     ]
     for k, i in enumerate(run.followers):
         paths.append(fig_disturbance(run, i, out / f"fig{11 + k:02d}_disturbance_{run.names[i]}.png"))
+    paths.append(fig_sliding(run, out / SLIDING))
     return paths
 
 
@@ -456,7 +685,8 @@ def default_cases_folder(folders: Sequence[Path], runs: Sequence[Run]) -> Path:
     paper's three cases, ``comparison_figures/`` otherwise (beside = the runs' common parent)."""
     parent = Path(os.path.commonpath([str(Path(f).resolve().parent) for f in folders]))
     names = sorted(r.name for r in runs)
-    return parent / ("paper_figures" if names == ["paper_case1", "paper_case2", "paper_case3"] else "comparison_figures")
+    paper = names == ["paper_case1", "paper_case2", "paper_case3"]
+    return parent / ("paper_figures" if paper else "comparison_figures")
 
 
 def plot_cases(runs: Sequence[Run], out: Path) -> list[Path]:
@@ -479,19 +709,19 @@ def plot_cases(runs: Sequence[Run], out: Path) -> list[Path]:
     labels = [r.name for r in runs]
     t_zoom = _zoom_window(runs)
     paths = []
-    onsets = sorted({o for r in runs for o in r.fault_onsets()})
-    for key, first, sym, units, what in (("x1", 4, "e", POSE_UNITS, "Position"), ("x2", 6, "\\dot e", VEL_UNITS, "Velocity")):
+    groups = (("x1", 4, "e", POSE_UNITS, "Position"), ("x2", 6, "\\dot e", VEL_UNITS, "Velocity"))
+    for key, first, sym, units, what in groups:
         names = [f"{sym}_{a}" for a in ("x", "y", r"\psi")]
         for k, i in enumerate(ref.followers):
             name = ref.names[i]
             stem = f"fig{first + k:02d}_" if k < 2 else ""
-            fig, axes = _time_axes(3, 2, f"{what} errors of {name} under different initial conditions")
             lines = []
             for j, r in enumerate(runs):
                 colour, dash = CASE_STYLES[j % len(CASE_STYLES)]
                 lines.append((r.t, r.series[key][:, r.names.index(name)], labels[j], colour, dash))
-            _error_panels(axes, t_zoom, lines, names, units, onsets)
-            fig.tight_layout()
+            # This follower's own fault onsets, over every run.
+            fig = _error_figure(runs, lines, f"{what} errors of {name} under different initial conditions", names,
+                                units, figure_onsets(runs, [name]), t_zoom)
             paths.append(_save(fig, out / f"{stem}{what.lower()}_errors_{name}_cases.png"))
     return paths
 

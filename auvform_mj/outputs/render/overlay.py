@@ -1,0 +1,296 @@
+"""The text and marks drawn over a frame: overlay boxes, legend, hull labels, scale bar.
+
+Software GL spends ~15 us a character on text, so text that changes rarely or
+never (legend, fault box, camera name, hull labels, scale-bar figures) is drawn
+once by MuJoCo, captured as a sprite and blended into each frame with NumPy;
+only the line that changes every frame (time, error) is drawn per frame.
+
+Hull labels are placed per frame in screen space beside their hull, never over
+any hull or an overlay box, with a thin leader line back to the hull.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from typing import NamedTuple
+
+import numpy as np
+
+from auvform_mj.core.faults import CHANNELS, FaultSchedule, fault_events
+
+
+class Sprite(NamedTuple):
+    """An overlay element: premultiplied colour ``(h, w, 3)`` in 0..255 and opacity
+    ``(h, w, 1)`` in 0..1, float32, with its top-left pixel ``(x0, y0)`` (column, row)."""
+
+    rgb: np.ndarray
+    alpha: np.ndarray
+    x0: int
+    y0: int
+
+    @property
+    def size(self) -> tuple[int, int]:
+        """``(width, height)``, px."""
+        return self.alpha.shape[1], self.alpha.shape[0]
+
+
+def composite(img: np.ndarray, sp: Sprite, x0: int, y0: int) -> None:
+    """Blend a sprite into ``img (H, W, 3)`` uint8 at top-left ``(x0, y0)``, clipped to the frame."""
+    h, w = sp.alpha.shape[:2]
+    H, W = img.shape[:2]
+    a0, b0 = max(0, -y0), max(0, -x0)
+    a1, b1 = min(h, H - y0), min(w, W - x0)
+    if a1 <= a0 or b1 <= b0:
+        return
+    region = img[y0 + a0 : y0 + a1, x0 + b0 : x0 + b1]
+    out = region * (1.0 - sp.alpha[a0:a1, b0:b1]) + sp.rgb[a0:a1, b0:b1]
+    region[...] = np.clip(out + 0.5, 0.0, 255.0).astype(np.uint8)
+
+
+def font_for(height: int) -> tuple[int, int]:
+    """MuJoCo font scale (percent) for a frame height, and its line height in pixels.
+
+    The overlay should take a similar share of the frame at every size.
+    """
+    for max_h, scale, px in ((560, 100, 22), (900, 150, 33)):  # MuJoCo's smallest font is 100 %
+        if height <= max_h:
+            return scale, px
+    return 200, 44
+
+
+# ------------------------------------------------------------------ faults
+def step_of(t: float, h: float) -> int:
+    """The physics step ``k`` whose interval ``[k h, (k + 1) h)`` holds ``t``, s.
+
+    ``t / h`` within 1e-9 (relative) of an integer counts as that integer, the
+    rounding :func:`auvform_mj.core.faults.first_step_after` uses.
+    """
+    q = t / h
+    if abs(q - round(q)) <= 1e-9 * max(1.0, abs(q)):
+        q = round(q)
+    return int(math.floor(q))
+
+
+class FaultText:
+    """The "active faults" lines of each stretch of constant faults (eq. 12).
+
+    The stretches are the loop's own (:class:`~auvform_mj.core.faults.FaultSchedule`):
+    at time ``t`` the faults shown are those the loop applies in the physics step
+    holding ``t``, so the overlay switches at the onset step time ``k h``.
+
+    Args:
+        vehicles: the resolved scenario's vehicles (each with ``name`` and ``faults``).
+        h: physics timestep, s.
+    """
+
+    def __init__(self, vehicles: Sequence, h: float):
+        self.h = h
+        self.names = [_get(v, "name") for v in vehicles]
+        self.schedule = FaultSchedule.from_vehicles(vehicles, h)
+        self.events = fault_events(vehicles, h)
+
+    @property
+    def entries(self) -> range:
+        """Indices of the stretches (0: from the start)."""
+        return range(len(self.schedule.steps) + 1)
+
+    def entry_at(self, t: float) -> int:
+        """Which stretch holds time ``t``, s."""
+        return self.schedule.index(step_of(t, self.h))
+
+    def lines(self, entry: int, terse: bool = False) -> list[str]:
+        """Short descriptions of the faults of one stretch.
+
+        A fault is an effectiveness other than 1 or a non-zero bias. Vehicles with
+        the same faults share one line; a line names them unless all share it.
+
+        Args:
+            entry: the stretch (see :meth:`entry_at`).
+            terse: one line per group of vehicles, e.g. ``"surge x1.2 yaw x0.9 bias"``
+                (for small frames); otherwise one line per channel, with its onset.
+        """
+        eff, bias = self.schedule.effectiveness[entry], self.schedule.bias[entry]
+        step = self.schedule.steps[entry - 1] if entry > 0 else 0
+        per_vehicle = []
+        for i in range(len(self.names)):
+            since = [0.0, 0.0, 0.0]
+            for e in self.events:
+                if e.vehicle == i and e.step <= step and e.effectiveness is not None:
+                    since[CHANNELS.index(e.channel)] = e.t
+            e_i, b_i = eff[i], bias[i]
+            if terse:
+                items = [f"{ch} x{e_i[c]:g}" for c, ch in enumerate(CHANNELS) if e_i[c] != 1.0]
+                items += ["bias"] if np.any(b_i != 0.0) else []
+                items = [" ".join(items)] if items else []
+            else:
+                items = [f"{ch} e={e_i[c]:g} (from {since[c]:g} s)" for c, ch in enumerate(CHANNELS) if e_i[c] != 1.0]
+                if np.any(b_i != 0.0):
+                    items.append("bias " + "/".join(f"{b:g}" for b in b_i))
+            per_vehicle.append(tuple(items))
+        groups: dict[tuple, list[str]] = {}
+        for name, items in zip(self.names, per_vehicle):
+            if items:
+                groups.setdefault(items, []).append(name)
+        out = []
+        for items, names in groups.items():
+            who = "" if len(names) == len(self.names) else ",".join(names) + ": "
+            out.extend(who + it for it in items)
+        return out
+
+
+def _get(obj, key):
+    return obj[key] if isinstance(obj, dict) else getattr(obj, key)
+
+
+def active_faults(vehicles: Sequence, h: float, t: float, terse: bool = False) -> list[str]:
+    """The fault lines (:meth:`FaultText.lines`) active at time ``t``, s, with timestep ``h``, s."""
+    ft = FaultText(vehicles, h)
+    return ft.lines(ft.entry_at(t), terse)
+
+
+# ------------------------------------------------------------------ hull labels
+def _box_hits(box: np.ndarray, boxes: np.ndarray) -> bool:
+    """Whether ``box`` ``(4,)`` ``(x0, y0, x1, y1)`` overlaps any of ``boxes`` ``(K, 4)``."""
+    if not len(boxes):
+        return False
+    hit = (box[0] < boxes[:, 2]) & (boxes[:, 0] < box[2]) & (box[1] < boxes[:, 3]) & (boxes[:, 1] < box[3])
+    return bool(np.any(hit))
+
+
+def place_labels(sizes: Sequence[tuple[int, int]], anchors: np.ndarray, obstacles: np.ndarray, width: int,
+                 height: int, gap: int = 5) -> np.ndarray:
+    """Top-left pixels of the hull labels, each beside its own anchor box and clear of every obstacle.
+
+    Candidates around the anchor (above, above right, above left, below, right,
+    left) are tried in order; the first inside the frame that overlaps no
+    obstacle and no label placed before wins (else the first inside the frame).
+
+    Args:
+        sizes: ``(w, h)`` of each label, px.
+        anchors: ``(N, 4)`` the box ``(x0, y0, x1, y1)`` of each label's own hull, px.
+        obstacles: ``(K, 4)`` boxes to keep clear: every hull, the beacon, the overlay boxes.
+        width, height: the frame, px.
+
+    Returns:
+        ``(N, 2)`` int top-left ``(x, y)`` of each label.
+    """
+    placed: list[np.ndarray] = []
+    out = np.zeros((len(sizes), 2), dtype=int)
+    for i, (w, h) in enumerate(sizes):
+        x0, y0, x1, y1 = anchors[i]
+        cx, cy = 0.5 * (x0 + x1), 0.5 * (y0 + y1)
+        cands = [
+            (cx - w / 2, y0 - gap - h),
+            (x1 - 0.25 * (x1 - x0), y0 - gap - h),
+            (x0 + 0.25 * (x1 - x0) - w, y0 - gap - h),
+            (cx - w / 2, y1 + gap), (x1 + gap, cy - h / 2), (x0 - gap - w, cy - h / 2),
+        ]
+        best = None
+        for x, y in cands:
+            box = np.array([x, y, x + w, y + h])
+            if x < 0 or y < 0 or x + w > width or y + h > height:
+                continue
+            if best is None:
+                best = box
+            if not _box_hits(box, obstacles) and not _box_hits(box, np.array(placed).reshape(-1, 4)):
+                best = box
+                break
+        if best is None:
+            best = np.array([cands[0][0], cands[0][1], cands[0][0] + w, cands[0][1] + h])
+        placed.append(best)
+        out[i] = np.round(best[:2]).astype(int)
+    return out
+
+
+def leader_line(box: np.ndarray, centre: np.ndarray, footprint: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """The segment from a label ``box`` ``(x0, y0, x1, y1)`` toward its hull's ``centre`` ``(2,)``,
+    ending where it enters the hull's convex screen ``footprint`` ``(P, 2)``; ``None`` if too short."""
+    p = np.clip(centre, box[:2], box[2:])  # the label's point nearest the hull
+    d = centre - p
+    # Cyrus-Beck: the largest entering parameter over the polygon's edges.
+    t_in, t_out = 0.0, 1.0
+    n = len(footprint)
+    nxt = np.roll(footprint, -1, axis=0)
+    area = float(np.sum(footprint[:, 0] * nxt[:, 1] - nxt[:, 0] * footprint[:, 1]))  # > 0: counter-clockwise
+    for k in range(n):
+        a, b = footprint[k], footprint[(k + 1) % n]
+        e = b - a
+        normal = np.array([e[1], -e[0]]) if area > 0 else np.array([-e[1], e[0]])  # outward
+        num, den = float(normal @ (p - a)), float(normal @ d)
+        if abs(den) < 1e-12:
+            if num > 0:
+                return None  # parallel and outside: the segment misses the hull
+            continue
+        s = -num / den
+        if den < 0:
+            t_in = max(t_in, s)
+        else:
+            t_out = min(t_out, s)
+    if t_in > t_out:
+        return None
+    q = p + t_in * d
+    return (p, q) if np.hypot(*(q - p)) >= 3.0 else None
+
+
+def draw_segment(img: np.ndarray, a: np.ndarray, b: np.ndarray, rgb: Sequence[float], alpha: float = 0.85) -> None:
+    """Blend a 1 px line from ``a`` to ``b`` (pixels, column and row) into ``img (H, W, 3)`` uint8."""
+    n = int(max(abs(b[0] - a[0]), abs(b[1] - a[1]))) + 1
+    xs = np.round(np.linspace(a[0], b[0], n)).astype(int)
+    ys = np.round(np.linspace(a[1], b[1], n)).astype(int)
+    ok = (xs >= 0) & (xs < img.shape[1]) & (ys >= 0) & (ys < img.shape[0])
+    xs, ys = xs[ok], ys[ok]
+    img[ys, xs] = np.clip(img[ys, xs] * (1.0 - alpha) + alpha * np.asarray(rgb) * 255.0 + 0.5, 0, 255).astype(np.uint8)
+
+
+# ------------------------------------------------------------------ scale bar
+#: Lengths a scale bar may show, m.
+SCALE_LENGTHS = (0.5, 1.0, 2.0, 5.0, 10.0, 20.0, 50.0, 100.0, 200.0)
+
+
+def scale_bar_length(px_per_m: float, width: int) -> float:
+    """The longest of :data:`SCALE_LENGTHS` whose bar fits in 18 % of a frame ``width`` px wide."""
+    fits = [L for L in SCALE_LENGTHS if L * px_per_m <= 0.18 * width]
+    return fits[-1] if fits else SCALE_LENGTHS[0]
+
+
+def scale_label(length: float) -> str:
+    return f"{length:g} m"
+
+
+class Capture:
+    """Draws with MuJoCo into the offscreen buffer and reads it back as a :class:`Sprite`.
+
+    Drawing the same thing over black and over white recovers its exact opacity,
+    ``alpha = 1 - (white - black) / 255``, and colour (premultiplied: the
+    over-black image itself).
+
+    Args:
+        mj: the ``mujoco`` module; con: the ``MjrContext``; viewport: the frame's ``MjrRect``;
+        rgb: a ``(H, W, 3)`` uint8 read-back buffer.
+    """
+
+    def __init__(self, mj, con, viewport, rgb: np.ndarray):
+        self.mj, self.con, self.viewport, self.rgb = mj, con, viewport, rgb
+
+    def __call__(self, draw: Callable[[], None]) -> Sprite:
+        mj = self.mj
+        shots = []
+        for bg in (0.0, 1.0):
+            mj.mjr_rectangle(self.viewport, bg, bg, bg, 1.0)
+            draw()
+            mj.mjr_readPixels(self.rgb, None, self.viewport, self.con)
+            shots.append(self.rgb[::-1].astype(np.float32))
+        black, white = shots
+        alpha = 1.0 - (white - black).mean(axis=2, keepdims=True) / 255.0
+        rows, cols = np.nonzero(alpha[..., 0] > 1.0 / 255.0)
+        if not len(rows):
+            return Sprite(np.zeros((0, 0, 3), np.float32), np.zeros((0, 0, 1), np.float32), 0, 0)
+        r0, r1, c0, c1 = rows.min(), rows.max() + 1, cols.min(), cols.max() + 1
+        return Sprite(black[r0:r1, c0:c1], np.clip(alpha[r0:r1, c0:c1], 0.0, 1.0), int(c0), int(r0))
+
+
+def sprite_box(sp: Sprite, pad: int = 2) -> np.ndarray:
+    """The frame box ``(x0, y0, x1, y1)`` a placed sprite covers, padded."""
+    w, h = sp.size
+    return np.array([sp.x0 - pad, sp.y0 - pad, sp.x0 + w + pad, sp.y0 + h + pad], dtype=float)

@@ -1,0 +1,252 @@
+"""Live streaming: the sink that feeds a viewer while the run goes, and ``--rerun MODE [URL]``.
+
+Live modes buffer each recorded sample (a copy, the loop's arrays are never
+touched) and send what accumulated through the same column code as a saved
+recording (:mod:`.senders`), at most every :data:`LIVE_PERIOD_S` of wall-clock
+time and with at most :data:`LIVE_BUDGET` of the wall time spent sending. A
+viewer this module starts listens on 127.0.0.1 only (Rerun's own default is
+every interface).
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from auvform_mj.outputs.rerun.blueprint import blueprint
+from auvform_mj.outputs.rerun.scene import Scene
+from auvform_mj.outputs.rerun.senders import LOGGED, _send_closing, _send_rows, _send_static, _stream, save_run
+
+MODES = ("save", "spawn", "connect")
+_URL_SCHEMES = ("rerun://", "rerun+http://", "rerun+https://")  # what rec.connect_grpc accepts
+#: How long a live stream may wait for its viewer (at the start and at the end), s.
+CONNECT_TIMEOUT_S = 5.0
+#: How long a viewer started here may take to listen, s.
+VIEWER_START_S = 20.0
+#: Where a viewer started here listens: this machine only.
+BIND = "127.0.0.1"
+#: Rerun's default port (``rec.spawn`` and ``rerun`` use it).
+DEFAULT_PORT = 9876
+
+#: Live modes send what accumulated at most this often (wall clock), s, and spend
+#: at most this fraction of the wall time doing it (the batch rate drops if needed).
+LIVE_PERIOD_S, LIVE_BUDGET = 0.1, 0.05
+
+
+def parse_target(values: Sequence[str]) -> tuple[str, str | None]:
+    """Check the words of ``--rerun MODE [URL]``; returns ``(mode, url)``.
+
+    Raises:
+        ValueError: a one-line message for users.
+    """
+    if not values or values[0] not in MODES:
+        got = values[0] if values else ""
+        raise ValueError(f"--rerun {got!r}: expected one of {', '.join(MODES)}")
+    mode, rest = values[0], list(values[1:])
+    if mode == "connect" and len(rest) <= 1:
+        url = rest[0] if rest else None
+        if url is not None and not url.startswith(_URL_SCHEMES):
+            raise ValueError(f"--rerun connect {url!r}: expected a URL starting with {', '.join(_URL_SCHEMES)}")
+        return mode, url
+    if rest:
+        what = "one URL" if mode == "connect" else "no URL"
+        raise ValueError(f"--rerun {mode} takes {what}, got {' '.join(rest)!r}")
+    return mode, None
+
+
+
+
+class ViewerError(RuntimeError):
+    """No viewer took the live stream; ``str()`` is a one-line message for users."""
+
+
+class LiveStream:
+    """A simulation sink that streams a run to a recording stream as it happens.
+
+    Call as ``sink(index, t, sample)`` (``simulation.simulate``'s contract);
+    the sample is copied, never modified. Samples go out in batches, at most
+    every ``period_s`` of wall-clock time and at most ``budget`` of the wall
+    time spent sending (a batch costs about 0.1 ms per entity, whatever its
+    length); :meth:`close` sends the rest and the end-of-run content.
+
+    Args:
+        rec: a ``rerun.RecordingStream`` already connected to its sink.
+        scene: the run's :class:`Scene`.
+        period_s: shortest time between batches, s.
+        budget: largest fraction of wall time spent sending, or ``None`` for no limit.
+    """
+
+    def __init__(self, rec, scene: Scene, period_s: float = LIVE_PERIOD_S, budget: float | None = LIVE_BUDGET):
+        import rerun as rr
+
+        self._rr, self.rec, self.scene, self.period, self.budget = rr, rec, scene, period_s, budget
+        sc = scene.scenario["scenario"]
+        n = round(sc["duration"] / sc["timestep"]) // int(scene.scenario["output"]["log_every"]) + 1
+        self.t = np.zeros(n)
+        self.series = {k: np.zeros((n, len(scene.names), 3)) for k in LOGGED}
+        self.count = self.sent = 0
+        self._next = time.perf_counter()
+        rec.send_recording_name(sc["name"])
+        _send_static(rr, rec, scene)
+
+    def __call__(self, index: int, t: float, sample: dict) -> None:
+        self.t[index] = t
+        for k in LOGGED:
+            self.series[k][index] = sample[k]
+        self.count = index + 1
+        start = time.perf_counter()
+        if start >= self._next:
+            self.flush()
+            cost = time.perf_counter() - start
+            self._next = start + max(self.period, cost / self.budget if self.budget else 0.0)
+
+    def flush(self) -> None:
+        """Send the samples received since the last flush."""
+        _send_rows(self._rr, self.rec, self.scene, self.t, self.series, self.sent, self.count)
+        self.sent = self.count
+
+    def wait(self, what: str) -> None:
+        """Block until everything sent so far reached the viewer.
+
+        Raises:
+            ViewerError: not within :data:`CONNECT_TIMEOUT_S`.
+        """
+        try:
+            self.rec.flush(timeout_sec=CONNECT_TIMEOUT_S)
+        except RuntimeError as exc:  # the SDK's "unable to connect" / timeout
+            raise ViewerError(f"{what}: {exc}") from None
+
+    def close(self, metrics: dict | None) -> None:
+        """Send the rest, the bound markers and the summary; then close the stream.
+
+        Raises:
+            ViewerError: the viewer did not take the data.
+        """
+        self.flush()
+        n = self.count
+        _send_closing(self._rr, self.rec, self.scene, self.t[:n], {k: v[:n] for k, v in self.series.items()}, metrics)
+        try:
+            self.wait("Rerun viewer went away")
+        finally:
+            self.rec.disconnect()
+
+
+def _check_display(what: str, hint: str) -> None:
+    """Refuse to start a GUI viewer where it cannot open a window.
+
+    Without a display the viewer exits at once, and ``rec.spawn`` with a
+    blueprint then waits for it forever (rerun-sdk 0.41).
+    """
+    if sys.platform.startswith("linux") and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+        raise ViewerError(f"{what}: no display here (DISPLAY and WAYLAND_DISPLAY are unset); {hint}")
+
+
+def _ensure_viewer_on_path() -> None:
+    # rec.spawn() looks for the `rerun` executable on PATH only; an unactivated
+    # venv (calling .venv/bin/auvform directly) has it beside the interpreter.
+    here = Path(sys.executable).parent
+    if shutil.which("rerun") is None and (here / "rerun").exists():
+        os.environ["PATH"] = f"{here}{os.pathsep}{os.environ.get('PATH', '')}"
+
+
+def _listening(port: int, host: str = BIND) -> bool:
+    """Whether something accepts TCP connections on ``host:port``."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.settimeout(0.2)
+        return s.connect_ex((host, port)) == 0
+
+
+def viewer_command(*args: str) -> list[str]:
+    """``rerun`` with this interpreter, listening on :data:`BIND` only, plus ``args``."""
+    return [sys.executable, "-m", "rerun", "--bind", BIND, *args]
+
+
+def wait_listening(proc: subprocess.Popen, port: int, timeout: float = VIEWER_START_S) -> bool:
+    """Wait until ``proc`` listens on ``port``; False if it exits or the time runs out."""
+    t_end = time.monotonic() + timeout
+    while time.monotonic() < t_end:
+        if _listening(port):
+            return True
+        if proc.poll() is not None:
+            return False
+        time.sleep(0.1)
+    return False
+
+
+def spawn_local_viewer(port: int = DEFAULT_PORT) -> str:
+    """A GUI viewer listening on ``127.0.0.1:port``: the one already there, or a new one, detached.
+
+    Does what ``rec.spawn()`` does, except that the viewer it starts binds to
+    this machine only. Returns its ``rerun+http://`` URL.
+
+    Raises:
+        ViewerError: the viewer did not start listening.
+    """
+    url = f"rerun+http://{BIND}:{port}/proxy"
+    if _listening(port):
+        return url
+    _ensure_viewer_on_path()
+    env = dict(os.environ, RERUN_APP_ONLY="true")  # as rec.spawn: no analytics prompt
+    proc = subprocess.Popen(viewer_command("--port", str(port), "--expect-data-soon"), start_new_session=True,
+                            stdin=subprocess.DEVNULL, env=env)
+    if not wait_listening(proc, port):
+        raise ViewerError(f"--rerun spawn: the Rerun viewer did not start listening on {BIND}:{port}")
+    return url
+
+
+
+class Output:
+    """What ``--rerun MODE [URL]`` does around one run.
+
+    ``save`` writes ``run.rrd`` at :meth:`finish`; ``spawn`` and ``connect``
+    open the stream here and feed it through :attr:`sinks` while the run goes.
+    """
+
+    def __init__(self, mode: str, url: str | None, scn: dict):
+        from auvform_mj.config.scenario import dumps
+
+        self.mode, self.url, self.scn = mode, url, scn
+        self.live: LiveStream | None = None
+        if mode == "save":
+            return
+        import rerun as rr
+
+        scene = Scene.from_scenario(scn, dumps(scn))
+        rec = _stream(rr)
+        if mode == "spawn":
+            _check_display("--rerun spawn", "use --rerun save (then 'auvform view' where there is a display) "
+                           "or --rerun connect URL to a viewer elsewhere")
+            url = spawn_local_viewer()
+        rec.connect_grpc(url, default_blueprint=blueprint(scene))
+        live = LiveStream(rec, scene)
+        # Fail before the run, not after it, when nobody listens.
+        try:
+            live.wait(f"no Rerun viewer at {url or 'the default URL'} (start one with 'rerun')")
+        except ViewerError:
+            rec.disconnect()
+            raise
+        self.live = live
+
+    @property
+    def sinks(self) -> tuple:
+        return (self.live,) if self.live is not None else ()
+
+    def finish(self, folder: Path, arrays: dict, metrics: dict | None) -> Path | None:
+        """After the run: write ``run.rrd`` (save) or close the live stream. Returns the file, if any."""
+        if self.live is not None:
+            try:
+                self.live.close(metrics)
+            except ViewerError as exc:  # the run folder is whole; only the viewer missed the end
+                print(f"auvform: warning: {exc}", file=sys.stderr)
+            return None
+        return save_run(folder, self.scn, arrays, metrics)
+
+

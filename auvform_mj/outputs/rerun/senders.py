@@ -1,0 +1,291 @@
+"""Senders: the recorded arrays into a recording stream, one ``send_columns`` call per entity.
+
+A batch of samples costs about 0.1 ms per entity whatever its length, so a
+saved recording (every sample in one batch) and a live stream (batches as they
+accumulate) share this code and carry the same series.
+"""
+
+from __future__ import annotations
+
+import os
+import tomllib
+import uuid
+from pathlib import Path
+
+import numpy as np
+
+from auvform_mj.config.scenario import AXES, CHANNELS
+from auvform_mj.outputs import runfolder, style
+from auvform_mj.outputs.rerun.blueprint import TIMELINE, blueprint
+from auvform_mj.outputs.rerun.scene import Scene
+
+APP_ID = "auvform_mj"
+RRD = "run.rrd"
+#: Length of the position trails, s of simulated time, and their vertex spacing.
+TRAIL_S, TRAIL_DT = 20.0, 0.1
+#: Series the recording reads, each ``(T, N, 3)`` (see ``simulation.SERIES``).
+LOGGED = ("eta", "eta_d", "x1", "x2", "s", "d_hat", "d_true", "tau_cmd", "tau_applied")
+
+_SAND_RGB = style.rgb8(style.SAND[:3])
+_REF_RGB = style.rgb8(style.REFERENCE)
+_LEADER_RGB = style.rgb8(style.LEADER_BEACON[:3])
+
+
+def _ns(t: np.ndarray) -> np.ndarray:
+    """Seconds -> integer nanoseconds, rounded (Rerun's own float path truncates)."""
+    return np.round(np.asarray(t, dtype=float) * 1e9).astype(np.int64)
+
+
+def _time(rr, t: np.ndarray):
+    return [rr.TimeColumn(TIMELINE, duration=_ns(t).astype("timedelta64[ns]"))]
+
+
+def _yaw_quat(psi: np.ndarray) -> np.ndarray:
+    """xyzw quaternions of a rotation by ``psi`` ``(T,)`` rad about +z, ``(T, 4)``."""
+    h = 0.5 * np.asarray(psi)
+    return np.stack([np.zeros_like(h), np.zeros_like(h), np.sin(h), np.cos(h)], axis=1)
+
+
+def _planar(eta: np.ndarray) -> np.ndarray:
+    """``(T, 3)`` poses -> ``(T, 3)`` positions in the plane z = 0."""
+    return np.c_[eta[:, :2], np.zeros(len(eta))]
+
+
+def distances(eta: np.ndarray, leader: int, follower: int) -> np.ndarray:
+    """Planar leader-follower distance, ``(T,)`` m, from poses ``eta`` ``(T, N, 3)``."""
+    return np.hypot(eta[:, follower, 0] - eta[:, leader, 0], eta[:, follower, 1] - eta[:, leader, 1])
+
+
+def _send_static(rr, rec, scene: Scene) -> None:
+    """Everything that does not change over the run."""
+    rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+    rec.log("world/sea_floor", rr.Boxes3D(centers=[scene.floor_center], half_sizes=[scene.floor_half],
+                                          colors=[_SAND_RGB], fill_mode="solid"), static=True)
+    rec.log("world/reference_path", rr.LineStrips3D([scene.path], colors=[_REF_RGB], radii=0.015,
+                                                    labels=["leader reference"]), static=True)
+    kinds = {"ellipsoids": rr.Ellipsoids3D, "boxes": rr.Boxes3D,
+             "cylinders": rr.Cylinders3D, "capsules": rr.Capsules3D}
+    for i, (v, hull) in enumerate(zip(scene.names, scene.hulls)):
+        base = f"world/vehicles/{v}"
+        reach = float(np.max(np.abs(np.r_[hull.lo, hull.hi])))
+        rec.log(base, rr.TransformAxes3D(axis_length=1.3 * reach), static=True)
+        for shape, arrays in hull.shapes.items():
+            kw = dict(arrays)
+            if shape == "capsules":
+                kw["translations"] = kw.pop("centers")
+            rec.log(f"{base}/hull/{shape}", kinds[shape](**kw, fill_mode="solid"), static=True)
+        lead = i == scene.leader
+        rec.log(f"{base}/marker", rr.Points3D([[0.0, 0.0, hull.hi[2] + 0.35]], radii=0.15 if lead else 0.08,
+                                             colors=[_LEADER_RGB if lead else scene.colors[i]],
+                                             labels=[f"{v} (leader)" if lead else v],
+                                             show_labels=True), static=True)
+        rec.log(f"world/trails/{v}", rr.LineStrips3D.from_fields(colors=[scene.colors[i]], radii=0.03), static=True)
+    for i in scene.followers:
+        v, hull = scene.names[i], scene.hulls[i]
+        reach = float(np.max(np.abs(np.r_[hull.lo, hull.hi])))
+        rec.log(f"world/desired/{v}", rr.TransformAxes3D(axis_length=0.8 * reach), static=True)
+        rec.log(f"world/desired/{v}/ghost", rr.Ellipsoids3D(
+            centers=[0.5 * (hull.lo + hull.hi)], half_sizes=[0.5 * (hull.hi - hull.lo)],
+            colors=[np.r_[scene.colors[i], 90].astype(np.uint8)], fill_mode="densewireframe"), static=True)
+        rec.log(f"world/formation/{v}", rr.LineStrips3D.from_fields(colors=[np.r_[scene.colors[i], 200]],
+                                                                     radii=0.02, show_labels=True), static=True)
+        rec.log(f"plots/distance/{v}", rr.SeriesLines(names=f"{v}-{scene.names[scene.leader]}",
+                                                       colors=[scene.colors[i]], widths=2), static=True)
+    for i, v in enumerate(scene.names):
+        col = scene.colors[i]
+        dark = (col * 0.45).astype(np.uint8)
+        for c in AXES:
+            for group in ("x1", "x2", "s"):
+                rec.log(f"plots/{group}/{v}/{c}", rr.SeriesLines(names=v, colors=[col], widths=1.5), static=True)
+            # A wide grey band under the estimate: where they agree, both stay visible.
+            rec.log(f"plots/disturbance/{v}/{c}/d", rr.SeriesLines(names="d (true)", colors=[[150, 150, 150]],
+                                                                    widths=5), static=True)
+            rec.log(f"plots/disturbance/{v}/{c}/d_hat", rr.SeriesLines(names="d_hat", colors=[col], widths=1.5),
+                    static=True)
+        for ch in CHANNELS:
+            rec.log(f"plots/tau/{v}/{ch}/cmd", rr.SeriesLines(names="tau_cmd", colors=[col], widths=1.5), static=True)
+            rec.log(f"plots/tau/{v}/{ch}/applied", rr.SeriesLines(names="tau_applied", colors=[dark], widths=1.5),
+                    static=True)
+    # Reference lines: two samples span the run; a series line joins them.
+    tol = float(scene.scenario["output"]["settle_tol"])
+    span = np.array([0.0, float(scene.scenario["scenario"]["duration"])])
+    for side, sign in (("upper", 1.0), ("lower", -1.0)):
+        p = f"plots/reference/settle_tol/{side}"
+        rec.log(p, rr.SeriesLines(names=f"settle tol ±{tol:g}", colors=[_REF_RGB], widths=1), static=True)
+        rec.send_columns(p, indexes=_time(rr, span), columns=rr.Scalars.columns(scalars=np.full(2, sign * tol)))
+    if scene.spacing is not None:
+        p = "plots/reference/apf_spacing"
+        rec.log(p, rr.SeriesLines(names=f"APF spacing {scene.spacing:.4f} m", colors=[_REF_RGB], widths=1),
+                static=True)
+        rec.send_columns(p, indexes=_time(rr, span), columns=rr.Scalars.columns(scalars=np.full(2, scene.spacing)))
+    rec.log("scenario", rr.TextDocument(f"```toml\n{scene.text}\n```", media_type=rr.MediaType.MARKDOWN), static=True)
+    events = scene.fault_events()
+    notes = [(0.0, n) for n in scene.notes]
+    if events or notes:
+        rows = notes + events
+        rec.send_columns("log/events", indexes=_time(rr, np.array([t for t, _ in rows])),
+                         columns=rr.TextLog.columns(text=[m for _, m in rows],
+                                                    level=["WARN"] * len(rows)))
+
+
+def _send_rows(rr, rec, scene: Scene, t: np.ndarray, s: dict, lo: int, hi: int) -> None:
+    """Send samples ``lo:hi`` of ``t`` ``(T,)`` and ``s[name]`` ``(T, N, 3)``, one call per entity.
+
+    Rows before ``lo`` are read only for the trails.
+    """
+    if hi <= lo:
+        return
+    idx = _time(rr, t[lo:hi])
+    eta, eta_d = s["eta"][lo:hi], s["eta_d"][lo:hi]
+    for i, v in enumerate(scene.names):
+        rec.send_columns(f"world/vehicles/{v}", indexes=idx,
+                         columns=rr.Transform3D.columns(translation=_planar(eta[:, i]),
+                                                        quaternion=_yaw_quat(eta[:, i, 2])))
+    L = scene.leader
+    for i in scene.followers:
+        v = scene.names[i]
+        rec.send_columns(f"world/desired/{v}", indexes=idx,
+                         columns=rr.Transform3D.columns(translation=_planar(eta_d[:, i]),
+                                                        quaternion=_yaw_quat(eta_d[:, i, 2])))
+        d = distances(eta, L, i)
+        strips = np.stack([_planar(eta[:, L]), _planar(eta[:, i])], axis=1)
+        rec.send_columns(f"world/formation/{v}", indexes=idx,
+                         columns=rr.LineStrips3D.columns(strips=strips, labels=[f"{x:.3f} m" for x in d]))
+        rec.send_columns(f"plots/distance/{v}", indexes=idx, columns=rr.Scalars.columns(scalars=d))
+    # Trails: every TRAIL_DT, the positions of the last TRAIL_S at TRAIL_DT spacing.
+    stride = max(1, int(round(TRAIL_DT / scene.sample_dt)))
+    window = stride * max(1, int(round(TRAIL_S / (stride * scene.sample_dt))))
+    ks = np.arange(-(-lo // stride) * stride, hi, stride)
+    if len(ks):
+        tidx = _time(rr, t[ks])
+        for i, v in enumerate(scene.names):
+            xy = _planar(s["eta"][:, i])
+            strips = [xy[max(0, k - window): k + 1: stride] for k in ks]
+            rec.send_columns(f"world/trails/{v}", indexes=tidx, columns=rr.LineStrips3D.columns(strips=strips))
+    for i, v in enumerate(scene.names):
+        for j, c in enumerate(AXES):
+            for group in ("x1", "x2", "s"):
+                rec.send_columns(f"plots/{group}/{v}/{c}", indexes=idx,
+                                 columns=rr.Scalars.columns(scalars=s[group][lo:hi, i, j]))
+            for key, leaf in (("d_true", "d"), ("d_hat", "d_hat")):
+                rec.send_columns(f"plots/disturbance/{v}/{c}/{leaf}", indexes=idx,
+                                 columns=rr.Scalars.columns(scalars=s[key][lo:hi, i, j]))
+        for j, ch in enumerate(CHANNELS):
+            for key, leaf in (("tau_cmd", "cmd"), ("tau_applied", "applied")):
+                rec.send_columns(f"plots/tau/{v}/{ch}/{leaf}", indexes=idx,
+                                 columns=rr.Scalars.columns(scalars=s[key][lo:hi, i, j]))
+
+
+def _send_closing(rr, rec, scene: Scene, t: np.ndarray, s: dict, metrics: dict | None) -> None:
+    """The bound ``T`` markers, the summary and a divergence, once the run has ended."""
+    if metrics is None or not len(t):
+        return
+    from auvform_mj.sim.metrics import summary_table  # one formatter for the terminal and the viewer
+
+    t_end = float(t[-1])
+    T = float(metrics["bounds_s"]["T"])
+    rows = []
+    if t[0] <= T <= t_end:
+        rows.append((T, "INFO", f"fixed-time settling bound T = {T:.2f} s (eqs. 24, 38, 39)"))
+        # A vertical segment: two samples at the same time, spanning the plotted range.
+        lines = {"distance": np.concatenate([distances(s["eta"], scene.leader, i) for i in scene.followers])
+                 if scene.followers else None}
+        for group in ("x1", "x2"):
+            for j, c in enumerate(AXES):
+                lines[f"{group}/{c}"] = s[group][:, :, j].ravel()
+        for key, vals in lines.items():
+            if vals is None or not len(vals):
+                continue
+            p = f"plots/reference/bound_T/{key}"
+            rec.log(p, rr.SeriesLines(names=f"bound T = {T:.1f} s", colors=[[200, 60, 60]], widths=1), static=True)
+            rec.send_columns(p, indexes=_time(rr, np.array([T, T])),
+                             columns=rr.Scalars.columns(scalars=np.array([np.min(vals), np.max(vals)])))
+    div = metrics.get("diverged")
+    if div:
+        rows.append((float(div["t"]), "ERROR", div["message"]))
+    if rows:
+        rec.send_columns("log/events", indexes=_time(rr, np.array([r[0] for r in rows])),
+                         columns=rr.TextLog.columns(text=[r[2] for r in rows], level=[r[1] for r in rows]))
+    table = summary_table(metrics)
+    rec.send_columns("log/summary", indexes=_time(rr, np.array([t_end])),
+                     columns=rr.TextLog.columns(text=[f"run ended at t = {t_end:g} s\n{table}"], level=["INFO"]))
+    rec.log("summary", rr.TextDocument(f"```\n{table}\n```", media_type=rr.MediaType.MARKDOWN), static=True)
+
+
+def _stream(rr):
+    # A fresh id per recording: Rerun's default id is per process, and two
+    # recordings sharing one would merge in a viewer.
+    return rr.RecordingStream(APP_ID, recording_id=str(uuid.uuid4()))
+
+
+def _check_arrays(scene: Scene, arrays: dict) -> None:
+    names = [str(x) for x in arrays["names"]]
+    if names != scene.names:
+        raise ValueError(f"timeseries.npz vehicles {names} differ from scenario.toml's {scene.names}")
+    missing = [k for k in LOGGED if k not in arrays]
+    if missing:
+        raise ValueError(f"timeseries.npz lacks {', '.join(missing)}")
+
+
+def write_recording(path: Path, scene: Scene, arrays: dict, metrics: dict | None) -> Path:
+    """Write a whole run as an ``.rrd``: to a temporary name beside ``path``, then renamed.
+
+    Args:
+        path: target file.
+        scene: :meth:`Scene.from_scenario` of the run's scenario.
+        arrays: the run-folder arrays (``t`` ``(T,)``, ``names``, each of :data:`LOGGED` ``(T, N, 3)``).
+        metrics: the ``metrics.json`` document, or ``None`` (no summary, no bound markers).
+    """
+    import rerun as rr
+
+    _check_arrays(scene, arrays)
+    path = Path(path)
+    with runfolder.atomic_path(path) as tmp:
+        rec = _stream(rr)
+        try:
+            rec.save(tmp, default_blueprint=blueprint(scene))
+            rec.send_recording_name(scene.scenario["scenario"]["name"])
+            t = np.asarray(arrays["t"], dtype=float)
+            _send_static(rr, rec, scene)
+            _send_rows(rr, rec, scene, t, arrays, 0, len(t))
+            _send_closing(rr, rec, scene, t, arrays, metrics)
+            rec.flush()
+        finally:
+            rec.disconnect()  # writes the footer and closes the file (before any removal)
+        with open(tmp, "rb+") as f:
+            os.fsync(f.fileno())
+    return path
+
+
+def save_run(folder: Path, scn: dict, arrays: dict, metrics: dict | None) -> Path:
+    """``--rerun save``: write ``<folder>/run.rrd`` from a finished run's arrays; returns its path."""
+    from auvform_mj.config.scenario import dumps
+
+    return write_recording(Path(folder) / RRD, Scene.from_scenario(scn, dumps(scn)), arrays, metrics)
+
+
+def build_recording(folder: Path, out: Path | None = None) -> Path:
+    """Build ``run.rrd`` from a run folder's ``scenario.toml``, ``timeseries.npz`` and ``metrics.json``.
+
+    Args:
+        folder: the run folder.
+        out: target file (default ``<folder>/run.rrd``).
+
+    Raises:
+        FileNotFoundError: ``scenario.toml`` or ``timeseries.npz`` is missing.
+        ValueError: they do not belong together or cannot be parsed.
+    """
+    folder = Path(folder)
+    for name in (runfolder.SCENARIO, runfolder.TIMESERIES):
+        if not (folder / name).is_file():
+            raise FileNotFoundError(f"{folder}: no {name}")
+    text = (folder / runfolder.SCENARIO).read_text()
+    try:
+        scn = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ValueError(f"{folder / runfolder.SCENARIO}: {exc}") from None
+    metrics = runfolder.read_metrics(folder) if (folder / runfolder.METRICS).is_file() else None
+    arrays = runfolder.read_timeseries(folder)
+    return write_recording(out or folder / RRD, Scene.from_scenario(scn, text), arrays, metrics)
+
+
