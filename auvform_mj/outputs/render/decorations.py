@@ -21,6 +21,8 @@ PLUMB = np.array(style.PLUMB, dtype=_f32)
 SHADOW = np.array(style.SHADOW, dtype=_f32)
 FOLLOWER_EDGE = np.array(style.FOLLOWER_EDGE, dtype=_f32)
 WATER = np.array(style.WATER)
+_EYE = np.eye(3).ravel()
+_ZERO = np.zeros(3)
 
 
 def edge_rgba(dist: float, r_eq: float | None) -> np.ndarray:
@@ -109,7 +111,7 @@ class Decorations:
         return g
 
     def line(self, a, b, rgba, width: float) -> None:
-        g = self.geom(self.mj.mjtGeom.mjGEOM_LINE, np.zeros(3), np.zeros(3), np.eye(3).ravel(), rgba)
+        g = self.geom(self.mj.mjtGeom.mjGEOM_LINE, _ZERO, _ZERO, _EYE, rgba)
         if g is not None:
             self.mj.mjv_connector(g, self.mj.mjtGeom.mjGEOM_LINE, width, a, b)
 

@@ -22,12 +22,18 @@ from auvform_mj.core.faults import CHANNELS, FaultSchedule, fault_events
 
 class Sprite(NamedTuple):
     """An overlay element: premultiplied colour ``(h, w, 3)`` in 0..255 and opacity
-    ``(h, w, 1)`` in 0..1, float32, with its top-left pixel ``(x0, y0)`` (column, row)."""
+    ``(h, w, 1)`` in 0..1, float32, with its top-left pixel ``(x0, y0)`` (column, row);
+    ``keep`` is ``1 - alpha``, what of the frame shows through (kept to save the subtraction per frame)."""
 
     rgb: np.ndarray
     alpha: np.ndarray
     x0: int
     y0: int
+    keep: np.ndarray
+
+    @classmethod
+    def of(cls, rgb: np.ndarray, alpha: np.ndarray, x0: int, y0: int) -> Sprite:
+        return cls(rgb, alpha, x0, y0, (1.0 - alpha).astype(np.float32))
 
     @property
     def size(self) -> tuple[int, int]:
@@ -44,8 +50,11 @@ def composite(img: np.ndarray, sp: Sprite, x0: int, y0: int) -> None:
     if a1 <= a0 or b1 <= b0:
         return
     region = img[y0 + a0 : y0 + a1, x0 + b0 : x0 + b1]
-    out = region * (1.0 - sp.alpha[a0:a1, b0:b1]) + sp.rgb[a0:a1, b0:b1]
-    region[...] = np.clip(out + 0.5, 0.0, 255.0).astype(np.uint8)
+    out = region * sp.keep[a0:a1, b0:b1]
+    out += sp.rgb[a0:a1, b0:b1]
+    out += 0.5
+    # No clip needed: rgb <= 255 alpha (premultiplied), so out <= 255 (1 - alpha) + 255 alpha + 0.5.
+    region[...] = out
 
 
 def font_for(height: int) -> tuple[int, int]:
@@ -150,14 +159,6 @@ def active_faults(vehicles: Sequence, h: float, t: float, terse: bool = False) -
 
 
 # ------------------------------------------------------------------ hull labels
-def _box_hits(box: np.ndarray, boxes: np.ndarray) -> bool:
-    """Whether ``box`` ``(4,)`` ``(x0, y0, x1, y1)`` overlaps any of ``boxes`` ``(K, 4)``."""
-    if not len(boxes):
-        return False
-    hit = (box[0] < boxes[:, 2]) & (boxes[:, 0] < box[2]) & (box[1] < boxes[:, 3]) & (boxes[:, 1] < box[3])
-    return bool(np.any(hit))
-
-
 def place_labels(sizes: Sequence[tuple[int, int]], anchors: np.ndarray, obstacles: np.ndarray, width: int,
                  height: int, gap: int = 5) -> np.ndarray:
     """Top-left pixels of the hull labels, each beside its own anchor box and clear of every obstacle.
@@ -175,10 +176,11 @@ def place_labels(sizes: Sequence[tuple[int, int]], anchors: np.ndarray, obstacle
     Returns:
         ``(N, 2)`` int top-left ``(x, y)`` of each label.
     """
-    placed: list[np.ndarray] = []
+    # Plain floats: a handful of boxes per frame, where NumPy's per-call cost would dominate.
+    blocks = [tuple(map(float, b)) for b in np.asarray(obstacles, dtype=float).reshape(-1, 4)]
     out = np.zeros((len(sizes), 2), dtype=int)
     for i, (w, h) in enumerate(sizes):
-        x0, y0, x1, y1 = anchors[i]
+        x0, y0, x1, y1 = map(float, anchors[i])
         cx, cy = 0.5 * (x0 + x1), 0.5 * (y0 + y1)
         cands = [
             (cx - w / 2, y0 - gap - h),
@@ -188,36 +190,37 @@ def place_labels(sizes: Sequence[tuple[int, int]], anchors: np.ndarray, obstacle
         ]
         best = None
         for x, y in cands:
-            box = np.array([x, y, x + w, y + h])
             if x < 0 or y < 0 or x + w > width or y + h > height:
                 continue
+            box = (x, y, x + w, y + h)
             if best is None:
                 best = box
-            if not _box_hits(box, obstacles) and not _box_hits(box, np.array(placed).reshape(-1, 4)):
+            if not any(box[0] < b[2] and b[0] < box[2] and box[1] < b[3] and b[1] < box[3] for b in blocks):
                 best = box
                 break
         if best is None:
-            best = np.array([cands[0][0], cands[0][1], cands[0][0] + w, cands[0][1] + h])
-        placed.append(best)
-        out[i] = np.round(best[:2]).astype(int)
+            x, y = cands[0]
+            best = (x, y, x + w, y + h)
+        blocks.append(best)  # later labels keep clear of this one
+        out[i] = (round(best[0]), round(best[1]))
     return out
 
 
 def leader_line(box: np.ndarray, centre: np.ndarray, footprint: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
     """The segment from a label ``box`` ``(x0, y0, x1, y1)`` toward its hull's ``centre`` ``(2,)``,
     ending where it enters the hull's convex screen ``footprint`` ``(P, 2)``; ``None`` if too short."""
-    p = np.clip(centre, box[:2], box[2:])  # the label's point nearest the hull
-    d = centre - p
+    cx, cy = float(centre[0]), float(centre[1])
+    px, py = min(max(cx, float(box[0])), float(box[2])), min(max(cy, float(box[1])), float(box[3]))  # nearest
+    dx, dy = cx - px, cy - py
+    pts = [(float(x), float(y)) for x, y in footprint]
+    n = len(pts)
+    area = sum(pts[k][0] * pts[(k + 1) % n][1] - pts[(k + 1) % n][0] * pts[k][1] for k in range(n))  # > 0: CCW
     # Cyrus-Beck: the largest entering parameter over the polygon's edges.
     t_in, t_out = 0.0, 1.0
-    n = len(footprint)
-    nxt = np.roll(footprint, -1, axis=0)
-    area = float(np.sum(footprint[:, 0] * nxt[:, 1] - nxt[:, 0] * footprint[:, 1]))  # > 0: counter-clockwise
     for k in range(n):
-        a, b = footprint[k], footprint[(k + 1) % n]
-        e = b - a
-        normal = np.array([e[1], -e[0]]) if area > 0 else np.array([-e[1], e[0]])  # outward
-        num, den = float(normal @ (p - a)), float(normal @ d)
+        (ax, ay), (bx, by) = pts[k], pts[(k + 1) % n]
+        nx, ny = (by - ay, ax - bx) if area > 0 else (ay - by, bx - ax)  # outward
+        num, den = nx * (px - ax) + ny * (py - ay), nx * dx + ny * dy
         if abs(den) < 1e-12:
             if num > 0:
                 return None  # parallel and outside: the segment misses the hull
@@ -227,20 +230,29 @@ def leader_line(box: np.ndarray, centre: np.ndarray, footprint: np.ndarray) -> t
             t_in = max(t_in, s)
         else:
             t_out = min(t_out, s)
-    if t_in > t_out:
+    if t_in > t_out or math.hypot(t_in * dx, t_in * dy) < 3.0:
         return None
-    q = p + t_in * d
-    return (p, q) if np.hypot(*(q - p)) >= 3.0 else None
+    return np.array([px, py]), np.array([px + t_in * dx, py + t_in * dy])
 
 
 def draw_segment(img: np.ndarray, a: np.ndarray, b: np.ndarray, rgb: Sequence[float], alpha: float = 0.85) -> None:
     """Blend a 1 px line from ``a`` to ``b`` (pixels, column and row) into ``img (H, W, 3)`` uint8."""
     n = int(max(abs(b[0] - a[0]), abs(b[1] - a[1]))) + 1
-    xs = np.round(np.linspace(a[0], b[0], n)).astype(int)
-    ys = np.round(np.linspace(a[1], b[1], n)).astype(int)
+    s = np.arange(n) / max(n - 1, 1)
+    xs = (a[0] + s * (b[0] - a[0]) + 0.5).astype(int)
+    ys = (a[1] + s * (b[1] - a[1]) + 0.5).astype(int)
     ok = (xs >= 0) & (xs < img.shape[1]) & (ys >= 0) & (ys < img.shape[0])
     xs, ys = xs[ok], ys[ok]
-    img[ys, xs] = np.clip(img[ys, xs] * (1.0 - alpha) + alpha * np.asarray(rgb) * 255.0 + 0.5, 0, 255).astype(np.uint8)
+    img[ys, xs] = (img[ys, xs] * (1.0 - alpha) + (alpha * 255.0) * np.asarray(rgb) + 0.5).astype(np.uint8)
+
+
+def fill_rect(img: np.ndarray, x0: int, y0: int, x1: int, y1: int, rgb: Sequence[float], alpha: float) -> None:
+    """Blend the pixel rectangle ``[x0, x1) x [y0, y1)`` (clipped to the frame) toward ``rgb``."""
+    x0, x1 = max(int(x0), 0), min(int(x1), img.shape[1])
+    y0, y1 = max(int(y0), 0), min(int(y1), img.shape[0])
+    if x1 > x0 and y1 > y0:
+        region = img[y0:y1, x0:x1]
+        region[...] = (region * (1.0 - alpha) + (alpha * 255.0) * np.asarray(rgb) + 0.5).astype(np.uint8)
 
 
 # ------------------------------------------------------------------ scale bar
@@ -285,9 +297,10 @@ class Capture:
         alpha = 1.0 - (white - black).mean(axis=2, keepdims=True) / 255.0
         rows, cols = np.nonzero(alpha[..., 0] > 1.0 / 255.0)
         if not len(rows):
-            return Sprite(np.zeros((0, 0, 3), np.float32), np.zeros((0, 0, 1), np.float32), 0, 0)
+            return Sprite.of(np.zeros((0, 0, 3), np.float32), np.zeros((0, 0, 1), np.float32), 0, 0)
         r0, r1, c0, c1 = rows.min(), rows.max() + 1, cols.min(), cols.max() + 1
-        return Sprite(black[r0:r1, c0:c1], np.clip(alpha[r0:r1, c0:c1], 0.0, 1.0), int(c0), int(r0))
+        a = np.clip(alpha[r0:r1, c0:c1], 0.0, 1.0)
+        return Sprite.of(np.minimum(black[r0:r1, c0:c1], 255.0 * a), a, int(c0), int(r0))
 
 
 def sprite_box(sp: Sprite, pad: int = 2) -> np.ndarray:

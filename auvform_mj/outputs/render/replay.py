@@ -39,6 +39,7 @@ from auvform_mj.outputs.render.overlay import (
     FaultText,
     composite,
     draw_segment,
+    fill_rect,
     font_for,
     leader_line,
     place_labels,
@@ -122,6 +123,12 @@ class Replay:
         # Hull radius, m: farthest reach of any vehicle geom from its body origin.
         self.radius = float(max((m.geom_rbound[g] + np.linalg.norm(m.geom_pos[g], axis=1)).max() for g in self._geoms))
         self._hull_box = self._body_boxes()
+        # Per vehicle, its box's 8 corners and its planar outline at z = 0, body frame (hull_screen).
+        self._hull_pts = np.array([
+            [[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])]
+            + [[lo[0], lo[1], 0.0], [hi[0], lo[1], 0.0], [hi[0], hi[1], 0.0], [lo[0], hi[1], 0.0]]
+            for lo, hi in self._hull_box
+        ])  # (N, 12, 3)
         # A ghost is the hull's large pieces only (hull, nose, tail; not fins or
         # masts): transparent geoms are drawn twice, and the shape reads without them.
         ghost_geoms = [g[m.geom_rbound[g] >= 0.3 * m.geom_rbound[g].max()] for g in self._geoms]
@@ -348,16 +355,13 @@ class Replay:
             (its body box's 8 corners, projected) and its planar outline at z = 0 as a
             convex quad ``(4, 2)`` px (what a label's leader line points at).
         """
-        boxes, prints = np.zeros((len(eta), 4)), []
-        for i, (lo, hi) in enumerate(self._hull_box):
-            c, s = math.cos(eta[i, 2]), math.sin(eta[i, 2])
-            R = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-            corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
-            px = self.project(corners @ R.T + np.array([eta[i, 0], eta[i, 1], 0.0]))
-            boxes[i] = [*px.min(axis=0), *px.max(axis=0)]
-            quad = np.array([[lo[0], lo[1], 0.0], [hi[0], lo[1], 0.0], [hi[0], hi[1], 0.0], [lo[0], hi[1], 0.0]])
-            prints.append(self.project(quad @ R.T + np.array([eta[i, 0], eta[i, 1], 0.0])))
-        return boxes, prints
+        p = self._hull_pts
+        c, s = np.cos(eta[:, 2])[:, None], np.sin(eta[:, 2])[:, None]
+        world = np.stack([eta[:, :1] + c * p[..., 0] - s * p[..., 1], eta[:, 1:2] + s * p[..., 0] + c * p[..., 1],
+                          p[..., 2]], axis=-1)  # (N, 12, 3): rotated by psi about z, moved to (x, y)
+        px = self.project(world.reshape(-1, 3)).reshape(len(eta), 12, 2)
+        boxes = np.concatenate([px[:, :8].min(axis=1), px[:, :8].max(axis=1)], axis=1)
+        return boxes, list(px[:, 8:])
 
     def label_layout(self, eta: np.ndarray, avoid: np.ndarray) -> tuple[np.ndarray, np.ndarray, list]:
         """Top-left pixels of the hull labels in the last frame drawn, clear of every hull and of ``avoid``.
@@ -406,11 +410,10 @@ class Replay:
         bottom = self._camera_sprite.y0 - margin if self._camera_sprite is not None else H - margin
         x1, y = W - 2 * margin, bottom - 4
         x0 = x1 - n
-        dark = np.array([0.0, 0.0, 0.0])
-        for dy, colour, a in ((-1, dark, 0.5), (2, dark, 0.5), (0, (1, 1, 1), 1.0), (1, (1, 1, 1), 1.0)):
-            draw_segment(img, np.array([x0, y + dy]), np.array([x1, y + dy]), colour, a)
+        fill_rect(img, x0 - 1, y - 1, x1 + 2, y + 3, (0.0, 0.0, 0.0), 0.5)  # a dark rim
+        fill_rect(img, x0, y, x1 + 1, y + 2, (1.0, 1.0, 1.0), 1.0)  # the bar, 2 px
         for x in (x0, x1):  # end ticks
-            draw_segment(img, np.array([x, y - 5]), np.array([x, y + 1]), (1, 1, 1), 1.0)
+            fill_rect(img, x, y - 5, x + 1, y + 2, (1.0, 1.0, 1.0), 1.0)
         sp = self._scale_sprites[L]
         w, h = sp.size
         composite(img, sp, int(0.5 * (x0 + x1) - w / 2), y - 6 - h)
