@@ -7,10 +7,10 @@ the curves show, not which files are written.
 
 from __future__ import annotations
 
-import copy
 import dataclasses
 import sys
 from pathlib import Path
+from types import SimpleNamespace
 
 import matplotlib.pyplot as plt
 import numpy as np
@@ -20,8 +20,8 @@ from auvform_mj import cli
 from auvform_mj.config import scenario
 from auvform_mj.core import faults
 from auvform_mj.outputs import plots, runfolder, style
-from auvform_mj.sim import simulate as simulation
 from auvform_mj.sim import metrics
+from auvform_mj.sim import simulate as simulation
 
 DURATION = 2.0
 PER_RUN = [
@@ -98,10 +98,10 @@ def test_plot_not_a_run_folder_is_one_line_exit_2(tmp_path, capsys):
 
 def _with_events(run: plots.Run, events: dict[str, list[dict]]) -> plots.Run:
     """The run with other fault events (the figures read faults from the scenario only)."""
-    scn = copy.deepcopy(run.scenario)
-    for v in scn["vehicles"]:
+    doc = run.scenario.to_dict()
+    for v in doc["vehicles"]:
         v["faults"]["events"] = events.get(v["name"], [])
-    return dataclasses.replace(run, scenario=scn)
+    return dataclasses.replace(run, scenario=scenario.Scenario.from_dict(doc))
 
 
 #: Follower-only and leader faults at distinct times (2 s runs): whose onsets appear where.
@@ -126,14 +126,14 @@ def test_fault_markers_are_per_vehicle(runs):
     """A follower's figure marks only its own onsets, at the loop's step times k h (0.501 s for
     "after 0.5"); the followers' figures mark the followers' onsets and never the leader's."""
     run = _with_events(plots.load_run(runs[0]), EVENTS)
-    on = {name: faults.fault_onsets(run.scenario["vehicles"], run.timestep, vehicle=name)[0][0] for name in EVENTS}
+    on = {name: faults.fault_onsets(run.scenario.vehicles, run.timestep, vehicle=name)[0][0] for name in EVENTS}
     assert on == {"auv1": pytest.approx(0.501), "auv2": pytest.approx(1.001), "auv3": pytest.approx(1.501)}
     i1, i2 = run.names.index("auv1"), run.names.index("auv2")
     for i, name in ((i1, "auv1"), (i2, "auv2")):
         fig = plots.draw_disturbance(run, i)
         assert _fault_lines(fig) == {round(on[name], 9)}, name
         assert [t.get_text().strip() for t in _strip_texts(fig)] == [faults.fault_onsets(
-            run.scenario["vehicles"], run.timestep, vehicle=name)[0][1]]
+            run.scenario.vehicles, run.timestep, vehicle=name)[0][1]]
         plt.close(fig)
     for fig in (plots.draw_errors(run, "x1"), plots.draw_controls(run), plots.draw_distances(run),
                 plots.draw_sliding(run)):
@@ -175,8 +175,9 @@ def _synthetic(t: np.ndarray, x1: np.ndarray, tol: float = 0.01) -> plots.Run:
     series = {k: np.zeros((n, 2, 3)) for k in ("eta", "eta_d", "x2", "s", "d_hat", "d_true", "tau_cmd",
                                                "tau_applied")}
     series["x1"] = x1
-    scn = {"output": {"settle_tol": tol}, "scenario": {"timestep": 0.001, "name": "synthetic"},
-           "vehicles": [{"name": n_, "faults": {"events": []}} for n_ in ("f", "L")]}
+    # Only what the figures read of a scenario: the tolerance, the timestep and the (empty) fault timeline.
+    scn = SimpleNamespace(output=SimpleNamespace(settle_tol=tol), scenario=SimpleNamespace(timestep=0.001),
+                          vehicles=[SimpleNamespace(name=n_, faults=SimpleNamespace(events=())) for n_ in ("f", "L")])
     return plots.Run(Path("."), "synthetic", scn, t, series, ["f", "L"], ["follower", "leader"])
 
 
@@ -253,3 +254,18 @@ def test_fig10_transient_is_scaled_past_the_start_up_peak():
     assert len(insets) == 3  # one per transient panel
     assert any(i.get_ylim()[0] <= cmd.min() and i.get_ylim()[1] >= cmd.max() + 0.5 for i in insets)
     plt.close(fig)
+
+
+def test_plots_module_does_not_import_mujoco():
+    """plots reads run folders only; the renderer and the plant are the MuJoCo doors."""
+    import subprocess
+
+    code = "import sys, auvform_mj.outputs.plots; sys.exit('mujoco' in sys.modules)"
+    assert subprocess.run([sys.executable, "-c", code]).returncode == 0
+
+
+def test_vehicle_colours_are_distinct():
+    assert plots.vehicle_rgb is style.vehicle_rgb  # one palette for figures, video and Rerun
+    rgb = np.array([style.vehicle_rgb(i) for i in range(len(style.VEHICLE_COLOURS))])
+    d = np.linalg.norm(rgb[:, None] - rgb[None], axis=2) + np.eye(len(rgb))
+    assert d.min() > 0.15

@@ -22,8 +22,8 @@ from auvform_mj.config import scenario
 from auvform_mj.core.faults import FaultSchedule, fault_events
 from auvform_mj.outputs import render, runfolder, style
 from auvform_mj.outputs.render import overlay
-from auvform_mj.sim import simulate as simulation
 from auvform_mj.sim import metrics
+from auvform_mj.sim import simulate as simulation
 
 FPS, W, H, DURATION = 10, 320, 240, 2.0
 #: What ``auvform render RUN`` names the video of the options the fixture uses.
@@ -156,18 +156,19 @@ def test_no_gl_backend_is_one_clear_line_exit_2(run_dir, env):
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1, proc.stderr
     assert "Traceback" not in proc.stderr
-    assert "no OpenGL backend" in lines[0] and "apt-get install libegl1 libegl-mesa0 libgl1-mesa-dri libopengl0" in lines[0]
+    assert "no OpenGL backend" in lines[0]
+    assert "apt-get install libegl1 libegl-mesa0 libgl1-mesa-dri libopengl0" in lines[0]
 
 
 def test_active_faults_follow_the_event_times():
     scn = scenario.load("paper_case1")
-    h = scn["scenario"]["timestep"]
-    assert render.active_faults(scn["vehicles"], h, 0.0) == ["bias 0.3/0.4/0.2"]
+    h, vehicles = scn.scenario.timestep, scn.vehicles
+    assert render.active_faults(vehicles, h, 0.0) == ["bias 0.3/0.4/0.2"]
     # "after t0" applies from the first step k with k h > t0 (docs/model.md §4): 20.001 s for 20 s.
-    assert render.active_faults(scn["vehicles"], h, 20.0) == ["bias 0.3/0.4/0.2"]
-    assert render.active_faults(scn["vehicles"], h, 20.0009) == ["bias 0.3/0.4/0.2"]
-    assert render.active_faults(scn["vehicles"], h, 20.001) == ["yaw e=0.9 (from 20.001 s)", "bias 0.3/0.4/0.2"]
-    lines = render.active_faults(scn["vehicles"], h, 30.5)
+    assert render.active_faults(vehicles, h, 20.0) == ["bias 0.3/0.4/0.2"]
+    assert render.active_faults(vehicles, h, 20.0009) == ["bias 0.3/0.4/0.2"]
+    assert render.active_faults(vehicles, h, 20.001) == ["yaw e=0.9 (from 20.001 s)", "bias 0.3/0.4/0.2"]
+    lines = render.active_faults(vehicles, h, 30.5)
     assert lines == ["surge e=1.2 (from 30.001 s)", "sway e=1.15 (from 28.001 s)", "yaw e=0.9 (from 20.001 s)",
                      "bias 0.3/0.4/0.2"]
 
@@ -175,13 +176,14 @@ def test_active_faults_follow_the_event_times():
 def test_overlay_faults_switch_at_the_loops_step():
     """The overlay's fault stretch at t is the loop's schedule entry of the step holding t, for
     every onset, at the onset step time k h and one step before it (follower-only events here)."""
-    scn = scenario.load("paper_case1")
-    h = 0.001
-    scn["vehicles"][0]["faults"]["events"] = [{"after": 0.3, "channel": "sway", "bias": 5.0},
-                                              {"after": 0.0305, "channel": "yaw", "effectiveness": 0.5}]
-    ft = render.FaultText(scn["vehicles"], h)
-    sched = FaultSchedule.from_vehicles(scn["vehicles"], h)
-    events = fault_events(scn["vehicles"], h)
+    scn = scenario.load("paper_case1").replace(
+        "vehicles[0].faults.events", [{"after": 0.3, "channel": "sway", "bias": 5.0},
+                                      {"after": 0.0305, "channel": "yaw", "effectiveness": 0.5}])
+    h = scn.scenario.timestep
+    assert h == 0.001
+    ft = render.FaultText(scn.vehicles, h)
+    sched = FaultSchedule.from_vehicles(scn.vehicles, h)
+    events = fault_events(scn.vehicles, h)
     assert [e.step for e in events if e.name == "auv1"] == [31, 301]  # 0.3 / 0.001 lands a hair under 300
     for e in events:
         for k in (e.step - 1, e.step, e.step + 1):

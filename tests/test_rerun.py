@@ -30,8 +30,8 @@ from auvform_mj.outputs import rerun as rerun_out
 from auvform_mj.outputs import runfolder, style
 from auvform_mj.outputs.rerun import scene as scene_mod
 from auvform_mj.outputs.rerun import senders, viewer
-from auvform_mj.sim import simulate as simulation
 from auvform_mj.sim import metrics
+from auvform_mj.sim import simulate as simulation
 
 DURATION = 2.0
 

@@ -40,6 +40,7 @@ import os
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import matplotlib
 
@@ -94,7 +95,7 @@ class Run:
 
     folder: Path
     name: str
-    scenario: dict
+    scenario: scenario_mod.Scenario
     t: np.ndarray
     series: dict
     names: list
@@ -112,7 +113,7 @@ class Run:
 
     @property
     def timestep(self) -> float:
-        return float(self.scenario["scenario"]["timestep"])
+        return float(self.scenario.scenario.timestep)
 
     def onsets(self, vehicles: Sequence[int]) -> list[Onset]:
         """The fault onsets of the given vehicles (indices), for a figure that shows them.
@@ -136,7 +137,7 @@ def load_run(folder: Path) -> Run:
     series = {k: v for k, v in arrays.items() if k not in ("t", "names", "roles")}
     return Run(
         folder=folder,
-        name=scn["scenario"]["name"],
+        name=scn.name,
         scenario=scn,
         t=arrays["t"],
         series=series,
@@ -168,7 +169,7 @@ def figure_onsets(runs: Sequence[Run], names: Sequence[str]) -> list[Onset]:
         for name in names:
             if name not in r.names:
                 continue
-            for t, label in faults_mod.fault_onsets(r.scenario["vehicles"], r.timestep, vehicle=name):
+            for t, label in faults_mod.fault_onsets(r.scenario.vehicles, r.timestep, vehicle=name):
                 who = have.setdefault((t, label), [])
                 if name not in who:
                     who.append(name)
@@ -188,7 +189,12 @@ def _save(fig, path: Path) -> Path:
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=DPI)
     plt.close(fig)
-    runfolder.atomic_write(path, lambda f: f.write(buf.getvalue()), binary=True)
+    data = buf.getvalue()
+
+    def write(f: Any) -> None:
+        f.write(data)
+
+    runfolder.atomic_write(path, write, binary=True)
     return path
 
 
@@ -256,7 +262,7 @@ def _zoom_window(runs: Sequence[Run], key: str = "x1") -> float:
     """
     t_end, need = min(r.t[-1] for r in runs), 0.0
     for r in runs:
-        tol = r.scenario["output"]["settle_tol"]
+        tol = r.scenario.output.settle_tol
         err = np.max(np.abs(r.series[key][:, r.followers, :2]), axis=(1, 2))
         above = np.nonzero(err >= tol)[0]
         if len(above):
@@ -391,9 +397,9 @@ def draw_distances(run: Run):
     for a, b in zip(F[:-1], F[1:]):
         d = np.linalg.norm(eta[:, a, :2] - eta[:, b, :2], axis=1)
         ax.plot(t, d, color="k", lw=1.2, ls="-.", label=f"{run.names[a]} to {run.names[b]} (followers)")
-    fr = run.scenario["formation"]
+    fr = run.scenario.formation
     try:
-        r_eq = ApfParams(fr["a"], fr["b"], fr["c"]).equilibrium_distance()
+        r_eq = ApfParams(fr.a, fr.b, fr.c).equilibrium_distance()
         ax.axhline(r_eq, color="0.3", lw=1.0, ls="--", label=f"APF equilibrium {r_eq:.4f} m")
     except ValueError:  # an APF without an equilibrium has no reference line to draw
         pass
@@ -509,7 +515,7 @@ def _emptiest_corner(ax, t: np.ndarray, ys: Sequence[np.ndarray], ylim: tuple[fl
             iny = (v >= 0.45) if uy else (v <= 0.55)
             n += int(np.count_nonzero(inx & iny & (u >= 0) & (u <= 1) & (v >= 0) & (v <= 1)))
         counts[loc] = n
-    return min(counts, key=counts.get)
+    return min(counts, key=lambda loc: counts[loc])
 
 
 def draw_controls(run: Run):

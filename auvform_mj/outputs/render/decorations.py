@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 
@@ -93,7 +94,7 @@ class Decorations:
         self.trail = trail_index(t, eta)
         n = len(colours)
         self.followers = [i for i in range(n) if i != leader and self.roles[i] == "follower"]
-        self.scene = None
+        self.scene: Any = None  # the mjvScene being decorated (set per frame)
 
     # ------------------------------------------------------------ primitives
     def geom(self, gtype, size, pos, mat, rgba, emission: float = 0.0, specular: float = 0.3):

@@ -89,13 +89,13 @@ class FaultText:
     holding ``t``, so the overlay switches at the onset step time ``k h``.
 
     Args:
-        vehicles: the resolved scenario's vehicles (each with ``name`` and ``faults``).
+        vehicles: the scenario's vehicles (:class:`~auvform_mj.config.records.Vehicle`).
         h: physics timestep, s.
     """
 
     def __init__(self, vehicles: Sequence, h: float):
         self.h = h
-        self.names = [_get(v, "name") for v in vehicles]
+        self.names = [v.name for v in vehicles]
         self.schedule = FaultSchedule.from_vehicles(vehicles, h)
         self.events = fault_events(vehicles, h)
 
@@ -121,35 +121,32 @@ class FaultText:
         """
         eff, bias = self.schedule.effectiveness[entry], self.schedule.bias[entry]
         step = self.schedule.steps[entry - 1] if entry > 0 else 0
-        per_vehicle = []
+        per_vehicle: list[tuple[str, ...]] = []
         for i in range(len(self.names)):
             since = [0.0, 0.0, 0.0]
             for e in self.events:
                 if e.vehicle == i and e.step <= step and e.effectiveness is not None:
                     since[CHANNELS.index(e.channel)] = e.t
             e_i, b_i = eff[i], bias[i]
+            items: list[str]
             if terse:
-                items = [f"{ch} x{e_i[c]:g}" for c, ch in enumerate(CHANNELS) if e_i[c] != 1.0]
-                items += ["bias"] if np.any(b_i != 0.0) else []
-                items = [" ".join(items)] if items else []
+                parts = [f"{ch} x{e_i[c]:g}" for c, ch in enumerate(CHANNELS) if e_i[c] != 1.0]
+                parts += ["bias"] if np.any(b_i != 0.0) else []
+                items = [" ".join(parts)] if parts else []
             else:
                 items = [f"{ch} e={e_i[c]:g} (from {since[c]:g} s)" for c, ch in enumerate(CHANNELS) if e_i[c] != 1.0]
                 if np.any(b_i != 0.0):
                     items.append("bias " + "/".join(f"{b:g}" for b in b_i))
             per_vehicle.append(tuple(items))
-        groups: dict[tuple, list[str]] = {}
-        for name, items in zip(self.names, per_vehicle):
-            if items:
-                groups.setdefault(items, []).append(name)
-        out = []
-        for items, names in groups.items():
+        groups: dict[tuple[str, ...], list[str]] = {}
+        for name, lines in zip(self.names, per_vehicle):
+            if lines:
+                groups.setdefault(lines, []).append(name)
+        out: list[str] = []
+        for lines, names in groups.items():
             who = "" if len(names) == len(self.names) else ",".join(names) + ": "
-            out.extend(who + it for it in items)
+            out.extend(who + it for it in lines)
         return out
-
-
-def _get(obj, key):
-    return obj[key] if isinstance(obj, dict) else getattr(obj, key)
 
 
 def active_faults(vehicles: Sequence, h: float, t: float, terse: bool = False) -> list[str]:

@@ -12,8 +12,9 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -102,17 +103,18 @@ class Replay:
         self.names = [str(x) for x in arrays["names"]]
         self.roles = [str(x) for x in arrays["roles"]]
         self.leader = self.roles.index("leader")
-        self.name = self.scn["scenario"]["name"]
-        fr = self.scn["formation"]
+        self.name = self.scn.name
+        fr = self.scn.formation
+        self.r_eq: float | None
         try:
-            self.r_eq = ApfParams(fr["a"], fr["b"], fr["c"]).equilibrium_distance()
+            self.r_eq = ApfParams(fr.a, fr.b, fr.c).equilibrium_distance()
         except ValueError:  # no APF equilibrium: edges are drawn without the distance colour
             self.r_eq = None
-        self.faults = FaultText(self.scn["vehicles"], float(self.scn["scenario"]["timestep"]))
+        timestep = float(self.scn.scenario.timestep)
+        self.faults = FaultText(self.scn.vehicles, timestep)
 
-        vehicles = self.scn["vehicles"]
-        specs = [plant.VehicleSpec(v["name"], load_vehicle_model(resolve_model_path(v["model"]))) for v in vehicles]
-        self.model = m = plant.build_spec(specs, self.scn["scenario"]["timestep"]).compile()
+        specs = [plant.VehicleSpec(v.name, load_vehicle_model(resolve_model_path(v.model))) for v in self.scn.vehicles]
+        self.model = m = plant.build_spec(specs, timestep).compile()
         self.data = mj.MjData(m)
         self.ghost = mj.MjData(m)  # kinematics of the desired poses, for the ghost hulls
         self._qadr = np.array(
@@ -499,7 +501,7 @@ class Replay:
                                     self._camera_sprite]
             static_boxes = [sprite_box(sp) for sp in self._static_sprites]
             for j in self.faults.entries:
-                self._fault_sprites[j] = capture(lambda j=j: self._draw_faults(self.faults.lines(j) or ["none"]))
+                self._fault_sprites[j] = capture(partial(self._draw_faults, self.faults.lines(j) or ["none"]))
         # The per-frame text box (top left), from one frame's text widened for other digits.
         st = self.state_at(float(self.t[0]))
         text = capture(lambda: self._overlay(float(self.t[-1]), st))
@@ -614,6 +616,10 @@ def render_video(
     return RenderResult(out, len(times), time.perf_counter() - wall0, loop_s, backend)
 
 
+def _write(data: bytes, f: Any) -> None:
+    f.write(data)
+
+
 def render_still(folder: Path, t: float, path: Path, options: RenderOptions | None = None) -> Path:
     """Write the frame at time ``t``, s, of a run folder as a PNG (atomically)."""
     import imageio.v3 as iio
@@ -624,5 +630,5 @@ def render_still(folder: Path, t: float, path: Path, options: RenderOptions | No
             raise RenderError(f"t = {t:g} s: the run covers 0 to {rp.t_end:g} s")
         img = rp.frame(float(t)).copy()
     data = iio.imwrite("<bytes>", img, extension=".png")
-    runfolder.atomic_write(Path(path), lambda f: f.write(data), binary=True)
+    runfolder.atomic_write(Path(path), partial(_write, data), binary=True)
     return Path(path)

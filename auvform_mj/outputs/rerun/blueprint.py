@@ -26,7 +26,7 @@ def blueprint(scene: Scene, active_tab: int = 0):
 
     # The whole run on every time axis: Rerun's default window follows the cursor
     # and hides the transient the paper's figures are about.
-    duration = float(scene.scenario["scenario"]["duration"])
+    duration = float(scene.scenario.scenario.duration)
     whole = rrb.TimeAxis(view_range=rr.TimeRange(start=rrb.TimeRangeBoundary.absolute(seconds=0.0),
                                                  end=rrb.TimeRangeBoundary.absolute(seconds=duration)))
 

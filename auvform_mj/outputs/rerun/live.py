@@ -88,13 +88,12 @@ class LiveStream:
         import rerun as rr
 
         self._rr, self.rec, self.scene, self.period, self.budget = rr, rec, scene, period_s, budget
-        sc = scene.scenario["scenario"]
-        n = round(sc["duration"] / sc["timestep"]) // int(scene.scenario["output"]["log_every"]) + 1
+        n = scene.scenario.n_steps // int(scene.scenario.output.log_every) + 1
         self.t = np.zeros(n)
         self.series = {k: np.zeros((n, len(scene.names), 3)) for k in LOGGED}
         self.count = self.sent = 0
         self._next = time.perf_counter()
-        rec.send_recording_name(sc["name"])
+        rec.send_recording_name(scene.scenario.name)
         _send_static(rr, rec, scene)
 
     def __call__(self, index: int, t: float, sample: dict) -> None:

@@ -16,8 +16,8 @@ from typing import Any
 
 import numpy as np
 
+from auvform_mj.config import scenario as scenario_mod
 from auvform_mj.config.resources import ModelError, load_vehicle_model, resolve_model_path
-from auvform_mj.config.scenario import AXES
 from auvform_mj.core.faults import fault_events
 from auvform_mj.core.reference import ApfParams, HarmonicSeries
 from auvform_mj.outputs import style
@@ -178,16 +178,17 @@ def _generic_hull() -> Hull:
     return Hull(shapes, -hs, hs)
 
 
-def compiled_model(scn: dict):
-    """The run's MuJoCo model, built by the plant (the one MuJoCo door) from a resolved scenario.
+def compiled_model(scn):
+    """The run's MuJoCo model, built by the plant (the one MuJoCo door) from a scenario.
 
     Raises:
         ModelError: a vehicle model cannot be found; ValueError: MuJoCo cannot compile it.
     """
     from auvform_mj.sim import plant
 
-    specs = [plant.VehicleSpec(v["name"], load_vehicle_model(resolve_model_path(v["model"]))) for v in scn["vehicles"]]
-    return plant.build_spec(specs, float(scn["scenario"]["timestep"])).compile()
+    scn = scenario_mod.as_scenario(scn)
+    specs = [plant.VehicleSpec(v.name, load_vehicle_model(resolve_model_path(v.model))) for v in scn.vehicles]
+    return plant.build_spec(specs, float(scn.scenario.timestep)).compile()
 
 
 @dataclass(frozen=True)
@@ -195,7 +196,7 @@ class Scene:
     """What a recording needs besides the recorded arrays, from a resolved scenario.
 
     Attributes:
-        scenario: the resolved scenario (dict) and ``text`` its TOML.
+        scenario: the run's :class:`~auvform_mj.config.scenario.Scenario` and ``text`` its TOML.
         names, roles: per vehicle, ``N`` each; ``leader`` its index,
             ``followers`` theirs.
         colors: per-vehicle RGB, ``(N, 3)`` uint8 (:func:`auvform_mj.outputs.style.vehicle_rgb8`).
@@ -209,7 +210,7 @@ class Scene:
         notes: warnings for the event log (a hull that could not be drawn).
     """
 
-    scenario: dict
+    scenario: scenario_mod.Scenario
     text: str
     names: list
     roles: list
@@ -226,12 +227,14 @@ class Scene:
     notes: list = field(default_factory=list)
 
     @classmethod
-    def from_scenario(cls, scn: dict, text: str) -> Scene:
-        """Build from a resolved scenario (``scenario.load`` or a run folder's ``scenario.toml``)."""
-        sc = scn["scenario"]
-        vehicles = scn["vehicles"]
-        names = [v["name"] for v in vehicles]
-        roles = [v["role"] for v in vehicles]
+    def from_scenario(cls, scn, text: str) -> Scene:
+        """Build from a scenario (a :class:`~auvform_mj.config.scenario.Scenario`, or its resolved
+        dict as in a run folder's ``scenario.toml``)."""
+        scn = scenario_mod.as_scenario(scn)
+        sc = scn.scenario
+        vehicles = scn.vehicles
+        names = [v.name for v in vehicles]
+        roles = [v.role for v in vehicles]
         leader = roles.index("leader")
         followers = [i for i, r in enumerate(roles) if r == "follower"]
         colors = np.array([style.vehicle_rgb8(i) for i in range(len(names))], dtype=np.uint8).reshape(-1, 3)
@@ -255,20 +258,20 @@ class Scene:
                     kinds = ", ".join(sorted(set(hull.skipped)))
                     notes.append(f"{name}: {len(hull.skipped)} geoms not drawn ({kinds})")
                 hulls.append(hull)
-        duration = float(sc["duration"])
-        lead = HarmonicSeries.from_terms([scn["leader_path"][a] for a in AXES])
+        duration = float(sc.duration)
+        lead = HarmonicSeries.from_terms(scn.leader_path.axes())
         tp = np.linspace(0.0, duration, max(2, int(round(duration / PATH_DT)) + 1))
         path = np.zeros((len(tp), 3))
         path[:, :2] = [lead.evaluate(float(t), 0)[0, :2] for t in tp]
         # Floor under the path, the followers' nominal slots along it and the start poses.
-        offs = [np.array(vehicles[i]["offset"], dtype=float) for i in followers]
-        pts = [path[:, :2]] + [path[:, :2] + o for o in offs] + [np.array([v["eta0"][:2] for v in vehicles])]
-        pts = np.concatenate(pts)
+        offs = [np.array(vehicles[i].offset, dtype=float) for i in followers]
+        starts = np.array([v.eta0[:2] for v in vehicles])
+        pts = np.concatenate([path[:, :2]] + [path[:, :2] + o for o in offs] + [starts])
         margin = 3.0 + max(float(np.max(np.abs(np.r_[h.lo, h.hi]))) for h in hulls)
         lo, hi = pts.min(axis=0) - margin, pts.max(axis=0) + margin
-        fr = scn["formation"]
+        fr = scn.formation
         try:
-            spacing = ApfParams(fr["a"], fr["b"], fr["c"]).equilibrium_distance() if followers else None
+            spacing = ApfParams(fr.a, fr.b, fr.c).equilibrium_distance() if followers else None
         except ValueError:
             spacing = None
         half_z = 0.02
@@ -277,7 +280,7 @@ class Scene:
             colors=colors, hulls=hulls, path=path,
             floor_center=np.r_[0.5 * (lo + hi), floor_z - half_z], floor_half=np.r_[0.5 * (hi - lo), half_z],
             floor_z=floor_z,
-            sample_dt=float(sc["timestep"]) * int(scn["output"]["log_every"]),
+            sample_dt=float(sc.timestep) * int(scn.output.log_every),
             spacing=spacing, notes=notes,
         )
 
@@ -285,11 +288,10 @@ class Scene:
         """Fault onsets within the run: ``(t, message)`` at the step time ``k h`` the loop
         applies them (:func:`auvform_mj.core.faults.fault_events`), identical events merged
         across vehicles."""
-        sc = self.scenario["scenario"]
-        h = float(sc["timestep"])
-        n_steps = int(round(float(sc["duration"]) / h))
+        h = float(self.scenario.scenario.timestep)
+        n_steps = self.scenario.n_steps
         merged: dict[tuple, list[str]] = {}
-        for e in fault_events(self.scenario["vehicles"], h):
+        for e in fault_events(self.scenario.vehicles, h):
             if e.step >= n_steps:  # takes effect after the last step: never in this run
                 continue
             what = tuple((k, v) for k, v in (("effectiveness", e.effectiveness), ("bias", e.bias)) if v is not None)

@@ -107,8 +107,8 @@ def _send_static(rr, rec, scene: Scene) -> None:
             rec.log(f"plots/tau/{v}/{ch}/applied", rr.SeriesLines(names="tau_applied", colors=[dark], widths=1.5),
                     static=True)
     # Reference lines: two samples span the run; a series line joins them.
-    tol = float(scene.scenario["output"]["settle_tol"])
-    span = np.array([0.0, float(scene.scenario["scenario"]["duration"])])
+    tol = float(scene.scenario.output.settle_tol)
+    span = np.array([0.0, float(scene.scenario.scenario.duration)])
     for side, sign in (("upper", 1.0), ("lower", -1.0)):
         p = f"plots/reference/settle_tol/{side}"
         rec.log(p, rr.SeriesLines(names=f"settle tol ±{tol:g}", colors=[_REF_RGB], widths=1), static=True)
@@ -148,9 +148,9 @@ def _send_rows(rr, rec, scene: Scene, t: np.ndarray, s: dict, lo: int, hi: int) 
                          columns=rr.Transform3D.columns(translation=_planar(eta_d[:, i]),
                                                         quaternion=_yaw_quat(eta_d[:, i, 2])))
         d = distances(eta, L, i)
-        strips = np.stack([_planar(eta[:, L]), _planar(eta[:, i])], axis=1)
+        edge = np.stack([_planar(eta[:, L]), _planar(eta[:, i])], axis=1)
         rec.send_columns(f"world/formation/{v}", indexes=idx,
-                         columns=rr.LineStrips3D.columns(strips=strips, labels=[f"{x:.3f} m" for x in d]))
+                         columns=rr.LineStrips3D.columns(strips=edge, labels=[f"{x:.3f} m" for x in d]))
         rec.send_columns(f"plots/distance/{v}", indexes=idx, columns=rr.Scalars.columns(scalars=d))
     # Trails: every TRAIL_DT, the positions of the last TRAIL_S at TRAIL_DT spacing.
     stride = max(1, int(round(TRAIL_DT / scene.sample_dt)))
@@ -244,7 +244,7 @@ def write_recording(path: Path, scene: Scene, arrays: dict, metrics: dict | None
         rec = _stream(rr)
         try:
             rec.save(tmp, default_blueprint=blueprint(scene))
-            rec.send_recording_name(scene.scenario["scenario"]["name"])
+            rec.send_recording_name(scene.scenario.name)
             t = np.asarray(arrays["t"], dtype=float)
             _send_static(rr, rec, scene)
             _send_rows(rr, rec, scene, t, arrays, 0, len(t))

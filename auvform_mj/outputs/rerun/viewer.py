@@ -14,7 +14,9 @@ import subprocess
 import sys
 import tempfile
 import time
+from functools import partial
 from pathlib import Path
+from typing import Any
 
 from auvform_mj.outputs import runfolder
 from auvform_mj.outputs.rerun.live import (
@@ -112,6 +114,10 @@ def check_screenshot_support() -> None:
         )
 
 
+def _write(data: bytes, f: Any) -> None:
+    f.write(data)
+
+
 def _free_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
         s.bind((BIND, 0))
@@ -175,6 +181,6 @@ def screenshot(rrd: Path, png: Path, max_size: int = 1600, settle_s: float = 5.0
                 proc.kill()
                 proc.wait()
     png.parent.mkdir(parents=True, exist_ok=True)
-    runfolder.atomic_write(png, lambda f: f.write(data), binary=True)
+    runfolder.atomic_write(png, partial(_write, data), binary=True)
     return png
 
