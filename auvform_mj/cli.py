@@ -315,7 +315,8 @@ def cmd_check(args) -> int:
 def _add_render_options(p: argparse.ArgumentParser) -> None:
     """The video options shared by ``render`` and ``run --video``."""
     p.add_argument("--fps", type=float, default=30.0, help="frames per second (default 30)")
-    p.add_argument("--size", default="1280x720", metavar="WxH", help="frame size in pixels, even numbers (default 1280x720)")
+    p.add_argument("--size", default="1280x720", metavar="WxH",
+                   help="frame size in pixels, even numbers (default 1280x720)")
     p.add_argument("--camera", default="top",
                    help="top (follows the formation from above), top_fixed (from above, framing the whole range), "
                    "chase (oblique, behind), or overview")
@@ -622,11 +623,13 @@ def build_parser() -> argparse.ArgumentParser:
                         "named after camera, size and range (e.g. video_chase_640x480_0-10s.mp4)")
     rd.add_argument("run", help="run folder (scenario.toml + timeseries.npz)")
     _add_render_options(rd)
-    rd.add_argument("--out", metavar="FILE", help="video file (default: RUN/video_<camera>_<W>x<H>_<start>-<end>s.mp4)")
+    rd.add_argument("--out", metavar="FILE",
+                    help="video file (default: RUN/video_<camera>_<W>x<H>_<start>-<end>s.mp4)")
     rd.add_argument("--force", action="store_true", help="replace the video file if it exists")
     rd.set_defaults(func=cmd_render)
-    pl = sub.add_parser("plot", help="the paper's figures (Figs. 2-12) of run folders, as PNG")
-    pl.add_argument("runs", nargs="+", metavar="RUN", help="run folders; two or more of one formation also get Figs. 4-7")
+    pl = sub.add_parser("plot", help="the paper's figures (Figs. 2-12 and the sliding variable) of run folders, as PNG")
+    pl.add_argument("runs", nargs="+", metavar="RUN",
+                    help="run folders; two or more of one formation also get Figs. 4-7")
     pl.add_argument(
         "--out",
         help="folder for the comparison figures (Figs. 4-7) of several runs "
