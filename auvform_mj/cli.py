@@ -137,7 +137,7 @@ def _rerun_target(args) -> tuple[str, str | None] | None:
     mode, url = getattr(args, "rerun", None), getattr(args, "rerun_url", None)
     if mode is None and url is None:
         return None
-    from auvform_mj.outputs.rerun_log import parse_target
+    from auvform_mj.outputs.rerun import parse_target
 
     try:
         return parse_target([mode or "connect"] + ([url] if url else []))
@@ -146,11 +146,11 @@ def _rerun_target(args) -> tuple[str, str | None] | None:
 
 
 def _rerun_output(args, scn: Any):
-    """A :class:`rerun_log.Output` for ``--rerun``, or ``None`` (then Rerun is never imported)."""
+    """A :class:`~auvform_mj.outputs.rerun.Output` for ``--rerun``, or ``None`` (then Rerun is never imported)."""
     target = _rerun_target(args)
     if target is None:
         return None
-    from auvform_mj.outputs import rerun_log
+    from auvform_mj.outputs import rerun as rerun_log
 
     try:
         return rerun_log.Output(*target, scn)

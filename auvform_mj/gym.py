@@ -251,7 +251,7 @@ class FormationFollowerEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         truncated = ok and self.k == self.n_steps
         if truncated:  # the loop's last step, at t = duration: records the final sample as Loop.run does
             ok = self._physics()
-        if ok and loop.rejected(self.k * self.h):
+        if ok and loop.rejected(self.k * self.h, *self._state[:2]):
             ok = False
         obs = self._observation()
         terminated = not ok or not bool(np.all(np.isfinite(obs)))
@@ -282,7 +282,7 @@ class FormationFollowerEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         if tau is None:
             return False
         recording = k % loop.setup.log_every == 0
-        if (recording or k == self.n_steps) and loop.rejected(t):
+        if (recording or k == self.n_steps) and loop.rejected(t, eta, eta_dot):
             return False
         if recording:
             loop.record(t, eta, eta_dot, nu, tau, [[]])
