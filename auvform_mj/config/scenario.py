@@ -18,7 +18,6 @@ import re
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from types import MappingProxyType
 from typing import Any
 
 import tomli_w
@@ -363,17 +362,6 @@ class Scenario:
     def __hash__(self) -> int:
         return hash(self.to_toml())
 
-    def __getitem__(self, key: str) -> Any:
-        """Transitional, read-only: ``scn["scenario"]["timestep"]`` reads the resolved form (prefer attributes)."""
-        return _read_only(self._resolved[key])
-
-
-def _read_only(x: Any) -> Any:
-    if isinstance(x, dict):
-        return MappingProxyType({k: _read_only(v) for k, v in x.items()})
-    if isinstance(x, list):
-        return tuple(_read_only(v) for v in x)
-    return x
 
 
 def load(scenario: str | Path | Scenario | Mapping[str, Any], overrides: Mapping[str, Any] | None = None) -> Scenario:

@@ -43,7 +43,7 @@ class Hydrodynamics:
         return self.rigid + self.added
 
     def scaled(self, factor: float | np.ndarray) -> Hydrodynamics:
-        """Nominal model: every coefficient times ``factor`` (SPEC §4, 0.8 default)."""
+        """Nominal model: every coefficient times ``factor`` (docs/model.md §4, 0.8 default)."""
         return Hydrodynamics(
             self.rigid * factor, self.added * factor, self.d_lin * factor, self.d_quad * factor
         )
@@ -67,7 +67,7 @@ def coriolis(mass: np.ndarray, nu: np.ndarray) -> np.ndarray:
 
 
 def rigid_coriolis(rigid: np.ndarray, nu: np.ndarray) -> np.ndarray:
-    """``C_RB(nu) nu = [-m r v, m r u, 0]`` (SPEC §10), shape ``(n, 3)``."""
+    """``C_RB(nu) nu = [-m r v, m r u, 0]`` (docs/model.md §10), shape ``(n, 3)``."""
     return rigid * skew_times(nu[:, 2], nu)
 
 
@@ -117,6 +117,6 @@ def earth_to_body_force(mass: np.ndarray, psi: np.ndarray, acc_earth: np.ndarray
     """``M R^T a``: body-frame force that produces the earth-frame acceleration ``a``.
 
     Used for ``tau_A = M_hat R^T u`` (Sec. 3.2) and for the disturbance
-    ``tau_d = M_hat R^T w`` (SPEC §4).
+    ``tau_d = M_hat R^T w`` (docs/model.md §4).
     """
     return mass * rotate_t(psi, acc_earth)

@@ -1,4 +1,4 @@
-"""Formation reference: leader path and APF follower offsets (eqs. 3-9, SPEC §5).
+"""Formation reference: leader path and APF follower offsets (eqs. 3-9, docs/model.md §5).
 
 The leader tracks ``eta_l(t)``, per axis a sum of terms
 ``c0 + c1 t + cos * cos(omega t + phase) + sin * sin(omega t + phase)``
@@ -253,7 +253,7 @@ def apf_flow(delta: np.ndarray, p: ApfParams) -> tuple[np.ndarray, np.ndarray]:
 def desired_states(
     leader: np.ndarray, delta: np.ndarray, d1: np.ndarray, d2: np.ndarray, follower_rows: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Desired pose and its derivatives for every vehicle (SPEC §5).
+    """Desired pose and its derivatives for every vehicle (docs/model.md §5).
 
     ``eta_i^d = eta_l + [delta_i, 0]``; the leader's own desired pose is ``eta_l``.
 

@@ -3,7 +3,7 @@
 This is the only simulation module that imports ``mujoco``. It assembles the
 scene and N vehicle MJCFs with :meth:`mujoco.MjSpec.attach` (name prefix
 ``<vehicle>/``), resolves joints and actuators by name once, and steps the
-physics with the hydrodynamics applied exactly (SPEC §10):
+physics with the hydrodynamics applied exactly (docs/model.md §10):
 
 1. ``tau_c``: the body-frame wrench the actuators deliver this step;
 2. the true body acceleration ``nu' = M^-1 (tau_c + tau_d - C nu - D nu)``
@@ -109,7 +109,7 @@ class FormationPlant:
     def rigid_inertia(self) -> np.ndarray:
         """``(m, m, I_z)`` per vehicle from MuJoCo's joint-space mass matrix, ``(n, 3)``.
 
-        Also checks the planar-root assumptions of SPEC §10: the mass matrix
+        Also checks the planar-root assumptions of docs/model.md §10: the mass matrix
         is diagonal on each vehicle's joints and equal in x and y.
         """
         mujoco.mj_forward(self.model, self.data)
@@ -176,7 +176,7 @@ def hydro_force(
     hyd: Hydrodynamics, current: np.ndarray | None, psi: np.ndarray, nu: np.ndarray,
     tau_c: np.ndarray, tau_d: np.ndarray,
 ) -> np.ndarray:
-    """Generalised force ``R (M_RB nu' + C_RB(nu) nu - tau_c)`` of SPEC §10, ``(n, 3)``.
+    """Generalised force ``R (M_RB nu' + C_RB(nu) nu - tau_c)`` of docs/model.md §10, ``(n, 3)``.
 
     Args:
         hyd: the true coefficients ``(n, 3)``.

@@ -1,4 +1,4 @@
-"""The fair tuning protocol for the baseline controllers (SPEC §13).
+"""The fair tuning protocol for the baseline controllers (docs/model.md §13).
 
 Each baseline has one rate ``omega`` (1/s) that sets its gains:
 

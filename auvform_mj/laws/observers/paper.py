@@ -72,7 +72,7 @@ def observer_init(x2: np.ndarray) -> ObserverState:
 def observer_update(
     p: ObserverParams, st: ObserverState, x2: np.ndarray, g_prev: np.ndarray, h: float
 ) -> tuple[np.ndarray, ObserverState]:
-    """One control step of the discrete observer (SPEC §6).
+    """One control step of the discrete observer (docs/model.md §6).
 
     Args:
         p: gains.
