@@ -151,6 +151,78 @@ class Vehicle:
     faults: FaultSettings
 
 
+@dataclass(frozen=True)
+class Bursts:
+    """Gilbert-Elliott loss: a two-state chain stepped once per message.
+
+    The bad state lasts ``mean_burst`` messages on average and the good state
+    ``mean_gap`` (geometric sojourns: leave the bad state with probability
+    ``1 / mean_burst`` per message, the good one with ``1 / mean_gap``); a
+    message is lost with ``loss_in_bad`` or ``loss_in_good``.
+    """
+
+    mean_burst: float
+    mean_gap: float
+    loss_in_bad: float = 1.0
+    loss_in_good: float = 0.0
+
+    @property
+    def loss_rate(self) -> float:
+        """Long-run fraction of messages lost."""
+        return (self.mean_burst * self.loss_in_bad + self.mean_gap * self.loss_in_good) / (
+            self.mean_burst + self.mean_gap)
+
+
+@dataclass(frozen=True)
+class LinkSettings:
+    """One directed link, every value effective (its own or the ``[communication]`` table's).
+
+    Attributes:
+        source, target: sending and receiving vehicle names (``from``, ``to`` in the file).
+        rate: messages per second, Hz; 0: every control step.
+        latency, jitter: delay of each message, ``latency + U[0, jitter)``, s.
+        loss: i.i.d. loss probability (0 when ``bursts`` is set).
+        bursts: Gilbert-Elliott loss, or ``None``.
+    """
+
+    source: str
+    target: str
+    rate: float
+    latency: float
+    jitter: float
+    loss: float
+    bursts: Bursts | None
+
+
+@dataclass(frozen=True)
+class CommunicationSettings:
+    """``[communication]``: the links from the leader and what followers make of its messages.
+
+    Attributes:
+        content: ``"reference"`` (the leader's reference state) or ``"state"`` (its sensed state).
+        predict: ``"hold"``, ``"constant_velocity"`` or ``"constant_acceleration"``.
+        links: the directed links, per-link values resolved.
+    """
+
+    content: str
+    predict: str
+    links: tuple[LinkSettings, ...]
+
+
+def _communication(d: dict | None) -> CommunicationSettings | None:
+    if d is None:
+        return None
+    links = []
+    for e in d["links"]:
+        own_loss = "loss" in e or "bursts" in e  # a link's own loss model replaces the table's whole
+        src = e if own_loss else d
+        bursts = src.get("bursts")
+        links.append(LinkSettings(
+            e["from"], e["to"], e.get("rate", d["rate"]), e.get("latency", d["latency"]), e.get("jitter", d["jitter"]),
+            0.0 if bursts else src.get("loss", 0.0), None if bursts is None else Bursts(**bursts)))
+    return CommunicationSettings(d["content"], d["predict"], tuple(links))
+
+
 def _terms(rows: list[dict]) -> tuple[Term, ...]:
     return tuple(Term(**r) for r in rows)
 
@@ -191,6 +263,7 @@ def records(resolved: dict) -> dict[str, Any]:
         "sensors": SensorSettings(tuple(r["sensors"]["pose_noise"]), tuple(r["sensors"]["velocity_noise"]),
                                   r["sensors"]["velocity_rate"]),
         "faults": _faults(r["faults"]),
+        "communication": _communication(r.get("communication")),
         "vehicles": tuple(
             Vehicle(v["name"], v["role"], v["model"], tuple(v["offset"]) if "offset" in v else None,
                     tuple(v["eta0"]), tuple(v["eta_dot0"]), lim(v["thrust_limit"]), _faults(v["faults"]))

@@ -31,7 +31,7 @@ from auvform_mj.config.resources import (
     resolve_model_path,
     shipped_scenarios,
 )
-from auvform_mj.config.schema import AXES, SCHEMA, VEHICLE_FIELDS, law_table
+from auvform_mj.config.schema import AXES, COMMUNICATION_FIELDS, SCHEMA, VEHICLE_FIELDS, law_table
 from auvform_mj.config.text import TextError, read_toml
 from auvform_mj.core.faults import CHANNELS
 
@@ -62,7 +62,7 @@ def resolve(data: dict, base_dir: Path | None = None) -> dict:
     """
     if not isinstance(data, dict):
         raise ScenarioError("scenario: expected a TOML document")
-    known = list(SCHEMA) + ["observer", "controller", "vehicles"]
+    known = list(SCHEMA) + ["observer", "controller", "communication", "vehicles"]
     for k, v in data.items():
         if k not in known:
             fail(k, v, "unknown table; expected one of " + ", ".join(known))
@@ -79,17 +79,15 @@ def resolve(data: dict, base_dir: Path | None = None) -> dict:
             nonneg(f"sensors.{key}[{i}]", x)
     if sen["velocity_rate"] < 0:
         fail("sensors.velocity_rate", sen["velocity_rate"], "must be >= 0 (0: every control step)")
-    if sen["velocity_rate"] > 0:
-        rate = sen["velocity_rate"]
-        period = _steps("sensors.velocity_rate", rate, 1.0 / rate, out["scenario"]["timestep"], "its period")
-        ce = out["scenario"]["control_every"]
-        if abs(period - round(period)) > 1e-6 * period or round(period) % ce:
-            fail("sensors.velocity_rate", sen["velocity_rate"],
-                  f"its period must be a whole number of control periods ({ce} x {out['scenario']['timestep']} s)")
+    _whole_control_periods("sensors.velocity_rate", sen["velocity_rate"], out)
     f = out["formation"]
     if f["a"] >= f["b"] * math.sqrt(f["c"] / 2.0) * math.exp(-0.5):
         fail("formation.a", f["a"], "too large for formation.b and .c: the APF has no equilibrium distance")
     out["vehicles"] = _vehicles(data.get("vehicles"), out, base_dir)  # type: ignore[assignment]
+    if "communication" in data:  # absent: the ideal link (followers read the leader's path itself)
+        vehicles: list[dict] = out.pop("vehicles")  # type: ignore[assignment]
+        out["communication"] = _communication(data["communication"], out, vehicles)
+        out["vehicles"] = vehicles
     _check_event_steps(out)
     return out
 
@@ -109,6 +107,61 @@ def _check_event_steps(out: dict) -> None:
     for path, faults in where:
         for j, ev in enumerate(faults["events"]):
             _steps(f"{path}.events[{j}].after", ev["after"], ev["after"], h)
+
+
+
+def _whole_control_periods(path: str, rate: float, out: dict) -> None:
+    """A rate (Hz, 0: every control step) whose period is a whole number of control periods."""
+    if rate > 0:
+        h, ce = out["scenario"]["timestep"], out["scenario"]["control_every"]
+        period = _steps(path, rate, 1.0 / rate, h, "its period")
+        if abs(period - round(period)) > 1e-6 * period or round(period) % ce:
+            fail(path, rate, f"its period must be a whole number of control periods ({ce} x {h} s)")
+
+
+def _communication(raw: Any, out: dict, vehicles: list[dict]) -> dict:
+    """Resolve ``[communication]``: its defaults, the links (default: the leader to every follower), their checks.
+
+    A link keeps only the keys it sets itself (the rest follow the table, also
+    when a sweep varies the table's value); ``bursts`` is omitted where unset.
+    """
+    com = table("communication", raw, COMMUNICATION_FIELDS)
+    roles = {v["name"]: v["role"] for v in vehicles}
+    leader = next(n for n, r in roles.items() if r == "leader")
+    if com["links"] is None:
+        com["links"] = [{"from": leader, "to": n} for n, r in roles.items() if r == "follower"]
+    for path, node in [("communication", com)] + [(f"communication.links[{i}]", e) for i, e in enumerate(com["links"])]:
+        if node.get("bursts") is not None and node.get("loss", 0.0) > 0:
+            fail(f"{path}.loss", node["loss"], f"give either {path}.loss (i.i.d.) or {path}.bursts, not both")
+        if "rate" in node:
+            _whole_control_periods(f"{path}.rate", node["rate"], out)
+        for key in ("latency", "jitter"):  # delays are counted in control steps
+            if key in node:
+                _steps(f"{path}.{key}", node[key], node[key], out["scenario"]["timestep"])
+    if com["bursts"] is None:
+        del com["bursts"]
+    seen = set()
+    for i, e in enumerate(com["links"]):
+        lp = f"communication.links[{i}]"
+        for end in ("from", "to"):
+            if e[end] not in roles:
+                fail(f"{lp}.{end}", e[end], "no such vehicle; expected one of " + ", ".join(repr(n) for n in roles))
+        if roles[e["to"]] == "leader":
+            fail(f"{lp}.to", e["to"], "the leader receives nothing (it follows leader_path)")
+        if e["from"] == e["to"]:
+            fail(f"{lp}.to", e["to"], "a link joins two different vehicles")
+        if (e["from"], e["to"]) in seen:
+            fail(f"{lp}.to", e["to"], f"duplicate link from {e['from']!r}")
+        seen.add((e["from"], e["to"]))
+    reached, frontier = {leader}, [leader]
+    while frontier:
+        frontier = [e["to"] for e in com["links"] if e["from"] in frontier and e["to"] not in reached]
+        reached.update(frontier)
+    cut = [n for n, r in roles.items() if r == "follower" and n not in reached]
+    if cut:
+        fail("communication.links", [f"{e['from']}->{e['to']}" for e in com["links"]],
+             f"follower {cut[0]!r} is on no chain of links from the leader {leader!r}")
+    return com
 
 
 def _check_steps(out: dict) -> None:
@@ -294,6 +347,7 @@ class Scenario:
     controller: rec.LawSettings
     sensors: rec.SensorSettings
     faults: rec.FaultSettings
+    communication: rec.CommunicationSettings | None
     vehicles: tuple[rec.Vehicle, ...]
     _resolved: dict = field(repr=False)
     _document: dict = field(repr=False)

@@ -108,6 +108,69 @@ VEHICLE_FIELDS = {
     "faults": Field(_faults, None, doc="actuator faults; default: the top-level [faults]"),
 }
 
+# ------------------------------------------------------------ communication
+#: What the leader's messages carry, and how a follower estimates the leader from the last one.
+CONTENTS = ("reference", "state")
+PREDICTORS = ("hold", "constant_velocity", "constant_acceleration")
+
+
+def _probability(path: str, v: float) -> None:
+    if not 0.0 <= v <= 1.0:
+        fail(path, v, "must lie in [0, 1]")
+
+
+def _at_least_one(path: str, v: float) -> None:
+    if v < 1.0:
+        fail(path, v, "must be >= 1 (messages)")
+
+
+BURST_FIELDS = {
+    "mean_burst": Field(number, REQUIRED, _at_least_one, doc="mean run of messages in the bad state, messages"),
+    "mean_gap": Field(number, REQUIRED, _at_least_one, doc="mean run of messages in the good state, messages"),
+    "loss_in_bad": Field(number, 1.0, _probability, doc="probability a message is lost in the bad state"),
+    "loss_in_good": Field(number, 0.0, _probability, doc="probability a message is lost in the good state"),
+}
+
+#: What a link may set for itself; unset keys take the ``[communication]`` value.
+LINK_KEYS = ("rate", "latency", "jitter", "loss", "bursts")
+
+
+def _link_fields(default: Any) -> dict[str, Field]:
+    """The per-link keys; ``default`` is ``None`` on a link (inherit) and the table's default on the table."""
+    d = (lambda x: None) if default is None else (lambda x: x)  # noqa: E731
+    return {
+        "rate": Field(number, d(0.0), nonneg, doc="messages per second, Hz; 0: every control step"),
+        "latency": Field(number, d(0.0), nonneg, doc="constant delay of each message, s"),
+        "jitter": Field(number, d(0.0), nonneg, doc="each message's delay adds uniform [0, jitter), s"),
+        "loss": Field(number, d(0.0), _probability, doc="i.i.d. probability that a message is lost"),
+        "bursts": Field(lambda p, v: table(p, v, BURST_FIELDS), None,
+                        doc="Gilbert-Elliott loss instead of loss: {mean_burst, mean_gap, loss_in_bad, loss_in_good}"),
+    }
+
+
+LINK_FIELDS = {
+    "from": Field(string, REQUIRED, doc="sending vehicle (the leader, or a follower that relays)"),
+    "to": Field(string, REQUIRED, doc="receiving follower"),
+    **_link_fields(None),
+}
+
+
+def _links(path: str, v: Any) -> list[dict]:
+    if not isinstance(v, list) or not v:
+        fail(path, v, "expected one or more link tables {from, to, ...}")
+    return [{k: x for k, x in table(f"{path}[{i}]", e, LINK_FIELDS).items() if x is not None}
+            for i, e in enumerate(v)]
+
+
+COMMUNICATION_FIELDS = {
+    **_link_fields(0.0),
+    "content": Field(string, "reference", one_of(*CONTENTS),
+                     doc="'reference' (the leader's reference state) or 'state' (its sensed state)"),
+    "predict": Field(string, "hold", one_of(*PREDICTORS),
+                     doc="estimate from the last message: 'hold', 'constant_velocity', 'constant_acceleration'"),
+    "links": Field(_links, None, doc="directed edges {from, to, ...}; default: the leader to every follower"),
+}
+
 SCHEMA: dict[str, dict[str, Field]] = {
     "scenario": {
         "name": Field(string, REQUIRED, doc="run name (run folder renders/<name>/)"),

@@ -5,7 +5,8 @@ small hooks, :class:`Loop` calls:
 
 - on a control step (every ``control_every`` physics steps; zero-order hold
   in between), :meth:`Loop.control_step`: **sense** (:mod:`.stages.sense`),
-  **reference** (:mod:`.stages.reference`), errors ``x1, x2`` (eq. 19) and the
+  **link** (only with ``[communication]``: the followers' leader estimates,
+  :mod:`.stages.link`), **reference** (:mod:`.stages.reference`), errors ``x1, x2`` (eq. 19) and the
   nominal drift ``F`` (eq. 13), **observe** (:mod:`.stages.observe`) and
   **control** (:mod:`.stages.control`);
 - every step, :meth:`Loop.physics_step`: **actuate** (faults and limits,
@@ -30,12 +31,13 @@ import numpy as np
 from auvform_mj.core.hydrodynamics import earth_frame_drift
 from auvform_mj.core.primitives import rotate_t, wrap_angle
 from auvform_mj.laws.protocols import Controller, LawContext, Observer
-from auvform_mj.sim.recording import SERIES, Recording, Sink
+from auvform_mj.sim.recording import ALL_SERIES, LINK_SERIES, Recording, Sink
 from auvform_mj.sim.setup import Setup
 from auvform_mj.sim.stages.actuate import Actuators
 from auvform_mj.sim.stages.control import ControlStage
 from auvform_mj.sim.stages.disturb import Disturbance
 from auvform_mj.sim.stages.guard import DivergenceGuard
+from auvform_mj.sim.stages.link import Link
 from auvform_mj.sim.stages.observe import ObserveStage
 from auvform_mj.sim.stages.reference import FormationReference
 from auvform_mj.sim.stages.sense import Sensors
@@ -66,6 +68,9 @@ class Loop:
         self.sensors = Sensors(setup.scenarios, setup.form)
         self.reference = FormationReference(setup.leader_path, setup.apf, setup.initial_offsets(), setup.form,
                                             setup.followers, self.period)
+        # A batch shares one kind of link (batch_key): all formations have [communication] or none.
+        self.link = Link(setup.scenarios, setup.leader_path, self.period) if setup.scenario.communication else None
+        keys = [k for k in keys if self.link is not None or k not in LINK_SERIES]
         self.observe = ObserveStage(observer, context)
         self.control = ControlStage(controller, context)
         self.actuators = Actuators(setup.faults, setup.plant.ctrl_lo, setup.plant.ctrl_hi)
@@ -80,7 +85,9 @@ class Loop:
         """Sense, reference, observe and control at physics step ``k``."""
         eta_s, eta_dot_s = self.sensors.read(k, eta, eta_dot)
         psi_s = eta_s[:, 2]
-        eta_d, eta_d_dot, eta_d_ddot = self.reference.desired(t)
+        lead = None if self.link is None else self.link.receive(k // self.setup.control_every, t, eta_s,
+                                                                 eta_dot_s, self.ctl)
+        eta_d, eta_d_dot, eta_d_ddot = self.reference.desired(t, lead)
         x1, x2 = errors(eta_s, eta_dot_s, eta_d, eta_d_dot)
         F = earth_frame_drift(self.nominal, psi_s, rotate_t(psi_s, eta_dot_s) if self.sensors.active else nu)
         d_hat = self.observe.estimate(x2, self.period)
@@ -134,6 +141,8 @@ class Loop:
             "tau_cmd": self.tau_cmd, "tau_applied": tau_applied,
             "eta_sensed": c["eta_sensed"], "eta_dot_sensed": c["eta_dot_sensed"],
         }
+        if self.link is not None:
+            sample.update(self.link.sample(eta, c["eta_d"]))
         j = self.rec.store(t, sample)
         for f, e in enumerate(self.guard.ended):
             if e is None:
@@ -183,7 +192,7 @@ class Loop:
 
 
 def run_setup(setup: Setup, controller: Controller, observer: Observer, progress: Progress | None = None,
-              sinks: Sequence[Sequence[Sink]] = (), keys: Sequence[str] = tuple(SERIES)) -> list[Recording]:
+              sinks: Sequence[Sequence[Sink]] = (), keys: Sequence[str] = ALL_SERIES) -> list[Recording]:
     """Run a built setup with the given laws; one :class:`Recording` per formation.
 
     ``sinks`` holds one list of sinks per formation (or is empty).

@@ -61,6 +61,31 @@ def apf_spacing(scenario: Any) -> float | None:
 SPACING_BAND = 0.01
 
 
+#: Start of the late window, s: after the initial transient (observer RMS, formation error RMS).
+LATE_S = 10.0
+
+
+def link_metrics(t: np.ndarray, arrays: dict, i: int, tol: float) -> dict:
+    """Metrics of vehicle ``i`` over a ``[communication]`` link (its recording has the link series).
+
+    Returns:
+        ``link_age_mean_s`` and ``link_age_max_s`` (age of the leader information
+        it acted on), ``messages_lost``, ``formation_error_rms_m`` (RMS of the planar
+        formation error for ``t >= LATE_S``; ``None`` for a shorter run) and
+        ``formation_settling_time_s`` (first time after which the formation
+        error stays below ``output.settle_tol``; ``None`` if it does not).
+    """
+    age, err = arrays["link_age"][:, i], arrays["formation_error"][:, i]
+    late = t >= LATE_S
+    return {
+        "link_age_mean_s": float(np.mean(age)) if len(t) else None,
+        "link_age_max_s": float(np.max(age)) if len(t) else None,
+        "messages_lost": int(np.sum(arrays["link_lost"][:, i])),
+        "formation_error_rms_m": float(np.sqrt(np.mean(err[late] ** 2))) if late.any() else None,
+        "formation_settling_time_s": settling_time(t, err[:, None], tol) if len(t) else None,
+    }
+
+
 def compute(arrays: dict, scenario: Any, bounds: dict, diverged: dict | None = None) -> dict:
     """The ``metrics.json`` document of a run.
 
@@ -83,7 +108,7 @@ def compute(arrays: dict, scenario: Any, bounds: dict, diverged: dict | None = N
         dmin = min(float(np.min(np.linalg.norm(eta[:, i, :2] - eta[:, j, :2], axis=1))) for i, j in pairs)
     else:
         dmin = None
-    late = t >= 10.0
+    late = t >= LATE_S
     spacing = apf_spacing(scenario)
     vehicles = {}
     for i, (name, role) in enumerate(zip(names, roles)):
@@ -108,6 +133,8 @@ def compute(arrays: dict, scenario: Any, bounds: dict, diverged: dict | None = N
             "max_abs_x1_after_settling": None if after is None else float(after),
             "observer_rms": [float(x) for x in np.sqrt(np.mean(err**2, axis=0))] if late.any() else None,
         }
+        if "link_age" in arrays and role == "follower":  # only over a [communication] link
+            vehicles[name].update(link_metrics(t, arrays, i, tol))
     out = {
         "scenario": scenario.scenario.name,
         "duration_s": scenario.scenario.duration,
@@ -127,25 +154,32 @@ def _fmt(x: float | None, unit: str = "", digits: int = 4) -> str:
 
 
 def summary_table(metrics: dict, settle_tol: float | None = None) -> str:
-    """Per-vehicle settling times, final distance to the leader and observer RMS, as text.
+    """Per-vehicle settling times, final distance to the leader and observer RMS (and over a
+    ``[communication]`` link the message age, losses and formation error RMS), as text.
 
     Args:
         metrics: the ``metrics.json`` document.
         settle_tol: ``output.settle_tol``, named in the legend line (omitted if ``None``).
     """
-    rows = [("vehicle", "role", "settling", "spacing 1 %", "dist. to leader", "observer RMS (x, y, psi)")]
+    link = any("link_age_mean_s" in v for v in metrics["vehicles"].values())
+    rows: list[tuple[str, ...]] = [
+        ("vehicle", "role", "settling", "spacing 1 %", "dist. to leader", "observer RMS (x, y, psi)")
+        + (("msg age mean/max", "lost", "formation RMS") if link else ())]
     for name, v in metrics["vehicles"].items():
         rms = v["observer_rms"]
-        rows.append(
-            (
-                name,
-                v["role"],
-                _fmt(v["settling_time_s"], " s"),
-                _fmt(v.get("spacing_settling_time_s"), " s"),
-                _fmt(v["final_distance_to_leader_m"], " m", 6),
-                "-" if rms is None else ", ".join(f"{x:.2e}" for x in rms),
-            )
+        row: tuple[str, ...] = (
+            name,
+            v["role"],
+            _fmt(v["settling_time_s"], " s"),
+            _fmt(v.get("spacing_settling_time_s"), " s"),
+            _fmt(v["final_distance_to_leader_m"], " m", 6),
+            "-" if rms is None else ", ".join(f"{x:.2e}" for x in rms),
         )
+        if link:
+            row += ("-", "-", "-") if "link_age_mean_s" not in v else (
+                f"{_fmt(v['link_age_mean_s'])}/{_fmt(v['link_age_max_s'], ' s')}", str(v["messages_lost"]),
+                _fmt(v["formation_error_rms_m"], " m"))
+        rows.append(row)
     widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
     lines = ["  ".join(c.ljust(w) for c, w in zip(r, widths)).rstrip() for r in rows]
     lines.insert(1, "  ".join("-" * w for w in widths))

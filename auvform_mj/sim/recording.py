@@ -31,14 +31,30 @@ SERIES = {
     "eta_dot_sensed": "earth-frame velocity the controller sensed (noise, sample-and-hold)",
 }
 
+#: Per-vehicle series recorded only over a ``[communication]`` link, each ``(T, N)``: name -> meaning.
+LINK_SERIES = {
+    "link_age": "age of the leader information each vehicle acts on, s (0 for the leader)",
+    "link_lost": "messages addressed to the vehicle lost since the previous sample",
+    "formation_error": "planar distance from its place in the formation around the leader's true position, m",
+}
+
+#: Every series a run can record (the default ``keys`` of a loop; the link ones only where there is a link).
+ALL_SERIES = (*SERIES, *LINK_SERIES)
+
+
+def trailing_shape(key: str) -> tuple[int, ...]:
+    """Per-vehicle shape of a series: ``(3,)``, or ``()`` for a :data:`LINK_SERIES` one."""
+    return () if key in LINK_SERIES else (3,)
+
+
 #: ``sink(index, t, sample)`` after each recorded sample; ``sample`` maps each
-#: :data:`SERIES` name to an ``(N, 3)`` array, which a sink must not modify.
+#: recorded series name to an ``(N, 3)`` (or ``(N,)``) array, which a sink must not modify.
 Sink = Callable[[int, float, dict], None]
 
 
 @dataclass
 class Recording:
-    """Samples of a run: ``t`` ``(T,)`` and each recorded series ``(T, N, 3)``."""
+    """Samples of a run: ``t`` ``(T,)``; each recorded series ``(T, N, 3)`` or ``(T, N)`` (:func:`trailing_shape`)."""
 
     names: list[str]
     roles: list[str]
@@ -52,7 +68,8 @@ class Recording:
     def allocate(cls, names: Sequence[str], roles: Sequence[str], n_samples: int,
                  keys: Sequence[str] = tuple(SERIES)) -> Recording:
         n = len(names)
-        return cls(list(names), list(roles), np.zeros(n_samples), {k: np.zeros((n_samples, n, 3)) for k in keys})
+        return cls(list(names), list(roles), np.zeros(n_samples),
+                   {k: np.zeros((n_samples, n, *trailing_shape(k))) for k in keys})
 
     def store(self, t: float, sample: dict) -> int:
         """Append one sample; returns its index."""

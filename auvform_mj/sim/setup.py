@@ -39,10 +39,12 @@ def stack_gains(gains: Sequence[Any], rows: np.ndarray) -> Any:
 
 def batch_key(scn: Scenario) -> tuple:
     """Scenarios with equal keys can run in one batch (with ``formation.follower_repulsion``
-    off, or alone): same time grid, sensor rate and laws."""
+    off, or alone): same time grid, sensor rate and laws, and all with a ``[communication]``
+    link or all without (links of any settings batch together)."""
     s = scn.scenario
     return (s.timestep, s.duration, s.control_every, scn.output.log_every, scn.observer.kind,
-            scn.controller.kind, scn.sensors.velocity_rate, scn.formation.follower_repulsion)
+            scn.controller.kind, scn.sensors.velocity_rate, scn.formation.follower_repulsion,
+            scn.communication is not None)
 
 
 @dataclass
@@ -154,7 +156,8 @@ def build(scns: Scenario | Sequence[Scenario], chunk_bodies: int = 30) -> Setup:
     scns = [scns] if isinstance(scns, Scenario) else list(scns)
     if len({batch_key(s) for s in scns}) > 1:
         raise ValueError("scenarios in one batch must share timestep, duration, control_every, log_every, "
-                         "observer and controller kinds, sensors.velocity_rate and follower_repulsion")
+                         "observer and controller kinds, sensors.velocity_rate, follower_repulsion and "
+                         "whether they have [communication]")
     if len(scns) > 1 and scns[0].formation.follower_repulsion:
         raise ValueError("follower repulsion couples a formation's followers: run such scenarios one at a time")
     plant, names, roles, form_list = _plants(scns, chunk_bodies)

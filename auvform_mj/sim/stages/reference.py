@@ -3,7 +3,9 @@
 The leader's reference ``eta_l(t)`` and its derivatives come from its harmonic
 path; each follower's desired state is the leader's plus its APF offset
 ``delta_i``, whose flow (eqs. 5-9) is integrated here with forward Euler at the
-control rate. State: the offsets ``delta`` ``(n_followers, 2)``, m.
+control rate. Over a ``[communication]`` link (:mod:`.link`) a follower's
+``eta_l`` and its derivatives are instead its estimate from the last message
+it received. State: the offsets ``delta`` ``(n_followers, 2)``, m.
 """
 
 from __future__ import annotations
@@ -21,9 +23,16 @@ class FormationReference:
         self.path, self.apf, self.form, self.followers, self.period = path, apf, form, followers, period
         self.delta = np.asarray(delta0, dtype=float).reshape(-1, 2)
 
-    def desired(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """``(eta_d, eta_d', eta_d'')`` at time ``t``; advances the offsets by one control period."""
+    def desired(self, t: float, leader_estimate: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(eta_d, eta_d', eta_d'')`` at time ``t``; advances the offsets by one control period.
+
+        Args:
+            leader_estimate: ``None`` (every follower reads the leader's path), or each
+                follower's ``eta_l, eta_l', eta_l''`` from the link, ``(3, n_followers, 3)``.
+        """
         lead = self.path.evaluate(t, 2)[:, self.form]
+        if leader_estimate is not None:
+            lead[:, self.followers] = leader_estimate
         if len(self.delta):
             d1, d2 = apf_flow(self.delta, self.apf)
         else:
