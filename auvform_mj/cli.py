@@ -527,7 +527,8 @@ def cmd_report(args) -> int:
     from auvform_mj.sweeps import report as report_mod
 
     try:
-        paths, notes = report_mod.report(Path(args.sweep_dir), x=args.x, group=args.group)
+        paths, notes = report_mod.report(Path(args.sweep_dir), x=args.x, group=args.group, y=args.y or (),
+                                         facet=args.facet)
     except report_mod.ReportError as exc:
         raise UsageError(str(exc)) from None
     for path in paths:
@@ -654,6 +655,9 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--x", default="init_error_planar_m",
                     help="abscissa: a follower column suffix (default init_error_planar_m) or a varied key path")
     rp.add_argument("--group", help="categorical column for colours (default: the first choice(...) key)")
+    rp.add_argument("--y", action="append", metavar="COLUMN",
+                    help="also draw this per-follower column against --x (repeatable), e.g. formation_error_rms_m")
+    rp.add_argument("--facet", metavar="COLUMN", help="one panel per value of this column in the --y figures")
     rp.set_defaults(func=cmd_report)
     return p
 

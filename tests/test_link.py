@@ -302,3 +302,53 @@ def test_per_link_values_override_the_table_and_follow_it_otherwise():
     again = scn.replace("communication.latency", 2.0)
     assert [e.latency for e in again.communication.links] == [1.0, 2.0]
     assert load(scn.to_dict()) == scn
+
+
+# ------------------------------------------------------------------ outputs
+def test_run_folder_figure_and_rerun_events_of_a_link_run(tmp_path):
+    from rerun.chunk import RrdReader
+
+    from auvform_mj.outputs import plots, rerun_log
+
+    run = simulate(load("paper_case1_link", {"scenario.duration": 6.0}))
+    folder = run.save(tmp_path / "run")
+    back = type(run).load(folder)
+    for key in LINK_SERIES:
+        assert back.series[key].shape == (len(run.t), 3)
+        np.testing.assert_array_equal(back.series[key], run.series[key])
+    assert back.metrics == run.metrics
+    assert (folder / "figures").exists() is False
+    assert plots.plot_run(folder)[-1].name == "link_age_and_formation_error.png"
+    rrd = rerun_log.build_recording(folder)
+    ns, text = [], []
+    for chunk in RrdReader(rrd).stream():
+        if chunk.entity_path.lstrip("/") == "log/link":
+            rb = chunk.to_record_batch()
+            ns += rb.column("sim_time").cast("int64").to_pylist()
+            text += [r[0] for r in rb.column("TextLog:text").to_pylist()]
+    lost = run.series["link_lost"]
+    k, i = np.nonzero(lost[:, :2])  # the followers
+    # One event per (sample, follower) with a loss, at that sample's time, naming the follower.
+    assert sorted(ns) == sorted(np.round(run.t[k] * 1e9).astype(np.int64).tolist()) and len(ns) > 0
+    assert sorted(t.split(" to ")[1].split(" ")[0] for t in text) == sorted(run.names[j] for j in i)
+
+
+def test_sweep_rows_carry_the_link_columns_and_the_report_draws_them(tmp_path):
+    from auvform_mj.sweeps import report, sweep
+
+    base = load("paper_case1_link", {"scenario.duration": 1.5}).to_dict()
+    out, summary = sweep.sweep(base, grid=["communication.predict=hold,constant_velocity",
+                                           "communication.latency=0.0,0.3"], out=tmp_path / "sw", backend="serial")
+    rows = sweep.read_rows(out)
+    assert summary["counts"]["completed"] == 4
+    for r in rows:
+        alone = simulate(load(out / "samples" / f"{r['name']}.toml"))
+        for key in sweep.LINK_COLUMNS:
+            # The batched engine's row equals the sample run alone (as tests/test_batch.py: to 1e-9).
+            assert r[f"auv1.{key}"] == pytest.approx(alone.metrics["vehicles"]["auv1"][key], abs=1e-9), key
+    paths, _ = report.report(out, x="communication.latency", group="communication.predict",
+                             y=["formation_error_rms_m", "link_age_mean_s"], facet="communication.predict")
+    assert {p.name for p in paths} >= {"formation_error_rms_m_vs_communication_latency.png",
+                                       "link_age_mean_s_vs_communication_latency.png"}
+    with pytest.raises(report.ReportError, match="--y bogus: not a per-follower column"):
+        report.report(out, y=["bogus"])

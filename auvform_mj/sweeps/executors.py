@@ -20,8 +20,8 @@ from auvform_mj.sweeps.samples import Sample
 
 BACKENDS = ("serial", "process", "dask")
 
-#: The series :func:`result_row` reads; a batched sweep records only these.
-ROW_SERIES = ("eta", "x1", "d_hat", "d_true", "tau_cmd", "tau_applied")
+#: The series :func:`result_row` reads; a batched sweep records only these (the link ones only over a link).
+ROW_SERIES = ("eta", "x1", "d_hat", "d_true", "tau_cmd", "tau_applied", "link_age", "link_lost", "formation_error")
 
 #: Most formations in one batched loop, and so the most samples per task. Its
 #: recording holds every sample of :data:`ROW_SERIES` for every vehicle (a 60 s

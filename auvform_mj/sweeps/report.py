@@ -13,6 +13,10 @@ backend; every PNG is written whole or not at all. Into
                                       against ``x``
 ``observer_rms_vs_<key>.png``         observer error RMS (``t >= 10 s``)
                                       against each numeric varied key
+``<y>_vs_<x>.png``                    each requested per-follower column ``y``
+                                      (``--y``, e.g. ``formation_error_rms_m``)
+                                      against ``x``, one panel per value of
+                                      ``--facet``
 ====================================  =========================================
 
 ``x`` is a per-follower column suffix (default ``init_error_planar_m``, the
@@ -37,6 +41,7 @@ import io
 import json
 import math
 import re
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -59,6 +64,14 @@ DEFAULT_X = "init_error_planar_m"
 X_LABELS = {
     "init_error_planar_m": "initial position error |x1(0)| in the plane [m]",
     "init_error_norm": "initial error |x1(0)| over (x, y, psi) [m, rad]",
+}
+#: Axis labels with units for per-follower columns drawn as ``y`` (others: the column name).
+Y_LABELS = {
+    "formation_error_rms_m": "formation error RMS, t >= 10 s [m]",
+    "formation_settling_time_s": "formation error settling time [s]",
+    "link_age_mean_s": "mean age of the leader information [s]",
+    "link_age_max_s": "largest age of the leader information [s]",
+    "messages_lost": "messages lost",
 }
 _MARKERS = ("o", "s", "D", "v", "P", "*", "h", "<", ">", "p")
 _FAIL = "#d62728"
@@ -170,6 +183,8 @@ def key_label(key: str) -> str:
         tokens = [t for t in sweep_mod.parse_path(key) if isinstance(t, str)]
         if tokens[0] == "vehicles":
             field = schema.VEHICLE_FIELDS[tokens[1]]
+        elif tokens[0] == "communication":
+            field = (schema.LINK_FIELDS if "links" in tokens else schema.COMMUNICATION_FIELDS)[tokens[-1]]
         elif len(tokens) == 3 and tokens[0] in ("leader_path", "disturbance"):
             field = schema.TERM_FIELDS[tokens[2]]
         else:
@@ -401,13 +416,69 @@ def fig_observer(rows: list[dict], summary: dict, key: str, group: str | None, p
     return _save(fig, path)
 
 
-def report(sweep_dir: Path, x: str = DEFAULT_X, group: str | None = None) -> tuple[list[Path], list[str]]:
+def per_follower_columns() -> dict[str, str]:
+    """Every per-follower column suffix and its meaning (the link ones exist only over a link)."""
+    return {**sweep_mod.FOLLOWER_COLUMNS, **sweep_mod.LINK_COLUMNS}
+
+
+def fig_metric(rows: list[dict], summary: dict, x: str, y: str, group: str | None, facet: str | None,
+               path: Path) -> Path:
+    """Per-follower column ``y`` against ``x``: one panel per value of ``facet``, groups in colour,
+    followers by marker, joined in ``x``; a completed run without a value is a triangle at the top."""
+    fol = followers(rows)
+    if facet is None:
+        panels = [(None, list(range(len(rows))))]
+    else:
+        values = sorted({r.get(facet) for r in rows}, key=lambda v: (v is None, v))
+        panels = [(v, [i for i, r in enumerate(rows) if r.get(facet) == v]) for v in values]
+    ncol = min(len(panels), 4)
+    nrow = math.ceil(len(panels) / ncol)
+    fig, axes = plt.subplots(nrow, ncol, figsize=(4.2 * ncol + 2.5, 3.8 * nrow), layout="constrained",
+                             sharex=True, sharey=True, squeeze=False)
+    vals: list = []
+    for p, (value, members) in enumerate(panels):
+        ax = axes.flat[p]
+        top = blended_transform_factory(ax.transData, ax.transAxes)
+        for gi, (glabel, idx) in enumerate(_groups(rows, group)):
+            idx = [i for i in idx if i in set(members)]
+            for vi, v in enumerate(fol):
+                xs = _x_values(rows, x, v)
+                label = glabel if len(fol) == 1 else f"{glabel}, {v}"
+                vals += _draw(ax, *_points(rows, idx, xs, f"{v}.{y}"), vi, gi, label if p == 0 else "", line=True)
+                never = [xs[i] for i in idx if xs[i] is not None and not _failed(rows[i])
+                         and rows[i].get(f"{v}.{y}") is None]
+                if never:
+                    ax.scatter(never, [0.96 - 0.03 * gi] * len(never), marker="^", color=_colour(gi), s=40,
+                               edgecolors="black", linewidths=0.6, transform=top, clip_on=False)
+        if value is not None:
+            ax.set_title(f"{short_key(facet or '')} = {value}", fontsize=10)
+        ax.grid(True, which="both", alpha=0.3)
+    for ax in axes.flat[len(panels):]:
+        ax.set_visible(False)
+    _set_yscale(axes.flat[0], vals)
+    _set_xscale(axes.flat[0], [a for v in fol for a in _x_values(rows, x, v)])
+    for ax in axes[-1]:
+        ax.set_xlabel(_x_label(x))
+    for ax in axes[:, 0]:
+        ax.set_ylabel(Y_LABELS.get(y, y))
+    handles, labels = axes.flat[0].get_legend_handles_labels()
+    if handles:
+        fig.legend(handles, labels, fontsize=8, loc="outside right center", title="triangle at top: no value",
+                   title_fontsize=7)
+    fig.suptitle(_title(y, rows, summary))
+    return _save(fig, path)
+
+
+def report(sweep_dir: Path, x: str = DEFAULT_X, group: str | None = None, y: Sequence[str] = (),
+           facet: str | None = None) -> tuple[list[Path], list[str]]:
     """Write the figures of a sweep folder into ``<sweep_dir>/figures/``.
 
     Args:
         sweep_dir: a folder written by ``auvform sweep``.
         x: abscissa of the settling and thrust figures (module docstring).
         group: categorical column for colours (default: :func:`default_group`).
+        y: per-follower column suffixes to draw against ``x`` (:func:`fig_metric`).
+        facet: a column whose values each get their own panel in those figures.
 
     Returns:
         ``(written PNG paths, notes on figures left out and why)``.
@@ -425,6 +496,14 @@ def report(sweep_dir: Path, x: str = DEFAULT_X, group: str | None = None) -> tup
     if group is not None and group not in sweep_mod.columns(rows):
         raise ReportError(f"--group {group}: no such column")
     group = group or default_group(summary, rows)
+    if facet is not None and facet not in sweep_mod.columns(rows):
+        raise ReportError(f"--facet {facet}: no such column")
+    known = per_follower_columns()
+    for col in y:
+        if col not in known:
+            raise ReportError(f"--y {col}: not a per-follower column; expected one of {', '.join(known)}")
+        if not any(f"{v}.{col}" in r for r in rows for v in followers(rows)):
+            raise ReportError(f"--y {col}: no row has it (the link columns need a [communication] table)")
     out = Path(sweep_dir) / FIGURES
     paths = [
         fig_settling(rows, summary, x, group, out / f"settling_vs_{_slug(x)}.png"),
@@ -440,4 +519,6 @@ def report(sweep_dir: Path, x: str = DEFAULT_X, group: str | None = None) -> tup
             notes.append(f"observer_rms_vs_{_slug(key)}.png: no run reaches t = 10 s, so there is no observer RMS")
         else:
             paths.append(p)
+    for col in y:
+        paths.append(fig_metric(rows, summary, x, col, group, facet, out / f"{col}_vs_{_slug(x)}.png"))
     return paths, notes

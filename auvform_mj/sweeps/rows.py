@@ -41,6 +41,17 @@ FOLLOWER_COLUMNS = {
     "init_error_norm": "|x1(0)| over (x, y, psi), Euclidean (m and rad mixed)",
 }
 
+#: Per-follower columns of a run over a ``[communication]`` link (absent without one;
+#: :func:`auvform_mj.sim.metrics.link_metrics`): suffix -> meaning and unit.
+LINK_COLUMNS = {
+    "link_age_mean_s": "mean age of the leader information the follower acted on, s",
+    "link_age_max_s": "largest such age, s",
+    "messages_lost": "messages to the follower lost over the run",
+    "formation_error_rms_m": "RMS planar distance from its place in the formation (true leader) for t >= 10 s, m",
+    "formation_settling_time_s": "first time after which the formation error < output.settle_tol to the end, s; "
+                                 "null if never or diverged",
+}
+
 #: Sample-level columns besides the varied key paths and the per-follower ones.
 ROW_COLUMNS = {
     "index": "sample index",
@@ -86,12 +97,12 @@ def result_row(arrays: dict, scn: dict, bounds: dict, diverged: dict | None) -> 
         diverged: ``None`` or the run's divergence record ``{t, vehicle, message}``.
 
     Returns:
-        ``<follower>.<column>`` for every :data:`FOLLOWER_COLUMNS` suffix and
-        each follower, ``bound_T_s`` and the status columns. Settling time and
-        max error after settling are those of ``metrics.json``
-        (:func:`auvform_mj.sim.metrics.compute`), except that a diverged run has
-        none: the record stops at the divergence, so whatever it shows before
-        is not settling.
+        ``<follower>.<column>`` for every :data:`FOLLOWER_COLUMNS` suffix (and
+        over a link every :data:`LINK_COLUMNS` one) and each follower,
+        ``bound_T_s`` and the status columns. Settling time and max error after
+        settling are those of ``metrics.json`` (:func:`auvform_mj.sim.metrics.compute`),
+        except that a diverged run has none: the record stops at the divergence,
+        so whatever it shows before is not settling.
     """
     from auvform_mj.sim import metrics as metrics_mod
 
@@ -110,6 +121,10 @@ def result_row(arrays: dict, scn: dict, bounds: dict, diverged: dict | None) -> 
         x10 = arrays["x1"][0, i] if len(arrays["t"]) else None
         row[p + "init_error_planar_m"] = None if x10 is None else float(math.hypot(x10[0], x10[1]))
         row[p + "init_error_norm"] = None if x10 is None else float(np.linalg.norm(x10))
+        if "link_age_mean_s" in v:
+            row.update({p + k: v[k] for k in LINK_COLUMNS})
+            if diverged:
+                row[p + "formation_settling_time_s"] = None
     row["bound_T_s"] = float(bounds["T"])
     row["diverged"] = diverged is not None
     row["diverged_t"] = None if diverged is None else float(diverged["t"])

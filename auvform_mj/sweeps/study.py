@@ -17,6 +17,10 @@ writes its figures into ``<out>/<sweep name>/figures/``::
     set = { "scenario.duration" = 30.0 }
     grid = ["controller.kind=nfftsm,pd,smc,ntsm"]
     report = { x = "init_error_planar_m", group = "controller.kind" }
+
+``report`` may also list ``y``, per-follower columns drawn against ``x``
+(``y = ["formation_error_rms_m"]``), and ``facet``, a column whose values
+get one panel each in those figures.
 """
 
 from __future__ import annotations
@@ -129,7 +133,8 @@ def run(
         log(sweep_mod.summary_text(summary, folder))
         status = worst(status, sweep_mod.exit_status(summary))
         rep = sw.get("report", {})
-        written, notes = report_mod.report(folder, rep.get("x", report_mod.DEFAULT_X), rep.get("group"))
+        written, notes = report_mod.report(folder, rep.get("x", report_mod.DEFAULT_X), rep.get("group"),
+                                           rep.get("y", ()), rep.get("facet"))
         for p in written:
             log(f"  figure: {p}")
         for note in notes:

@@ -168,6 +168,7 @@ from auvform_mj.sweeps.rows import (
     BASE,
     FOLLOWER_COLUMNS,
     JOURNAL,
+    LINK_COLUMNS,
     PARQUET,
     ROW_COLUMNS,
     SAMPLES,
@@ -198,9 +199,10 @@ from auvform_mj.sweeps.samples import (
 from auvform_mj.sweeps.workers import WorkerPoolError
 
 __all__ = [
-    "BACKENDS", "BASE", "DISTRIBUTIONS", "FOLLOWER_COLUMNS", "JOURNAL", "MAX_BATCH", "MAX_SAMPLES", "PARQUET",
-    "ROW_COLUMNS", "ROW_SERIES", "SAMPLES", "SUMMARY", "Base", "Dist", "Grid", "Journal", "Sample", "SamplePlan",
-    "SweepIOError", "SweepInterrupted", "SweepProgress", "SweepRun", "SweepSpecError", "Vary", "WorkerPoolError",
+    "BACKENDS", "BASE", "DISTRIBUTIONS", "FOLLOWER_COLUMNS", "JOURNAL", "LINK_COLUMNS", "MAX_BATCH", "MAX_SAMPLES",
+    "PARQUET", "ROW_COLUMNS", "ROW_SERIES", "SAMPLES", "SUMMARY", "Base", "Dist", "Grid", "Journal", "Sample",
+    "SamplePlan", "SweepIOError", "SweepInterrupted", "SweepProgress", "SweepRun", "SweepSpecError", "Vary",
+    "WorkerPoolError",
     "as_base", "check_backend", "check_leaf", "columns", "connect", "default_workers", "error_row", "exit_status",
     "get_value", "linked", "make_samples", "parse_dist", "parse_grid", "parse_grid_values", "parse_path",
     "parse_vary", "plan_samples", "read_raw", "read_rows", "result_row", "run_batched", "run_chunk",
