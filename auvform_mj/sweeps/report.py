@@ -431,7 +431,7 @@ def fig_metric(rows: list[dict], summary: dict, x: str, y: str, group: str | Non
     else:
         values = sorted({r.get(facet) for r in rows}, key=lambda v: (v is None, v))
         panels = [(v, [i for i, r in enumerate(rows) if r.get(facet) == v]) for v in values]
-    ncol = min(len(panels), 4)
+    ncol = math.ceil(math.sqrt(len(panels)))  # 4 panels: 2 x 2
     nrow = math.ceil(len(panels) / ncol)
     fig, axes = plt.subplots(nrow, ncol, figsize=(4.2 * ncol + 2.5, 3.8 * nrow), layout="constrained",
                              sharex=True, sharey=True, squeeze=False)
