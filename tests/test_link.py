@@ -352,3 +352,14 @@ def test_sweep_rows_carry_the_link_columns_and_the_report_draws_them(tmp_path):
                                        "link_age_mean_s_vs_communication_latency.png"}
     with pytest.raises(report.ReportError, match="--y bogus: not a per-follower column"):
         report.report(out, y=["bogus"])
+
+
+def test_the_budget_counts_the_link_series():
+    from auvform_mj.sim import budget
+    from auvform_mj.sim.recording import ALL_SERIES, Recording
+
+    scn = load("paper_case1_link", {"scenario.duration": 0.37, "output.log_every": 7})
+    b = budget.estimate(scn)
+    rec = Recording.allocate(list(scn.names), list(scn.roles), b.n_samples, ALL_SERIES)
+    assert b.recording_bytes == rec.t.nbytes + sum(v.nbytes for v in rec.series.values())
+    assert budget.estimate(scn.to_dict()) == b and b.n_link_series == len(LINK_SERIES)

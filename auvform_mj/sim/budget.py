@@ -4,7 +4,9 @@ Pure arithmetic on a resolved scenario (no MuJoCo), so ``auvform check`` and
 ``auvform run`` refuse an absurd request before allocating anything:
 
 - the **recording** is preallocated by the loop: ``samples x vehicles x
-  series x 3`` float64 values, ``samples = n_steps // log_every + 1``;
+  series x 3`` float64 values, ``samples = n_steps // log_every + 1`` (and
+  over a ``[communication]`` link ``samples x vehicles x 3`` more, its
+  ``(T, N)`` series);
 - the **steps** bound the wall time (about 230 us per step for three vehicles
   on one core, so :data:`DEFAULT_MAX_STEPS` = 1e8 steps is about 6 hours).
 
@@ -31,6 +33,9 @@ FOLDER_OVERHEAD = 1 << 20
 #: The recorded series, ``SERIES`` of :mod:`auvform_mj.sim.loop` (16); kept as a
 #: number here so that this module needs no simulation import.
 N_SERIES = 16
+#: The ``(samples, vehicles)`` series of a run over a ``[communication]`` link
+#: (``LINK_SERIES`` of :mod:`auvform_mj.sim.recording`).
+N_LINK_SERIES = 3
 
 
 class BudgetError(ValueError):
@@ -53,17 +58,19 @@ class Budget:
         n_samples: recorded samples (``t = 0`` included).
         n_vehicles: vehicles.
         n_series: recorded series of shape ``(samples, vehicles, 3)``.
+        n_link_series: recorded series of shape ``(samples, vehicles)`` (a link's).
     """
 
     n_steps: int
     n_samples: int
     n_vehicles: int
     n_series: int = N_SERIES
+    n_link_series: int = 0
 
     @property
     def recording_bytes(self) -> int:
-        """The loop's preallocated recording: ``samples x vehicles x series x 3 x 8`` bytes, plus ``t``."""
-        return self.n_samples * (self.n_vehicles * self.n_series * 3 + 1) * 8
+        """The loop's preallocated recording: ``samples x vehicles x (3 series + link series) x 8`` B, plus ``t``."""
+        return self.n_samples * (self.n_vehicles * (self.n_series * 3 + self.n_link_series) + 1) * 8
 
     @property
     def folder_bytes(self) -> int:
@@ -76,7 +83,9 @@ def estimate(scn: Any) -> Budget:
     h = _get(scn, "scenario", "timestep")
     n_steps = round(_get(scn, "scenario", "duration") / h)
     log_every = _get(scn, "output", "log_every")
-    return Budget(n_steps, n_steps // log_every + 1, len(_get(scn, "vehicles")))
+    link = scn.get("communication") if isinstance(scn, dict) else scn.communication
+    return Budget(n_steps, n_steps // log_every + 1, len(_get(scn, "vehicles")),
+                  n_link_series=0 if link is None else N_LINK_SERIES)
 
 
 def available_memory() -> int | None:

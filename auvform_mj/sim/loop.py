@@ -31,7 +31,7 @@ import numpy as np
 from auvform_mj.core.hydrodynamics import earth_frame_drift
 from auvform_mj.core.primitives import rotate_t, wrap_angle
 from auvform_mj.laws.protocols import Controller, LawContext, Observer
-from auvform_mj.sim.recording import ALL_SERIES, LINK_SERIES, Recording, Sink
+from auvform_mj.sim.recording import ALL_SERIES, LINK_SERIES, SERIES, Recording, Sink  # noqa: F401 (SERIES: re-exported)
 from auvform_mj.sim.setup import Setup
 from auvform_mj.sim.stages.actuate import Actuators
 from auvform_mj.sim.stages.control import ControlStage
