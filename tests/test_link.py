@@ -305,32 +305,44 @@ def test_per_link_values_override_the_table_and_follow_it_otherwise():
 
 
 # ------------------------------------------------------------------ outputs
-def test_run_folder_figure_and_rerun_events_of_a_link_run(tmp_path):
+def _link_events(rrd):
+    """``(times ns, texts)`` of the ``log/link`` events of a recording."""
     from rerun.chunk import RrdReader
 
-    from auvform_mj.outputs import plots, rerun_log
-
-    run = simulate(load("paper_case1_link", {"scenario.duration": 6.0}))
-    folder = run.save(tmp_path / "run")
-    back = type(run).load(folder)
-    for key in LINK_SERIES:
-        assert back.series[key].shape == (len(run.t), 3)
-        np.testing.assert_array_equal(back.series[key], run.series[key])
-    assert back.metrics == run.metrics
-    assert (folder / "figures").exists() is False
-    assert plots.plot_run(folder)[-1].name == "link_age_and_formation_error.png"
-    rrd = rerun_log.build_recording(folder)
     ns, text = [], []
     for chunk in RrdReader(rrd).stream():
         if chunk.entity_path.lstrip("/") == "log/link":
             rb = chunk.to_record_batch()
             ns += rb.column("sim_time").cast("int64").to_pylist()
             text += [r[0] for r in rb.column("TextLog:text").to_pylist()]
-    lost = run.series["link_lost"]
-    k, i = np.nonzero(lost[:, :2])  # the followers
+    order = np.argsort(ns, kind="stable")
+    return [ns[j] for j in order], [text[j] for j in order]
+
+
+def test_run_folder_figure_and_rerun_events_of_a_link_run(tmp_path):
+    import rerun as rr
+
+    from auvform_mj.outputs import plots, rerun
+
+    scn = load("paper_case1_link", {"scenario.duration": 6.0})
+    rec = rr.RecordingStream(rerun.APP_ID, recording_id="link-live-test")
+    rec.save(tmp_path / "live.rrd")
+    live = rerun.LiveStream(rec, rerun.Scene.from_scenario(scn, scn.to_toml()), period_s=0.0, budget=None)
+    run = simulate(scn, sinks=(live,))
+    live.close(run.metrics)
+    folder = run.save(tmp_path / "run")
+    back = type(run).load(folder)
+    for key in LINK_SERIES:
+        assert back.series[key].shape == (len(run.t), 3)
+        np.testing.assert_array_equal(back.series[key], run.series[key])
+    assert back.metrics == run.metrics
+    assert plots.plot_run(folder)[-1].name == "link_age_and_formation_error.png"
+    ns, text = _link_events(rerun.build_recording(folder))
+    k, i = np.nonzero(run.series["link_lost"][:, :2])  # the followers
     # One event per (sample, follower) with a loss, at that sample's time, naming the follower.
-    assert sorted(ns) == sorted(np.round(run.t[k] * 1e9).astype(np.int64).tolist()) and len(ns) > 0
+    assert ns == sorted(np.round(run.t[k] * 1e9).astype(np.int64).tolist()) and len(ns) > 0
     assert sorted(t.split(" to ")[1].split(" ")[0] for t in text) == sorted(run.names[j] for j in i)
+    assert _link_events(tmp_path / "live.rrd") == (ns, text)  # the live stream sends the same
 
 
 def test_sweep_rows_carry_the_link_columns_and_the_report_draws_them(tmp_path):

@@ -18,6 +18,8 @@ vehicles whose role is ``follower``, AUV1 and AUV2 in the paper):
 ``fig11_disturbance_<name>.png``   ``d_hat`` against ``d_true``, 1st follower [11]
 ``fig12_disturbance_<name>.png``   the same, 2nd follower [12] (and so on)
 ``figS_sliding_variable.png``      sliding variable ``S`` (eq. 32) of the followers
+``link_age_and_formation_error``   over a ``[communication]`` link: message
+``.png``                           age and formation error (:func:`draw_link`)
 =================================  ==========================================
 
 Across several runs of the same formation (the paper's three initial-condition
@@ -59,6 +61,8 @@ from auvform_mj.outputs.style import VEHICLE_COLOURS, vehicle_colour, vehicle_rg
 FIGURES = "figures"
 #: The sliding-variable figure (no number: the paper does not plot S).
 SLIDING = "figS_sliding_variable.png"
+#: The figure of a run over a ``[communication]`` link (:func:`draw_link`).
+LINK = "link_age_and_formation_error.png"
 
 #: Line styles of the runs in a comparison (Figs. 4-7): colour, dash.
 CASE_STYLES = (("#000000", "-"), ("#d62728", "--"), ("#1f77b4", ":"), ("#2ca02c", "-."), ("#9467bd", (0, (5, 1, 1, 1))))
@@ -622,6 +626,44 @@ def draw_disturbance(run: Run, i: int):
     return fig
 
 
+def draw_link(run: Run):
+    """Over a ``[communication]`` link: the age of the leader information each follower acts on
+    (top; a red cross at a sample after which a message to it was lost) and its formation error
+    (bottom, log): its planar distance from its place around the leader's true position."""
+    age, lost, err, t = run.series["link_age"], run.series["link_lost"], run.series["formation_error"], run.t
+    F = [f for f in run.followers if f != run.leader]
+    onsets = run.onsets(F)
+    rng = [(float(t[0]), float(t[-1]))]
+    fig, axes, strips = _time_axes(2, 1, f"Leader messages and the formation ({run.name})",
+                                   strip=_needs_strip(onsets, rng))
+    for k, i in enumerate(F):
+        dash = FOLLOWER_DASHES[k % len(FOLLOWER_DASHES)]
+        axes[0, 0].plot(t, age[:, i], color=vehicle_colour(i), lw=1.1, ls=dash, label=run.names[i])
+        gone = lost[:, i] > 0
+        axes[0, 0].plot(t[gone], age[gone, i], ls="none", marker="x", ms=5, color="#d62728",
+                        label="message lost" if k == 0 and gone.any() else None)
+        axes[1, 0].plot(t, _log_abs(err[:, i]), color=vehicle_colour(i), lw=1.1, ls=dash, label=run.names[i])
+    axes[0, 0].set_ylabel("message age [s]")
+    axes[1, 0].set_ylabel("formation error [m]")
+    axes[1, 0].set_yscale("log")
+    pos = err[:, F][err[:, F] > 0]
+    if len(pos):  # the error starts at 0 (followers on their slots): keep that sample off the scale
+        axes[1, 0].set_ylim(bottom=max(float(np.percentile(pos, 1)) / 3.0, LOG_FLOOR))
+    axes[1, 0].set_xlabel("time [s]")
+    for ax in axes[:, 0]:
+        _mark_faults(ax, onsets, *rng[0])
+        ax.set_xlim(*rng[0])
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8, loc="upper right")
+    _finish(fig, axes, strips, onsets, rng)
+    return fig
+
+
+def fig_link(run: Run, path: Path) -> Path:
+    """The link figure to ``path`` (:func:`draw_link`)."""
+    return _save(draw_link(run), path)
+
+
 def fig_trajectories(run: Run, path: Path, instants: int = 5) -> Path:
     """Fig. 2 to ``path`` (:func:`draw_trajectories`)."""
     return _save(draw_trajectories(run, instants), path)
@@ -654,7 +696,7 @@ def fig_sliding(run: Run, path: Path) -> Path:
 
 # --------------------------------------------------------------- entry points
 def plot_run(folder: Path | Run, out: Path | None = None) -> list[Path]:
-    """Write the per-run figures (Figs. 2, 3, 8-12 and the sliding variable) of a run folder.
+    """Write the per-run figures (Figs. 2, 3, 8-12, the sliding variable and over a link :func:`draw_link`).
 
     Args:
         folder: the run folder (or a :class:`Run` already loaded from it).
@@ -675,6 +717,8 @@ def plot_run(folder: Path | Run, out: Path | None = None) -> list[Path]:
     for k, i in enumerate(run.followers):
         paths.append(fig_disturbance(run, i, out / f"fig{11 + k:02d}_disturbance_{run.names[i]}.png"))
     paths.append(fig_sliding(run, out / SLIDING))
+    if "link_age" in run.series:  # a [communication] link
+        paths.append(fig_link(run, out / LINK))
     return paths
 
 

@@ -78,9 +78,14 @@ name, ``<f>`` a follower's, ``<c>`` one of ``x, y, psi`` (earth frame) and
 ``plots/reference/bound_T/<group>[/<c>]``       vertical line at the fixed-time bound ``T``
                                                 (metrics.json ``bounds_s.T``), drawn only when
                                                 ``T`` lies within the run
+``plots/link/age/<f>``                          over a ``[communication]`` link: the age of the
+                                                leader information the follower acts on, s
+``plots/link/formation_error/<f>``              and its formation error, m (a "Link" tab)
 ``log/events``                                  TextLog: fault onsets (at the step time ``k h`` the
                                                 loop applies them, ``core.faults``),
                                                 the bound ``T``, a divergence
+``log/link``                                    TextLog (WARN): each sample after which a message
+                                                to a follower was lost
 ``log/summary``                                 TextLog: the end-of-run summary, at the last sample
 ``scenario``, ``summary``                       TextDocuments: resolved scenario, run summary
 ==============================================  =====================================================
@@ -116,6 +121,7 @@ from auvform_mj.outputs.rerun.live import (
 from auvform_mj.outputs.rerun.scene import PATH_DT, Hull, Scene, compiled_model, hull_from_model
 from auvform_mj.outputs.rerun.senders import (
     APP_ID,
+    LINK_LOGGED,
     LOGGED,
     RRD,
     TRAIL_DT,
@@ -136,7 +142,8 @@ from auvform_mj.outputs.rerun.viewer import (
 )
 
 __all__ = [
-    "APP_ID", "CONNECT_TIMEOUT_S", "LIVE_BUDGET", "LIVE_PERIOD_S", "LOGGED", "MODES", "PATH_DT", "RRD", "TIMELINE",
+    "APP_ID", "CONNECT_TIMEOUT_S", "LIVE_BUDGET", "LIVE_PERIOD_S", "LINK_LOGGED", "LOGGED", "MODES", "PATH_DT", "RRD",
+    "TIMELINE",
     "TRAIL_DT", "TRAIL_S", "Hull", "LiveStream", "Output", "Scene", "ScreenshotError", "ViewerError", "_ns",
     "blueprint", "build_recording", "check_screenshot_support", "compiled_model", "distances", "hull_from_model",
     "open_viewer", "parse_target", "resolve_recording", "save_run", "screenshot", "spawn_local_viewer",

@@ -52,6 +52,9 @@ def blueprint(scene: Scene, active_tab: int = 0):
     fig11 = rrb.Grid(*[series(f"/plots/disturbance/{v}/{c}", f"{v} d {c} ({_ACC_UNITS[c]})")
                        for v in scene.names for c in AXES], grid_columns=3, name="Figs. 11-12: d_hat vs d")
     sliding = rrb.Vertical(*per_component("s", "S", _RATE_UNITS), name="S (eq. 32)")
+    link = [rrb.Vertical(series("/plots/link/age", "age of the leader information (s)"),
+                         series("/plots/link/formation_error", "formation error (m)"), name="Link")
+            ] if scene.link else []
     docs = rrb.Horizontal(rrb.TextDocumentView(origin="/scenario", name="scenario.toml"),
                           rrb.TextDocumentView(origin="/summary", name="summary"), name="Scenario")
     # Look steeply down on the plane (about 65 deg), so the formation reads like Fig. 2.
@@ -64,7 +67,7 @@ def blueprint(scene: Scene, active_tab: int = 0):
         row_shares=[4, 1],
     )
     # Following: a live run shows its newest sample; a saved one opens on its end, plots complete.
-    tabs = rrb.Tabs(fig3, fig8, fig9, fig10, fig11, sliding, docs, name="Paper figures",
+    tabs = rrb.Tabs(fig3, fig8, fig9, fig10, fig11, sliding, *link, docs, name="Paper figures",
                     active_tab=active_tab)
     return rrb.Blueprint(
         rrb.Horizontal(left, tabs, column_shares=[2, 3]),

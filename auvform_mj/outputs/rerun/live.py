@@ -23,7 +23,15 @@ import numpy as np
 
 from auvform_mj.outputs.rerun.blueprint import blueprint
 from auvform_mj.outputs.rerun.scene import Scene
-from auvform_mj.outputs.rerun.senders import LOGGED, _send_closing, _send_rows, _send_static, _stream, save_run
+from auvform_mj.outputs.rerun.senders import (
+    LINK_LOGGED,
+    LOGGED,
+    _send_closing,
+    _send_rows,
+    _send_static,
+    _stream,
+    save_run,
+)
 
 MODES = ("save", "spawn", "connect")
 _URL_SCHEMES = ("rerun://", "rerun+http://", "rerun+https://")  # what rec.connect_grpc accepts
@@ -91,6 +99,7 @@ class LiveStream:
         n = scene.scenario.n_steps // int(scene.scenario.output.log_every) + 1
         self.t = np.zeros(n)
         self.series = {k: np.zeros((n, len(scene.names), 3)) for k in LOGGED}
+        self.series.update({k: np.zeros((n, len(scene.names))) for k in LINK_LOGGED if scene.link})
         self.count = self.sent = 0
         self._next = time.perf_counter()
         rec.send_recording_name(scene.scenario.name)
@@ -98,7 +107,7 @@ class LiveStream:
 
     def __call__(self, index: int, t: float, sample: dict) -> None:
         self.t[index] = t
-        for k in LOGGED:
+        for k in self.series:
             self.series[k][index] = sample[k]
         self.count = index + 1
         start = time.perf_counter()

@@ -284,6 +284,11 @@ class Scene:
             spacing=spacing, notes=notes,
         )
 
+    @property
+    def link(self) -> bool:
+        """The run has a ``[communication]`` link (and its ``(T, N)`` series)."""
+        return self.scenario.communication is not None
+
     def fault_events(self) -> list[tuple[float, str]]:
         """Fault onsets within the run: ``(t, message)`` at the step time ``k h`` the loop
         applies them (:func:`auvform_mj.core.faults.fault_events`), identical events merged

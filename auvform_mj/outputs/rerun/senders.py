@@ -25,6 +25,8 @@ RRD = "run.rrd"
 TRAIL_S, TRAIL_DT = 20.0, 0.1
 #: Series the recording reads, each ``(T, N, 3)`` (see ``simulation.SERIES``).
 LOGGED = ("eta", "eta_d", "x1", "x2", "s", "d_hat", "d_true", "tau_cmd", "tau_applied")
+#: Series of a run over a ``[communication]`` link, each ``(T, N)`` (``recording.LINK_SERIES``).
+LINK_LOGGED = ("link_age", "link_lost", "formation_error")
 
 _SAND_RGB = style.rgb8(style.SAND[:3])
 _REF_RGB = style.rgb8(style.REFERENCE)
@@ -174,6 +176,28 @@ def _send_rows(rr, rec, scene: Scene, t: np.ndarray, s: dict, lo: int, hi: int) 
             for key, leaf in (("tau_cmd", "cmd"), ("tau_applied", "applied")):
                 rec.send_columns(f"plots/tau/{v}/{ch}/{leaf}", indexes=idx,
                                  columns=rr.Scalars.columns(scalars=s[key][lo:hi, i, j]))
+    if scene.link:
+        _send_link(rr, rec, scene, t, s, lo, hi)
+
+
+def _send_link(rr, rec, scene: Scene, t: np.ndarray, s: dict, lo: int, hi: int) -> None:
+    """Message age and formation error per follower, and each sample after which a message was lost."""
+    idx = _time(rr, t[lo:hi])
+    rows = []
+    for i in scene.followers:
+        v = scene.names[i]
+        rec.send_columns(f"plots/link/age/{v}", indexes=idx,
+                         columns=rr.Scalars.columns(scalars=s["link_age"][lo:hi, i]))
+        rec.send_columns(f"plots/link/formation_error/{v}", indexes=idx,
+                         columns=rr.Scalars.columns(scalars=s["formation_error"][lo:hi, i]))
+        for k in lo + np.flatnonzero(s["link_lost"][lo:hi, i] > 0):
+            n = int(s["link_lost"][k, i])
+            rows.append((float(t[k]), f"{n} message{'s' if n > 1 else ''} to {v} lost; it acts on leader "
+                                      f"information {s['link_age'][k, i]:.2f} s old"))
+    if rows:
+        rows.sort()
+        rec.send_columns("log/link", indexes=_time(rr, np.array([r[0] for r in rows])),
+                         columns=rr.TextLog.columns(text=[r[1] for r in rows], level=["WARN"] * len(rows)))
 
 
 def _send_closing(rr, rec, scene: Scene, t: np.ndarray, s: dict, metrics: dict | None) -> None:
@@ -222,7 +246,7 @@ def _check_arrays(scene: Scene, arrays: dict) -> None:
     names = [str(x) for x in arrays["names"]]
     if names != scene.names:
         raise ValueError(f"timeseries.npz vehicles {names} differ from scenario.toml's {scene.names}")
-    missing = [k for k in LOGGED if k not in arrays]
+    missing = [k for k in LOGGED + (LINK_LOGGED if scene.link else ()) if k not in arrays]
     if missing:
         raise ValueError(f"timeseries.npz lacks {', '.join(missing)}")
 
