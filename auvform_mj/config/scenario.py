@@ -87,7 +87,7 @@ def resolve(data: dict, base_dir: Path | None = None) -> dict:
     if "communication" in data:  # absent: the ideal link (followers read the leader's path itself)
         vehicles: list[dict] = out.pop("vehicles")  # type: ignore[assignment]
         out["communication"] = _communication(data["communication"], out, vehicles)
-        out["vehicles"] = vehicles
+        out["vehicles"] = vehicles  # type: ignore[assignment]
     _check_event_steps(out)
     return out
 
