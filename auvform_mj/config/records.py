@@ -62,6 +62,13 @@ class Series3:
 
 
 @dataclass(frozen=True)
+class LeaderPath(Series3):
+    """``[leader_path]``: the terms, and where the heading comes from: ``"given"`` (``psi``) or ``"course"``."""
+
+    heading: str = "given"
+
+
+@dataclass(frozen=True)
 class DisturbanceSettings(Series3):
     """``[disturbance]``: ``w(t)`` in acceleration units per axis, and a constant earth-frame current, m/s."""
 
@@ -83,6 +90,7 @@ class FormationSettings:
     b: float
     c: float
     follower_repulsion: bool
+    frame: str = "earth"  # offsets in the "earth" frame (the paper) or the "leader" frame
 
 
 @dataclass(frozen=True)
@@ -129,6 +137,20 @@ class FaultSettings:
     effectiveness: Vec3
     bias: Vec3
     events: tuple[FaultEvent, ...]
+
+
+@dataclass(frozen=True)
+class WarningSettings:
+    """``[warnings]``: the threshold of each plausibility warning (``auvform_mj/sim/plausibility.py``)."""
+
+    saturation_share: float
+    min_clearance: float
+    formation_error: float
+    formation_after: float | str  # s, or "bound"
+    max_acceleration: float
+    backwards_share: float
+    sideways_share: float
+    min_speed: float
 
 
 @dataclass(frozen=True)
@@ -253,7 +275,8 @@ def records(resolved: dict) -> dict[str, Any]:
     return {
         "scenario": RunSettings(**r["scenario"]),
         "output": OutputSettings(**r["output"]),
-        "leader_path": Series3(*(_terms(r["leader_path"][a]) for a in ("x", "y", "psi"))),
+        "leader_path": LeaderPath(*(_terms(r["leader_path"][a]) for a in ("x", "y", "psi")),  # type: ignore[misc, arg-type]
+                                  heading=r["leader_path"]["heading"]),
         "disturbance": DisturbanceSettings(*(_terms(r["disturbance"][a]) for a in ("x", "y", "psi")),  # type: ignore[misc, arg-type]
                                            current=tuple(r["disturbance"]["current"])),
         "uncertainty": UncertaintySettings(**r["uncertainty"]),
@@ -264,6 +287,7 @@ def records(resolved: dict) -> dict[str, Any]:
                                   r["sensors"]["velocity_rate"]),
         "faults": _faults(r["faults"]),
         "communication": _communication(r.get("communication")),
+        "warnings": WarningSettings(**r["warnings"]),
         "vehicles": tuple(
             Vehicle(v["name"], v["role"], v["model"], tuple(v["offset"]) if "offset" in v else None,
                     tuple(v["eta0"]), tuple(v["eta_dot0"]), lim(v["thrust_limit"]), _faults(v["faults"]))

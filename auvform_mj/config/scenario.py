@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import tomli_w
 
 from auvform_mj.config import records as rec
@@ -39,7 +40,7 @@ __all__ = ["AXES", "CHANNELS", "Scenario", "ScenarioError", "load", "locate", "r
 
 #: Tables of a resolved scenario, in file order.
 SECTIONS = ("scenario", "output", "leader_path", "disturbance", "uncertainty", "formation",
-            "observer", "controller", "sensors", "faults")
+            "observer", "controller", "sensors", "faults", "warnings")
 #: Most physics steps any time in a scenario may span: step counts stay exact
 #: integers in float64 (the run's own limit is far lower, see auvform_mj.sim.budget).
 MAX_STEPS = 2**53
@@ -182,9 +183,12 @@ def _vehicles(raw: Any, out: dict, base_dir: Path | None) -> list[dict]:
         raise ScenarioError("vehicles: missing; give at least one [[vehicles]] table (one leader)")
     if not isinstance(raw, list) or not raw:
         fail("vehicles", raw, "expected one or more [[vehicles]] tables")
-    from auvform_mj.core.reference import HarmonicSeries  # pure NumPy
+    from auvform_mj.core.reference import HarmonicSeries, course_heading, leader_frame_offsets  # pure NumPy
 
-    lead = HarmonicSeries.from_terms([out["leader_path"][a] for a in AXES]).evaluate(0.0, 1)
+    lead = HarmonicSeries.from_terms([out["leader_path"][a] for a in AXES]).evaluate(0.0, 3)
+    if out["leader_path"]["heading"] == "course":
+        lead = course_heading(lead)
+    in_leader_frame = out["formation"]["frame"] == "leader"
     vehicles, names = [], set()
     for i, v in enumerate(raw):
         vp = f"vehicles[{i}]"
@@ -212,11 +216,15 @@ def _vehicles(raw: Any, out: dict, base_dir: Path | None) -> list[dict]:
             veh["thrust_limit"] = [float(x) for x in lim]  # resolved: the numbers themselves
         if path.parent != models_dir():
             veh["model"] = str(path)  # keep custom models findable from the run folder
+        off, vel = veh["offset"] or [0.0, 0.0], lead[1]
+        if in_leader_frame:  # the offset rotates with psi_l: its earth-frame value and rate
+            zero = np.zeros((1, 2))
+            rot = leader_frame_offsets(lead[:3, 2:3], np.array([off], dtype=float), zero, zero)
+            off, vel = rot[0][0].tolist(), lead[1] + np.append(rot[1][0], 0.0)
         if veh["eta0"] is None:
-            off = veh["offset"] or [0.0, 0.0]
             veh["eta0"] = [float(lead[0, 0] + off[0]), float(lead[0, 1] + off[1]), float(lead[0, 2])]
         if veh["eta_dot0"] is None:
-            veh["eta_dot0"] = [float(x) for x in lead[1]]
+            veh["eta_dot0"] = [float(x) for x in vel]
         if veh["faults"] is None:
             veh["faults"] = copy.deepcopy(out["faults"])
         if veh["offset"] is None:
@@ -339,7 +347,7 @@ class Scenario:
 
     scenario: rec.RunSettings
     output: rec.OutputSettings
-    leader_path: rec.Series3
+    leader_path: rec.LeaderPath
     disturbance: rec.DisturbanceSettings
     uncertainty: rec.UncertaintySettings
     formation: rec.FormationSettings
@@ -348,6 +356,7 @@ class Scenario:
     sensors: rec.SensorSettings
     faults: rec.FaultSettings
     communication: rec.CommunicationSettings | None
+    warnings: rec.WarningSettings
     vehicles: tuple[rec.Vehicle, ...]
     _resolved: dict = field(repr=False)
     _document: dict = field(repr=False)

@@ -96,11 +96,44 @@ def _thrust_limit(path: str, v: Any):
     return vec
 
 
+# Plausibility warnings (auvform_mj/sim/plausibility.py): one threshold per code.
+def _share(path: str, v: float) -> None:
+    if not 0.0 <= v <= 1.0:
+        fail(path, v, "must be a share between 0 and 1")
+
+
+def _after(path: str, v: Any):
+    if v == "bound":
+        return v
+    if isinstance(v, str):
+        fail(path, v, "expected 'bound' or a time in s")
+    x = number(path, v)
+    nonneg(path, x)
+    return x
+
+
+WARNING_FIELDS = {
+    "saturation_share": Field(number, 0.05, _share,
+                              doc="actuator_saturated: a channel at its limit in more than this share of the samples"),
+    "min_clearance": Field(number, 0.5, nonneg, doc="hull_clearance: hull surface-to-surface distance below this, m"),
+    "formation_error": Field(number, 0.5, positive,
+                             doc="formation_lost: a follower farther than this from its desired position, m"),
+    "formation_after": Field(_after, "bound",
+                             doc="formation_lost: checked from this time on, s; 'bound': the fixed-time bound T"),
+    "max_acceleration": Field(number, 0.5 * 9.80665, positive,
+                              doc="peak_acceleration: planar acceleration above this, m/s^2 (default 0.5 g)"),
+    "backwards_share": Field(number, 0.5, _share, doc="leader_backwards: surge u < 0 in more than this share"),
+    "sideways_share": Field(number, 0.5, _share, doc="leader_sideways: |v| > |u| in more than this share"),
+    "min_speed": Field(number, 0.05, nonneg,
+                       doc="leader_backwards/_sideways: samples slower than this, m/s, are not judged"),
+}
+
 VEHICLE_FIELDS = {
     "name": Field(string, REQUIRED, doc="identifier (letters, digits, _)"),
     "role": Field(string, REQUIRED, one_of("leader", "follower")),
     "model": Field(string, "default_auv", doc="shipped model name or path to a vehicle .toml"),
-    "offset": Field(vector(2), None, doc="followers: initial APF offset delta_i(0) from the leader reference, m"),
+    "offset": Field(vector(2), None, doc="followers: initial APF offset delta_i(0) from the leader reference, m "
+                    "(in the frame formation.frame)"),
     "eta0": Field(vector(3), None, doc="initial pose (x, y, psi), m, m, rad; default: on its desired pose"),
     "eta_dot0": Field(vector(3), None, doc="initial earth-frame velocity; default: the leader path's"),
     "thrust_limit": Field(_thrust_limit, "none",
@@ -184,7 +217,11 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "log_every": Field(integer, 10, positive, doc="physics steps per recorded sample"),
         "settle_tol": Field(number, 0.01, positive, doc="settling tolerance on max |x1|"),
     },
-    "leader_path": _series(PAPER_PATH),
+    "leader_path": {
+        **_series(PAPER_PATH),
+        "heading": Field(string, "given", one_of("given", "course"),
+                         doc="'given': psi_l is leader_path.psi (the paper); 'course': the direction of the path velocity"),
+    },
     "disturbance": {
         **_series({}),
         "current": Field(vector(2), [0.0, 0.0], doc="constant ocean current, earth frame, m/s"),
@@ -197,6 +234,8 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "b": Field(number, 2.5, positive),
         "c": Field(number, 3.5, positive),
         "follower_repulsion": Field(boolean, False),
+        "frame": Field(string, "earth", one_of("earth", "leader"),
+                       doc="frame of the offsets delta_i: 'earth' (the paper) or 'leader' (rotating with psi_l)"),
     },
     "sensors": {
         "pose_noise": Field(vector(3), [0.0, 0.0, 0.0], doc="pose noise density, m/sqrt(Hz), rad/sqrt(Hz)"),
@@ -205,6 +244,7 @@ SCHEMA: dict[str, dict[str, Field]] = {
                                doc="velocity sensor rate, Hz, held between samples; 0: every control step"),
     },
     "faults": FAULT_FIELDS,
+    "warnings": WARNING_FIELDS,
 }
 
 

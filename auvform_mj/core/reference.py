@@ -251,23 +251,113 @@ def apf_flow(delta: np.ndarray, p: ApfParams) -> tuple[np.ndarray, np.ndarray]:
 
 
 def desired_states(
-    leader: np.ndarray, delta: np.ndarray, d1: np.ndarray, d2: np.ndarray, follower_rows: np.ndarray
+    leader: np.ndarray, delta: np.ndarray, d1: np.ndarray, d2: np.ndarray, follower_rows: np.ndarray,
+    frame: str = "earth",
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Desired pose and its derivatives for every vehicle (docs/model.md §5).
 
-    ``eta_i^d = eta_l + [delta_i, 0]``; the leader's own desired pose is ``eta_l``.
+    ``eta_i^d = eta_l + [delta_i, 0]``; the leader's own desired pose is
+    ``eta_l``. With ``frame = "leader"`` the offsets are in the leader's frame,
+    ``p_i^d = p_l + R(psi_l) delta_i`` (:func:`leader_frame_offsets`).
 
     Args:
         leader: each vehicle's leader reference ``eta_l`` and its first two
             derivatives, shape ``(3, n, 3)`` (a new array; it is modified).
         delta, d1, d2: follower offsets and their derivatives, shape ``(nf, 2)``.
         follower_rows: vehicle index of each follower, shape ``(nf,)``.
+        frame: ``"earth"`` (the paper) or ``"leader"``.
 
     Returns:
         ``(eta_d, eta_d', eta_d'')``, each of shape ``(n, 3)``, earth frame.
     """
     out = leader
+    if frame == "leader":
+        delta, d1, d2 = leader_frame_offsets(leader[:, follower_rows, 2], delta, d1, d2)
     out[0, follower_rows, :2] += delta
     out[1, follower_rows, :2] += d1
     out[2, follower_rows, :2] += d2
     return out[0], out[1], out[2]
+
+
+def leader_frame_offsets(
+    psi: np.ndarray, delta: np.ndarray, d1: np.ndarray, d2: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Earth-frame offset ``R(psi_l) delta`` and its first two time derivatives.
+
+    With ``S = [[0, -1], [1, 0]]`` (``R' = psi' R S``, ``S^2 = -I``)::
+
+        (R delta)'  = R (delta' + psi' S delta)
+        (R delta)'' = R (delta'' + 2 psi' S delta' + psi'' S delta - psi'^2 delta)
+
+    Args:
+        psi: the leader heading and its first two derivatives, ``(3, nf)``.
+        delta, d1, d2: the offsets in the leader frame and their derivatives, ``(nf, 2)``.
+    """
+    p, r, rd = psi[0][:, None], psi[1][:, None], psi[2][:, None]
+    c, s = np.cos(p), np.sin(p)
+
+    def rot(v: np.ndarray) -> np.ndarray:
+        return np.concatenate([c * v[:, :1] - s * v[:, 1:], s * v[:, :1] + c * v[:, 1:]], axis=1)
+
+    def perp(v: np.ndarray) -> np.ndarray:  # S v
+        return np.concatenate([-v[:, 1:], v[:, :1]], axis=1)
+
+    return rot(delta), rot(d1 + r * perp(delta)), rot(d2 + 2.0 * r * perp(d1) + rd * perp(delta) - r * r * delta)
+
+
+#: Below this squared path speed, m^2/s^2, the course is undefined: the heading is held.
+COURSE_MIN_SPEED2 = 1e-12
+
+
+def course_heading(d: np.ndarray, prev: np.ndarray | None = None) -> np.ndarray:
+    """The leader reference with ``psi_l`` the direction of the path velocity (``leader_path.heading = "course"``).
+
+    ``psi = atan2(y', x')``, differentiated exactly: with ``n = x' y'' - y' x''``
+    and ``s = x'^2 + y'^2``, ``psi' = n / s`` and
+    ``psi'' = ((x' y''' - y' x''') s - 2 n (x' x'' + y' y'')) / s^2``.
+    Where the path stops (``s`` below :data:`COURSE_MIN_SPEED2`) the heading
+    is held at ``prev`` and its rates are 0.
+
+    Args:
+        d: the path value and derivatives up to the third, ``(4, ..., 3)``
+            (:meth:`HarmonicSeries.evaluate` or :meth:`HarmonicBatch.evaluate` with ``order = 3``).
+        prev: the previous heading ``(...)`` to unwrap against (a continuous
+            heading), or ``None`` (``atan2``'s ``(-pi, pi]``).
+
+    Returns:
+        ``(3, ..., 3)``: ``d[:3]`` with the heading column replaced.
+    """
+    x1, y1, x2, y2, x3, y3 = d[1, ..., 0], d[1, ..., 1], d[2, ..., 0], d[2, ..., 1], d[3, ..., 0], d[3, ..., 1]
+    s = x1 * x1 + y1 * y1
+    n = x1 * y2 - y1 * x2
+    moving = s > COURSE_MIN_SPEED2
+    safe = np.where(moving, s, 1.0)
+    psi = np.arctan2(y1, x1)
+    if prev is not None:
+        psi = np.where(moving, prev + (np.pi - np.mod(np.pi - (psi - prev), 2.0 * np.pi)), prev)
+    out = np.array(d[:3], dtype=float)
+    out[0, ..., 2] = psi
+    out[1, ..., 2] = np.where(moving, n / safe, 0.0)
+    out[2, ..., 2] = np.where(moving, ((x1 * y3 - y1 * x3) * safe - 2.0 * n * (x1 * x2 + y1 * y2)) / safe**2, 0.0)
+    return out
+
+
+class CourseHeading:
+    """A leader path whose heading is its course (``leader_path.heading = "course"``).
+
+    ``evaluate(t, order)`` as :meth:`HarmonicBatch.evaluate` (``order <= 2``), the
+    heading column from :func:`course_heading`, unwrapped against the previous
+    call's so that it is continuous along a run (calls in time order; the
+    reference stage and the link each hold their own).
+    """
+
+    def __init__(self, path: HarmonicBatch | HarmonicSeries):
+        self.path = path
+        self.prev: np.ndarray | None = None
+
+    def evaluate(self, t: float, order: int = 2) -> np.ndarray:
+        if order > 2:
+            raise ValueError("the course heading is differentiated twice: order <= 2")
+        out = course_heading(self.path.evaluate(t, 3), self.prev)
+        self.prev = out[0, ..., 2]
+        return out[: order + 1]

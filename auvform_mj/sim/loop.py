@@ -30,7 +30,9 @@ import numpy as np
 
 from auvform_mj.core.hydrodynamics import earth_frame_drift
 from auvform_mj.core.primitives import rotate_t, wrap_angle
+from auvform_mj.core.reference import CourseHeading
 from auvform_mj.laws.protocols import Controller, LawContext, Observer
+from auvform_mj.sim.hulls import HullMonitor
 from auvform_mj.sim.recording import ALL_SERIES, LINK_SERIES, SERIES, Recording, Sink  # noqa: F401 (SERIES: re-exported)
 from auvform_mj.sim.setup import Setup
 from auvform_mj.sim.stages.actuate import Actuators
@@ -67,9 +69,10 @@ class Loop:
         self.period = context.control_period
         self.sensors = Sensors(setup.scenarios, setup.form)
         self.reference = FormationReference(setup.leader_path, setup.apf, setup.initial_offsets(), setup.form,
-                                            setup.followers, self.period)
+                                            setup.followers, self.period, setup.frame, setup.heading)
         # A batch shares one kind of link (batch_key): all formations have [communication] or none.
-        self.link = Link(setup.scenarios, setup.leader_path, self.period) if setup.scenario.communication else None
+        lead_path = CourseHeading(setup.leader_path) if setup.heading == "course" else setup.leader_path
+        self.link = Link(setup.scenarios, lead_path, self.period) if setup.scenario.communication else None
         keys = [k for k in keys if self.link is not None or k not in LINK_SERIES]
         self.observe = ObserveStage(observer, context)
         self.control = ControlStage(controller, context)
@@ -77,6 +80,7 @@ class Loop:
         self.disturbance = Disturbance(setup.disturbance, setup.form, setup.nominal.mass)
         self.guard = DivergenceGuard(setup.names, setup.form, len(setup.scenarios))
         self.rec = Recording.allocate(setup.names, setup.roles, setup.n_steps // setup.log_every + 1, keys)
+        self.hulls = HullMonitor(setup.plant, setup.h, len(self.rec.t))  # contacts, clearance, peak acceleration
         self.counts = [0] * len(setup.scenarios)  # samples recorded per formation
         self.tau_cmd = np.zeros((len(setup.names), 3))
         self.ctl: dict = {}  # the latest control step's values, held between control steps
@@ -110,6 +114,7 @@ class Loop:
         if self.guard.any_ended:
             tau, force = self.guard.mask(tau), self.guard.mask(force)
         self.plant.advance(tau, force)
+        self.hulls.after_step(k)
         return tau
 
     def rejected(self, t: float, eta: np.ndarray, eta_dot: np.ndarray) -> bool:
@@ -144,6 +149,7 @@ class Loop:
         if self.link is not None:
             sample.update(self.link.sample(eta, c["eta_d"]))
         j = self.rec.store(t, sample)
+        self.hulls.sample(j)
         for f, e in enumerate(self.guard.ended):
             if e is None:
                 self.counts[f] = j + 1
@@ -187,8 +193,12 @@ class Loop:
     def split(self) -> list[Recording]:
         if len(self.counts) == 1:
             self.rec.diverged = self.guard.ended[0]
-            return [self.rec]
-        return [self.rec.part(self.setup.members(f), c, self.guard.ended[f]) for f, c in enumerate(self.counts)]
+            parts = [self.rec]
+        else:
+            parts = [self.rec.part(self.setup.members(f), c, self.guard.ended[f]) for f, c in enumerate(self.counts)]
+        for f, rec in enumerate(parts):
+            rec.extras = self.hulls.arrays(self.setup.members(f), rec.count)
+        return parts
 
 
 def run_setup(setup: Setup, controller: Controller, observer: Observer, progress: Progress | None = None,

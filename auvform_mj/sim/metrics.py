@@ -7,6 +7,9 @@ from typing import Any
 
 import numpy as np
 
+from auvform_mj.sim import plausibility
+from auvform_mj.sim.hulls import CONTACT_COLUMNS
+
 
 def settling_time(t: np.ndarray, x1: np.ndarray, tol: float) -> float | None:
     """First recorded time after which ``max |x1|`` stays below ``tol`` to the end.
@@ -144,9 +147,39 @@ def compute(arrays: dict, scenario: Any, bounds: dict, diverged: dict | None = N
         "min_pairwise_distance_m": dmin,
         "vehicles": vehicles,
     }
+    out.update(hull_metrics(arrays, names))
+    if "peak_acceleration" in arrays:
+        for name, (a, ta) in zip(names, arrays["peak_acceleration"]):
+            vehicles[name]["peak_acceleration_m_s2"] = float(a)
+            vehicles[name]["peak_acceleration_t_s"] = float(ta)
+    out["warnings"] = plausibility.check(arrays, scenario, bounds)
     if diverged is not None:
         out["diverged"] = diverged
     return out
+
+
+def hull_metrics(arrays: dict, names: list[str]) -> dict:
+    """``min_hull_clearance_m``, per-pair ``hull_clearance`` and the ``contacts`` events (sim/hulls.py).
+
+    Clearance is the surface-to-surface hull distance sampled at the recording
+    rate; ``None`` without two vehicles (or for a run folder from before hulls
+    were recorded, which has none of these keys).
+    """
+    if "hull_clearance" not in arrays:
+        return {}
+    clear, pairs, t = arrays["hull_clearance"], arrays["hull_pairs"], arrays["t"]
+    per_pair = []
+    for p, (i, j) in enumerate(pairs):
+        k = int(np.nanargmin(clear[:, p])) if len(t) else None
+        per_pair.append({"pair": [names[int(i)], names[int(j)]],
+                         "min_m": None if k is None else float(clear[k, p]), "t": None if k is None else float(t[k])})
+    mins = [q["min_m"] for q in per_pair if q["min_m"] is not None]
+    contacts = [
+        {"t": float(row[0]), "t_end": float(row[1]), "pair": [names[int(row[2])], names[int(row[3])]],
+         **{c: float(x) for c, x in zip(CONTACT_COLUMNS[4:], row[4:])}}
+        for row in arrays["contacts"]
+    ]
+    return {"min_hull_clearance_m": min(mins) if mins else None, "hull_clearance": per_pair, "contacts": contacts}
 
 
 def _fmt(x: float | None, unit: str = "", digits: int = 4) -> str:
@@ -192,4 +225,7 @@ def summary_table(metrics: dict, settle_tol: float | None = None) -> str:
                      "from then on")
     dmin = _fmt(metrics["min_pairwise_distance_m"], " m")
     lines.append(f"fixed-time bound T = {b['T']:.1f} s; min pairwise distance {dmin}")
+    if "min_hull_clearance_m" in metrics:
+        lines.append(f"min hull clearance {_fmt(metrics['min_hull_clearance_m'], ' m')} (surface to surface); "
+                     f"{len(metrics['contacts'])} hull contact(s)")
     return "\n".join(lines)

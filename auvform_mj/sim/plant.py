@@ -14,10 +14,16 @@ With the planar root (slide x, slide y, yaw hinge, centre of mass on the
 hinge) MuJoCo's joint-space inertia is ``diag(m, m, I_z)`` and its bias force
 zero, so its acceleration equals the model's ``R (nu' + S(r) nu)`` whatever the
 ratio of added to rigid mass.
+
+Hull contacts (:func:`enable_hull_contacts`, :class:`HullGeometry`): the
+vehicles of one formation collide with each other in MuJoCo; contact forces
+add to the joint forces above and act on the rigid mass only. Clearance is
+MuJoCo's surface-to-surface geometry distance (``mj_geomDistance``).
 """
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -40,6 +46,7 @@ class VehicleSpec:
     name: str
     model: VehicleModel
     thrust_limit: Sequence[float] | None = None
+    collision_group: int = 0  # vehicles collide only within their group (a formation of a batch), 0..30
 
 
 def build_spec(vehicles: Sequence[VehicleSpec], timestep: float = 0.001, scene: Path | None = None) -> mujoco.MjSpec:
@@ -50,10 +57,13 @@ def build_spec(vehicles: Sequence[VehicleSpec], timestep: float = 0.001, scene: 
     spec.option.density = 0.0
     spec.option.viscosity = 0.0
     spec.option.gravity = [0.0, 0.0, 0.0]
+    spec.option.disableflags &= ~int(mujoco.mjtDisableBit.mjDSBL_CONTACT)  # hull contacts (enable_hull_contacts)
     for v in vehicles:
         child = mujoco.MjSpec.from_file(str(v.model.mjcf))
         frame = spec.worldbody.add_frame()
+        n_roots = len(spec.worldbody.bodies)
         spec.attach(child, prefix=f"{v.name}/", frame=frame)
+        enable_hull_contacts(spec, spec.worldbody.bodies[n_roots:], v.collision_group)
         if v.thrust_limit is not None:
             for act, lim in zip(ACTUATORS, v.thrust_limit):
                 a = spec.actuator(f"{v.name}/{act}")
@@ -104,6 +114,7 @@ class FormationPlant:
         self.current[:, :2] = np.asarray(current, dtype=float)  # (2,) or (n, 2)
         self._has_current = bool(np.any(self.current))
         self._applied = np.zeros(m.nv)
+        self.hulls = HullGeometry(m, self.data, self.names)
 
     # -------------------------------------------------------------- geometry
     def rigid_inertia(self) -> np.ndarray:
@@ -170,6 +181,122 @@ class FormationPlant:
         acceleration (it zeroes the control or resets the data then, so the run is void)."""
         w = self.data.warning
         return any(w[i].number > 0 for i in _BAD_WARNINGS)
+
+
+# ------------------------------------------------------------ hull contacts
+#: Contact parameters given to every hull geom (see :func:`enable_hull_contacts`).
+HULL_CONDIM = 1  # normal force only: frictionless, hull on hull in water slides
+HULL_SOLREF = (0.02, 1.0)  # MuJoCo's default: 20 ms time constant, critically damped
+HULL_SOLIMP = (0.9, 0.95, 0.001, 0.5, 2.0)  # MuJoCo's default impedance
+HULL_MARGIN = 0.0  # contacts only where hulls touch: a gap never exerts a force
+MAX_COLLISION_GROUPS = 31  # one bit of contype/conaffinity per group
+
+
+def enable_hull_contacts(spec: mujoco.MjSpec, roots: Sequence[mujoco.MjsBody], group: int) -> None:
+    """Make one attached vehicle's hull geoms collide with the hulls of its group.
+
+    The hull geoms are those of the vehicle's bodies (``roots`` and their
+    subtrees) that collide in its own MJCF (``contype`` or ``conaffinity``
+    set), so a model may give a simplified collision hull; where none does
+    (the shipped models: every geom is visual only), all its geoms. Each gets
+    ``contype = conaffinity = 1 << group`` (formations of a batch share one
+    MuJoCo model but never touch), :data:`HULL_CONDIM`, :data:`HULL_SOLREF`,
+    :data:`HULL_SOLIMP` and :data:`HULL_MARGIN` (gap 0). A vehicle's own
+    bodies never collide with each other. With the hulls apart nothing
+    changes: MuJoCo finds no contact and the step is the contact-free one.
+    """
+    if not 0 <= group < MAX_COLLISION_GROUPS:
+        raise ValueError(f"collision group {group} outside 0..{MAX_COLLISION_GROUPS - 1}")
+    bodies = [b for r in roots for b in (r, *r.find_all(mujoco.mjtObj.mjOBJ_BODY))]
+    geoms = [g for r in roots for g in r.find_all(mujoco.mjtObj.mjOBJ_GEOM)]
+    own = [g for g in geoms if g.contype or g.conaffinity]
+    for g in own or geoms:
+        g.contype = g.conaffinity = 1 << group
+        g.condim = HULL_CONDIM
+        g.solref = HULL_SOLREF
+        g.solimp = HULL_SOLIMP
+        g.margin = HULL_MARGIN
+        g.gap = 0.0
+    for a, b in itertools.combinations(bodies, 2):
+        if not (a.name and b.name):
+            raise ValueError("a vehicle MJCF with several bodies must name them (hull contacts exclude their pairs)")
+        spec.add_exclude(bodyname1=a.name, bodyname2=b.name)
+
+
+class HullGeometry:
+    """The hull geoms of a compiled formation model: contacts and surface distances between vehicles.
+
+    Attributes:
+        pairs: vehicle row pairs ``(P, 2)``, ``i < j``, that can touch (same collision group).
+    """
+
+    def __init__(self, model: mujoco.MjModel, data: mujoco.MjData, names: Sequence[str]):
+        self.model, self.data = model, data
+        m = model
+        roots = [int(m.body_rootid[m.jnt_bodyid[m.joint(f"{v}/{JOINTS[0]}").id]]) for v in names]
+        row_of_root = {r: i for i, r in enumerate(roots)}
+        geom_row = np.array([row_of_root.get(int(m.body_rootid[b]), -1) for b in m.geom_bodyid], dtype=np.intp)
+        hull = (geom_row >= 0) & ((m.geom_contype | m.geom_conaffinity) != 0)
+        self.geom_row = geom_row
+        by_row = [np.nonzero(hull & (geom_row == i))[0] for i in range(len(names))]
+        bits = [int(np.bitwise_or.reduce(m.geom_contype[g])) if len(g) else 0 for g in by_row]
+        pairs, g1, g2, bounds = [], [], [], [0]
+        for i, j in itertools.combinations(range(len(names)), 2):
+            if bits[i] & bits[j]:
+                a, b = np.meshgrid(by_row[i], by_row[j], indexing="ij")
+                pairs.append((i, j))
+                g1.append(a.ravel())
+                g2.append(b.ravel())
+                bounds.append(bounds[-1] + a.size)
+        self.pairs = np.array(pairs, dtype=np.intp).reshape(-1, 2)
+        self._g1 = np.concatenate(g1) if g1 else np.zeros(0, dtype=np.intp)
+        self._g2 = np.concatenate(g2) if g2 else np.zeros(0, dtype=np.intp)
+        self._rsum = m.geom_rbound[self._g1] + m.geom_rbound[self._g2]
+        self._slices = [slice(a, b) for a, b in zip(bounds[:-1], bounds[1:])]
+        self._force = np.zeros(6)
+
+    def in_contact(self) -> bool:
+        return self.data.ncon > 0
+
+    def contacts(self) -> list[tuple[int, int, float, float]]:
+        """The contacts of the last step: ``(i, j, normal force N, distance m)`` each, rows ``i < j``.
+
+        MuJoCo's contacts of ``mj_step`` are those of the state it started
+        from; ``mj_contactForce`` gives the force the step applied.
+        """
+        d, out = self.data, []
+        for c in range(d.ncon):
+            g = d.contact.geom[c]
+            i, j = sorted((int(self.geom_row[g[0]]), int(self.geom_row[g[1]])))
+            mujoco.mj_contactForce(self.model, d, c, self._force)
+            out.append((i, j, float(self._force[0]), float(d.contact.dist[c])))
+        return out
+
+    def clearance(self) -> np.ndarray:
+        """Surface-to-surface distance of each vehicle pair of :attr:`pairs`, ``(P,)``, m (negative: overlap).
+
+        The exact minimum over the pairs' hull geoms of ``mj_geomDistance``
+        at the current kinematics, without querying them all: geom pairs are
+        visited in order of the lower bound ``|c1 - c2| - r1 - r2`` (centres
+        and bounding radii) until it exceeds the best distance found; the
+        first bound ``distmax`` is the smallest centre distance, which the
+        surface distance cannot exceed (a geom's centre lies inside it).
+        Read-only: the simulation is unchanged.
+        """
+        m, d = self.model, self.data
+        xpos = d.geom_xpos
+        centre = np.linalg.norm(xpos[self._g1] - xpos[self._g2], axis=1)
+        lower = centre - self._rsum
+        out = np.empty(len(self._slices))
+        for p, sl in enumerate(self._slices):
+            lo, g1, g2 = lower[sl], self._g1[sl], self._g2[sl]
+            best = float(centre[sl].min())
+            for q in np.argsort(lo):
+                if lo[q] >= best:
+                    break
+                best = min(best, mujoco.mj_geomDistance(m, d, int(g1[q]), int(g2[q]), best, None))
+            out[p] = best
+        return out
 
 
 def hydro_force(
@@ -255,6 +382,24 @@ class PlantGroup:
 
     def diverged(self) -> bool:
         return any(p.diverged() for p in self.plants)
+
+    # hull contacts and clearance (HullGeometry), vehicle rows of the whole group
+    @property
+    def hull_pairs(self) -> np.ndarray:
+        """Vehicle row pairs that can touch, ``(P, 2)``, in the order of :meth:`clearance`."""
+        return np.concatenate([p.hulls.pairs + sl.start for p, sl in zip(self.plants, self._slices)])
+
+    def in_contact(self) -> bool:
+        return any(p.data.ncon for p in self.plants)
+
+    def contacts(self) -> list[tuple[int, int, float, float]]:
+        """:meth:`HullGeometry.contacts` of every model, rows of the group."""
+        return [(i + sl.start, j + sl.start, f, dist) for p, sl in zip(self.plants, self._slices)
+                if p.data.ncon for i, j, f, dist in p.hulls.contacts()]
+
+    def clearance(self) -> np.ndarray:
+        """:meth:`HullGeometry.clearance` of every model, ``(P,)`` in :attr:`hull_pairs` order, m."""
+        return np.concatenate([p.hulls.clearance() for p in self.plants])
 
 
 def silence_mujoco_warnings() -> None:

@@ -62,7 +62,7 @@ class Recording:
     series: dict[str, np.ndarray]
     count: int = 0
     diverged: dict | None = None
-    extras: dict = field(default_factory=dict)
+    extras: dict = field(default_factory=dict)  # set by the loop at the end: sim/hulls.py ARRAYS
 
     @classmethod
     def allocate(cls, names: Sequence[str], roles: Sequence[str], n_samples: int,
@@ -84,6 +84,7 @@ class Recording:
         """The recorded part (``count`` samples) in the run-folder layout."""
         out = {"t": self.t[: self.count], "names": np.array(self.names), "roles": np.array(self.roles)}
         out.update({k: v[: self.count] for k, v in self.series.items()})
+        out.update(self.extras)  # run-level arrays of other shapes (hull contacts and clearance, sim/hulls.py)
         return out
 
     def part(self, rows: np.ndarray, count: int, diverged: dict | None) -> Recording:

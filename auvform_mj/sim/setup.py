@@ -21,7 +21,7 @@ from auvform_mj.core.faults import FaultSchedule
 from auvform_mj.core.hydrodynamics import Hydrodynamics
 from auvform_mj.core.reference import ApfParams, HarmonicBatch, HarmonicSeries
 from auvform_mj.laws.bounds import scenario_bounds
-from auvform_mj.sim.plant import FormationPlant, PlantGroup, VehicleSpec
+from auvform_mj.sim.plant import MAX_COLLISION_GROUPS, FormationPlant, PlantGroup, VehicleSpec
 
 
 def stack_gains(gains: Sequence[Any], rows: np.ndarray) -> Any:
@@ -44,7 +44,7 @@ def batch_key(scn: Scenario) -> tuple:
     s = scn.scenario
     return (s.timestep, s.duration, s.control_every, scn.output.log_every, scn.observer.kind,
             scn.controller.kind, scn.sensors.velocity_rate, scn.formation.follower_repulsion,
-            scn.communication is not None)
+            scn.communication is not None, scn.formation.frame, scn.leader_path.heading)
 
 
 @dataclass
@@ -75,6 +75,8 @@ class Setup:
     followers: np.ndarray
     h: float
     n_steps: int
+    frame: str = "earth"  # formation.frame of the batch (batch_key)
+    heading: str = "given"  # leader_path.heading of the batch (batch_key)
 
     @property
     def scenario(self) -> Scenario:
@@ -125,24 +127,24 @@ def _plants(scns: Sequence[Scenario], chunk_bodies: int) -> tuple[PlantGroup, li
     plants: list[FormationPlant] = []
     chunk: list[VehicleSpec] = []
     chunk_current: list[list[float]] = []
+    groups = 0  # formations in the chunk: each its own hull-collision group
     names: list[str] = []
     roles: list[str] = []
     form: list[int] = []
     for f, s in enumerate(scns):
-        specs, cur = [], []
+        if chunk and (len(chunk) + len(s.vehicles) > chunk_bodies or groups == MAX_COLLISION_GROUPS):
+            plants.append(FormationPlant(chunk, timestep, np.array(chunk_current)))
+            chunk, chunk_current, groups = [], [], 0
         for v in s.vehicles:
             model = load_vehicle_model(resolve_model_path(v.model))
             # Unique MuJoCo names across a batch; a single run keeps the plain names.
-            specs.append(VehicleSpec(v.name if len(scns) == 1 else f"f{f}_{v.name}", model, v.thrust_limit))
-            cur.append(list(s.disturbance.current))
+            chunk.append(VehicleSpec(v.name if len(scns) == 1 else f"f{f}_{v.name}", model, v.thrust_limit,
+                                     collision_group=groups))
+            chunk_current.append(list(s.disturbance.current))
             names.append(v.name)
             roles.append(v.role)
             form.append(f)
-        if chunk and len(chunk) + len(specs) > chunk_bodies:
-            plants.append(FormationPlant(chunk, timestep, np.array(chunk_current)))
-            chunk, chunk_current = [], []
-        chunk += specs
-        chunk_current += cur
+        groups += 1
     plants.append(FormationPlant(chunk, timestep, np.array(chunk_current)))
     return PlantGroup(plants), names, roles, form
 
@@ -169,7 +171,8 @@ def build(scns: Scenario | Sequence[Scenario], chunk_bodies: int = 30) -> Setup:
         scenarios=scns,
         plant=plant,
         nominal=plant.hydro.scaled(scale[form][:, None] if len(set(scale)) > 1 else scale[0]),
-        apf=stack_gains([ApfParams(**dataclasses.asdict(s.formation)) for s in scns], form[followers]),
+        apf=stack_gains([ApfParams(s.formation.a, s.formation.b, s.formation.c, s.formation.follower_repulsion)
+                         for s in scns], form[followers]),
         leader_path=HarmonicBatch([HarmonicSeries.from_terms(s.leader_path.axes()) for s in scns]),
         disturbance=HarmonicBatch([HarmonicSeries.from_terms(s.disturbance.axes()) for s in scns]),
         faults=FaultSchedule.from_vehicles([v for s in scns for v in s.vehicles], sc.timestep),
@@ -180,4 +183,6 @@ def build(scns: Scenario | Sequence[Scenario], chunk_bodies: int = 30) -> Setup:
         followers=followers,
         h=sc.timestep,
         n_steps=scns[0].n_steps,
+        frame=scns[0].formation.frame,
+        heading=scns[0].leader_path.heading,
     )

@@ -67,7 +67,7 @@ from typing import Any
 import numpy as np
 
 from auvform_mj.config.schema import PREDICTORS
-from auvform_mj.core.reference import HarmonicBatch
+from auvform_mj.core.reference import CourseHeading, HarmonicBatch
 
 #: ``spawn_key`` of the link's generator stream under ``scenario.seed``.
 LINK_STREAM = 1
@@ -119,7 +119,7 @@ class Link:
         period: the control period ``P``, s.
     """
 
-    def __init__(self, scns: Sequence[Any], path: HarmonicBatch, period: float):
+    def __init__(self, scns: Sequence[Any], path: HarmonicBatch | CourseHeading, period: float):
         self.path, self.period = path, period
         names, roles, form = [], [], []
         for f, s in enumerate(scns):

@@ -6,22 +6,30 @@ path; each follower's desired state is the leader's plus its APF offset
 control rate. Over a ``[communication]`` link (:mod:`.link`) a follower's
 ``eta_l`` and its derivatives are instead its estimate from the last message
 it received. State: the offsets ``delta`` ``(n_followers, 2)``, m.
+
+Options (docs: scenarios/README.md): ``formation.frame = "leader"`` takes the
+offsets in the leader's frame, ``p_i^d = p_l + R(psi_l) delta_i``;
+``leader_path.heading = "course"`` makes ``psi_l`` the direction of the path
+velocity, ``atan2(y_l', x_l')``, differentiated exactly (the path's third
+derivative gives ``psi_l''``).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from auvform_mj.core.reference import ApfParams, HarmonicBatch, apf_flow, desired_states
+from auvform_mj.core.reference import ApfParams, CourseHeading, HarmonicBatch, apf_flow, desired_states
 
 
 class FormationReference:
     """Desired pose, velocity and acceleration of every vehicle, each ``(n, 3)``, earth frame."""
 
     def __init__(self, path: HarmonicBatch, apf: ApfParams, delta0: np.ndarray, form: np.ndarray,
-                 followers: np.ndarray, period: float):
+                 followers: np.ndarray, period: float, frame: str = "earth", heading: str = "given"):
         self.path, self.apf, self.form, self.followers, self.period = path, apf, form, followers, period
         self.delta = np.asarray(delta0, dtype=float).reshape(-1, 2)
+        self.frame = frame  # formation.frame
+        self.lead_path = CourseHeading(path) if heading == "course" else path  # leader_path.heading
 
     def desired(self, t: float, leader_estimate: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(eta_d, eta_d', eta_d'')`` at time ``t``; advances the offsets by one control period.
@@ -30,13 +38,13 @@ class FormationReference:
             leader_estimate: ``None`` (every follower reads the leader's path), or each
                 follower's ``eta_l, eta_l', eta_l''`` from the link, ``(3, n_followers, 3)``.
         """
-        lead = self.path.evaluate(t, 2)[:, self.form]
+        lead = self.lead_path.evaluate(t, 2)[:, self.form]
         if leader_estimate is not None:
             lead[:, self.followers] = leader_estimate
         if len(self.delta):
             d1, d2 = apf_flow(self.delta, self.apf)
         else:
             d1 = d2 = self.delta
-        out = desired_states(lead, self.delta, d1, d2, self.followers)
+        out = desired_states(lead, self.delta, d1, d2, self.followers, self.frame)
         self.delta = self.delta + self.period * d1  # APF offsets, forward Euler at the control rate
         return out

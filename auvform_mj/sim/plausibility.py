@@ -1,0 +1,150 @@
+"""Plausibility warnings: what a run did that a real formation could not, or should not, do.
+
+Computed from the recorded run (the run folder's arrays), after the fact;
+each is ``{code, vehicle, t, message}`` in ``metrics.json`` under
+``warnings``, printed after the summary, and ``auvform run --strict`` exits 3
+when there is any. Every threshold is a key of the scenario's ``[warnings]``
+table (defaults in :data:`auvform_mj.config.schema.WARNING_FIELDS`):
+
+``actuator_saturated`` (``saturation_share``, 0.05)
+    A vehicle's channel (surge, sway, yaw) delivered its limit (``thrust_limit``,
+    MuJoCo's ``ctrlrange``) in more than this share of the samples; ``t`` is the
+    first such sample. Unlimited channels never saturate.
+``hull_contact``
+    Two hulls touched (one warning per contact event, ``metrics.json``
+    ``contacts``); ``t`` is its start.
+``hull_clearance`` (``min_clearance``, 0.5 m)
+    Two hulls came closer than this, surface to surface; ``t`` is the closest sample.
+``formation_lost`` (``formation_error``, 0.5 m; ``formation_after``, ``"bound"``)
+    A follower's planar distance from its desired position, ``|x1_xy|``, exceeded
+    ``formation_error`` at a sample at or after ``formation_after`` (s; ``"bound"``:
+    the fixed-time settling bound ``T`` the paper promises, ``bounds_s.T``, so
+    nothing is checked when ``T`` lies beyond the run); ``t`` is the first such sample.
+``peak_acceleration`` (``max_acceleration``, 0.5 g = 4.903 m/s^2)
+    A vehicle's planar acceleration ``|(x'', y'')|`` exceeded this at some physics
+    step (the run's ``peak_acceleration``); ``t`` is when it peaked.
+``leader_backwards`` (``backwards_share``, 0.5; ``min_speed``, 0.05 m/s)
+    The leader swam tail first, surge ``u < 0`` while moving faster than
+    ``min_speed``, in more than this share of the samples.
+``leader_sideways`` (``sideways_share``, 0.5; ``min_speed``)
+    The leader moved more sideways than along its axis, ``|v| > |u|`` while moving,
+    in more than this share of the samples.
+
+A series a run did not record (``simulate_many(series=...)``) skips its checks.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from typing import Any
+
+import numpy as np
+
+from auvform_mj.core.faults import CHANNELS
+
+#: The warning codes, in the order they are reported.
+CODES = ("actuator_saturated", "hull_contact", "hull_clearance", "formation_lost", "peak_acceleration",
+         "leader_backwards", "leader_sideways")
+
+SATURATED_REL = 1e-9  # a delivered value within this relative distance of its limit is at the limit
+
+
+def warning(code: str, vehicle: str, t: float, message: str) -> dict:
+    return {"code": code, "vehicle": vehicle, "t": float(t), "message": message}
+
+
+def saturation_channels(arrays: dict, scenario: Any) -> Iterator[tuple[int, str, np.ndarray]]:
+    """``(vehicle index, channel label, saturated per sample (T,))`` for every limited actuator channel.
+
+    The body-frame channels of ``tau_applied`` against the vehicle's
+    ``thrust_limit``. Hook: per-thruster series (``thrust`` ``(T, N, K)``
+    against each thruster's limits) yield one entry per thruster here.
+    """
+    if "tau_applied" not in arrays:
+        return
+    tau = arrays["tau_applied"]
+    for i, v in enumerate(scenario.vehicles):
+        if v.thrust_limit is None:
+            continue
+        for c, ch in enumerate(CHANNELS):
+            lim = v.thrust_limit[c]
+            yield i, ch, np.abs(tau[:, i, c]) >= lim * (1.0 - SATURATED_REL)
+
+
+def check(arrays: dict, scenario: Any, bounds: dict) -> list[dict]:
+    """The warnings of a run, in :data:`CODES` order, then by time."""
+    w = scenario.warnings
+    t = arrays["t"]
+    names = [str(x) for x in arrays["names"]]
+    roles = [str(x) for x in arrays["roles"]]
+    out: list[dict] = []
+    if not len(t):
+        return out
+    n_t = len(t)
+
+    for i, ch, sat in saturation_channels(arrays, scenario):
+        share = float(np.count_nonzero(sat)) / n_t
+        if share > w.saturation_share:
+            out.append(warning("actuator_saturated", names[i], t[np.argmax(sat)],
+                               f"{names[i]} {ch} at its limit in {100 * share:.1f} % of the samples "
+                               f"(threshold {100 * w.saturation_share:g} %)"))
+
+    pair = lambda i, j: f"{names[int(i)]}-{names[int(j)]}"  # noqa: E731
+    for t0, t1, i, j, imp, peak, depth in arrays.get("contacts", np.zeros((0, 7))):
+        out.append(warning("hull_contact", pair(i, j), t0,
+                           f"hulls of {names[int(i)]} and {names[int(j)]} touched from t = {t0:.3f} to {t1:.3f} s: "
+                           f"impulse {imp:.3g} N s, peak force {peak:.3g} N, penetration {1e3 * depth:.1f} mm"))
+
+    clear = arrays.get("hull_clearance")
+    if clear is not None and clear.size:
+        for p, (i, j) in enumerate(arrays["hull_pairs"]):
+            k = int(np.nanargmin(clear[:, p]))
+            if clear[k, p] < w.min_clearance:
+                out.append(warning("hull_clearance", pair(i, j), t[k],
+                                   f"hulls of {names[int(i)]} and {names[int(j)]} {clear[k, p]:.3f} m apart "
+                                   f"at t = {t[k]:.2f} s (threshold {w.min_clearance:g} m)"))
+
+    after = float(bounds["T"]) if w.formation_after == "bound" else float(w.formation_after)
+    late = t >= after
+    if "x1" in arrays and late.any():
+        err = np.hypot(arrays["x1"][:, :, 0], arrays["x1"][:, :, 1])
+        for i, (name, role) in enumerate(zip(names, roles)):
+            lost = late & (err[:, i] > w.formation_error)
+            if role == "follower" and lost.any():
+                k = int(np.argmax(lost))
+                out.append(warning("formation_lost", name, t[k],
+                                   f"{name} {err[k, i]:.3g} m from its desired position at t = {t[k]:.2f} s, after "
+                                   f"t = {after:.3g} s (threshold {w.formation_error:g} m; peak "
+                                   f"{err[late, i].max():.3g} m)"))
+
+    peak = arrays.get("peak_acceleration")
+    if peak is not None:
+        for i, (a, ta) in enumerate(peak):
+            if a > w.max_acceleration:
+                out.append(warning("peak_acceleration", names[i], ta,
+                                   f"{names[i]} accelerated at {a:.3g} m/s^2 = {a / 9.80665:.2f} g at t = {ta:.3f} s "
+                                   f"(threshold {w.max_acceleration:.3g} m/s^2)"))
+
+    if "nu" in arrays and "leader" in roles:
+        lead = roles.index("leader")
+        u, v = arrays["nu"][:, lead, 0], arrays["nu"][:, lead, 1]
+        moving = np.hypot(u, v) > w.min_speed
+        for code, mask, limit, what in (
+            ("leader_backwards", moving & (u < 0.0), w.backwards_share, "tail first (surge u < 0)"),
+            ("leader_sideways", moving & (np.abs(v) > np.abs(u)), w.sideways_share, "sideways (|v| > |u|)"),
+        ):
+            share = float(np.count_nonzero(mask)) / n_t
+            if share > limit:
+                out.append(warning(code, names[lead], t[np.argmax(mask)],
+                                   f"leader {names[lead]} swam {what} in {100 * share:.0f} % of the samples "
+                                   f"(threshold {100 * limit:g} %)"))
+    return out
+
+
+def text(warnings: list[dict]) -> str:
+    """The warnings as lines for the terminal (empty when there are none)."""
+    if not warnings:
+        return ""
+    lines = [f"{len(warnings)} warning{'s' if len(warnings) > 1 else ''} (thresholds: the scenario's [warnings]):"]
+    lines += [f"  warning {w['code']}: {w['message']}" for w in warnings]
+    return "\n".join(lines)
