@@ -20,7 +20,7 @@ from auvform_mj import cli
 from auvform_mj.config import scenario
 from auvform_mj.config.scenario import as_scenario
 from auvform_mj.outputs import runfolder
-from auvform_mj.sim import metrics
+from auvform_mj.sim import metrics, plausibility
 from auvform_mj.sim.recording import SERIES
 from auvform_mj.sim.setup import build
 from auvform_mj.sim.simulate import simulate
@@ -62,7 +62,12 @@ def test_run_writes_the_contract(tmp_path):
     assert set(met["bounds_s"]) == {"T0", "T1", "T2", "T"}
     assert set(met["vehicles"]["auv1"]) == {
         "role", "settling_time_s", "spacing_settling_time_s", "final_distance_to_leader_m", "max_abs_x1_after_settling",
-        "observer_rms"}
+        "observer_rms", "peak_acceleration_m_s2", "peak_acceleration_t_s"}
+    # Hulls (sim/hulls.py): every pair's surface clearance per sample, contact events, peak accelerations.
+    assert ts["hull_pairs"].tolist() == [[0, 1], [0, 2], [1, 2]] and ts["hull_clearance"].shape == (T, 3)
+    assert ts["contacts"].shape == (0, 7) and ts["peak_acceleration"].shape == (3, 2)
+    assert met["contacts"] == [] and met["min_hull_clearance_m"] == pytest.approx(ts["hull_clearance"].min())
+    assert {w["code"] for w in met["warnings"]} <= set(plausibility.CODES)
     assert met["vehicles"]["auv3"]["final_distance_to_leader_m"] is None
     # The resolved scenario re-runs the same thing.
     again = tmp_path / "again"

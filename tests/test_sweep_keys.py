@@ -46,6 +46,9 @@ _STRINGS = {
     "thrust_limit": ["model"],
     "channel": ["sway", "yaw", "surge"],
     "name": ["renamed"],
+    "leader_path.heading": ["course"],
+    "formation.frame": ["leader"],
+    "warnings.formation_after": [10.0],
 }
 #: Keys that only change together with another (a one-value --grid each).
 _JOINT = {"controller.ntsm.p": {"controller.ntsm.p": 7, "controller.ntsm.q": 5},

@@ -220,7 +220,7 @@ SCHEMA: dict[str, dict[str, Field]] = {
     "leader_path": {
         **_series(PAPER_PATH),
         "heading": Field(string, "given", one_of("given", "course"),
-                         doc="'given': psi_l is leader_path.psi (the paper); 'course': the direction of the path velocity"),
+                         doc="'given': psi_l is leader_path.psi (the paper); 'course': the path velocity's direction"),
     },
     "disturbance": {
         **_series({}),

@@ -55,7 +55,7 @@ class HullMonitor:
         self.peak = np.zeros(n)
         self.peak_t = np.zeros(n)
         self.open: dict[tuple[int, int], list[float]] = {}  # pair -> [k0, k_last, impulse, peak, depth]
-        self.events: list[tuple[float, ...]] = []
+        self.events: list[tuple[float, float, int, int, float, float, float]] = []
 
     def after_step(self, k: int) -> None:
         """Physics step ``k`` has been taken: its acceleration and contacts."""

@@ -170,7 +170,7 @@ def hull_metrics(arrays: dict, names: list[str]) -> dict:
     clear, pairs, t = arrays["hull_clearance"], arrays["hull_pairs"], arrays["t"]
     per_pair = []
     for p, (i, j) in enumerate(pairs):
-        k = int(np.nanargmin(clear[:, p])) if len(t) else None
+        k = int(np.nanargmin(clear[:, p])) if not np.isnan(clear[:, p]).all() else None
         per_pair.append({"pair": [names[int(i)], names[int(j)]],
                          "min_m": None if k is None else float(clear[k, p]), "t": None if k is None else float(t[k])})
     mins = [q["min_m"] for q in per_pair if q["min_m"] is not None]

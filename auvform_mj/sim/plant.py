@@ -252,7 +252,9 @@ class HullGeometry:
         self._g1 = np.concatenate(g1) if g1 else np.zeros(0, dtype=np.intp)
         self._g2 = np.concatenate(g2) if g2 else np.zeros(0, dtype=np.intp)
         self._rsum = m.geom_rbound[self._g1] + m.geom_rbound[self._g2]
-        self._slices = [slice(a, b) for a, b in zip(bounds[:-1], bounds[1:])]
+        self._bounds = list(zip(bounds[:-1], bounds[1:]))  # each pair's range of geom pairs
+        self._starts = np.array(bounds[:-1], dtype=np.intp)
+        self._pair = np.repeat(np.arange(len(pairs)), np.diff(bounds))  # pair of each geom pair
         self._force = np.zeros(6)
 
     def in_contact(self) -> bool:
@@ -284,20 +286,22 @@ class HullGeometry:
         Read-only: the simulation is unchanged.
         """
         m, d = self.model, self.data
+        if not self._bounds:
+            return np.zeros(0)
         xpos = d.geom_xpos
         centre = np.linalg.norm(xpos[self._g1] - xpos[self._g2], axis=1)
         lower = centre - self._rsum
-        out = np.empty(len(self._slices))
-        for p, sl in enumerate(self._slices):
-            lo, g1, g2 = lower[sl], self._g1[sl], self._g2[sl]
-            best = float(centre[sl].min())
-            for q in np.argsort(lo):
+        order = np.lexsort((lower, self._pair))  # by pair, then by lower bound
+        lo, g1, g2 = lower[order].tolist(), self._g1[order].tolist(), self._g2[order].tolist()
+        out = np.minimum.reduceat(centre, self._starts)
+        for p, (a, b) in enumerate(self._bounds):
+            best = float(out[p])
+            for q in range(a, b):
                 if lo[q] >= best:
                     break
-                best = min(best, mujoco.mj_geomDistance(m, d, int(g1[q]), int(g2[q]), best, None))
+                best = min(best, mujoco.mj_geomDistance(m, d, g1[q], g2[q], best, None))
             out[p] = best
         return out
-
 
 def hydro_force(
     hyd: Hydrodynamics, current: np.ndarray | None, psi: np.ndarray, nu: np.ndarray,

@@ -98,8 +98,8 @@ def check(arrays: dict, scenario: Any, bounds: dict) -> list[dict]:
     clear = arrays.get("hull_clearance")
     if clear is not None and clear.size:
         for p, (i, j) in enumerate(arrays["hull_pairs"]):
-            k = int(np.nanargmin(clear[:, p]))
-            if clear[k, p] < w.min_clearance:
+            k = int(np.nanargmin(clear[:, p])) if not np.isnan(clear[:, p]).all() else 0
+            if clear[k, p] < w.min_clearance:  # NaN (never sampled) compares False
                 out.append(warning("hull_clearance", pair(i, j), t[k],
                                    f"hulls of {names[int(i)]} and {names[int(j)]} {clear[k, p]:.3f} m apart "
                                    f"at t = {t[k]:.2f} s (threshold {w.min_clearance:g} m)"))
