@@ -6,7 +6,8 @@ Exit status (documented in README.md, "Exit status"):
 0     ok
 1     the run diverged (it says where, and writes what it recorded)
 2     bad input or usage: one line naming the key path or option, no traceback
-3     warnings under ``--strict`` (reserved)
+3     ``run --strict``: the run raised plausibility warnings (``metrics.json``
+      ``warnings``; a diverged run exits 1 all the same)
 4     I/O failure: a run folder could not be written (full disk, I/O error), the
       previous one is unchanged
 5     ``sweep``/``study`` only: some sample has no result (``auvform_mj.sweeps.sweep``)
@@ -41,7 +42,7 @@ from auvform_mj.config.resources import ModelError, shipped_scenarios
 EXIT_OK = 0
 EXIT_DIVERGED = 1
 EXIT_BAD_INPUT = 2
-EXIT_WARNINGS = 3  # reserved for --strict
+EXIT_WARNINGS = 3  # run --strict: the run raised plausibility warnings
 EXIT_IO = 4
 EXIT_SOFTWARE = 70
 EXIT_INTERRUPTED = 130  # Ctrl-C or SIGTERM, as for sweeps
@@ -228,6 +229,7 @@ def cmd_run(args) -> int:
     _need_mujoco()
     from auvform_mj.outputs import runfolder
     from auvform_mj.sim import metrics as metrics_mod
+    from auvform_mj.sim import plausibility
     from auvform_mj.sim.simulate import simulate
 
     scn = _load(args.scenario)
@@ -251,6 +253,9 @@ def cmd_run(args) -> int:
             print(f"auvform: {run.diverged['message']}; wrote what was recorded to {out}/", file=sys.stderr)
         else:  # the result first; video and figures take minutes
             print(metrics_mod.summary_table(met, scn.output.settle_tol))
+        if met["warnings"]:  # plausibility warnings, after the summary (sim/plausibility.py)
+            print(plausibility.text(met["warnings"]))
+        if not run.diverged:
             dur = scn.scenario.duration
             print(f"simulated {dur:g} s in {wall:.1f} s ({dur / wall:.2f}x real time); run folder: {out}/")
         if rr_out is not None:  # before the video, so a live viewer gets the end of the run at once
@@ -259,7 +264,9 @@ def cmd_run(args) -> int:
         _video_and_figures(args, out)
     finally:
         claim.release()
-    return EXIT_DIVERGED if run.diverged else EXIT_OK
+    if run.diverged:
+        return EXIT_DIVERGED
+    return EXIT_WARNINGS if getattr(args, "strict", False) and met["warnings"] else EXIT_OK
 
 
 def cmd_list(args) -> int:
@@ -600,6 +607,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--out", help="run folder (default: renders/<scenario name>/); a new run replaces it whole")
     r.add_argument("--video", action="store_true", help="then render the run to video.mp4 in the run folder")
     r.add_argument("--plots", action="store_true", help="then write the paper's figures into the run folder's figures/")
+    r.add_argument("--strict", action="store_true",
+                   help=f"exit {EXIT_WARNINGS} when the run raises any plausibility warning (metrics.json 'warnings'; "
+                   "thresholds in the scenario's [warnings])")
     rr = r.add_argument_group("Rerun")
     rr.add_argument(
         "--rerun", metavar="MODE",

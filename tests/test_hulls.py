@@ -161,13 +161,17 @@ def test_contacts_on_a_collision_course_are_one_event_with_the_momentum_exchange
     assert eta_dot[1, 0] > 0.4  # the collision happened: b moves off
 
 
-def test_a_closed_loop_collision_is_in_metrics_and_raises_contact_warnings():
-    # The follower's place is 4 m behind the leader (x = -4) but it starts 3 m ahead: it runs through the leader.
+@pytest.fixture(scope="module")
+def crash():
+    """The follower's place is 4 m behind the leader (x = -4) but it starts 3 m ahead: it runs through the leader."""
     doc = {"scenario": {"name": "crash", "duration": 3.0},
            "vehicles": [{"name": "lead", "role": "leader"},
                         {"name": "f", "role": "follower", "offset": [-4.0, 0.0], "eta0": [3.0, 0.0, 2.5]}]}
-    run = simulate(load(doc))
-    met = run.metrics
+    return simulate(load(doc))
+
+
+def test_a_closed_loop_collision_is_in_metrics_and_raises_contact_warnings(crash):
+    met = crash.metrics
     assert met["contacts"] and met["contacts"][0]["pair"] == ["lead", "f"]
     assert met["contacts"][0]["impulse_Ns"] > 0
     assert met["min_hull_clearance_m"] < 0  # recorded overlap during the contact
@@ -195,3 +199,40 @@ def test_hull_contacts_leave_the_paper_runs_bit_identical(name, monkeypatch):
     assert len(without.t) == 101
     for key in [*SERIES, "peak_acceleration"]:
         assert without.series[key].tobytes() == with_contacts.series[key].tobytes(), key
+
+
+def test_the_video_overlay_says_contact_while_hulls_touch(crash):
+    from auvform_mj.outputs.render.overlay import HullText
+
+    text = HullText(crash.arrays(), crash.names)
+    first = crash.metrics["contacts"][0]
+    assert text.at(first["t"]) == "CONTACT lead-f"
+    assert text.at(0.5 * (first["t"] + first["t_end"])) == "CONTACT lead-f"
+    late = crash.metrics["contacts"][-1]
+    after = max(late["t_end"], late["t"] + HullText.HOLD) + 0.05
+    least = np.nanmin(crash.series["hull_clearance"], axis=1)
+    k = int(np.searchsorted(crash.t, after))
+    assert text.at(float(crash.t[k])) == f"{least[k]:.2f} m"  # afterwards, the least clearance again
+
+
+def test_rerun_recording_carries_contacts_warnings_and_clearance(crash, tmp_path):
+    pytest.importorskip("rerun")
+    from rerun.chunk import RrdReader
+
+    from auvform_mj.outputs import rerun as rerun_out
+    from auvform_mj.outputs import runfolder
+
+    folder = runfolder.write_run(tmp_path / "crash", crash.scenario, crash.arrays(), crash.metrics)
+    rrd = rerun_out.build_recording(folder)
+    rows: dict = {}
+    for chunk in RrdReader(rrd).stream():
+        rb = chunk.to_record_batch()
+        if "sim_time" in rb.schema.names:
+            rows.setdefault(chunk.entity_path.lstrip("/"), []).append(rb)
+    ns = lambda path: sorted(int(x) for rb in rows[path] for x in rb.column("sim_time").cast("int64").to_pylist())  # noqa: E731
+    events = crash.metrics["contacts"]
+    want = sorted(round(x * 1e9) for c in events for x in (c["t"], c["t_end"]))
+    assert ns("world/contacts/lead-f") == want  # a point at each start, cleared at each end
+    assert len(ns("log/warnings")) == len(crash.metrics["warnings"])
+    got = [x[0] for rb in rows["plots/clearance/lead-f"] for x in rb.column("Scalars:scalars").to_pylist()]
+    np.testing.assert_array_equal(np.sort(got), np.sort(crash.series["hull_clearance"][:, 0]))

@@ -116,3 +116,34 @@ def test_a_bad_threshold_is_one_line():
         scenario(saturation_share=1.5)
     with pytest.raises(ValueError, match=r"warnings.formation_after = 'soon': expected 'bound' or a time in s"):
         scenario(formation_after="soon")
+
+
+# ------------------------------------------------------------------ the command line
+def _short_case(tmp_path, extra=""):
+    from conftest import SCENARIOS
+
+    text = (SCENARIOS / "paper_case1.toml").read_text().replace("duration = 100.0", "duration = 0.5")
+    p = tmp_path / "short.toml"
+    p.write_text(text + extra)
+    return p
+
+
+def test_run_prints_the_warnings_after_the_summary_and_strict_exits_3(tmp_path, capsys):
+    from auvform_mj import cli
+
+    scn = _short_case(tmp_path)
+    assert cli.main(["run", str(scn), "--out", str(tmp_path / "a")]) == 0
+    out = capsys.readouterr().out
+    # Paper case 1: the leader swims tail first, the followers' first steps exceed 0.5 g.
+    assert out.index("min hull clearance") < out.index("warnings (thresholds") < out.index("simulated 0.5 s")
+    assert "warning leader_backwards: leader auv3 swam tail first" in out
+    assert "warning peak_acceleration: auv1" in out
+    assert cli.main(["run", str(scn), "--out", str(tmp_path / "b"), "--strict"]) == cli.EXIT_WARNINGS == 3
+
+
+def test_strict_exits_0_when_the_thresholds_let_the_run_pass(tmp_path, capsys):
+    from auvform_mj import cli
+
+    scn = _short_case(tmp_path, "\n[warnings]\nmax_acceleration = 20.0\nbackwards_share = 1.0\n")
+    assert cli.main(["run", str(scn), "--out", str(tmp_path / "c"), "--strict"]) == 0
+    assert "warning" not in capsys.readouterr().out

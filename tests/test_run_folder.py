@@ -333,15 +333,15 @@ def test_out_is_checked_before_simulating(tmp_path, capsys):
 
 
 def test_out_with_no_room_exits_4_before_simulating(tmp_path, monkeypatch, capsys):
-    # paper case 1 records 10001 samples x (3 vehicles x 16 series x 3 + 1 for t) x 8 bytes = 11.06 MiB,
-    # plus 1 MiB for the other files: 12.06 MiB
+    # paper case 1 records 10001 samples x (3 vehicles x 16 series x 3 + 1 for t + 3 hull pairs) x 8 bytes
+    # = 11.29 MiB, plus 1 MiB for the other files: 12.29 MiB
     free = 5 << 20
     monkeypatch.setattr(runfolder.shutil, "disk_usage", lambda p: shutil._ntuple_diskusage(1 << 30, 0, free))
     t0 = time.monotonic()
     assert cli.main(["run", "paper_case1", "--out", str(tmp_path / "out")]) == 4
     assert time.monotonic() - t0 < 5.0
     err = capsys.readouterr().err.strip()
-    assert "needs about 12.1 MiB, only 5.0 MiB is free there" in err, err
+    assert "needs about 12.3 MiB, only 5.0 MiB is free there" in err, err
     assert not (tmp_path / "out").exists() and leftovers(tmp_path / "out") == []
 
 

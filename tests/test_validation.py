@@ -206,8 +206,8 @@ def test_the_shipped_vehicles_compile(capsys):
     for name in ("paper_case1", "five_circle"):
         assert cli.main(["check", name]) == 0
     out = capsys.readouterr().out
-    assert "paper_case1: ok (paper_case1, 3 vehicles); 100000 steps, recording 11.1 MiB" in out
-    assert "five_circle: ok (five_circle, 5 vehicles); 60000 steps, recording 11.0 MiB" in out
+    assert "paper_case1: ok (paper_case1, 3 vehicles); 100000 steps, recording 11.3 MiB" in out
+    assert "five_circle: ok (five_circle, 5 vehicles); 60000 steps, recording 11.5 MiB" in out
 
 
 def test_text_that_is_not_utf8_or_nests_too_deep(tmp_path, capsys):
@@ -254,17 +254,18 @@ def test_a_run_too_long_or_too_big_is_refused_with_the_remedy(tmp_path, capsys, 
     # duration = 1e7 s at 1 ms: 1e10 steps
     rc, err = check_line(capsys, scenario_with(tmp_path, "duration = 100.0", "duration = 1e7"))
     assert rc == 2 and "is 1e+10 steps" in err, err
-    # log_every = 1 over 1e5 s: 1e8 + 1 samples x (3 x 16 x 3 + 1) x 8 bytes = 108 GiB (the message gives
-    # the estimate and how to reduce it)
+    # log_every = 1 over 1e5 s: 1e8 + 1 samples x (3 x 16 x 3 + 1 + 3 hull pairs) x 8 bytes = 110.3 GiB (the
+    # message gives the estimate and how to reduce it)
     p = scenario_with(tmp_path, "duration = 100.0", "duration = 100000.0")
     p.write_text(p.read_text().replace("[scenario]", "[output]\nlog_every = 1\n\n[scenario]", 1))
     rc, err = check_line(capsys, p)
-    assert rc == 2 and "the recording needs 108.0 GiB (100000001 samples x 3 vehicles x 16 series x 3 x 8 bytes)" in err
+    assert rc == 2 and ("the recording needs 110.3 GiB (100000001 samples x (3 vehicles x 16 series x 3 + 3 hull pairs)"
+                        " x 8 bytes)") in err
     assert "above the limit of 8.0 GiB (50% of the memory available now)" in err, err
     assert "raise output.log_every (now 1), shorten scenario.duration (now 100000 s)" in err, err
     # --max-memory and --max-steps move the limits both ways
     assert cli.main(["check", "paper_case1", "--max-memory", "1M"]) == 2
-    assert "the recording needs 11.1 MiB" in capsys.readouterr().err
+    assert "the recording needs 11.3 MiB" in capsys.readouterr().err
     assert cli.main(["check", "paper_case1", "--max-memory", "12M"]) == 0
     assert cli.main(["check", "paper_case1", "--max-steps", "99999"]) == 2
     assert "is 1e+05 steps, above the limit of 1e+05" in capsys.readouterr().err
@@ -290,6 +291,12 @@ def test_the_budget_is_the_loops_allocation():
     b = budget.estimate(scn)
     rec = Recording.allocate(["a"] * b.n_vehicles, ["follower"] * b.n_vehicles, b.n_samples)
     assert b.n_steps == 370 and b.n_samples == 370 // 7 + 1
-    assert b.recording_bytes == rec.t.nbytes + sum(v.nbytes for v in rec.series.values())
+    from auvform_mj.config.scenario import as_scenario
+    from auvform_mj.sim.hulls import HullMonitor
+    from auvform_mj.sim.setup import build
+
+    setup = build(as_scenario(scn))
+    hulls = HullMonitor(setup.plant, setup.h, b.n_samples)  # the clearance of every vehicle pair, per sample
+    assert b.recording_bytes == rec.t.nbytes + sum(v.nbytes for v in rec.series.values()) + hulls.clearance.nbytes
     assert budget.parse_size("8G") == 8 << 30 and budget.parse_size("1.5MiB") == 3 << 19
     assert budget.parse_size("1e9") == 10**9

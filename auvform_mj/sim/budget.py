@@ -68,9 +68,15 @@ class Budget:
     n_link_series: int = 0
 
     @property
+    def n_pairs(self) -> int:
+        """Vehicle pairs whose hull clearance is recorded per sample (:mod:`auvform_mj.sim.hulls`)."""
+        return self.n_vehicles * (self.n_vehicles - 1) // 2
+
+    @property
     def recording_bytes(self) -> int:
-        """The loop's preallocated recording: ``samples x vehicles x (3 series + link series) x 8`` B, plus ``t``."""
-        return self.n_samples * (self.n_vehicles * (self.n_series * 3 + self.n_link_series) + 1) * 8
+        """The loop's preallocated recording: ``samples x vehicles x (3 series + link series) x 8`` B, plus ``t``
+        and the hull clearance, ``samples x pairs x 8``."""
+        return self.n_samples * (self.n_vehicles * (self.n_series * 3 + self.n_link_series) + 1 + self.n_pairs) * 8
 
     @property
     def folder_bytes(self) -> int:
@@ -169,8 +175,9 @@ def check(
         limit_mem, whose = max_memory, "--max-memory"
     if limit_mem is not None and b.recording_bytes > limit_mem:
         raise BudgetError(
-            f"the recording needs {human(b.recording_bytes)} ({b.n_samples} samples x {b.n_vehicles} vehicles x "
-            f"{b.n_series} series x 3 x 8 bytes), above the limit of {human(limit_mem)} ({whose}); "
+            f"the recording needs {human(b.recording_bytes)} ({b.n_samples} samples x ({b.n_vehicles} vehicles x "
+            f"{b.n_series} series x 3 + {b.n_pairs} hull pairs) x 8 bytes), above the limit of {human(limit_mem)} "
+            f"({whose}); "
             f"raise output.log_every (now {log_every}), shorten scenario.duration (now {duration:g} s), "
             f"or allow it with --max-memory"
         )

@@ -304,3 +304,32 @@ def sprite_box(sp: Sprite, pad: int = 2) -> np.ndarray:
     """The frame box ``(x0, y0, x1, y1)`` a placed sprite covers, padded."""
     w, h = sp.size
     return np.array([sp.x0 - pad, sp.y0 - pad, sp.x0 + w + pad, sp.y0 + h + pad], dtype=float)
+
+
+# ------------------------------------------------------------------ hull contacts
+class HullText:
+    """The overlay's hull row at time ``t``: ``CONTACT a-b`` while two hulls touch, else the least clearance.
+
+    From the run's ``contacts`` and ``hull_clearance`` arrays (:mod:`auvform_mj.sim.hulls`);
+    a contact stays on screen for at least :attr:`HOLD` s so that a one-step touch
+    shows in a video. A run folder without them (older, or one vehicle) has no row.
+    """
+
+    HOLD = 0.5  # s
+
+    def __init__(self, arrays: dict, names: Sequence[str]):
+        self.t = arrays["t"]
+        self.names = list(names)
+        clear = arrays.get("hull_clearance")
+        self.active = clear is not None and clear.shape[1] > 0
+        self.least = np.nanmin(clear, axis=1) if self.active else None
+        self.contacts = np.asarray(arrays.get("contacts", np.zeros((0, 7))))
+
+    def at(self, t: float) -> str | None:
+        if not self.active:
+            return None
+        on = [c for c in self.contacts if c[0] <= t < max(c[1], c[0] + self.HOLD)]
+        if on:
+            return "CONTACT " + ", ".join(f"{self.names[int(c[2])]}-{self.names[int(c[3])]}" for c in on)
+        assert self.least is not None
+        return f"{float(np.interp(t, self.t, self.least)):.2f} m"

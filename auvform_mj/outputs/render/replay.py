@@ -38,6 +38,7 @@ from auvform_mj.outputs.render.overlay import (
     SCALE_LENGTHS,
     Capture,
     FaultText,
+    HullText,
     composite,
     draw_segment,
     fill_rect,
@@ -112,6 +113,7 @@ class Replay:
             self.r_eq = None
         timestep = float(self.scn.scenario.timestep)
         self.faults = FaultText(self.scn.vehicles, timestep)
+        self.hulls = HullText(arrays, self.names)  # contacts and clearance, sim/hulls.py
 
         specs = [plant.VehicleSpec(v.name, load_vehicle_model(resolve_model_path(v.model))) for v in self.scn.vehicles]
         self.model = m = plant.build_spec(specs, timestep).compile()
@@ -427,13 +429,16 @@ class Replay:
         mj = self.mj
         err = st.err
         err_txt = (f"{err * 1000:.1f} mm" if err < 0.1 else f"{err:.3f} m") + f", {math.degrees(st.err_psi):.1f} deg"
+        hull = self.hulls.at(t)
         if self.compact:
             faults = self.faults.lines(self.faults.entry_at(t), terse=True) or ["none"]
-            text = "\n".join([self.name, f"t = {t:.2f} s", f"max error {err_txt}", "faults: " + "; ".join(faults)])
+            rows = [self.name, f"t = {t:.2f} s", f"max error {err_txt}", "faults: " + "; ".join(faults)]
+            rows += [] if hull is None else [hull if hull.startswith("CONTACT") else f"hull clearance {hull}"]
+            text = "\n".join(rows)
             mj.mjr_overlay(mj.mjtFont.mjFONT_NORMAL, mj.mjtGridPos.mjGRID_TOPLEFT, self.viewport, text, "", self.con)
             return
-        left = "\n".join(["scenario", "time", "max formation error"])
-        right = "\n".join([self.name, f"{t:7.2f} s", err_txt])
+        left = "\n".join(["scenario", "time", "max formation error"] + ([] if hull is None else ["hull clearance"]))
+        right = "\n".join([self.name, f"{t:7.2f} s", err_txt] + ([] if hull is None else [hull]))
         mj.mjr_overlay(mj.mjtFont.mjFONT_NORMAL, mj.mjtGridPos.mjGRID_TOPLEFT, self.viewport, left, right, self.con)
 
     def _draw_faults(self, faults) -> None:

@@ -87,6 +87,10 @@ name, ``<f>`` a follower's, ``<c>`` one of ``x, y, psi`` (earth frame) and
 ``log/link``                                    TextLog (WARN): each sample after which a message
                                                 to a follower was lost
 ``log/summary``                                 TextLog: the end-of-run summary, at the last sample
+``log/warnings``                                TextLog: the plausibility warnings (``metrics.json``
+                                                ``warnings``, one per hull contact among them), at their times
+``world/contacts/<a>-<b>``                      red point between two vehicles while their hulls touch
+``plots/clearance/<a>-<b>``                     hull clearance, surface to surface, m (saved recordings)
 ``scenario``, ``summary``                       TextDocuments: resolved scenario, run summary
 ==============================================  =====================================================
 

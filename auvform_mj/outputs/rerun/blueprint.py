@@ -55,6 +55,7 @@ def blueprint(scene: Scene, active_tab: int = 0):
     link = [rrb.Vertical(series("/plots/link/age", "age of the leader information (s)"),
                          series("/plots/link/formation_error", "formation error (m)"), name="Link")
             ] if scene.link else []
+    clearance = series("/plots/clearance", "hull clearance, surface to surface (m)")  # sim/hulls.py
     docs = rrb.Horizontal(rrb.TextDocumentView(origin="/scenario", name="scenario.toml"),
                           rrb.TextDocumentView(origin="/summary", name="summary"), name="Scenario")
     # Look steeply down on the plane (about 65 deg), so the formation reads like Fig. 2.
@@ -67,7 +68,7 @@ def blueprint(scene: Scene, active_tab: int = 0):
         row_shares=[4, 1],
     )
     # Following: a live run shows its newest sample; a saved one opens on its end, plots complete.
-    tabs = rrb.Tabs(fig3, fig8, fig9, fig10, fig11, sliding, *link, docs, name="Paper figures",
+    tabs = rrb.Tabs(fig3, fig8, fig9, fig10, fig11, sliding, clearance, *link, docs, name="Paper figures",
                     active_tab=active_tab)
     return rrb.Blueprint(
         rrb.Horizontal(left, tabs, column_shares=[2, 3]),

@@ -230,10 +230,51 @@ def _send_closing(rr, rec, scene: Scene, t: np.ndarray, s: dict, metrics: dict |
     if rows:
         rec.send_columns("log/events", indexes=_time(rr, np.array([r[0] for r in rows])),
                          columns=rr.TextLog.columns(text=[r[2] for r in rows], level=[r[1] for r in rows]))
+    _send_hulls(rr, rec, scene, t, s, metrics)
     table = summary_table(metrics)
     rec.send_columns("log/summary", indexes=_time(rr, np.array([t_end])),
                      columns=rr.TextLog.columns(text=[f"run ended at t = {t_end:g} s\n{table}"], level=["INFO"]))
     rec.log("summary", rr.TextDocument(f"```\n{table}\n```", media_type=rr.MediaType.MARKDOWN), static=True)
+
+
+_CONTACT_RGB = [230, 40, 40]
+
+
+def _send_hulls(rr, rec, scene: Scene, t: np.ndarray, s: dict, metrics: dict) -> None:
+    """Hull contacts, clearance and the plausibility warnings (``sim/hulls.py``, ``sim/plausibility.py``).
+
+    - ``log/warnings``: each warning (one per contact event among them) at its time, ``WARN``;
+    - ``world/contacts/<a>-<b>``: a red point between the two vehicles from each contact's
+      start to its end (positions of the nearest recorded sample);
+    - ``plots/clearance/<a>-<b>``: the surface-to-surface clearance per sample, where the
+      arrays carry it (a saved recording; a live stream has only the loop's samples).
+    """
+    warns = sorted(metrics.get("warnings", []), key=lambda w: w["t"])
+    if warns:
+        rec.send_columns("log/warnings", indexes=_time(rr, np.array([w["t"] for w in warns])),
+                         columns=rr.TextLog.columns(text=[f"{w['code']}: {w['message']}" for w in warns],
+                                                    level=["WARN"] * len(warns)))
+    by_pair: dict[tuple[str, str], list[dict]] = {}
+    for c in metrics.get("contacts", []):
+        by_pair.setdefault((c["pair"][0], c["pair"][1]), []).append(c)
+    for (a, b), events in by_pair.items():
+        i, j = scene.names.index(a), scene.names.index(b)
+        times, points, labels = [], [], []
+        for c in sorted(events, key=lambda c: c["t"]):
+            k = min(int(np.searchsorted(t, c["t"])), len(t) - 1)
+            mid = 0.5 * (s["eta"][k, i, :2] + s["eta"][k, j, :2])
+            times += [c["t"], c["t_end"]]
+            points += [[mid[0], mid[1], 0.0]]
+            labels += [f"contact {a}-{b}: {c['impulse_Ns']:.3g} N s"]
+        rec.send_columns(f"world/contacts/{a}-{b}", indexes=_time(rr, np.array(times)),
+                         columns=rr.Points3D.columns(positions=points, labels=labels,
+                                                     colors=[_CONTACT_RGB] * len(points), radii=[0.3] * len(points),
+                                                     ).partition([1, 0] * len(events)))
+    clear = s.get("hull_clearance")
+    if clear is not None and len(clear) == len(t):
+        for p, (i, j) in enumerate(s["hull_pairs"]):
+            path = f"plots/clearance/{scene.names[int(i)]}-{scene.names[int(j)]}"
+            rec.send_columns(path, indexes=_time(rr, t), columns=rr.Scalars.columns(scalars=clear[:, p]))
 
 
 def _stream(rr):
