@@ -310,6 +310,7 @@ class FormationFollowerEnv(gymnasium.Env[np.ndarray, np.ndarray]):
             raise RuntimeError("no episode yet: call reset()")
         rec = self.loop.rec
         part = rec.part(np.arange(len(rec.names)), rec.count, self.loop.guard.ended[0])
+        part.extras = self.loop.hulls.arrays(np.arange(len(rec.names)), rec.count)  # contacts, clearance
         return Run.from_recording(self.scenario, part, self.loop.setup.bounds)
 
     # ------------------------------------------------------------- render

@@ -84,10 +84,14 @@ class HullMonitor:
             ev[3] = max(ev[3], f)
             ev[4] = max(ev[4], depth[p])
 
+    def _event(self, p: tuple[int, int]) -> tuple[float, float, int, int, float, float, float]:
+        k0, k1, imp, peak, dep = self.open[p]
+        return k0 * self.h, (k1 + 1) * self.h, p[0], p[1], imp, peak, dep
+
     def _close(self, pairs) -> None:
         for p in pairs:
-            k0, k1, imp, peak, dep = self.open.pop(p)
-            self.events.append((k0 * self.h, (k1 + 1) * self.h, p[0], p[1], imp, peak, dep))
+            self.events.append(self._event(p))
+            del self.open[p]
 
     def sample(self, j: int) -> None:
         """Clearance of every pair at sample ``j`` (the state just recorded)."""
@@ -95,12 +99,15 @@ class HullMonitor:
             self.clearance[j] = self.plant.clearance()
 
     def arrays(self, rows: np.ndarray, count: int) -> dict[str, np.ndarray]:
-        """The :data:`ARRAYS` of the vehicles ``rows`` (one formation), first ``count`` samples."""
-        self._close([*self.open])
+        """The :data:`ARRAYS` of the vehicles ``rows`` (one formation), first ``count`` samples.
+
+        A contact still going on counts to the end of its last step so far (and
+        goes on in the monitor: this may be called mid-run).
+        """
         local = {int(r): i for i, r in enumerate(rows)}
         cols = [c for c, (a, b) in enumerate(self.pairs) if int(a) in local and int(b) in local]
-        ev = [(e[0], e[1], local[e[2]], local[e[3]], *e[4:]) for e in sorted(self.events)
-              if e[2] in local and e[3] in local]
+        every = sorted(self.events + [self._event(p) for p in self.open])
+        ev = [(e[0], e[1], local[e[2]], local[e[3]], *e[4:]) for e in every if e[2] in local and e[3] in local]
         return {
             "hull_pairs": np.array([[local[int(a)], local[int(b)]] for a, b in self.pairs[cols]],
                                    dtype=np.int64).reshape(-1, 2),

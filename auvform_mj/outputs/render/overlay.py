@@ -321,8 +321,10 @@ class HullText:
         self.t = arrays["t"]
         self.names = list(names)
         clear = arrays.get("hull_clearance")
-        self.active = clear is not None and clear.shape[1] > 0
-        self.least = np.nanmin(clear, axis=1) if self.active else None
+        self.least: np.ndarray | None = None
+        if clear is not None and clear.shape[1] > 0:
+            self.least = np.nanmin(clear, axis=1)
+        self.active = self.least is not None
         self.contacts = np.asarray(arrays.get("contacts", np.zeros((0, 7))))
 
     def at(self, t: float) -> str | None:
