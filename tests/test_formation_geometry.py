@@ -101,3 +101,14 @@ def test_earth_frame_offsets_stay_fixed_in_the_earth():
     run = simulate(load(_circle_doc("earth")))
     rel = run.series["eta_d"][:, 1, :2] - run.series["eta_d"][:, 0, :2]
     np.testing.assert_allclose(rel, np.tile(rel[0], (len(rel), 1)), atol=1e-9)
+
+
+def test_an_ideal_link_carries_the_course_heading_bit_for_bit():
+    """Over an every-step, zero-latency, lossless link the followers' leader reference is the one they read
+    themselves: the link's messages carry the same course heading (its own unwrapped CourseHeading)."""
+    from auvform_mj.sim.recording import SERIES
+
+    scn = load(_circle_doc("leader")).replace("scenario.duration", 1.0)
+    alone, linked = simulate(scn), simulate(scn.replace("communication", {"predict": "hold"}))
+    for key in SERIES:
+        np.testing.assert_array_equal(alone.series[key], linked.series[key], err_msg=key)

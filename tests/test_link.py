@@ -7,6 +7,7 @@ import pytest
 
 from auvform_mj.config.scenario import ScenarioError, load
 from auvform_mj.core.reference import HarmonicBatch, HarmonicSeries
+from auvform_mj.sim.hulls import ARRAYS as HULL_ARRAYS
 from auvform_mj.sim.recording import LINK_SERIES, SERIES
 from auvform_mj.sim.simulate import simulate, simulate_many
 from auvform_mj.sim.stages.link import Link, delay_steps
@@ -60,7 +61,8 @@ def test_every_step_zero_latency_lossless_link_equals_the_ideal_run_bit_for_bit(
     ideal = load("paper_case1", {"scenario.duration": 1.0})
     linked = ideal.replace("communication", {"predict": predict})  # rate 0: every control step; no delay, no loss
     a, b = simulate(ideal), simulate(linked)
-    assert set(a.series) == set(SERIES) and set(b.series) == set(SERIES) | set(LINK_SERIES)
+    hulls = set(HULL_ARRAYS)  # every run's hull record (sim/hulls.py)
+    assert set(a.series) == set(SERIES) | hulls and set(b.series) == set(SERIES) | set(LINK_SERIES) | hulls
     for key in SERIES:
         np.testing.assert_array_equal(a.series[key], b.series[key], err_msg=key)
     assert not b.series["link_age"].any() and not b.series["link_lost"].any()
@@ -373,5 +375,10 @@ def test_the_budget_counts_the_link_series():
     scn = load("paper_case1_link", {"scenario.duration": 0.37, "output.log_every": 7})
     b = budget.estimate(scn)
     rec = Recording.allocate(list(scn.names), list(scn.roles), b.n_samples, ALL_SERIES)
-    assert b.recording_bytes == rec.t.nbytes + sum(v.nbytes for v in rec.series.values())
+    from auvform_mj.sim.hulls import HullMonitor
+    from auvform_mj.sim.setup import build
+
+    setup = build(scn)
+    hulls = HullMonitor(setup.plant, setup.h, b.n_samples)  # the clearance of every vehicle pair, per sample
+    assert b.recording_bytes == rec.t.nbytes + sum(v.nbytes for v in rec.series.values()) + hulls.clearance.nbytes
     assert budget.estimate(scn.to_dict()) == b and b.n_link_series == len(LINK_SERIES)
