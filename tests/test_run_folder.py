@@ -20,7 +20,7 @@ from auvform_mj import cli
 from auvform_mj.config import scenario
 from auvform_mj.config.scenario import as_scenario
 from auvform_mj.outputs import runfolder
-from auvform_mj.sim import metrics
+from auvform_mj.sim import metrics, plausibility
 from auvform_mj.sim.recording import SERIES
 from auvform_mj.sim.setup import build
 from auvform_mj.sim.simulate import simulate
@@ -62,7 +62,12 @@ def test_run_writes_the_contract(tmp_path):
     assert set(met["bounds_s"]) == {"T0", "T1", "T2", "T"}
     assert set(met["vehicles"]["auv1"]) == {
         "role", "settling_time_s", "spacing_settling_time_s", "final_distance_to_leader_m", "max_abs_x1_after_settling",
-        "observer_rms"}
+        "observer_rms", "peak_acceleration_m_s2", "peak_acceleration_t_s"}
+    # Hulls (sim/hulls.py): every pair's surface clearance per sample, contact events, peak accelerations.
+    assert ts["hull_pairs"].tolist() == [[0, 1], [0, 2], [1, 2]] and ts["hull_clearance"].shape == (T, 3)
+    assert ts["contacts"].shape == (0, 7) and ts["peak_acceleration"].shape == (3, 2)
+    assert met["contacts"] == [] and met["min_hull_clearance_m"] == pytest.approx(ts["hull_clearance"].min())
+    assert {w["code"] for w in met["warnings"]} <= set(plausibility.CODES)
     assert met["vehicles"]["auv3"]["final_distance_to_leader_m"] is None
     # The resolved scenario re-runs the same thing.
     again = tmp_path / "again"
@@ -328,15 +333,15 @@ def test_out_is_checked_before_simulating(tmp_path, capsys):
 
 
 def test_out_with_no_room_exits_4_before_simulating(tmp_path, monkeypatch, capsys):
-    # paper case 1 records 10001 samples x (3 vehicles x 16 series x 3 + 1 for t) x 8 bytes = 11.06 MiB,
-    # plus 1 MiB for the other files: 12.06 MiB
+    # paper case 1 records 10001 samples x (3 vehicles x 16 series x 3 + 1 for t + 3 hull pairs) x 8 bytes
+    # = 11.29 MiB, plus 1 MiB for the other files: 12.29 MiB
     free = 5 << 20
     monkeypatch.setattr(runfolder.shutil, "disk_usage", lambda p: shutil._ntuple_diskusage(1 << 30, 0, free))
     t0 = time.monotonic()
     assert cli.main(["run", "paper_case1", "--out", str(tmp_path / "out")]) == 4
     assert time.monotonic() - t0 < 5.0
     err = capsys.readouterr().err.strip()
-    assert "needs about 12.1 MiB, only 5.0 MiB is free there" in err, err
+    assert "needs about 12.3 MiB, only 5.0 MiB is free there" in err, err
     assert not (tmp_path / "out").exists() and leftovers(tmp_path / "out") == []
 
 
