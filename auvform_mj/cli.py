@@ -270,9 +270,11 @@ def cmd_run(args) -> int:
 
 
 def cmd_list(args) -> int:
-    for name, path in shipped_scenarios().items():
+    shipped = shipped_scenarios()
+    width = max(map(len, shipped), default=0)
+    for name, path in shipped.items():
         desc = scenario_mod.load(path).scenario.description
-        print(f"{name:14s} {desc}")
+        print(f"{name:{width}s}  {desc}")
     return EXIT_OK
 
 
