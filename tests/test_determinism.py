@@ -50,10 +50,11 @@ def test_series_are_finite_and_named(runs):
     n, samples = len(scn.vehicles), scn.n_steps // scn.output.log_every + 1
     assert run.names == tuple(v.name for v in scn.vehicles) and run.roles == tuple(v.role for v in scn.vehicles)
     assert run.roles.count("leader") == 1
-    assert set(run.series) == set(af.SERIES)
+    assert set(af.SERIES) <= set(run.series)  # every per-vehicle series; hull and link records beside them
     np.testing.assert_allclose(run.t, np.arange(samples) * scn.output.log_every * scn.scenario.timestep,
                                rtol=0, atol=1e-12)
-    for key, x in run.series.items():
+    for key in af.SERIES:
+        x = run.series[key]
         assert x.shape == (samples, n, 3), key
         assert np.all(np.isfinite(x)), key
     assert set(run.metrics["vehicles"]) == set(run.names)
@@ -64,9 +65,14 @@ def test_series_are_finite_and_named(runs):
 
 def test_the_seed_acts_only_through_the_noisy_sensors(runs):
     scn, noisy = runs["scenario"], runs["noisy"]
-    # Noise-free (as shipped): the seed has nothing to draw, so another seed is the same run.
+    # Noise-free (as shipped): the seed has nothing to draw, so another seed is the same run;
+    # except over a lossy or jittery acoustic link, whose losses the seed draws too.
     assert not (any(scn.sensors.pose_noise) or any(scn.sensors.velocity_noise))
-    same(runs["same_seed"][0], runs["other_seed"])
+    links = scn.communication.links if scn.communication is not None else ()
+    if any(link.loss or link.jitter or link.bursts for link in links):
+        assert not np.array_equal(runs["same_seed"][0].series["link_lost"], runs["other_seed"].series["link_lost"])
+    else:
+        same(runs["same_seed"][0], runs["other_seed"])
     same(noisy[0], noisy[1])
     for r in noisy:
         s = r.series
