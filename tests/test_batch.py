@@ -33,6 +33,7 @@ def variants(duration=2.0):
     return out
 
 
+@pytest.mark.slow
 def test_batched_runs_equal_single_runs():
     scns = variants()
     assert len(build([as_scenario(s) for s in scns], chunk_bodies=6).plant.plants) == 2

@@ -108,6 +108,7 @@ def fuzz_file(tmp_path_factory):
 
 @settings(max_examples=150, deadline=timedelta(seconds=TIME_BOUND_S), database=None,
           suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
+@pytest.mark.slow
 @given(doc=mutated())
 @_examples(KNOWN)
 def test_check_on_mutated_scenarios_ends_in_0_or_2(fuzz_file, doc):

@@ -253,6 +253,7 @@ def test_batched_links_equal_single_runs():
         assert run.series["link_lost"].sum() > 0 or scn.communication.links[0].loss == 0
 
 
+@pytest.mark.slow
 def test_link_metrics_and_the_case_file():
     scn = load("paper_case1_link", {"scenario.duration": 12.0})
     assert [(e.rate, e.latency, e.loss) for e in scn.communication.links] == [(1.0, 0.5, 0.3)] * 2
@@ -321,6 +322,7 @@ def _link_events(rrd):
     return [ns[j] for j in order], [text[j] for j in order]
 
 
+@pytest.mark.slow
 def test_run_folder_figure_and_rerun_events_of_a_link_run(tmp_path):
     import rerun as rr
 
@@ -347,6 +349,7 @@ def test_run_folder_figure_and_rerun_events_of_a_link_run(tmp_path):
     assert _link_events(tmp_path / "live.rrd") == (ns, text)  # the live stream sends the same
 
 
+@pytest.mark.slow
 def test_sweep_rows_carry_the_link_columns_and_the_report_draws_them(tmp_path):
     from auvform_mj.sweeps import report, sweep
 
