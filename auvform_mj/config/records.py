@@ -100,10 +100,13 @@ class LawSettings:
     Attributes:
         kind: the registered law's name.
         tables: law name -> its gains (a frozen gains dataclass instance).
+        input: the observer's known input, ``"commanded"`` or ``"achievable"``
+            (docs/actuation.md); ``None`` for the controller.
     """
 
     kind: str
     tables: Mapping[str, Any]
+    input: str | None = None
 
     @property
     def params(self) -> Any:
@@ -151,6 +154,21 @@ class WarningSettings:
     backwards_share: float
     sideways_share: float
     min_speed: float
+
+
+@dataclass(frozen=True)
+class ActuationSettings:
+    """``[actuation]``: scenario-wide changes to vehicles' thrusters and fins (docs/actuation.md).
+
+    Attributes:
+        time_constant: every actuator's lag, s, or ``None`` (each its own).
+        rate_limit: every thruster's rate limit, N/s (``inf``: none), or ``None`` (each its own).
+        limit_scale: factor on every thruster's forward and reverse limits.
+    """
+
+    time_constant: float | None
+    rate_limit: float | None
+    limit_scale: float
 
 
 @dataclass(frozen=True)
@@ -253,6 +271,13 @@ def _faults(d: dict) -> FaultSettings:
     return FaultSettings(tuple(d["effectiveness"]), tuple(d["bias"]), tuple(FaultEvent(**e) for e in d["events"]))
 
 
+def _actuation(d: dict) -> ActuationSettings:
+    rate = d["rate_limit"]
+    return ActuationSettings(None if d["time_constant"] == "model" else float(d["time_constant"]),
+                             None if rate == "model" else (float("inf") if rate == "none" else float(rate)),
+                             float(d["limit_scale"]))
+
+
 def _law(d: dict, role: str) -> LawSettings:
     from auvform_mj.laws import registry
 
@@ -265,7 +290,7 @@ def _law(d: dict, role: str) -> LawSettings:
         spec = registry.get(role, name)
         if spec.inline and spec.gains is not None:
             tables[name] = spec.gains(**{f.name: d[f.name] for f in dataclasses.fields(spec.gains)})
-    return LawSettings(d["kind"], tables)
+    return LawSettings(d["kind"], tables, d.get("input"))
 
 
 def records(resolved: dict) -> dict[str, Any]:
@@ -288,6 +313,7 @@ def records(resolved: dict) -> dict[str, Any]:
         "faults": _faults(r["faults"]),
         "communication": _communication(r.get("communication")),
         "warnings": WarningSettings(**r["warnings"]),
+        "actuation": _actuation(r["actuation"]),
         "vehicles": tuple(
             Vehicle(v["name"], v["role"], v["model"], tuple(v["offset"]) if "offset" in v else None,
                     tuple(v["eta0"]), tuple(v["eta_dot0"]), lim(v["thrust_limit"]), _faults(v["faults"]))

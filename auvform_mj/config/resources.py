@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from auvform_mj.config.text import TextError, read_toml
+from auvform_mj.core.actuation import KINDS, ActuationSpec, ActuatorSpec
 
 _PKG = Path(__file__).resolve().parent.parent  # the auvform_mj package
 
@@ -57,6 +58,9 @@ class VehicleModel:
         source: provenance of the numbers.
         max_thrust: the file's ``[limits] max_thrust`` ``(3,)`` (N, N, N m), or
             ``None``; used where a scenario asks for ``thrust_limit = "model"``.
+        actuation: the file's ``[actuation]`` (its thrusters and fins), or ``None``
+            for ideal actuation: the body wrench through the MJCF's ``surge``,
+            ``sway`` and ``yaw`` actuators, delivered at once (the paper's).
     """
 
     name: str
@@ -66,6 +70,11 @@ class VehicleModel:
     d_quad: np.ndarray
     source: str
     max_thrust: np.ndarray | None = None
+    actuation: ActuationSpec | None = None
+
+    @property
+    def ideal(self) -> bool:
+        return self.actuation is None
 
 
 def resolve_model_path(model: str, base_dir: Path | None = None) -> Path:
@@ -137,6 +146,7 @@ def load_vehicle_model(path: Path) -> VehicleModel:
         d_quad=np.array([num("damping", k) for k in ("X_uu", "Y_vv", "N_rr")]),
         source=data.get("source", ""),
         max_thrust=_max_thrust(path, data),
+        actuation=_actuation(path, data),
     )
 
 
@@ -154,3 +164,71 @@ def _max_thrust(path: Path, data: dict) -> np.ndarray | None:
     ):
         raise ModelError(f"{path}: limits.max_thrust = {lim!r}: expected three positive numbers")
     return np.array(lim, dtype=float)
+
+
+# ------------------------------------------------------------------ actuation
+_ACT_KEYS = {
+    "thruster": {"name", "kind", "forward", "reverse", "time_constant", "rate_limit", "dead_zone"},
+    "fin": {"name", "kind", "max_angle", "time_constant", "rate_limit", "dead_zone", "Y_uudr", "N_uudr"},
+}
+
+
+def _actuation(path: Path, data: dict) -> ActuationSpec | None:
+    """The ``[actuation]`` table of a vehicle file (docs/actuation.md), or ``None`` (ideal)."""
+    table = data.get("actuation")
+    if table is None:
+        return None
+    if not isinstance(table, dict):
+        raise ModelError(f"{path}: actuation: expected a table")
+    unknown = set(table) - {"priority", "summary", "actuators"}
+    if unknown:
+        raise ModelError(f"{path}: actuation.{sorted(unknown)[0]}: unknown key; expected priority, summary, actuators")
+    rows = table.get("actuators")
+    if not isinstance(rows, list) or not rows:
+        raise ModelError(f"{path}: actuation.actuators: expected one or more [[actuation.actuators]] tables")
+    prio = table.get("priority", [1.0, 1.0, 4.0])
+    if not (isinstance(prio, list) and len(prio) == 3 and all(_finite(x) and x >= 0 for x in prio) and any(prio)):
+        raise ModelError(f"{path}: actuation.priority = {prio!r}: expected three numbers >= 0, not all 0")
+    acts, names = [], set()
+    for i, a in enumerate(rows):
+        where = f"{path}: actuation.actuators[{i}]"
+        kind = a.get("kind") if isinstance(a, dict) else None
+        if kind not in KINDS:
+            raise ModelError(f"{where}.kind = {kind!r}: expected one of {', '.join(map(repr, KINDS))}")
+        bad = set(a) - _ACT_KEYS[kind]
+        if bad:
+            raise ModelError(f"{where}.{sorted(bad)[0]}: unknown key for a {kind}; expected one of "
+                             + ", ".join(sorted(_ACT_KEYS[kind])))
+        name = a.get("name")
+        if not isinstance(name, str) or not name or name in names:
+            raise ModelError(f"{where}.name = {name!r}: expected a unique actuator name of the MJCF")
+        names.add(name)
+
+        def val(key: str, default: float | None = None, positive: bool = False, where: str = where,
+                a: dict = a) -> float:
+            v = a.get(key, default)
+            if v is None:
+                raise ModelError(f"{where}.{key}: missing")
+            if not _finite(v) or v < 0 or (positive and v == 0):
+                raise ModelError(f"{where}.{key} = {v!r}: expected a number {'> 0' if positive else '>= 0'}")
+            return float(v)
+
+        common = dict(time_constant=val("time_constant"), rate_limit=val("rate_limit", np.inf, positive=True)
+                      if a.get("rate_limit") is not None else np.inf, dead_zone=val("dead_zone", 0.0))
+        if kind == "thruster":
+            acts.append(ActuatorSpec(name, kind, -val("reverse"), val("forward", positive=True), **common))
+        else:
+            lim = val("max_angle", positive=True)
+            n_uudr = a.get("N_uudr")
+            if n_uudr is not None and not _finite(n_uudr):
+                raise ModelError(f"{where}.N_uudr = {n_uudr!r}: expected a number")
+            acts.append(ActuatorSpec(name, kind, -lim, lim, lift=val("Y_uudr", positive=True),
+                                     moment=None if n_uudr is None else float(n_uudr), **common))
+    summary = table.get("summary", "")
+    if not isinstance(summary, str):
+        raise ModelError(f"{path}: actuation.summary = {summary!r}: expected a string")
+    return ActuationSpec(tuple(acts), (float(prio[0]), float(prio[1]), float(prio[2])), summary)
+
+
+def _finite(x: object) -> bool:
+    return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)

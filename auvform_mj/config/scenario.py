@@ -40,7 +40,7 @@ __all__ = ["AXES", "CHANNELS", "Scenario", "ScenarioError", "load", "locate", "r
 
 #: Tables of a resolved scenario, in file order.
 SECTIONS = ("scenario", "output", "leader_path", "disturbance", "uncertainty", "formation",
-            "observer", "controller", "sensors", "faults", "warnings")
+            "observer", "controller", "sensors", "faults", "warnings", "actuation")
 #: Most physics steps any time in a scenario may span: step counts stay exact
 #: integers in float64 (the run's own limit is far lower, see auvform_mj.sim.budget).
 MAX_STEPS = 2**53
@@ -90,6 +90,9 @@ def resolve(data: dict, base_dir: Path | None = None) -> dict:
         out["communication"] = _communication(data["communication"], out, vehicles)
         out["vehicles"] = vehicles  # type: ignore[assignment]
     _check_event_steps(out)
+    if out["observer"]["input"] is None:  # the paper's input with ideal actuation, the achievable wrench otherwise
+        ideal = all(load_vehicle_model(resolve_model_path(v["model"], base_dir)).ideal for v in out["vehicles"])
+        out["observer"]["input"] = "commanded" if ideal else "achievable"
     return out
 
 
@@ -209,6 +212,9 @@ def _vehicles(raw: Any, out: dict, base_dir: Path | None) -> list[dict]:
             path = resolve_model_path(veh["model"], base_dir)
         except ModelError as exc:
             fail(f"{vp}.model", veh["model"], str(exc))
+        if veh["thrust_limit"] != "none" and not load_vehicle_model(path).ideal:
+            fail(f"{vp}.thrust_limit", veh["thrust_limit"], f"vehicle model {veh['model']!r} has its own thrusters "
+                 f"([actuation] in {path.name}); thrust_limit applies to ideal actuation only")
         if veh["thrust_limit"] == "model":
             lim = load_vehicle_model(path).max_thrust
             if lim is None:
@@ -357,6 +363,7 @@ class Scenario:
     faults: rec.FaultSettings
     communication: rec.CommunicationSettings | None
     warnings: rec.WarningSettings
+    actuation: rec.ActuationSettings
     vehicles: tuple[rec.Vehicle, ...]
     _resolved: dict = field(repr=False)
     _document: dict = field(repr=False)

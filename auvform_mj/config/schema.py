@@ -204,6 +204,32 @@ COMMUNICATION_FIELDS = {
     "links": Field(_links, None, doc="directed edges {from, to, ...}; default: the leader to every follower"),
 }
 
+
+def _model_or(check: str):
+    """``"model"`` (the vehicle file's own value), ``"none"`` where allowed, or a number (docs/actuation.md)."""
+    words = ("model", "none") if check == "positive_or_none" else ("model",)
+
+    def resolve(path: str, v: Any):
+        if isinstance(v, str):
+            if v not in words:
+                fail(path, v, "expected " + " or ".join(repr(w) for w in words) + " or a number")
+            return v
+        x = number(path, v)
+        (nonneg if check == "nonneg" else positive)(path, x)
+        return x
+
+    return resolve
+
+
+#: ``[actuation]``: scenario-wide changes to the thrusters and fins of vehicles that have them
+#: (docs/actuation.md); vehicles with ideal actuation ignore it.
+ACTUATION_FIELDS = {
+    "time_constant": Field(_model_or("nonneg"), "model", doc="every actuator's first-order lag, s; 'model': each its own"),
+    "rate_limit": Field(_model_or("positive_or_none"), "model",
+                        doc="every thruster's rate limit, N/s ('none': unlimited); fins keep theirs"),
+    "limit_scale": Field(number, 1.0, positive, doc="scales every thruster's forward and reverse limit; fins keep theirs"),
+}
+
 SCHEMA: dict[str, dict[str, Field]] = {
     "scenario": {
         "name": Field(string, REQUIRED, doc="run name (run folder renders/<name>/)"),
@@ -245,7 +271,11 @@ SCHEMA: dict[str, dict[str, Field]] = {
     },
     "faults": FAULT_FIELDS,
     "warnings": WARNING_FIELDS,
+    "actuation": ACTUATION_FIELDS,
 }
+
+#: ``observer.input``: what the observer is told the actuators deliver (docs/actuation.md).
+OBSERVER_INPUTS = ("commanded", "achievable")
 
 
 
@@ -275,6 +305,12 @@ def law_table(role: str, data: Any) -> dict:
     if not isinstance(data, dict):
         fail(role, data, "expected a table")
     kind = string(f"{role}.kind", data.get("kind", LAW_DEFAULTS[role]))
+    extra = {}
+    if role == "observer":  # input: resolved against the vehicles later (scenario.resolve); None = the default
+        extra["input"] = data.get("input")
+        if extra["input"] is not None:
+            one_of(*OBSERVER_INPUTS)("observer.input", string("observer.input", extra["input"]))
+        data = {k: v for k, v in data.items() if k != "input"}
     builtin = registry.builtin_names(role)
     try:
         chosen = registry.get(role, kind)
@@ -288,7 +324,7 @@ def law_table(role: str, data: Any) -> dict:
         if k not in registry.plugins(role):
             fail(f"{role}.{k}", data[k], "unknown key; expected one of " + ", ".join(
                 ["kind", *inline_keys, *subs, *registry.plugins(role)]))
-    out: dict = {"kind": kind}
+    out: dict = {"kind": kind, **extra}
     for spec in inline:
         assert spec.gains is not None  # an inline law has gains
         inline_data = {k: v for k, v in data.items() if k in gains_keys(spec.gains)}

@@ -91,7 +91,22 @@ def estimate(scn: Any) -> Budget:
     log_every = _get(scn, "output", "log_every")
     link = scn.get("communication") if isinstance(scn, dict) else scn.communication
     return Budget(n_steps, n_steps // log_every + 1, len(_get(scn, "vehicles")),
+                  n_series=N_SERIES + _actuation_series(scn),
                   n_link_series=0 if link is None else N_LINK_SERIES)
+
+
+def _actuation_series(scn: Any) -> int:
+    """Extra series of a run with thrusters (docs/actuation.md), in units of ``(samples, vehicles, 3)``:
+    ``thrust_cmd``, ``thrust`` and ``actuator_force`` of width K and ``tau_achievable``."""
+    from auvform_mj.config.resources import load_vehicle_model, resolve_model_path
+
+    K = 0
+    for v in _get(scn, "vehicles"):
+        act = load_vehicle_model(resolve_model_path(_get(v, "model"))).actuation
+        K = max(K, 0 if act is None else len(act.actuators))
+    if K:
+        return K + 1
+    return 1 if _get(scn, "observer", "input") == "achievable" else 0
 
 
 def available_memory() -> int | None:

@@ -29,13 +29,15 @@ from collections.abc import Callable, Sequence
 import numpy as np
 
 from auvform_mj.core.hydrodynamics import earth_frame_drift
-from auvform_mj.core.primitives import rotate_t, wrap_angle
+from auvform_mj.core.primitives import rotate, rotate_t, wrap_angle
 from auvform_mj.core.reference import CourseHeading
-from auvform_mj.laws.protocols import Controller, LawContext, Observer
+from auvform_mj.laws.protocols import Controller, LawContext, LawInput, Observer
 from auvform_mj.sim.hulls import HullMonitor
-from auvform_mj.sim.recording import ALL_SERIES, LINK_SERIES, SERIES, Recording, Sink  # noqa: F401 (SERIES: re-exported)
+from auvform_mj.sim.recording import (  # noqa: F401 (SERIES: re-exported)
+    ACTUATION_SERIES, ALL_SERIES, LINK_SERIES, SERIES, Recording, Sink,
+)
 from auvform_mj.sim.setup import Setup
-from auvform_mj.sim.stages.actuate import Actuators
+from auvform_mj.sim.stages.actuate import Actuators, ThrusterStage
 from auvform_mj.sim.stages.control import ControlStage
 from auvform_mj.sim.stages.disturb import Disturbance
 from auvform_mj.sim.stages.guard import DivergenceGuard
@@ -79,7 +81,19 @@ class Loop:
         self.actuators = Actuators(setup.faults, setup.plant.ctrl_lo, setup.plant.ctrl_hi)
         self.disturbance = Disturbance(setup.disturbance, setup.form, setup.nominal.mass)
         self.guard = DivergenceGuard(setup.names, setup.form, len(setup.scenarios))
-        self.rec = Recording.allocate(setup.names, setup.roles, setup.n_steps // setup.log_every + 1, keys)
+        # Actuation (docs/actuation.md): thrusters and fins, and the observer's input.
+        bank = setup.actuators
+        self.thrusters = None if bank is None else ThrusterStage(
+            bank, setup.plant.ideal, setup.plant.ctrl_lo, setup.plant.ctrl_hi, setup.plant.current, setup.h,
+            self.period, self.control.underactuated)
+        self.achievable = setup.scenario.observer.input == "achievable"
+        self.tau_ach: np.ndarray | None = None
+        widths: dict[str, int] = {}
+        keys = tuple(k for k in keys if k not in ACTUATION_SERIES)
+        if bank is not None or self.achievable:
+            keys += tuple(ACTUATION_SERIES) if bank is not None else ("tau_achievable",)
+            widths = {k: bank.width for k in ("thrust_cmd", "thrust", "actuator_force")} if bank is not None else {}
+        self.rec = Recording.allocate(setup.names, setup.roles, setup.n_steps // setup.log_every + 1, keys, widths)
         self.hulls = HullMonitor(setup.plant, setup.h, len(self.rec.t))  # contacts, clearance, peak acceleration
         self.counts = [0] * len(setup.scenarios)  # samples recorded per formation
         self.tau_cmd = np.zeros((len(setup.names), 3))
@@ -93,10 +107,21 @@ class Loop:
                                                                  eta_dot_s, self.ctl)
         eta_d, eta_d_dot, eta_d_ddot = self.reference.desired(t, lead)
         x1, x2 = errors(eta_s, eta_dot_s, eta_d, eta_d_dot)
-        F = earth_frame_drift(self.nominal, psi_s, rotate_t(psi_s, eta_dot_s) if self.sensors.active else nu)
+        nu_s = rotate_t(psi_s, eta_dot_s) if self.sensors.active else nu
+        F = earth_frame_drift(self.nominal, psi_s, nu_s)
         d_hat = self.observe.estimate(x2, self.period)
-        u, s, self.tau_cmd = self.control.command(t, x1, x2, d_hat, F, eta_d_ddot, psi_s)
-        self.observe.known_input(u, F, eta_d_ddot)
+        state = LawInput(eta_s, eta_dot_s, nu_s, eta_d, eta_d_dot, eta_d_ddot, x1, x2, d_hat, F) \
+            if self.control.underactuated else None
+        u, s, self.tau_cmd = self.control.command(t, x1, x2, d_hat, F, eta_d_ddot, psi_s, state)
+        if self.thrusters is not None:
+            self.tau_ach = self.thrusters.allocate(self.tau_cmd, nu_s)
+        elif self.achievable:
+            self.tau_ach = np.clip(self.tau_cmd, self.plant.ctrl_lo, self.plant.ctrl_hi)
+        if self.achievable:  # the observer is told what the actuators can deliver (docs/actuation.md)
+            assert self.tau_ach is not None
+            self.observe.known_input(rotate(psi_s, self.tau_ach / self.nominal.mass), F, eta_d_ddot)
+        else:
+            self.observe.known_input(u, F, eta_d_ddot)
         self.ctl = dict(eta_sensed=eta_s, eta_dot_sensed=eta_dot_s, eta_d=eta_d, eta_d_dot=eta_d_dot,
                         eta_d_ddot=eta_d_ddot, x1=x1, x2=x2, F=F, d_hat=d_hat, u=u, s=s)
 
@@ -104,8 +129,14 @@ class Loop:
         """Actuate, disturb and step MuJoCo; returns ``tau_applied``, or ``None`` when every formation has ended."""
         psi = eta[:, 2]
         self.actuators.at_step(k)
-        tau = self.actuators.deliver(self.tau_cmd)
-        force = self.plant.hydro_force(psi, nu, tau, self.disturbance.wrench(t, psi))
+        if self.thrusters is None:
+            tau = self.actuators.deliver(self.tau_cmd)
+            tau_act = ctrl = None
+        else:  # thrusters and fins deliver their wrench; eq. (12) acts on it (docs/actuation.md)
+            tau_thr = self.thrusters.deliver(nu, psi)
+            tau = self.actuators.deliver(np.where(self.plant.ideal[:, None], self.tau_cmd, tau_thr))
+            tau_act, ctrl = np.where(self.plant.ideal[:, None], tau, tau_thr), self.thrusters.force
+        force = self.plant.hydro_force(psi, nu, tau, self.disturbance.wrench(t, psi), tau_act)
         if self.guard.check(t, tau, force):
             if self.guard.all_ended:
                 return None
@@ -113,7 +144,9 @@ class Loop:
             self.plant.set_state(self.guard.mask(eta), self.guard.mask(eta_dot))
         if self.guard.any_ended:
             tau, force = self.guard.mask(tau), self.guard.mask(force)
-        self.plant.advance(tau, force)
+            if ctrl is not None:
+                ctrl = np.where(self.guard.alive[:, None], ctrl, 0.0)
+        self.plant.advance(tau, force, ctrl)
         self.hulls.after_step(k)
         return tau
 
@@ -148,6 +181,10 @@ class Loop:
         }
         if self.link is not None:
             sample.update(self.link.sample(eta, c["eta_d"]))
+        if self.tau_ach is not None:
+            sample["tau_achievable"] = self.tau_ach
+        if self.thrusters is not None:
+            sample.update(self.thrusters.sample())
         j = self.rec.store(t, sample)
         self.hulls.sample(j)
         for f, e in enumerate(self.guard.ended):

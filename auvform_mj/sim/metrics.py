@@ -155,6 +155,53 @@ def compute(arrays: dict, scenario: Any, bounds: dict, diverged: dict | None = N
     out["warnings"] = plausibility.check(arrays, scenario, bounds)
     if diverged is not None:
         out["diverged"] = diverged
+    if "tau_achievable" in arrays:  # thrusters, fins or observer.input = "achievable" (docs/actuation.md)
+        out["actuation"] = actuation_metrics(arrays, scenario)
+    return out
+
+
+def actuation_metrics(arrays: dict, scenario: Any) -> dict:
+    """The ``actuation`` block of ``metrics.json`` (docs/actuation.md): per vehicle, the command
+    against what the actuators could deliver, the formation error, and each actuator's use.
+
+    ``saturated_share`` is the share of samples where the allocated target sits at
+    a limit; ``shortfall_rms`` the RMS of ``tau_cmd - tau_achievable`` per axis.
+    """
+    from auvform_mj.config.resources import load_vehicle_model, resolve_model_path
+
+    t = arrays["t"]
+    late = t >= 10.0
+    names = [str(x) for x in arrays["names"]]
+    cmd, ach, x1 = arrays["tau_cmd"], arrays["tau_achievable"], arrays["x1"]
+    planar = np.hypot(x1[..., 0], x1[..., 1]) if len(t) else np.zeros((0, len(names)))
+    a = scenario.actuation
+    out: dict = {"observer_input": scenario.observer.input, "vehicles": {}}
+    for i, (name, v) in enumerate(zip(names, scenario.vehicles)):
+        vm = load_vehicle_model(resolve_model_path(v.model))
+        rec: dict = {
+            "model": v.model,
+            "actuation": "ideal" if vm.actuation is None else (vm.actuation.summary or "thrusters"),
+            "tau_cmd_peak": [float(x) for x in np.abs(cmd[:, i]).max(axis=0)] if len(t) else None,
+            "shortfall_rms": [float(x) for x in np.sqrt(np.mean((cmd[:, i] - ach[:, i]) ** 2, axis=0))]
+            if len(t) else None,
+            "planar_error_rms_m": float(np.sqrt(np.mean(planar[late, i] ** 2))) if late.any() else None,
+            "final_planar_error_m": float(planar[-1, i]) if len(t) else None,
+        }
+        if vm.actuation is not None and "thrust_cmd" in arrays:
+            spec = vm.actuation.with_overrides(a.time_constant, a.rate_limit, a.limit_scale)
+            acts = []
+            for k, act in enumerate(spec.actuators):
+                f = arrays["thrust_cmd"][:, i, k]
+                at_limit = (f >= act.hi * (1 - 1e-9)) | ((f <= act.lo * (1 - 1e-9)) & (act.lo < 0))
+                acts.append({
+                    "name": act.name, "kind": act.kind, "unit": act.unit, "lo": act.lo, "hi": act.hi,
+                    "time_constant_s": act.time_constant,
+                    "rate_limit": None if not np.isfinite(act.rate_limit) else act.rate_limit,
+                    "saturated_share": float(at_limit.mean()) if len(t) else None,
+                    "peak_abs": float(np.abs(arrays["thrust"][:, i, k]).max()) if len(t) else None,
+                })
+            rec["actuators"] = acts
+        out["vehicles"][name] = rec
     return out
 
 
@@ -228,4 +275,18 @@ def summary_table(metrics: dict, settle_tol: float | None = None) -> str:
     if "min_hull_clearance_m" in metrics:
         lines.append(f"min hull clearance {_fmt(metrics['min_hull_clearance_m'], ' m')} (surface to surface); "
                      f"{len(metrics['contacts'])} hull contact(s)")
+    if "actuation" in metrics:
+        lines.append(actuation_summary(metrics["actuation"]))
+    return "\n".join(lines)
+
+
+def actuation_summary(act: dict) -> str:
+    """Per vehicle: planar formation error, peak command and the most saturated actuator, as text."""
+    lines = [f"actuation (observer input: {act['observer_input']}):"]
+    for name, v in act["vehicles"].items():
+        most = max(v.get("actuators", []), key=lambda a: a["saturated_share"] or 0.0, default=None)
+        sat = "" if most is None else f"; {most['name']} at a limit {100 * (most['saturated_share'] or 0):.0f} % of the time"
+        peak = "-" if v["tau_cmd_peak"] is None else "/".join(f"{x:.3g}" for x in v["tau_cmd_peak"])
+        lines.append(f"  {name} ({v['actuation']}): planar error RMS (t >= 10 s) {_fmt(v['planar_error_rms_m'], ' m')}, "
+                     f"final {_fmt(v['final_planar_error_m'], ' m')}; peak |tau_cmd| {peak} N, N, N m{sat}")
     return "\n".join(lines)

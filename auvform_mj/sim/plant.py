@@ -31,7 +31,8 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-from auvform_mj.config.resources import VehicleModel, models_dir
+from auvform_mj.config.resources import ModelError, VehicleModel, models_dir
+from auvform_mj.core.actuation import ActuatorBank
 from auvform_mj.core.hydrodynamics import Hydrodynamics, body_acceleration, rigid_coriolis
 from auvform_mj.core.primitives import rotate, rotate_t, skew_times
 
@@ -64,6 +65,12 @@ def build_spec(vehicles: Sequence[VehicleSpec], timestep: float = 0.001, scene: 
         n_roots = len(spec.worldbody.bodies)
         spec.attach(child, prefix=f"{v.name}/", frame=frame)
         enable_hull_contacts(spec, spec.worldbody.bodies[n_roots:], v.collision_group)
+        if v.model.actuation is not None:  # thrusters: MuJoCo clamps ctrl to the .toml's limits too
+            for a in v.model.actuation.actuators:
+                if a.kind == "thruster":
+                    act = spec.actuator(f"{v.name}/{a.name}")
+                    act.ctrllimited = mujoco.mjtLimited.mjLIMITED_TRUE
+                    act.ctrlrange = [a.lo, a.hi]
         if v.thrust_limit is not None:
             for act, lim in zip(ACTUATORS, v.thrust_limit):
                 a = spec.actuator(f"{v.name}/{act}")
@@ -85,7 +92,11 @@ class FormationPlant:
         model, data: the MuJoCo model and data.
         hydro: the *true* coefficients, ``(n, 3)`` arrays; rigid inertia is
             read from MuJoCo's mass matrix.
-        ctrl_lo, ctrl_hi: actuator limits ``(n, 3)`` (``-inf``/``inf`` if none).
+        ctrl_lo, ctrl_hi: actuator limits ``(n, 3)`` (``-inf``/``inf`` if none, and on
+            vehicles with thrusters, whose limits are in ``bank``).
+        ideal: ``(n,)``, True where the vehicle has ideal actuation (body-frame wrench).
+        bank: the thrusters and fins of the other vehicles (:class:`~auvform_mj.core.actuation.ActuatorBank`,
+            ideal rows padded), read from the compiled model; ``None`` if every vehicle is ideal.
     """
 
     def __init__(self, vehicles: Sequence[VehicleSpec], timestep: float = 0.001, current=(0.0, 0.0)):
@@ -101,9 +112,15 @@ class FormationPlant:
         self._dadr = np.array(
             [[m.jnt_dofadr[m.joint(f"{v}/{j}").id] for j in JOINTS] for v in self.names], dtype=np.intp
         )
-        self._act = np.array([[m.actuator(f"{v}/{a}").id for a in ACTUATORS] for v in self.names], dtype=np.intp)
-        self.ctrl_lo = np.where(m.actuator_ctrllimited[self._act] == 1, m.actuator_ctrlrange[self._act, 0], -np.inf)
-        self.ctrl_hi = np.where(m.actuator_ctrllimited[self._act] == 1, m.actuator_ctrlrange[self._act, 1], np.inf)
+        self.ideal = np.array([v.model.ideal for v in vehicles], dtype=bool)
+        self._all_ideal = bool(self.ideal.all())
+        if self._all_ideal:
+            self._act = np.array([[m.actuator(f"{v}/{a}").id for a in ACTUATORS] for v in self.names], dtype=np.intp)
+            self.ctrl_lo = np.where(m.actuator_ctrllimited[self._act] == 1, m.actuator_ctrlrange[self._act, 0], -np.inf)
+            self.ctrl_hi = np.where(m.actuator_ctrllimited[self._act] == 1, m.actuator_ctrlrange[self._act, 1], np.inf)
+            self.bank = None
+        else:
+            self._init_thrusters(vehicles)
         self.hydro = Hydrodynamics(
             rigid=self.rigid_inertia(),
             added=np.array([v.model.added for v in vehicles], dtype=float).reshape(n, 3),
@@ -115,6 +132,22 @@ class FormationPlant:
         self._has_current = bool(np.any(self.current))
         self._applied = np.zeros(m.nv)
         self.hulls = HullGeometry(m, self.data, self.names)
+
+    def _init_thrusters(self, vehicles: Sequence[VehicleSpec]) -> None:
+        """Ideal rows keep the surge/sway/yaw actuators; the others get their thrusters' columns."""
+        m, n = self.model, len(vehicles)
+        ideal_names = [v.name for v in vehicles if v.model.ideal]
+        self._act = np.array([[m.actuator(f"{v}/{a}").id for a in ACTUATORS] for v in ideal_names],
+                             dtype=np.intp).reshape(-1, 3)
+        self.ctrl_lo, self.ctrl_hi = np.full((n, 3), -np.inf), np.full((n, 3), np.inf)
+        self.ctrl_lo[self.ideal] = np.where(m.actuator_ctrllimited[self._act] == 1,
+                                            m.actuator_ctrlrange[self._act, 0], -np.inf)
+        self.ctrl_hi[self.ideal] = np.where(m.actuator_ctrllimited[self._act] == 1,
+                                            m.actuator_ctrlrange[self._act, 1], np.inf)
+        self.bank = actuator_bank(m, vehicles)
+        ids = [(i, k, m.actuator(f"{v.name}/{a.name}").id) for i, v in enumerate(vehicles)
+               if v.model.actuation is not None for k, a in enumerate(v.model.actuation.actuators)]
+        self._thr_rows, self._thr_cols, self._thr_ids = (np.array(c, dtype=np.intp) for c in zip(*ids))
 
     # -------------------------------------------------------------- geometry
     def rigid_inertia(self) -> np.ndarray:
@@ -149,15 +182,25 @@ class FormationPlant:
         return self.data.qacc[self._dadr]
 
     # ------------------------------------------------------------------ step
-    def hydro_force(self, psi: np.ndarray, nu: np.ndarray, tau_c: np.ndarray, tau_d: np.ndarray) -> np.ndarray:
+    def hydro_force(self, psi: np.ndarray, nu: np.ndarray, tau_c: np.ndarray, tau_d: np.ndarray,
+                    tau_act: np.ndarray | None = None) -> np.ndarray:
         """:func:`hydro_force` with this plant's coefficients and current."""
-        return hydro_force(self.hydro, self.current if self._has_current else None, psi, nu, tau_c, tau_d)
+        return hydro_force(self.hydro, self.current if self._has_current else None, psi, nu, tau_c, tau_d, tau_act)
 
-    def advance(self, tau_c: np.ndarray, force: np.ndarray) -> None:
+    def advance(self, tau_c: np.ndarray, force: np.ndarray, ctrl: np.ndarray | None = None) -> None:
         """Set the actuators to ``tau_c`` ``(n, 3)``, apply ``force`` ``(n, 3)`` on the
-        vehicle joints (from :meth:`hydro_force`) and take one ``mj_step``."""
+        vehicle joints (from :meth:`hydro_force`) and take one ``mj_step``.
+
+        ``ctrl`` ``(n, K)``: the force along each thruster's or fin's axis (N), for
+        vehicles with thrusters (their rows of ``tau_c`` are then not used here).
+        """
         d = self.data
-        d.ctrl[self._act] = tau_c
+        if self._all_ideal:
+            d.ctrl[self._act] = tau_c
+        else:
+            d.ctrl[self._act] = tau_c[self.ideal]
+            if ctrl is not None:
+                d.ctrl[self._thr_ids] = ctrl[self._thr_rows, self._thr_cols]
         self._applied[self._dadr] = force
         d.qfrc_applied[:] = self._applied
         mujoco.mj_step(self.model, d)
@@ -305,23 +348,86 @@ class HullGeometry:
 
 def hydro_force(
     hyd: Hydrodynamics, current: np.ndarray | None, psi: np.ndarray, nu: np.ndarray,
-    tau_c: np.ndarray, tau_d: np.ndarray,
+    tau_c: np.ndarray, tau_d: np.ndarray, tau_act: np.ndarray | None = None,
 ) -> np.ndarray:
-    """Generalised force ``R (M_RB nu' + C_RB(nu) nu - tau_c)`` of docs/model.md §10, ``(n, 3)``.
+    """Generalised force ``R (M_RB nu' + C_RB(nu) nu - tau_act)`` of docs/model.md §10, ``(n, 3)``.
 
     Args:
         hyd: the true coefficients ``(n, 3)``.
         current: earth-frame current per vehicle ``(n, 3)`` (third column 0), or ``None``.
         psi: headings ``(n,)``; nu: body velocity ``(n, 3)``;
         tau_c: delivered actuator wrench, body frame ``(n, 3)``;
-        tau_d: external disturbance wrench, body frame ``(n, 3)``.
+        tau_d: external disturbance wrench, body frame ``(n, 3)``;
+        tau_act: the wrench MuJoCo's own actuators apply (default ``tau_c``); differs
+            from ``tau_c`` on thrusters under an eq. (12) fault, which acts on the
+            wrench while MuJoCo's site actuators carry the thrusters' forces.
     """
     if current is not None:
         nu_c = rotate_t(psi, current)
         nu_dot = body_acceleration(hyd, nu - nu_c, tau_c + tau_d) - skew_times(nu[:, 2], nu_c)
     else:
         nu_dot = body_acceleration(hyd, nu, tau_c + tau_d)
-    return rotate(psi, hyd.rigid * nu_dot + rigid_coriolis(hyd.rigid, nu) - tau_c)
+    return rotate(psi, hyd.rigid * nu_dot + rigid_coriolis(hyd.rigid, nu) - (tau_c if tau_act is None else tau_act))
+
+
+def actuator_bank(m: mujoco.MjModel, vehicles: Sequence[VehicleSpec]) -> ActuatorBank:
+    """The thrusters and fins of ``vehicles`` as an :class:`ActuatorBank`, ideal rows padded.
+
+    Each actuator's column of the allocation matrix is read from the compiled
+    model: its site's position ``p`` and orientation in the hull body, and its
+    gear, give the body-frame force direction ``d`` and the wrench
+    ``(d_x, d_y, p_x d_y - p_y d_x + gear torque_z)`` per newton along its axis.
+
+    Raises:
+        ModelError: an actuator is not a site actuator on the hull, pushes out
+            of the plane, or a fin's ``N_uudr`` disagrees with its site's moment arm.
+    """
+    n = len(vehicles)
+    K = max((len(v.model.actuation.actuators) for v in vehicles if v.model.actuation is not None), default=0)
+    geom, pos = np.zeros((n, 3, K)), np.zeros((n, K, 2))
+    z = lambda: np.zeros((n, K))  # noqa: E731
+    fin, valid = np.zeros((n, K), dtype=bool), np.zeros((n, K), dtype=bool)
+    lift, lo, hi, tc, dz = z(), z(), z(), z(), z()
+    rate = np.full((n, K), np.inf)
+    prio = np.ones((n, 3))
+    for i, v in enumerate(vehicles):
+        spec = v.model.actuation
+        if spec is None:
+            continue
+        hull = m.body(f"{v.name}/hull").id
+        if np.any(m.body_pos[hull]) or not np.allclose(m.body_quat[hull], [1, 0, 0, 0]):
+            raise ModelError(f"{v.model.mjcf}: body 'hull' must sit at the planar root's origin, unrotated")
+        prio[i] = spec.priority
+        for k, a in enumerate(spec.actuators):
+            where = f"{v.model.mjcf}: actuator {a.name!r}"
+            try:
+                aid = m.actuator(f"{v.name}/{a.name}").id
+            except KeyError:
+                raise ModelError(f"{where}: not in the MJCF (named in its .toml)") from None
+            if m.actuator_trntype[aid] != mujoco.mjtTrn.mjTRN_SITE:
+                raise ModelError(f"{where}: must act through a site (site=...)")
+            sid = m.actuator_trnid[aid, 0]
+            if m.site_bodyid[sid] != hull:
+                raise ModelError(f"{where}: its site must belong to the body 'hull'")
+            rot = np.zeros(9)
+            mujoco.mju_quat2Mat(rot, m.site_quat[sid])
+            rot = rot.reshape(3, 3)
+            gear = m.actuator_gear[aid]
+            f, t = rot @ gear[:3], rot @ gear[3:]
+            p = m.site_pos[sid]
+            if abs(f[2]) > 1e-9 or abs(t[0]) > 1e-9 or abs(t[1]) > 1e-9 or not np.hypot(f[0], f[1]) > 0:
+                raise ModelError(f"{where}: must push in the horizontal plane (force along x/y, moment about z)")
+            geom[i, :, k] = (f[0], f[1], p[0] * f[1] - p[1] * f[0] + t[2])
+            pos[i, k] = p[:2]
+            fin[i, k], valid[i, k] = a.kind == "fin", True
+            lift[i, k], lo[i, k], hi[i, k] = a.lift, a.lo, a.hi
+            tc[i, k], rate[i, k], dz[i, k] = a.time_constant, a.rate_limit, a.dead_zone
+            if a.kind == "fin" and a.moment is not None:
+                arm = geom[i, 2, k] * a.lift
+                if abs(arm - a.moment) > 0.01 * abs(a.moment):
+                    raise ModelError(f"{where}: N_uudr = {a.moment} but its site gives {arm:.4g} "
+                                     f"(x_fin Y_uudr): move the site or correct the .toml")
+    return ActuatorBank(geom, pos, fin, lift, lo, hi, tc, rate, dz, valid, prio)
 
 
 class PlantGroup:
@@ -342,6 +448,8 @@ class PlantGroup:
         self._has_current = bool(np.any(self.current))
         self.ctrl_lo = np.concatenate([p.ctrl_lo for p in self.plants])
         self.ctrl_hi = np.concatenate([p.ctrl_hi for p in self.plants])
+        self.ideal = np.concatenate([p.ideal for p in self.plants])
+        self.bank = concat_banks(self.plants)
         bounds = np.cumsum([0] + [len(p.names) for p in self.plants])
         self._slices = [slice(a, b) for a, b in zip(bounds[:-1], bounds[1:])]
         self._single = len(self.plants) == 1
@@ -377,12 +485,15 @@ class PlantGroup:
     def clip(self, tau: np.ndarray) -> np.ndarray:
         return np.clip(tau, self.ctrl_lo, self.ctrl_hi)
 
-    def hydro_force(self, psi, nu, tau_c, tau_d) -> np.ndarray:
-        return hydro_force(self.hydro, self.current if self._has_current else None, psi, nu, tau_c, tau_d)
+    def hydro_force(self, psi, nu, tau_c, tau_d, tau_act=None) -> np.ndarray:
+        return hydro_force(self.hydro, self.current if self._has_current else None, psi, nu, tau_c, tau_d, tau_act)
 
-    def advance(self, tau_c: np.ndarray, force: np.ndarray) -> None:
+    def advance(self, tau_c: np.ndarray, force: np.ndarray, ctrl: np.ndarray | None = None) -> None:
         for p, sl in zip(self.plants, self._slices):
-            p.advance(tau_c[sl], force[sl])
+            if ctrl is None or p.bank is None:
+                p.advance(tau_c[sl], force[sl])
+            else:
+                p.advance(tau_c[sl], force[sl], ctrl[sl, : p.bank.width])
 
     def diverged(self) -> bool:
         return any(p.diverged() for p in self.plants)
@@ -404,6 +515,32 @@ class PlantGroup:
     def clearance(self) -> np.ndarray:
         """:meth:`HullGeometry.clearance` of every model, ``(P,)`` in :attr:`hull_pairs` order, m."""
         return np.concatenate([p.hulls.clearance() for p in self.plants])
+
+
+def concat_banks(plants: Sequence[FormationPlant]) -> ActuatorBank | None:
+    """The plants' actuator banks as one, padded to the widest (``None`` if every vehicle is ideal)."""
+    if all(p.bank is None for p in plants):
+        return None
+    K = max(p.bank.width for p in plants if p.bank is not None)
+
+    def part(p: FormationPlant, name: str, fill: float | bool) -> np.ndarray:
+        n = len(p.names)
+        shapes = {"geometry": (n, 3, K), "position": (n, K, 2), "priority": (n, 3)}
+        out = np.full(shapes.get(name, (n, K)), fill, dtype=bool if isinstance(fill, bool) else float)
+        if p.bank is not None:
+            x = getattr(p.bank, name)
+            if name == "geometry":
+                out[:, :, : x.shape[2]] = x
+            elif name == "priority":
+                out[:] = x
+            else:
+                out[:, : x.shape[1]] = x
+        return out
+
+    fills: dict[str, float | bool] = {"geometry": 0.0, "position": 0.0, "fin": False, "lift": 0.0, "lo": 0.0,
+                                      "hi": 0.0, "time_constant": 0.0, "rate_limit": np.inf, "dead_zone": 0.0,
+                                      "valid": False, "priority": 1.0}
+    return ActuatorBank(**{k: np.concatenate([part(p, k, f) for p in plants]) for k, f in fills.items()})
 
 
 def silence_mujoco_warnings() -> None:

@@ -8,7 +8,9 @@ would otherwise fail minutes into a run or as a traceback:
   1e10: MuJoCo resets such a state, so a run could not say which vehicle);
 - a vehicle model file that does not load, or whose MJCF does not compile
   through the plant (mass 0 or negative, not an MJCF, no planar root, missing
-  joints or actuators), each vehicle model compiled once on its own.
+  joints or actuators), each vehicle model compiled once on its own;
+- a controller the vehicles cannot follow: a fully actuated law on an
+  underactuated vehicle (:func:`~auvform_mj.sim.setup.check_actuation`).
 
 It then builds the run's :class:`~auvform_mj.sim.setup.Setup` (the whole
 plant compiled, the fault timeline converted to steps), as the run will.
@@ -90,7 +92,12 @@ def preflight(scn: Any, max_memory: int | None = None, max_steps: int | None = N
         raise PreflightError(str(exc)) from None
     check_state(scn)
     check_models(scn)
-    from auvform_mj.sim.setup import build
+    from auvform_mj.config.fields import ScenarioError
+    from auvform_mj.sim.setup import build, check_actuation
 
+    try:
+        check_actuation(scn)  # a fully actuated law on a propeller-and-rudder vehicle (docs/actuation.md)
+    except ScenarioError as exc:
+        raise PreflightError(str(exc)) from None
     build(scn)
     return b

@@ -31,6 +31,17 @@ SERIES = {
     "eta_dot_sensed": "earth-frame velocity the controller sensed (noise, sample-and-hold)",
 }
 
+#: Series of runs with thrusters or fins on some vehicle (docs/actuation.md), recorded
+#: only then, so that an ideal-actuation run's record is the paper's. ``K`` is the
+#: most actuators on one vehicle; a vehicle with fewer (or with ideal actuation) has NaN there.
+ACTUATION_SERIES = {
+    "thrust_cmd": "allocated actuator targets (T, N, K): thrust N, or fin angle rad (metrics.json: actuation)",
+    "thrust": "actuator states (T, N, K) after lag, rate limit and dead zone, same units",
+    "actuator_force": "force along each actuator's axis (T, N, K), N (a fin's lift at its angle of attack)",
+    "tau_achievable": "wrench the controller's actuator model predicts (T, N, 3), body frame; the observer's "
+                      "input with observer.input = 'achievable'",
+}
+
 #: Per-vehicle series recorded only over a ``[communication]`` link, each ``(T, N)``: name -> meaning.
 LINK_SERIES = {
     "link_age": "age of the leader information each vehicle acts on, s (0 for the leader)",
@@ -66,10 +77,11 @@ class Recording:
 
     @classmethod
     def allocate(cls, names: Sequence[str], roles: Sequence[str], n_samples: int,
-                 keys: Sequence[str] = tuple(SERIES)) -> Recording:
-        n = len(names)
+                 keys: Sequence[str] = tuple(SERIES), widths: dict[str, int] | None = None) -> Recording:
+        """Zeroed series ``(n_samples, N, 3)``, ``(n_samples, N)`` (link) or ``(n_samples, N, widths[key])``."""
+        n, widths = len(names), widths or {}
         return cls(list(names), list(roles), np.zeros(n_samples),
-                   {k: np.zeros((n_samples, n, *trailing_shape(k))) for k in keys})
+                   {k: np.zeros((n_samples, n, *((widths[k],) if k in widths else trailing_shape(k)))) for k in keys})
 
     def store(self, t: float, sample: dict) -> int:
         """Append one sample; returns its index."""

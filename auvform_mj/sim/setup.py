@@ -15,8 +15,10 @@ from typing import Any
 
 import numpy as np
 
-from auvform_mj.config.resources import load_vehicle_model, resolve_model_path
+from auvform_mj.config.fields import ScenarioError
+from auvform_mj.config.resources import VehicleModel, load_vehicle_model, resolve_model_path
 from auvform_mj.config.scenario import Scenario
+from auvform_mj.core.actuation import ActuatorBank
 from auvform_mj.core.faults import FaultSchedule
 from auvform_mj.core.hydrodynamics import Hydrodynamics
 from auvform_mj.core.reference import ApfParams, HarmonicBatch, HarmonicSeries
@@ -44,7 +46,8 @@ def batch_key(scn: Scenario) -> tuple:
     s = scn.scenario
     return (s.timestep, s.duration, s.control_every, scn.output.log_every, scn.observer.kind,
             scn.controller.kind, scn.sensors.velocity_rate, scn.formation.follower_repulsion,
-            scn.communication is not None, scn.formation.frame, scn.leader_path.heading)
+            scn.communication is not None, scn.formation.frame, scn.leader_path.heading,
+            scn.observer.input)
 
 
 @dataclass
@@ -59,6 +62,8 @@ class Setup:
         names, roles, form: per vehicle ``(n,)``.
         leader: row of the (first) leader; followers: rows of the followers.
         h: physics timestep, s; n_steps: physics steps.
+        actuators: the thrusters and fins of the run, with the scenarios' ``[actuation]``
+            changes applied (docs/actuation.md); ``None`` when every vehicle is ideal.
     """
 
     scenarios: list[Scenario]
@@ -77,6 +82,7 @@ class Setup:
     n_steps: int
     frame: str = "earth"  # formation.frame of the batch (batch_key)
     heading: str = "given"  # leader_path.heading of the batch (batch_key)
+    actuators: ActuatorBank | None = None
 
     @property
     def scenario(self) -> Scenario:
@@ -117,8 +123,14 @@ class Setup:
         return np.array([v.offset for v in vs], dtype=float).reshape(-1, 2)
 
     def thrust_limit(self) -> np.ndarray:
-        """``|tau|`` limits ``(n, 3)``, ``inf`` where unlimited."""
-        return np.minimum(-self.plant.ctrl_lo, self.plant.ctrl_hi)
+        """``|tau|`` limits ``(n, 3)``, ``inf`` where unlimited; for vehicles with thrusters,
+        what each axis reaches alone (fins at 1 m/s of inflow)."""
+        lim = np.minimum(-self.plant.ctrl_lo, self.plant.ctrl_hi)
+        bank = self.actuators
+        if bank is None:
+            return lim
+        reach = bank.capacity(bank.matrix(np.ones_like(bank.lo)))
+        return np.where(self.plant.ideal[:, None], lim, reach)
 
 
 def _plants(scns: Sequence[Scenario], chunk_bodies: int) -> tuple[PlantGroup, list[str], list[str], list[int]]:
@@ -136,7 +148,7 @@ def _plants(scns: Sequence[Scenario], chunk_bodies: int) -> tuple[PlantGroup, li
             plants.append(FormationPlant(chunk, timestep, np.array(chunk_current)))
             chunk, chunk_current, groups = [], [], 0
         for v in s.vehicles:
-            model = load_vehicle_model(resolve_model_path(v.model))
+            model = vehicle_model(v.model, s)
             # Unique MuJoCo names across a batch; a single run keeps the plain names.
             chunk.append(VehicleSpec(v.name if len(scns) == 1 else f"f{f}_{v.name}", model, v.thrust_limit,
                                      collision_group=groups))
@@ -162,6 +174,8 @@ def build(scns: Scenario | Sequence[Scenario], chunk_bodies: int = 30) -> Setup:
                          "whether they have [communication]")
     if len(scns) > 1 and scns[0].formation.follower_repulsion:
         raise ValueError("follower repulsion couples a formation's followers: run such scenarios one at a time")
+    for scn in scns:
+        check_actuation(scn)
     plant, names, roles, form_list = _plants(scns, chunk_bodies)
     form = np.array(form_list, dtype=np.intp)
     followers = np.array([i for i, r in enumerate(roles) if r == "follower"], dtype=np.intp)
@@ -185,4 +199,57 @@ def build(scns: Scenario | Sequence[Scenario], chunk_bodies: int = 30) -> Setup:
         n_steps=scns[0].n_steps,
         frame=scns[0].formation.frame,
         heading=scns[0].leader_path.heading,
+        actuators=plant.bank,
     )
+
+
+# ------------------------------------------------------------------ actuation
+def vehicle_model(model: str, scn: Scenario) -> VehicleModel:
+    """A vehicle model with the scenario's ``[actuation]`` changes applied to its thrusters and fins."""
+    vm = load_vehicle_model(resolve_model_path(model))
+    if vm.actuation is None:
+        return vm
+    a = scn.actuation
+    return dataclasses.replace(vm, actuation=vm.actuation.with_overrides(a.time_constant, a.rate_limit, a.limit_scale))
+
+
+_REACH: dict[str, tuple[int, str]] = {}
+
+
+def actuated_axes(model_path: str) -> tuple[int, str]:
+    """Rank of a vehicle model's allocation matrix (fins at 1 m/s) and its actuators in words,
+    from the compiled model (3 for ideal actuation); cached per model file."""
+    if model_path not in _REACH:
+        from auvform_mj.sim.plant import FormationPlant, VehicleSpec
+
+        model = load_vehicle_model(resolve_model_path(model_path))
+        if model.actuation is None:
+            _REACH[model_path] = (3, "ideal")
+        else:
+            bank = FormationPlant([VehicleSpec("v", model)]).bank
+            assert bank is not None
+            B = bank.matrix(np.ones_like(bank.lo))[0]
+            words = model.actuation.summary or ", ".join(model.actuation.names)
+            _REACH[model_path] = (int(np.linalg.matrix_rank(B, tol=1e-9)), words)
+    return _REACH[model_path]
+
+
+def check_actuation(scn: Scenario) -> None:
+    """Refuse a fully actuated law on a vehicle that cannot push in every axis.
+
+    Raises:
+        ScenarioError: one line naming the law, the vehicle and what to use instead.
+    """
+    from auvform_mj.laws import registry
+
+    kind = scn.controller.kind
+    spec = registry.get("controller", kind)
+    if spec.actuation != "full":
+        return
+    for i, v in enumerate(scn.vehicles):
+        rank, words = actuated_axes(v.model)
+        if rank < 3:
+            under = [n for n in registry.names("controller") if registry.get("controller", n).actuation == "underactuated"]
+            hint = f": use controller.kind = {under[0]!r} (docs/actuation.md)" if under else ""
+            raise ScenarioError(f"controller.kind = {kind!r}: needs a fully actuated vehicle; vehicles[{i}].model = "
+                                f"{v.model!r} is underactuated ({words}){hint}")

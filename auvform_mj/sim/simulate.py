@@ -11,7 +11,7 @@ from auvform_mj.config.scenario import Scenario, as_scenario, load
 from auvform_mj.laws import registry
 from auvform_mj.laws.protocols import Controller, Observer
 from auvform_mj.sim.loop import Progress, run_setup
-from auvform_mj.sim.recording import ALL_SERIES, Sink
+from auvform_mj.sim.recording import ACTUATION_SERIES, ALL_SERIES, Sink
 from auvform_mj.sim.run import Run
 from auvform_mj.sim.setup import Setup, batch_key, build
 
@@ -105,7 +105,7 @@ def simulate_many(
         One :class:`Run` per scenario, in order.
     """
     keys = tuple(series) if series else ALL_SERIES
-    unknown = set(keys) - set(ALL_SERIES)
+    unknown = set(keys) - set(ALL_SERIES) - set(ACTUATION_SERIES)
     if unknown:
         raise ValueError(f"unknown series {sorted(unknown)}; expected some of {list(ALL_SERIES)}")
     scns = [_scenario(s) for s in scenarios]

@@ -3,7 +3,10 @@
 Wraps any :class:`~auvform_mj.laws.protocols.Observer`. The estimate is 0 at
 the first control step, where the observer is reset; afterwards it is
 updated with the velocity error and the known input ``g = u - F - eta_d''``
-held over the last period, which this stage keeps (its only state).
+held over the last period, which this stage keeps (its only state). With
+``observer.input = "achievable"`` the loop passes, for ``u``, the achievable
+wrench as an acceleration, ``R(psi) M_hat^-1 tau_achievable`` (docs/actuation.md),
+so that what the actuators cannot deliver is not read as disturbance.
 """
 
 from __future__ import annotations
