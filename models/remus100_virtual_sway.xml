@@ -1,12 +1,15 @@
 <!--
+  REMUS 100 hull WITH A VIRTUAL SWAY THRUSTER (fully actuated, ideal actuation):
+  the real vehicle has a propeller and a rudder (remus100.xml). Kept so that
+  the paper's fully actuated laws can fly a REMUS-sized hull (five_circle).
   REMUS 100, horizontal-plane subset (Prestero, MIT thesis 2001).
   Rigid body: m = 30.48 kg, I_z = 3.45 kg m^2 (this file); added mass and
-  damping in remus100.toml. Its sway added mass (35.5 kg) exceeds its rigid
+  damping in remus100_virtual_sway.toml. Its sway added mass (35.5 kg) exceeds its rigid
   mass, the case that breaks lagged added-mass schemes (SPEC §10).
   Hull: length 1.33 m, diameter 0.19 m. Same planar root and actuators as
   default_auv.xml.
 -->
-<mujoco model="remus100">
+<mujoco model="remus100_virtual_sway">
   <asset>
     <material name="hull" rgba="0.95 0.95 0.9 1" specular="0.5" shininess="0.6"/>
     <material name="band" rgba="0.9 0.35 0.1 1"/>

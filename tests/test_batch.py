@@ -23,7 +23,7 @@ def variants(duration=2.0):
         s["disturbance"]["x"][0]["sin"] = 2.0 - 0.3 * i
         if i == 3:  # another vehicle model, another path, a current, noise and a thrust limit
             for v in s["vehicles"]:
-                v["model"] = "remus100"
+                v["model"] = "remus100_virtual_sway"
                 v["thrust_limit"] = [300.0, 400.0, 80.0]
             s["leader_path"]["x"] = [{"cos": 15.0, "omega": 0.05}]
             s["disturbance"]["current"] = [0.2, -0.1]

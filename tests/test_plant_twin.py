@@ -56,7 +56,7 @@ def forces(t, scale):
 
 @pytest.mark.parametrize(
     "model, scale, current",
-    [("default_auv", 1.0, (0.0, 0.0)), ("remus100", 0.05, (0.0, 0.0)), ("remus100", 0.05, (0.3, -0.2))],
+    [("default_auv", 1.0, (0.0, 0.0)), ("remus100_virtual_sway", 0.05, (0.0, 0.0)), ("remus100_virtual_sway", 0.05, (0.3, -0.2))],
 )
 def test_mujoco_plant_matches_numpy_twin(model, scale, current):
     h, steps = 0.001, 10_000

@@ -42,7 +42,7 @@ _STRINGS = {
     "scenario.description": ["another description"],
     "observer.kind": ["accel_free", "none"],
     "controller.kind": ["pd", "smc", "ntsm"],
-    "model": ["remus100"],
+    "model": ["remus100_virtual_sway"],
     "thrust_limit": ["model"],
     "channel": ["sway", "yaw", "surge"],
     "name": ["renamed"],
