@@ -15,6 +15,15 @@ m, m, rad and their time derivatives. Notation as the paper's (docs/model.md §2
 
 A law keeps its own state (integrators, filters) as attributes, resets it in
 ``reset`` and must not modify its inputs.
+
+Underactuated vehicles (a propeller and a rudder: no sway actuator) cannot
+follow an arbitrary ``u``. A controller for them declares the class attribute
+``actuation = "underactuated"`` (and its :class:`~auvform_mj.laws.registry.LawSpec`
+says so too) and implements ``compute_wrench(t, state)`` instead of ``compute``
+(:class:`WrenchController`): from the sensed state (:class:`LawInput`) it asks
+for a **body wrench** ``(X, 0, N)``, which the allocation maps to propeller
+thrust and rudder angle (docs/actuation.md). A controller without the
+attribute is ``"full"``, as before.
 """
 
 from __future__ import annotations
@@ -107,6 +116,49 @@ class Observer(Protocol):
             g_prev: ``u - F - eta_d''`` held over the last period, ``(n, 3)``.
             dt: the period, s.
         """
+        ...
+
+
+class LawInput(NamedTuple):
+    """What a :class:`WrenchController` sees at a control step; each ``(n, 3)``.
+
+    Attributes:
+        eta, eta_dot: sensed pose and earth-frame velocity.
+        nu: sensed body-frame velocity ``R(psi)^T eta'``.
+        eta_d, eta_d_dot, eta_d_ddot: desired pose, velocity and acceleration (earth frame).
+        x1, x2: the errors of eq. (19), heading wrapped.
+        d_hat: the observer's estimate, m/s^2, earth frame.
+        F: the nominal model's drift (eq. 13), m/s^2, earth frame.
+    """
+
+    eta: np.ndarray
+    eta_dot: np.ndarray
+    nu: np.ndarray
+    eta_d: np.ndarray
+    eta_d_dot: np.ndarray
+    eta_d_ddot: np.ndarray
+    x1: np.ndarray
+    x2: np.ndarray
+    d_hat: np.ndarray
+    F: np.ndarray
+
+
+@runtime_checkable
+class WrenchController(Protocol):
+    """A controller for underactuated vehicles: class attribute ``actuation = "underactuated"``.
+
+    ``compute_wrench`` returns the wanted body wrench ``(n, 3)``, ``(X, Y, N)`` in
+    N, N, N m (``Y`` is not wanted: the allocation gives sway no weight), or
+    ``(tau, s)`` with ``s`` ``(n, 3)`` to record. The loop records
+    ``u = R(psi) M_hat^-1 tau`` as its acceleration command.
+    """
+
+    actuation: str
+
+    def reset(self, context: LawContext) -> None:
+        ...
+
+    def compute_wrench(self, t: float, state: LawInput) -> ControlResult:
         ...
 
 

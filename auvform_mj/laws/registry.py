@@ -39,6 +39,10 @@ class LawSpec:
         inline: the gains sit in the ``[controller]`` / ``[observer]`` table
             itself (the paper's laws) rather than in ``[controller.<name>]``.
         summary: one line for listings.
+        actuation: a controller's need: ``"full"`` (it commands all of surge, sway and
+            yaw: an earth-frame acceleration, eq. 37) or ``"underactuated"`` (it asks for a
+            body wrench ``(X, 0, N)`` through ``compute_wrench``, and flies vehicles
+            without a sway actuator; :mod:`auvform_mj.laws.protocols`).
     """
 
     name: str
@@ -47,6 +51,7 @@ class LawSpec:
     gains: type | None = None
     inline: bool = False
     summary: str = ""
+    actuation: str = "full"
 
 
 def as_spec(name: str, obj: Any, role: str) -> LawSpec:
@@ -66,7 +71,7 @@ def as_spec(name: str, obj: Any, role: str) -> LawSpec:
             raise LawError(f"{GROUPS[role]} entry point {name!r}: {obj.__name__}.Gains must be a dataclass")
         build = (lambda g, cls=obj: cls(g)) if gains is not None else (lambda g, cls=obj: cls())
         doc = (obj.__doc__ or "").strip().splitlines()
-        return LawSpec(name, role, build, gains, False, doc[0] if doc else "")
+        return LawSpec(name, role, build, gains, False, doc[0] if doc else "", getattr(obj, "actuation", "full"))
     raise LawError(f"{GROUPS[role]} entry point {name!r} must name a LawSpec or a class, not {type(obj).__name__}")
 
 
@@ -76,9 +81,9 @@ class LawError(ValueError):
 
 def _builtins(role: str) -> dict[str, LawSpec]:
     if role == "controller":
-        from auvform_mj.laws.controllers import nfftsm, ntsm, pd, smc
+        from auvform_mj.laws.controllers import los, nfftsm, ntsm, pd, smc
 
-        mods: tuple[Any, ...] = (nfftsm, pd, smc, ntsm)
+        mods: tuple[Any, ...] = (nfftsm, pd, smc, ntsm, los)
     else:
         from auvform_mj.laws.observers import accel_free, none, paper
 

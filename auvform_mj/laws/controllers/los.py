@@ -1,0 +1,107 @@
+"""Controller ``los``: line-of-sight guidance with surge and heading control, for underactuated vehicles.
+
+A vehicle with a propeller and a rudder cannot push sideways, so it cannot
+follow the fully actuated laws' acceleration ``u``. This law steers it instead
+(docs/actuation.md):
+
+1. **Guidance**, line-of-sight target tracking in Fossen's constant-bearing form
+   (Fossen, *Handbook of Marine Craft Hydrodynamics and Motion Control*, Wiley
+   2011, Ch. 10, target tracking): toward the moving desired point ``p_d`` with
+   velocity ``v_t = p_d'``, the desired ground velocity is
+
+       v_d = v_t - kappa p_e / sqrt(|p_e|^2 + Delta^2),   p_e = p - p_d,
+
+   capped at ``max_speed``; ``kappa`` is the most speed of approach and
+   ``Delta`` the distance at which half of it is used.
+2. **Course to heading**: the course ``chi_d = atan2(v_d)``; with ``crab`` the
+   heading is ``psi_d = chi_d - beta``, ``beta = atan2(v, u)`` the measured crab
+   angle (over ground), so that a current across the path is flown out.
+3. **Surge and heading**: with the nominal model's body-frame drift
+   ``tau_F = M_hat (R^T F + S(r) nu)`` (eq. 13) and the observer's estimate,
+
+       X = m11 k_u (u_d - u) + tau_F,X - c m11 (R^T d_hat)_x,  u_d = max(0, v_d . (cos psi, sin psi))
+       N = m33 (-omega^2 wrap(psi - psi_d) - 2 zeta omega r) + tau_F,N - c m33 d_hat_psi
+
+   (``c`` = ``observer``), and ``Y = 0``: the allocation gives sway no weight.
+
+It has no integrator, so nothing in it winds up when the propeller or the
+rudder saturates. It ignores the desired heading ``eta_d[:, 2]``: an
+underactuated vehicle in a current cannot hold an arbitrary heading, so its
+``x1`` heading error is not a tracking error for this law (``s`` records its own).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from auvform_mj.core.primitives import rotate_t, wrap_angle
+from auvform_mj.laws.gains import gain, nonnegative, positive
+from auvform_mj.laws.protocols import ControlOutput, LawContext, LawInput
+from auvform_mj.laws.registry import LawSpec
+
+
+@dataclass(frozen=True)
+class LOSParams:
+    """Gains of the line-of-sight law."""
+
+    approach_speed: float = gain(0.6, positive, doc="kappa: most speed of approach to the desired point, m/s")
+    lookahead: float = gain(2.0, positive, doc="Delta: distance at which half the approach speed is used, m")
+    max_speed: float = gain(2.2, positive, doc="cap on the desired speed over ground, m/s")
+    surge_rate: float = gain(1.0, positive, doc="k_u: surge speed loop rate, 1/s")
+    heading_rate: float = gain(1.0, positive, doc="omega: heading loop natural frequency, rad/s")
+    heading_damping: float = gain(1.0, positive, doc="zeta: heading loop damping ratio")
+    crab: bool = gain(True, doc="steer the course: heading = course - measured crab angle")
+    crab_speed: float = gain(0.2, nonnegative, doc="below this speed over ground the crab angle is taken as 0, m/s")
+    observer: float = gain(1.0, nonnegative, doc="share of the observer's surge and yaw estimate fed forward")
+
+
+def los_control(p: LOSParams, m_hat: np.ndarray, st: LawInput) -> tuple[np.ndarray, np.ndarray]:
+    """``(tau, s)``: the wanted body wrench ``(X, 0, N)`` and ``s = (u_d - u, |p_e|, psi - psi_d)``, each ``(n, 3)``.
+
+    Args:
+        m_hat: nominal mass ``(m11, m22, m33)`` ``(n, 3)``.
+        st: the sensed state and reference (:class:`LawInput`).
+    """
+    psi, nu = st.eta[:, 2], st.nu
+    u, v, r = nu[:, 0], nu[:, 1], nu[:, 2]
+    p_e = st.eta[:, :2] - st.eta_d[:, :2]
+    dist = np.hypot(p_e[:, 0], p_e[:, 1])
+    v_d = st.eta_d_dot[:, :2] - p.approach_speed * p_e / np.sqrt(dist**2 + p.lookahead**2)[:, None]
+    speed = np.hypot(v_d[:, 0], v_d[:, 1])
+    v_d = v_d * (np.minimum(speed, p.max_speed) / np.where(speed > 0, speed, 1.0))[:, None]
+    chi_d = np.arctan2(v_d[:, 1], v_d[:, 0])
+    beta = np.where(np.hypot(u, v) > p.crab_speed, np.arctan2(v, u), 0.0) if p.crab else np.zeros_like(u)
+    e_psi = wrap_angle(psi - (chi_d - beta))
+    u_d = np.maximum(0.0, v_d[:, 0] * np.cos(psi) + v_d[:, 1] * np.sin(psi))
+    # The nominal model's known body-frame forces (eq. 13): M_hat (R^T F + S(r) nu) = C nu + D nu.
+    f_body = rotate_t(psi, st.F)
+    tau_f = m_hat * (f_body + np.stack([-r * v, r * u, np.zeros_like(r)], axis=1))
+    d_body = rotate_t(psi, st.d_hat)
+    tau = np.zeros_like(nu)
+    tau[:, 0] = m_hat[:, 0] * (p.surge_rate * (u_d - u) - p.observer * d_body[:, 0]) + tau_f[:, 0]
+    w = p.heading_rate
+    tau[:, 2] = m_hat[:, 2] * (-w * w * e_psi - 2.0 * p.heading_damping * w * r - p.observer * d_body[:, 2]) + tau_f[:, 2]
+    return tau, np.stack([u_d - u, dist, e_psi], axis=1)
+
+
+class LOS:
+    """Line-of-sight guidance with surge and heading control, as a :class:`~auvform_mj.laws.protocols.WrenchController`."""
+
+    actuation = "underactuated"
+
+    def __init__(self, gains: LOSParams):
+        self.gains = gains
+        self.m_hat: np.ndarray | None = None
+
+    def reset(self, context: LawContext) -> None:
+        self.m_hat = context.nominal.mass
+
+    def compute_wrench(self, t: float, state: LawInput) -> ControlOutput:
+        assert self.m_hat is not None, "reset() first"
+        return ControlOutput(*los_control(self.gains, self.m_hat, state))
+
+
+SPEC = LawSpec("los", "controller", LOS, LOSParams, actuation=LOS.actuation,
+               summary="line-of-sight guidance with surge and heading control, for underactuated vehicles")
