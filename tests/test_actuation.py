@@ -335,3 +335,42 @@ def test_remus_current_line_of_sight_formation_forms_with_a_bounded_command():
         assert bad.metrics["actuation"]["vehicles"][name]["final_planar_error_m"] > 1.0
     assert np.abs(ok.series["tau_cmd"][..., 0]).max() < 20.0
     assert np.abs(bad.series["tau_cmd"]).max() > 1e3
+
+
+# ------------------------------------------------------------------ outputs
+@pytest.fixture(scope="module")
+def remus_folder(tmp_path_factory):
+    """A 3 s remus_current run folder (propeller and rudder, both saturating early)."""
+    run = af.simulate(af.load("remus_current", {"scenario.duration": 3.0}))
+    return run.save(tmp_path_factory.mktemp("remus") / "run"), run
+
+
+def test_thruster_use_figure_is_written_for_thruster_runs_only(remus_folder, tmp_path):
+    from auvform_mj.outputs import plots
+
+    folder, _ = remus_folder
+    paths = plots.plot_run(folder, tmp_path / "figs")
+    assert (tmp_path / "figs" / plots.THRUSTERS) in paths and (tmp_path / "figs" / plots.THRUSTERS).stat().st_size > 10_000
+    ideal = af.simulate(af.load("paper_case1", {"scenario.duration": 0.3})).save(tmp_path / "ideal")
+    assert plots.THRUSTERS not in {p.name for p in plots.plot_run(ideal)}
+
+
+def test_rerun_draws_one_thrust_arrow_per_actuator(remus_folder, tmp_path):
+    """The arrows of a vehicle at each sample are its actuators' recorded forces along their axes
+    (from the compiled model's sites) times one scale: compared at float32 resolution (Rerun's)."""
+    from test_rerun import column, read_rrd
+
+    from auvform_mj.outputs.rerun import senders
+
+    folder, run = remus_folder
+    b = read_rrd(senders.build_recording(folder, tmp_path / "run.rrd"))
+    ns, vecs = column(b, "world/vehicles/f1/thrust", "Arrows3D:vectors")
+    assert len(ns) == len(run.t) and all(len(v) == 2 for v in vecs)
+    vec = np.array(vecs, dtype=float)  # (T, 2 actuators, 3)
+    force = run.series["actuator_force"][:, 1, :2]
+    # propeller along +x, rudder lift along +y, one metres-per-newton scale for both
+    scale = vec[:, 0, 0] / np.where(force[:, 0] != 0, force[:, 0], np.nan)
+    k = np.nanmedian(scale)
+    np.testing.assert_allclose(vec[:, 0, 0], k * force[:, 0], rtol=1e-6, atol=1e-6)
+    np.testing.assert_allclose(vec[:, 1, 1], k * force[:, 1], rtol=1e-6, atol=1e-6)
+    np.testing.assert_allclose(vec[:, :, 2], 0.0)

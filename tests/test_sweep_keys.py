@@ -49,6 +49,9 @@ _STRINGS = {
     "leader_path.heading": ["course"],
     "formation.frame": ["leader"],
     "warnings.formation_after": [10.0],
+    "observer.input": ["achievable"],
+    "actuation.time_constant": [0.1],
+    "actuation.rate_limit": ["none", 500.0],
 }
 #: Keys that only change together with another (a one-value --grid each).
 _JOINT = {"controller.ntsm.p": {"controller.ntsm.p": 7, "controller.ntsm.q": 5},

@@ -91,7 +91,8 @@ def resolve(data: dict, base_dir: Path | None = None) -> dict:
         out["vehicles"] = vehicles  # type: ignore[assignment]
     _check_event_steps(out)
     if out["observer"]["input"] is None:  # the paper's input with ideal actuation, the achievable wrench otherwise
-        ideal = all(load_vehicle_model(resolve_model_path(v["model"], base_dir)).ideal for v in out["vehicles"])
+        ideal = all(_vehicle_model(f"vehicles[{i}]", v["model"], resolve_model_path(v["model"], base_dir)).ideal
+                    for i, v in enumerate(out["vehicles"]))
         out["observer"]["input"] = "commanded" if ideal else "achievable"
     return out
 
@@ -212,7 +213,7 @@ def _vehicles(raw: Any, out: dict, base_dir: Path | None) -> list[dict]:
             path = resolve_model_path(veh["model"], base_dir)
         except ModelError as exc:
             fail(f"{vp}.model", veh["model"], str(exc))
-        if veh["thrust_limit"] != "none" and not load_vehicle_model(path).ideal:
+        if veh["thrust_limit"] != "none" and not _vehicle_model(vp, veh["model"], path).ideal:
             fail(f"{vp}.thrust_limit", veh["thrust_limit"], f"vehicle model {veh['model']!r} has its own thrusters "
                  f"([actuation] in {path.name}); thrust_limit applies to ideal actuation only")
         if veh["thrust_limit"] == "model":
@@ -240,6 +241,14 @@ def _vehicles(raw: Any, out: dict, base_dir: Path | None) -> list[dict]:
     if len(leaders) != 1:
         fail("vehicles", [v["name"] for v in vehicles], f"need exactly one leader, found {len(leaders)}")
     return vehicles
+
+
+def _vehicle_model(vp: str, name: str, path: Path):
+    """The vehicle model file, or one line naming ``<vp>.model`` if it does not load."""
+    try:
+        return load_vehicle_model(path)
+    except ModelError as exc:
+        fail(f"{vp}.model", name, str(exc))
 
 
 def locate(spec: str) -> Path:

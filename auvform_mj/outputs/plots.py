@@ -20,6 +20,9 @@ vehicles whose role is ``follower``, AUV1 and AUV2 in the paper):
 ``figS_sliding_variable.png``      sliding variable ``S`` (eq. 32) of the followers
 ``link_age_and_formation_error``   over a ``[communication]`` link: message
 ``.png``                           age and formation error (:func:`draw_link`)
+``figT_thruster_use.png``          runs with thrusters or fins only: each actuator's
+                                   target and state against its limits
+                                   (docs/actuation.md)
 =================================  ==========================================
 
 Across several runs of the same formation (the paper's three initial-condition
@@ -63,6 +66,8 @@ FIGURES = "figures"
 SLIDING = "figS_sliding_variable.png"
 #: The figure of a run over a ``[communication]`` link (:func:`draw_link`).
 LINK = "link_age_and_formation_error.png"
+#: The thruster-use figure of runs with thrusters or fins (docs/actuation.md).
+THRUSTERS = "figT_thruster_use.png"
 
 #: Line styles of the runs in a comparison (Figs. 4-7): colour, dash.
 CASE_STYLES = (("#000000", "-"), ("#d62728", "--"), ("#1f77b4", ":"), ("#2ca02c", "-."), ("#9467bd", (0, (5, 1, 1, 1))))
@@ -664,6 +669,62 @@ def fig_link(run: Run, path: Path) -> Path:
     return _save(draw_link(run), path)
 
 
+def actuators_of(run: Run) -> list[tuple[int, Any]]:
+    """``(vehicle index, ActuationSpec)`` of every vehicle with thrusters or fins, with the
+    scenario's ``[actuation]`` changes applied (as the run had them)."""
+    from auvform_mj.config.resources import load_vehicle_model, resolve_model_path
+
+    a = run.scenario.actuation
+    out = []
+    for i, v in enumerate(run.scenario.vehicles):
+        spec = load_vehicle_model(resolve_model_path(v.model)).actuation
+        if spec is not None:
+            out.append((i, spec.with_overrides(a.time_constant, a.rate_limit, a.limit_scale)))
+    return out
+
+
+def draw_thrusters(run: Run):
+    """Thruster use: one column per vehicle with thrusters or fins, one row per actuator: its
+    allocated target (thin) and its state after lag and rate limit (thick) against its limits
+    (dotted), with the share of the run its target spent at a limit. Fins are drawn in degrees."""
+    vehicles = actuators_of(run)
+    rows = max(len(spec.actuators) for _, spec in vehicles)
+    fig, axes = plt.subplots(rows, len(vehicles), figsize=(3.6 * len(vehicles) + 1.0, 1.7 * rows + 1.0),
+                             sharex=True, squeeze=False)
+    t = run.t
+    for col, (i, spec) in enumerate(vehicles):
+        c = vehicle_colour(i)
+        for k in range(rows):
+            ax = axes[k, col]
+            if k >= len(spec.actuators):
+                ax.set_visible(False)
+                continue
+            act = spec.actuators[k]
+            f = 180.0 / np.pi if act.kind == "fin" else 1.0
+            cmd, state = run.series["thrust_cmd"][:, i, k], run.series["thrust"][:, i, k]
+            ax.plot(t, f * cmd, color=c, lw=0.6, alpha=0.6, label="target")
+            ax.plot(t, f * state, color=c, lw=1.3, label="state")
+            for lim in (act.lo, act.hi):
+                ax.axhline(f * lim, color="#d62728", ls=":", lw=1.0)
+            at = (cmd >= act.hi * (1 - 1e-9)) | ((cmd <= act.lo * (1 - 1e-9)) & (act.lo < 0))
+            ax.set_title(f"{run.names[i]}/{act.name}: at a limit {100 * at.mean():.0f} % of the run", fontsize=8)
+            ax.set_ylabel(f"{'angle [deg]' if act.kind == 'fin' else 'thrust [N]'}", fontsize=8)
+            ax.tick_params(labelsize=7)
+            ax.grid(alpha=0.3)
+        axes[-1, col].set_xlabel("time [s]")
+    handles, labels = axes[0, 0].get_legend_handles_labels()
+    fig.legend(handles + [plt.Line2D([], [], color="#d62728", ls=":")], labels + ["limits"], fontsize=7,
+               loc="lower center", ncol=3, frameon=False)
+    fig.suptitle(f"Thruster use against limits ({run.name})", fontsize=10)
+    fig.tight_layout(rect=(0, 0.04, 1, 1))
+    return fig
+
+
+def fig_thrusters(run: Run, path: Path) -> Path:
+    """The thruster-use figure to ``path`` (:func:`draw_thrusters`)."""
+    return _save(draw_thrusters(run), path)
+
+
 def fig_trajectories(run: Run, path: Path, instants: int = 5) -> Path:
     """Fig. 2 to ``path`` (:func:`draw_trajectories`)."""
     return _save(draw_trajectories(run, instants), path)
@@ -719,6 +780,8 @@ def plot_run(folder: Path | Run, out: Path | None = None) -> list[Path]:
     paths.append(fig_sliding(run, out / SLIDING))
     if "link_age" in run.series:  # a [communication] link
         paths.append(fig_link(run, out / LINK))
+    if "thrust" in run.series:
+        paths.append(fig_thrusters(run, out / THRUSTERS))
     return paths
 
 

@@ -192,6 +192,51 @@ def compiled_model(scn):
 
 
 @dataclass(frozen=True)
+class Thrusters:
+    """A vehicle's thrust arrows (docs/actuation.md): per actuator its site in the body frame
+    and the body-frame direction of its force, read from the compiled model.
+
+    Attributes:
+        names: actuator names, ``K``.
+        origins: arrow bases ``(K, 3)``, m (above the hull, so that the arrows show).
+        directions: unit force directions ``(K, 3)``.
+        metres_per_newton: arrow length per newton along the axis.
+    """
+
+    names: list
+    origins: np.ndarray
+    directions: np.ndarray
+    metres_per_newton: float
+
+
+def thrusters_from_model(model: Any, scn: Any, hulls: list) -> list:
+    """Each vehicle's :class:`Thrusters`, or ``None`` where it has ideal actuation.
+
+    The arrows' scale puts a thruster at its largest limit at 0.8 of the hull's
+    reach (a fin at the lift it gives at 2 m/s and full deflection).
+    """
+    from auvform_mj.sim import plant
+
+    specs = [plant.VehicleSpec(v.name, load_vehicle_model(resolve_model_path(v.model))) for v in scn.vehicles]
+    if all(sp.model.actuation is None for sp in specs):
+        return [None] * len(specs)
+    bank = plant.actuator_bank(model, specs)
+    out: list = []
+    for i, sp in enumerate(specs):
+        act = sp.model.actuation
+        if act is None:
+            out.append(None)
+            continue
+        K = len(act.actuators)
+        ref = max(max(-a.lo, a.hi) * (a.lift * 4.0 if a.kind == "fin" else 1.0) for a in act.actuators)
+        reach = float(np.max(np.abs(np.r_[hulls[i].lo, hulls[i].hi])))
+        origins = np.c_[bank.position[i, :K], np.full(K, hulls[i].hi[2] + 0.05)]
+        dirs = np.c_[bank.geometry[i, :2, :K].T, np.zeros(K)]
+        out.append(Thrusters(list(act.names), origins, dirs, 0.8 * reach / ref))
+    return out
+
+
+@dataclass(frozen=True)
 class Scene:
     """What a recording needs besides the recorded arrays, from a resolved scenario.
 
@@ -208,6 +253,7 @@ class Scene:
         sample_dt: time between recorded samples, s.
         spacing: APF equilibrium leader-follower distance, m (``None`` if none).
         notes: warnings for the event log (a hull that could not be drawn).
+        thrusters: per vehicle its :class:`Thrusters`, or ``None`` (ideal actuation).
     """
 
     scenario: scenario_mod.Scenario
@@ -225,6 +271,7 @@ class Scene:
     sample_dt: float
     spacing: float | None
     notes: list = field(default_factory=list)
+    thrusters: list = field(default_factory=list)
 
     @classmethod
     def from_scenario(cls, scn, text: str) -> Scene:
@@ -258,6 +305,7 @@ class Scene:
                     kinds = ", ".join(sorted(set(hull.skipped)))
                     notes.append(f"{name}: {len(hull.skipped)} geoms not drawn ({kinds})")
                 hulls.append(hull)
+        thrusters = thrusters_from_model(model, scn, hulls) if model is not None else [None] * len(names)
         duration = float(sc.duration)
         lead = HarmonicSeries.from_terms(scn.leader_path.axes())
         tp = np.linspace(0.0, duration, max(2, int(round(duration / PATH_DT)) + 1))
@@ -281,7 +329,7 @@ class Scene:
             floor_center=np.r_[0.5 * (lo + hi), floor_z - half_z], floor_half=np.r_[0.5 * (hi - lo), half_z],
             floor_z=floor_z,
             sample_dt=float(sc.timestep) * int(scn.output.log_every),
-            spacing=spacing, notes=notes,
+            spacing=spacing, notes=notes, thrusters=thrusters,
         )
 
     @property

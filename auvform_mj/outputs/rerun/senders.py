@@ -82,6 +82,10 @@ def _send_static(rr, rec, scene: Scene) -> None:
                                              labels=[f"{v} (leader)" if lead else v],
                                              show_labels=True), static=True)
         rec.log(f"world/trails/{v}", rr.LineStrips3D.from_fields(colors=[scene.colors[i]], radii=0.03), static=True)
+    for i, th in enumerate(scene.thrusters):  # thrust arrows (docs/actuation.md): colour and labels fixed
+        if th is not None:
+            rec.log(f"world/vehicles/{scene.names[i]}/thrust", rr.Arrows3D.from_fields(
+                colors=[[230, 80, 40]] * len(th.names), radii=0.025, labels=th.names), static=True)
     for i in scene.followers:
         v, hull = scene.names[i], scene.hulls[i]
         reach = float(np.max(np.abs(np.r_[hull.lo, hull.hi])))
@@ -143,6 +147,16 @@ def _send_rows(rr, rec, scene: Scene, t: np.ndarray, s: dict, lo: int, hi: int) 
         rec.send_columns(f"world/vehicles/{v}", indexes=idx,
                          columns=rr.Transform3D.columns(translation=_planar(eta[:, i]),
                                                         quaternion=_yaw_quat(eta[:, i, 2])))
+    if "actuator_force" in s:  # one arrow per thruster or fin, body frame, length ~ its force
+        for i, th in enumerate(scene.thrusters):
+            if th is None:
+                continue
+            K = len(th.names)
+            f = np.nan_to_num(s["actuator_force"][lo:hi, i, :K]) * th.metres_per_newton
+            vec = (f[:, :, None] * th.directions[None]).reshape(-1, 3)
+            org = np.broadcast_to(th.origins, (hi - lo, K, 3)).reshape(-1, 3)
+            rec.send_columns(f"world/vehicles/{scene.names[i]}/thrust", indexes=idx,
+                             columns=rr.Arrows3D.columns(vectors=vec, origins=org).partition([K] * (hi - lo)))
     L = scene.leader
     for i in scene.followers:
         v = scene.names[i]
