@@ -583,7 +583,7 @@ def _add_sweep_parsers(sub) -> None:
     sw.set_defaults(func=cmd_sweep)
     st = sub.add_parser("study", help="run a study (scenarios/studies/*.toml): its sweeps and their figures",
                         epilog=_SWEEP_EXITS.replace("some sample", "some sample of a sweep"))
-    st.add_argument("study", nargs="+", help="study files or shipped study names (fixed_time, sensor_noise)")
+    st.add_argument("study", nargs="+", help="study files or shipped study names (actuation, fixed_time, sensor_noise)")
     st.add_argument("--out", help="parent folder of the study folders (default: renders/studies/)")
     st.add_argument("--workers", type=int, help="worker processes (default: all cores)")
     st.add_argument("--only", action="append", metavar="SWEEP", help="run only this sweep (repeatable)")

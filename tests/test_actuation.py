@@ -350,7 +350,8 @@ def test_thruster_use_figure_is_written_for_thruster_runs_only(remus_folder, tmp
 
     folder, _ = remus_folder
     paths = plots.plot_run(folder, tmp_path / "figs")
-    assert (tmp_path / "figs" / plots.THRUSTERS) in paths and (tmp_path / "figs" / plots.THRUSTERS).stat().st_size > 10_000
+    fig = tmp_path / "figs" / plots.THRUSTERS
+    assert fig in paths and fig.stat().st_size > 10_000
     ideal = af.simulate(af.load("paper_case1", {"scenario.duration": 0.3})).save(tmp_path / "ideal")
     assert plots.THRUSTERS not in {p.name for p in plots.plot_run(ideal)}
 

@@ -224,10 +224,12 @@ def _model_or(check: str):
 #: ``[actuation]``: scenario-wide changes to the thrusters and fins of vehicles that have them
 #: (docs/actuation.md); vehicles with ideal actuation ignore it.
 ACTUATION_FIELDS = {
-    "time_constant": Field(_model_or("nonneg"), "model", doc="every actuator's first-order lag, s; 'model': each its own"),
+    "time_constant": Field(_model_or("nonneg"), "model",
+                           doc="every actuator's first-order lag, s; 'model': each its own"),
     "rate_limit": Field(_model_or("positive_or_none"), "model",
                         doc="every thruster's rate limit, N/s ('none': unlimited); fins keep theirs"),
-    "limit_scale": Field(number, 1.0, positive, doc="scales every thruster's forward and reverse limit; fins keep theirs"),
+    "limit_scale": Field(number, 1.0, positive,
+                         doc="scales every thruster's forward and reverse limit; fins keep theirs"),
 }
 
 SCHEMA: dict[str, dict[str, Field]] = {

@@ -356,7 +356,8 @@ def box_least_squares(A: np.ndarray, b: np.ndarray, lo: np.ndarray, hi: np.ndarr
     z = np.zeros_like(lo)
     it = 0
     settled = np.zeros(m, dtype=bool)
-    for it in range(1, 7):
+    while it < 6:
+        it += 1
         z = _solve_held(H, c, lo, hi, at_lo, at_hi)
         g = np.einsum("mkl,ml->mk", H, z) + c
         free = ~(at_lo | at_hi)
@@ -401,7 +402,8 @@ def _primal_active_set(H: np.ndarray, c: np.ndarray, lo: np.ndarray, hi: np.ndar
     done = np.zeros(m, dtype=bool)
     ar = np.arange(m)
     it = 0
-    for it in range(1, _MAX_SWEEPS * K + 4):
+    while it < _MAX_SWEEPS * K + 3:
+        it += 1
         target = _solve_held(H, c, lo, hi, at_lo, at_hi)
         free = ~(at_lo | at_hi)
         p = np.where(free, target - z, 0.0)

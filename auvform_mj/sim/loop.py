@@ -117,13 +117,11 @@ class Loop:
             self.tau_ach = self.thrusters.allocate(self.tau_cmd, nu_s)
         elif self.achievable:
             self.tau_ach = np.clip(self.tau_cmd, self.plant.ctrl_lo, self.plant.ctrl_hi)
-        if self.achievable:  # the observer is told what the actuators can deliver (docs/actuation.md)
-            assert self.tau_ach is not None
-            self.observe.known_input(rotate(psi_s, self.tau_ach / self.nominal.mass), F, eta_d_ddot)
-        else:
-            self.observe.known_input(u, F, eta_d_ddot)
+        # The observer's known input: the command (the paper's), or what the actuators can deliver.
+        u_known = rotate(psi_s, self.tau_ach / self.nominal.mass) if self.achievable else u  # type: ignore[operator]
+        self.observe.known_input(u_known, F, eta_d_ddot)
         self.ctl = dict(eta_sensed=eta_s, eta_dot_sensed=eta_dot_s, eta_d=eta_d, eta_d_dot=eta_d_dot,
-                        eta_d_ddot=eta_d_ddot, x1=x1, x2=x2, F=F, d_hat=d_hat, u=u, s=s)
+                        eta_d_ddot=eta_d_ddot, x1=x1, x2=x2, F=F, d_hat=d_hat, u=u, s=s, u_known=u_known)
 
     def physics_step(self, k: int, t: float, eta: np.ndarray, eta_dot: np.ndarray, nu: np.ndarray):
         """Actuate, disturb and step MuJoCo; returns ``tau_applied``, or ``None`` when every formation has ended."""
@@ -175,7 +173,7 @@ class Loop:
             "eta": eta, "eta_dot": eta_dot, "nu": nu,  # pre-step state (plant.state() returns copies)
             "eta_d": c["eta_d"], "eta_d_dot": c["eta_d_dot"], "eta_d_ddot": c["eta_d_ddot"],
             "x1": x1, "x2": x2, "s": c["s"], "d_hat": c["d_hat"],
-            "d_true": self.plant.acceleration() - c["u"] + F, "u": c["u"],
+            "d_true": self.plant.acceleration() - c["u_known"] + F, "u": c["u"],
             "tau_cmd": self.tau_cmd, "tau_applied": tau_applied,
             "eta_sensed": c["eta_sensed"], "eta_dot_sensed": c["eta_dot_sensed"],
         }

@@ -285,8 +285,10 @@ def actuation_summary(act: dict) -> str:
     lines = [f"actuation (observer input: {act['observer_input']}):"]
     for name, v in act["vehicles"].items():
         most = max(v.get("actuators", []), key=lambda a: a["saturated_share"] or 0.0, default=None)
-        sat = "" if most is None else f"; {most['name']} at a limit {100 * (most['saturated_share'] or 0):.0f} % of the time"
+        share = 0.0 if most is None else 100 * (most["saturated_share"] or 0.0)
+        sat = "" if most is None else f"; {most['name']} at a limit {share:.0f} % of the time"
         peak = "-" if v["tau_cmd_peak"] is None else "/".join(f"{x:.3g}" for x in v["tau_cmd_peak"])
-        lines.append(f"  {name} ({v['actuation']}): planar error RMS (t >= 10 s) {_fmt(v['planar_error_rms_m'], ' m')}, "
-                     f"final {_fmt(v['final_planar_error_m'], ' m')}; peak |tau_cmd| {peak} N, N, N m{sat}")
+        rms, final = _fmt(v["planar_error_rms_m"], " m"), _fmt(v["final_planar_error_m"], " m")
+        lines.append(f"  {name} ({v['actuation']}): planar error RMS (t >= 10 s) {rms}, final {final}; "
+                     f"peak |tau_cmd| {peak} N, N, N m{sat}")
     return "\n".join(lines)

@@ -118,7 +118,7 @@ class FormationPlant:
             self._act = np.array([[m.actuator(f"{v}/{a}").id for a in ACTUATORS] for v in self.names], dtype=np.intp)
             self.ctrl_lo = np.where(m.actuator_ctrllimited[self._act] == 1, m.actuator_ctrlrange[self._act, 0], -np.inf)
             self.ctrl_hi = np.where(m.actuator_ctrllimited[self._act] == 1, m.actuator_ctrlrange[self._act, 1], np.inf)
-            self.bank = None
+            self.bank: ActuatorBank | None = None
         else:
             self._init_thrusters(vehicles)
         self.hydro = Hydrodynamics(
@@ -409,9 +409,9 @@ def actuator_bank(m: mujoco.MjModel, vehicles: Sequence[VehicleSpec]) -> Actuato
             sid = m.actuator_trnid[aid, 0]
             if m.site_bodyid[sid] != hull:
                 raise ModelError(f"{where}: its site must belong to the body 'hull'")
-            rot = np.zeros(9)
-            mujoco.mju_quat2Mat(rot, m.site_quat[sid])
-            rot = rot.reshape(3, 3)
+            flat = np.zeros(9)
+            mujoco.mju_quat2Mat(flat, m.site_quat[sid])
+            rot = flat.reshape(3, 3)
             gear = m.actuator_gear[aid]
             f, t = rot @ gear[:3], rot @ gear[3:]
             p = m.site_pos[sid]
@@ -521,7 +521,7 @@ def concat_banks(plants: Sequence[FormationPlant]) -> ActuatorBank | None:
     """The plants' actuator banks as one, padded to the widest (``None`` if every vehicle is ideal)."""
     if all(p.bank is None for p in plants):
         return None
-    K = max(p.bank.width for p in plants if p.bank is not None)
+    K = max(b.width for b in (p.bank for p in plants) if b is not None)
 
     def part(p: FormationPlant, name: str, fill: float | bool) -> np.ndarray:
         n = len(p.names)

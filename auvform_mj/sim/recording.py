@@ -23,7 +23,8 @@ SERIES = {
     "x2": "true velocity error eta' - eta_d' (eq. 19)",
     "s": "sliding variable S (eq. 32; a baseline's own s)",
     "d_hat": "observer estimate of the composite disturbance, m/s^2 (eq. 29)",
-    "d_true": "composite disturbance, qacc - u + F (true state), same step (docs/model.md §6)",
+    "d_true": "composite disturbance, qacc - u + F (true state), same step (docs/model.md §6); with "
+              "observer.input = 'achievable', u is the achievable R M_hat^-1 tau_achievable the observer is given",
     "u": "control in acceleration units, earth frame (eqs. 36-37)",
     "tau_cmd": "controller command tau_A = M_hat R^T u, body frame, N N N.m",
     "tau_applied": "delivered wrench E tau_A + tau_bar (after limits), body frame",

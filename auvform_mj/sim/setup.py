@@ -249,7 +249,8 @@ def check_actuation(scn: Scenario) -> None:
     for i, v in enumerate(scn.vehicles):
         rank, words = actuated_axes(v.model)
         if rank < 3:
-            under = [n for n in registry.names("controller") if registry.get("controller", n).actuation == "underactuated"]
+            under = [n for n in registry.names("controller")
+                     if registry.get("controller", n).actuation == "underactuated"]
             hint = f": use controller.kind = {under[0]!r} (docs/actuation.md)" if under else ""
             raise ScenarioError(f"controller.kind = {kind!r}: needs a fully actuated vehicle; vehicles[{i}].model = "
                                 f"{v.model!r} is underactuated ({words}){hint}")

@@ -68,6 +68,7 @@ X_LABELS = {
 #: Axis labels with units for per-follower columns drawn as ``y`` (others: the column name).
 Y_LABELS = {
     "formation_error_rms_m": "formation error RMS, t >= 10 s [m]",
+    "planar_error_rms_m": "RMS planar tracking error |x1|, t >= 10 s [m]",
     "formation_settling_time_s": "formation error settling time [s]",
     "link_age_mean_s": "mean age of the leader information [s]",
     "link_age_max_s": "largest age of the leader information [s]",
@@ -206,6 +207,12 @@ def _wants_log(values: list[float | None]) -> bool:
 
 
 def _set_xscale(ax, values: list[float | None], log: bool = False) -> None:
+    finite = [a for a in values if a is not None and math.isfinite(a)]
+    if finite and not (log or _wants_log(values)):
+        # Marks drawn in axes coordinates (failures at the top) do not autoscale x: span every sample.
+        lo, hi = min(finite), max(finite)
+        pad = 0.05 * (hi - lo) if hi > lo else 0.5
+        ax.set_xlim(min(ax.get_xlim()[0], lo - pad), max(ax.get_xlim()[1], hi + pad))
     if not (log or _wants_log(values)):
         return
     ax.set_xscale("log")

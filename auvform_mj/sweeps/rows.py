@@ -37,6 +37,8 @@ FOLLOWER_COLUMNS = {
         f"observer_rms_{ax}": f"RMS of d_hat - d_true in {ax} for t >= 10 s, {unit}; null if the run is shorter"
         for ax, unit in zip(AXES, ("m/s^2", "m/s^2", "rad/s^2"))
     },
+    "planar_error_rms_m": "RMS of |x1| in the plane, sqrt(x^2 + y^2), for t >= 10 s, m; null if the run is shorter "
+                          "or diverged (the formation error where heading or settling say little: docs/actuation.md)",
     "init_error_planar_m": "|x1(0)| in the plane, sqrt(x^2 + y^2), m",
     "init_error_norm": "|x1(0)| over (x, y, psi), Euclidean (m and rad mixed)",
 }
@@ -118,6 +120,9 @@ def result_row(arrays: dict, scn: dict, bounds: dict, diverged: dict | None) -> 
         obs = v["observer_rms"]
         for c, ax in enumerate(AXES):
             row[f"{p}observer_rms_{ax}"] = None if obs is None else float(obs[c])
+        late = np.asarray(arrays["t"]) >= 10.0
+        e = np.hypot(arrays["x1"][late, i, 0], arrays["x1"][late, i, 1])
+        row[p + "planar_error_rms_m"] = float(np.sqrt(np.mean(e**2))) if late.any() and not diverged else None
         x10 = arrays["x1"][0, i] if len(arrays["t"]) else None
         row[p + "init_error_planar_m"] = None if x10 is None else float(math.hypot(x10[0], x10[1]))
         row[p + "init_error_norm"] = None if x10 is None else float(np.linalg.norm(x10))

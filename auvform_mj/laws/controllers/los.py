@@ -82,12 +82,13 @@ def los_control(p: LOSParams, m_hat: np.ndarray, st: LawInput) -> tuple[np.ndarr
     tau = np.zeros_like(nu)
     tau[:, 0] = m_hat[:, 0] * (p.surge_rate * (u_d - u) - p.observer * d_body[:, 0]) + tau_f[:, 0]
     w = p.heading_rate
-    tau[:, 2] = m_hat[:, 2] * (-w * w * e_psi - 2.0 * p.heading_damping * w * r - p.observer * d_body[:, 2]) + tau_f[:, 2]
+    yaw = -w * w * e_psi - 2.0 * p.heading_damping * w * r - p.observer * d_body[:, 2]
+    tau[:, 2] = m_hat[:, 2] * yaw + tau_f[:, 2]
     return tau, np.stack([u_d - u, dist, e_psi], axis=1)
 
 
 class LOS:
-    """Line-of-sight guidance with surge and heading control, as a :class:`~auvform_mj.laws.protocols.WrenchController`."""
+    """Line-of-sight guidance, surge and heading control (:class:`~auvform_mj.laws.protocols.WrenchController`)."""
 
     actuation = "underactuated"
 

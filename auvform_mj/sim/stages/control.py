@@ -23,7 +23,8 @@ class ControlStage:
         self.m_hat = context.nominal.mass
         actuation = getattr(controller, "actuation", "full")
         if actuation not in ("full", "underactuated"):
-            raise ValueError(f"controller {controller!r}: actuation = {actuation!r}, expected 'full' or 'underactuated'")
+            raise ValueError(f"controller {controller!r}: actuation = {actuation!r}, "
+                             "expected 'full' or 'underactuated'")
         self.underactuated = actuation == "underactuated"
         controller.reset(context)
 
