@@ -375,3 +375,16 @@ def test_rerun_draws_one_thrust_arrow_per_actuator(remus_folder, tmp_path):
     np.testing.assert_allclose(vec[:, 0, 0], k * force[:, 0], rtol=1e-6, atol=1e-6)
     np.testing.assert_allclose(vec[:, 1, 1], k * force[:, 1], rtol=1e-6, atol=1e-6)
     np.testing.assert_allclose(vec[:, :, 2], 0.0)
+
+
+def test_batched_thruster_runs_equal_single_runs():
+    """The batched engine (one loop over every formation's vehicles) gives each thruster run,
+    and an ideal run batched beside them, exactly its single-run record."""
+    a = af.load("paper_case1_thrusters", {"scenario.duration": 0.5})
+    b = a.with_overrides({"actuation.time_constant": 0.05, "vehicles[0].eta0[0]": -6.0})
+    c = af.load("paper_case1", {"scenario.duration": 0.5, "observer.input": "achievable"})
+    for scn, batched in zip((a, b, c), af.simulate_many([a, b, c])):
+        alone = af.simulate(scn)
+        assert set(alone.series) == set(batched.series)
+        for key, x in alone.series.items():
+            np.testing.assert_array_equal(batched.series[key], x, err_msg=key)

@@ -233,6 +233,11 @@ class Loop:
             parts = [self.rec.part(self.setup.members(f), c, self.guard.ended[f]) for f, c in enumerate(self.counts)]
         for f, rec in enumerate(parts):
             rec.extras = self.hulls.arrays(self.setup.members(f), rec.count)
+        if self.thrusters is not None and len(parts) > 1:  # a formation without thrusters records what it would alone
+            for f, part in enumerate(parts):
+                if not self.thrusters.bank.valid[self.setup.members(f)].any():
+                    for key in ("thrust_cmd", "thrust", "actuator_force"):
+                        part.series.pop(key, None)
         return parts
 
 
