@@ -34,7 +34,12 @@ from auvform_mj.core.reference import CourseHeading
 from auvform_mj.laws.protocols import Controller, LawContext, LawInput, Observer
 from auvform_mj.sim.hulls import HullMonitor
 from auvform_mj.sim.recording import (  # noqa: F401 (SERIES: re-exported)
-    ACTUATION_SERIES, ALL_SERIES, LINK_SERIES, SERIES, Recording, Sink,
+    ACTUATION_SERIES,
+    ALL_SERIES,
+    LINK_SERIES,
+    SERIES,
+    Recording,
+    Sink,
 )
 from auvform_mj.sim.setup import Setup
 from auvform_mj.sim.stages.actuate import Actuators, ThrusterStage
