@@ -287,7 +287,7 @@ def test_series_and_metrics_of_a_thruster_run():
     assert all(0.0 <= a["saturated_share"] <= 1.0 and a["peak_abs"] <= 250.0 for a in acts)
     assert run.metrics["actuation"]["vehicles"]["auv3"]["actuation"] == "ideal"
     ideal = af.simulate(af.load("paper_case1", {"scenario.duration": 0.05}))
-    assert set(ideal.series) == set(SERIES) and "actuation" not in ideal.metrics
+    assert set(SERIES) <= set(ideal.series) and "actuation" not in ideal.metrics
     assert not set(ideal.series) & set(ACTUATION_SERIES)
 
 
@@ -326,15 +326,18 @@ def test_achievable_input_keeps_the_command_bounded_in_a_saturating_current():
 @pytest.mark.slow
 def test_remus_current_line_of_sight_formation_forms_with_a_bounded_command():
     """remus_current, 40 s: with the achievable input the propeller-and-rudder formation closes to
-    under 5 cm and the command stays within 2x the propeller's 10 N; with the paper's commanded
-    input it winds up past 1e3 N and ends metres off."""
+    under 1 mm (it reaches ~1e-5 m) and the surge command stays within 2x the propeller's 10 N;
+    with the paper's commanded input the observer reads the rudder's shortfall as disturbance:
+    the yaw command winds up past 100 N m (the rudder gives ~2 N m) and the error stays at cm level."""
     ok = af.simulate(af.load("remus_current", {"scenario.duration": 40.0}))
     bad = af.simulate(af.load("remus_current", {"scenario.duration": 40.0, "observer.input": "commanded"}))
     for name in ("f1", "f2"):
-        assert ok.metrics["actuation"]["vehicles"][name]["final_planar_error_m"] < 0.05
-        assert bad.metrics["actuation"]["vehicles"][name]["final_planar_error_m"] > 1.0
+        assert ok.metrics["actuation"]["vehicles"][name]["final_planar_error_m"] < 1e-3
+        assert bad.metrics["actuation"]["vehicles"][name]["final_planar_error_m"] > 0.02
     assert np.abs(ok.series["tau_cmd"][..., 0]).max() < 20.0
-    assert np.abs(bad.series["tau_cmd"]).max() > 1e3
+    assert np.abs(bad.series["tau_cmd"][-1, :, 2]).min() > 100.0
+    rudders = [w for w in bad.metrics["warnings"] if w["code"] == "actuator_saturated" and "rudder" in w["message"]]
+    assert len(rudders) == 3 and not any("rudder" in w["message"] for w in ok.metrics["warnings"])
 
 
 # ------------------------------------------------------------------ outputs

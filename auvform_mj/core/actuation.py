@@ -179,6 +179,11 @@ class ActuatorBank:
         return np.minimum(up, -down)
 
 
+def at_limit(value: np.ndarray, lo: float, hi: float, rel: float = 1e-9) -> np.ndarray:
+    """Where an actuator target or state sits at its limit (within ``rel`` of it), elementwise."""
+    return (value >= hi * (1.0 - rel)) | ((value <= lo * (1.0 - rel)) & (lo < 0))
+
+
 def lag(state: np.ndarray, target: np.ndarray, dt: float, time_constant: np.ndarray, rate_limit: np.ndarray,
         dead_zone: np.ndarray | None = None) -> np.ndarray:
     """One step of each actuator's first-order lag with a rate limit, ``(n, K)``.

@@ -687,6 +687,8 @@ def draw_thrusters(run: Run):
     """Thruster use: one column per vehicle with thrusters or fins, one row per actuator: its
     allocated target (thin) and its state after lag and rate limit (thick) against its limits
     (dotted), with the share of the run its target spent at a limit. Fins are drawn in degrees."""
+    from auvform_mj.core.actuation import at_limit
+
     vehicles = actuators_of(run)
     rows = max(len(spec.actuators) for _, spec in vehicles)
     fig, axes = plt.subplots(rows, len(vehicles), figsize=(3.6 * len(vehicles) + 1.0, 1.7 * rows + 1.0),
@@ -706,7 +708,7 @@ def draw_thrusters(run: Run):
             ax.plot(t, f * state, color=c, lw=1.3, label="state")
             for lim in (act.lo, act.hi):
                 ax.axhline(f * lim, color="#d62728", ls=":", lw=1.0)
-            at = (cmd >= act.hi * (1 - 1e-9)) | ((cmd <= act.lo * (1 - 1e-9)) & (act.lo < 0))
+            at = at_limit(cmd, act.lo, act.hi)
             ax.set_title(f"{run.names[i]}/{act.name}: at a limit {100 * at.mean():.0f} % of the run", fontsize=8)
             ax.set_ylabel(f"{'angle [deg]' if act.kind == 'fin' else 'thrust [N]'}", fontsize=8)
             ax.tick_params(labelsize=7)

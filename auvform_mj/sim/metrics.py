@@ -168,6 +168,7 @@ def actuation_metrics(arrays: dict, scenario: Any) -> dict:
     a limit; ``shortfall_rms`` the RMS of ``tau_cmd - tau_achievable`` per axis.
     """
     from auvform_mj.config.resources import load_vehicle_model, resolve_model_path
+    from auvform_mj.core.actuation import at_limit
 
     t = arrays["t"]
     late = t >= 10.0
@@ -191,13 +192,12 @@ def actuation_metrics(arrays: dict, scenario: Any) -> dict:
             spec = vm.actuation.with_overrides(a.time_constant, a.rate_limit, a.limit_scale)
             acts = []
             for k, act in enumerate(spec.actuators):
-                f = arrays["thrust_cmd"][:, i, k]
-                at_limit = (f >= act.hi * (1 - 1e-9)) | ((f <= act.lo * (1 - 1e-9)) & (act.lo < 0))
+                at = at_limit(arrays["thrust_cmd"][:, i, k], act.lo, act.hi)
                 acts.append({
                     "name": act.name, "kind": act.kind, "unit": act.unit, "lo": act.lo, "hi": act.hi,
                     "time_constant_s": act.time_constant,
                     "rate_limit": None if not np.isfinite(act.rate_limit) else act.rate_limit,
-                    "saturated_share": float(at_limit.mean()) if len(t) else None,
+                    "saturated_share": float(at.mean()) if len(t) else None,
                     "peak_abs": float(np.abs(arrays["thrust"][:, i, k]).max()) if len(t) else None,
                 })
             rec["actuators"] = acts

@@ -9,7 +9,9 @@ table (defaults in :data:`auvform_mj.config.schema.WARNING_FIELDS`):
 ``actuator_saturated`` (``saturation_share``, 0.05)
     A vehicle's channel (surge, sway, yaw) delivered its limit (``thrust_limit``,
     MuJoCo's ``ctrlrange``) in more than this share of the samples; ``t`` is the
-    first such sample. Unlimited channels never saturate.
+    first such sample. Unlimited channels never saturate. On a vehicle with
+    thrusters or fins (docs/actuation.md), each actuator whose allocated target
+    (``thrust_cmd``) sat at one of its limits that often.
 ``hull_contact``
     Two hulls touched (one warning per contact event, ``metrics.json``
     ``contacts``); ``t`` is its start.
@@ -57,18 +59,29 @@ def saturation_channels(arrays: dict, scenario: Any) -> Iterator[tuple[int, str,
     """``(vehicle index, channel label, saturated per sample (T,))`` for every limited actuator channel.
 
     The body-frame channels of ``tau_applied`` against the vehicle's
-    ``thrust_limit``. Hook: per-thruster series (``thrust`` ``(T, N, K)``
-    against each thruster's limits) yield one entry per thruster here.
+    ``thrust_limit``; on vehicles with thrusters or fins, each actuator's
+    allocated target (``thrust_cmd`` ``(T, N, K)``) against its own limits,
+    with the scenario's ``[actuation]`` changes (docs/actuation.md).
     """
-    if "tau_applied" not in arrays:
-        return
-    tau = arrays["tau_applied"]
-    for i, v in enumerate(scenario.vehicles):
-        if v.thrust_limit is None:
-            continue
-        for c, ch in enumerate(CHANNELS):
-            lim = v.thrust_limit[c]
-            yield i, ch, np.abs(tau[:, i, c]) >= lim * (1.0 - SATURATED_REL)
+    if "tau_applied" in arrays:
+        tau = arrays["tau_applied"]
+        for i, v in enumerate(scenario.vehicles):
+            if v.thrust_limit is None:
+                continue
+            for c, ch in enumerate(CHANNELS):
+                lim = v.thrust_limit[c]
+                yield i, ch, np.abs(tau[:, i, c]) >= lim * (1.0 - SATURATED_REL)
+    if "thrust_cmd" in arrays:  # thrusters and fins
+        from auvform_mj.config.resources import load_vehicle_model, resolve_model_path
+        from auvform_mj.core.actuation import at_limit
+
+        a = scenario.actuation
+        for i, v in enumerate(scenario.vehicles):
+            spec = load_vehicle_model(resolve_model_path(v.model)).actuation
+            if spec is None:
+                continue
+            for k, act in enumerate(spec.with_overrides(a.time_constant, a.rate_limit, a.limit_scale).actuators):
+                yield i, act.name, at_limit(arrays["thrust_cmd"][:, i, k], act.lo, act.hi, SATURATED_REL)
 
 
 def check(arrays: dict, scenario: Any, bounds: dict) -> list[dict]:
