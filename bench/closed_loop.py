@@ -1,18 +1,25 @@
 """Benchmark: closed-loop cost per physics step against raw ``mj_step`` on the same model.
 
-Times, in one process and one run (these machines are noisy, so report
-ratios, not absolute numbers):
+Times, in one process (these machines are noisy: report the ratios, which
+compare numbers taken seconds apart, not the absolute times):
 
-1. raw ``mj_step`` on the compiled paper-case model (3 vehicles), no Python work;
-2. the full closed loop of ``auvform_mj.sim.loop.simulate`` (reference,
-   observer, controller, faults, disturbance, exact hydrodynamics, recording).
+1. raw ``mj_step`` on the compiled paper-case model (3 vehicles), called from
+   a Python loop (the baseline of issue 11) and as ``mj_step(nstep=N)`` (no
+   Python at all);
+2. the compiled closed loop (``engine="compiled"``: reference, observer,
+   controller, faults, disturbance, exact hydrodynamics, guard, recording);
+3. the NumPy closed loop (``engine="python"``) over a shorter run.
 
-Usage: ``python bench/closed_loop.py [SCENARIO] [--seconds S] [--repeat R]``.
+Each is the best of ``--repeat`` runs; the compiled loop is warmed up once
+first (the first call loads the cached machine code, or compiles it).
+
+Usage: ``python bench/closed_loop.py [SCENARIO] [--seconds S] [--python-seconds S] [--repeat R]``.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import time
 
 import mujoco
@@ -23,34 +30,62 @@ from auvform_mj.sim.setup import build
 from auvform_mj.sim.simulate import default_laws
 
 
+def best_of(repeat: int, fn) -> float:
+    out = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        out.append(time.perf_counter() - t0)
+    return min(out)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("scenario", nargs="?", default="paper_case1")
-    ap.add_argument("--seconds", type=float, default=10.0, help="simulated seconds per closed-loop repeat")
-    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--seconds", type=float, default=20.0, help="simulated seconds per compiled repeat")
+    ap.add_argument("--python-seconds", type=float, default=2.0, help="simulated seconds per NumPy repeat (0: skip)")
+    ap.add_argument("--repeat", type=int, default=5)
     args = ap.parse_args()
     scn = scenario.load(args.scenario, {"scenario.duration": args.seconds})
     setup = build(scn)
     m, d = setup.plant.model, setup.plant.data
     steps = setup.n_steps + 1
+    laws = default_laws(setup)
 
-    raw, loop = [], []
-    for _ in range(args.repeat):
+    t0 = time.perf_counter()
+    run_setup(build(scenario.load(args.scenario, {"scenario.duration": 0.01})), *default_laws(setup), engine="compiled")
+    warm = time.perf_counter() - t0
+
+    def raw_python():
         mujoco.mj_resetData(m, d)
-        t0 = time.perf_counter()
         for _ in range(steps):
             mujoco.mj_step(m, d)
-        raw.append((time.perf_counter() - t0) / steps)
-        t0 = time.perf_counter()
-        run_setup(setup, *default_laws(setup))
-        loop.append((time.perf_counter() - t0) / steps)
-    r, c = min(raw), min(loop)
+
+    def raw_c():
+        mujoco.mj_resetData(m, d)
+        mujoco.mj_step(m, d, nstep=steps)
+
+    r = best_of(args.repeat, raw_python) / steps
+    rc = best_of(args.repeat, raw_c) / steps
+    c = best_of(args.repeat, lambda: run_setup(setup, *laws, engine="compiled")) / steps
     n = len(setup.names)
-    print(f"scenario {scn.name}: {n} vehicles, {steps} steps x {args.repeat} repeats (best of)")
-    print(f"raw mj_step            {r * 1e6:9.2f} us/step")
-    print(f"closed loop            {c * 1e6:9.2f} us/step  ({c / n * 1e6:.1f} us per vehicle-step)")
-    print(f"ratio loop / mj_step   {c / r:9.1f}")
-    print(f"real-time factor       {setup.h / c:9.2f}x  (simulated s per wall s)")
+    print(f"scenario {scn.name}: {n} vehicles, {steps} steps x {args.repeat} repeats (best of); "
+          f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
+    print(f"first compiled call    {warm:9.3f} s    (loads the cached machine code, or compiles it)")
+    print(f"raw mj_step (Python)   {r * 1e6:9.2f} us/step")
+    print(f"raw mj_step (nstep)    {rc * 1e6:9.2f} us/step")
+    print(f"compiled loop          {c * 1e6:9.2f} us/step  ({c / n * 1e6:.2f} us per vehicle-step)")
+    if args.python_seconds > 0:
+        pset = build(scenario.load(args.scenario, {"scenario.duration": args.python_seconds}))
+        plaws = default_laws(pset)
+        p = best_of(max(1, args.repeat // 2), lambda: run_setup(pset, *plaws, engine="python")) / (pset.n_steps + 1)
+        print(f"NumPy loop             {p * 1e6:9.2f} us/step  ({p / n * 1e6:.2f} us per vehicle-step)")
+    print(f"ratio compiled / raw mj_step (Python loop)  {c / r:6.2f}   (issue 11: <= 2, stretch 1.5)")
+    print(f"ratio compiled / mj_step(nstep)             {c / rc:6.2f}")
+    if args.python_seconds > 0:
+        print(f"ratio NumPy / raw mj_step (Python loop)     {p / r:6.1f}")
+        print(f"speed-up compiled over NumPy                {p / c:6.1f}")
+    print(f"real-time factor (compiled)                 {setup.h / c:6.0f}x  (simulated s per wall s)")
 
 
 if __name__ == "__main__":

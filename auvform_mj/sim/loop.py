@@ -202,10 +202,17 @@ class Loop:
 
 
 def run_setup(setup: Setup, controller: Controller, observer: Observer, progress: Progress | None = None,
-              sinks: Sequence[Sequence[Sink]] = (), keys: Sequence[str] = ALL_SERIES) -> list[Recording]:
+              sinks: Sequence[Sequence[Sink]] = (), keys: Sequence[str] = ALL_SERIES,
+              engine: str = "auto") -> list[Recording]:
     """Run a built setup with the given laws; one :class:`Recording` per formation.
 
-    ``sinks`` holds one list of sinks per formation (or is empty).
+    ``sinks`` holds one list of sinks per formation (or is empty). ``engine``:
+    ``"auto"`` runs the compiled loop (:mod:`auvform_mj.sim.compiled`, the
+    same stages in numba) when both laws are built-in and this loop otherwise,
+    saying once why; ``"python"`` always runs this loop; ``"compiled"`` never falls back.
     """
     sinks = list(sinks) or [[] for _ in setup.scenarios]
-    return Loop(setup, controller, observer, keys).run(progress, sinks)
+    from auvform_mj.sim.compiled import select
+
+    loop_class = select(controller, observer, engine, setup) or Loop
+    return loop_class(setup, controller, observer, keys).run(progress, sinks)

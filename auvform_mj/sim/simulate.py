@@ -52,6 +52,7 @@ def simulate(
     observer: Observer | str | None = None,
     sinks: Sequence[Sink] = (),
     progress: Progress | None = None,
+    engine: str = "auto",
 ) -> Run:
     """Run one scenario to its end or to divergence.
 
@@ -64,6 +65,8 @@ def simulate(
         sinks: called as ``sink(index, t, sample)`` after each recorded sample
             (``sample`` maps each series name to an ``(N, 3)`` array; do not modify it).
         progress: called with the fraction done, about 200 times a run.
+        engine: ``"auto"`` (the compiled loop for built-in laws, else NumPy),
+            ``"compiled"`` or ``"python"`` (:func:`~auvform_mj.sim.loop.run_setup`).
 
     Returns:
         The :class:`Run`; ``run.diverged`` says where it stopped, if it did.
@@ -71,7 +74,7 @@ def simulate(
     scn = _scenario(scenario)
     setup = build(scn)
     rec = run_setup(setup, _law("controller", controller, setup), _law("observer", observer, setup),
-                    progress, [list(sinks)])[0]
+                    progress, [list(sinks)], engine=engine)[0]
     return Run.from_recording(scn, rec, setup.bounds)
 
 
@@ -83,6 +86,7 @@ def simulate_many(
     progress: Progress | None = None,
     chunk_bodies: int = 30,
     series: Sequence[str] | None = None,
+    engine: str = "auto",
 ) -> list[Run]:
     """Run many scenarios, compatible ones as one vectorised loop (the batched engine).
 
@@ -100,6 +104,7 @@ def simulate_many(
         progress: called with the fraction done of each batch.
         chunk_bodies: most vehicles per MuJoCo model.
         series: the series to record (default all); fewer fit more formations in memory.
+        engine: as for :func:`simulate`.
 
     Returns:
         One :class:`Run` per scenario, in order.
@@ -117,7 +122,7 @@ def simulate_many(
     for idx in groups.values():
         setup = build([scns[i] for i in idx], chunk_bodies)
         recs = run_setup(setup, _law("controller", controller, setup), _law("observer", observer, setup),
-                         progress, [list(sinks_for(i, scns[i])) for i in idx], keys)
+                         progress, [list(sinks_for(i, scns[i])) for i in idx], keys, engine)
         for f, (i, rec) in enumerate(zip(idx, recs)):
             out[i] = Run.from_recording(scns[i], rec, setup.bounds_of(f))
     return [r for r in out if r is not None]

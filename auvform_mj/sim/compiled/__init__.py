@@ -1,0 +1,105 @@
+"""The compiled closed loop: the NumPy loop's stages as numba kernels, stepping MuJoCo by address.
+
+:func:`auvform_mj.sim.loop.run_setup` (so :func:`~auvform_mj.simulate` and
+:func:`~auvform_mj.simulate_many`) runs a setup here when its controller and
+observer are built-in laws (``engine="auto"``, the default), and in the NumPy
+loop otherwise, saying once per process why. ``engine="python"`` (or the
+environment variable ``AUVFORM_ENGINE=python``) always takes the NumPy loop;
+``engine="compiled"`` refuses to fall back.
+
+What is compiled (each a transcription of its NumPy reference, which stays
+the documented one): the paper's observer, the acceleration-free one and
+``none``; the paper's controller and the ``pd``, ``smc`` and ``ntsm``
+baselines; the leader path and the APF offsets (with follower repulsion);
+sensor noise (drawn by NumPy from each formation's generator, in the same
+order) and the velocity sample-and-hold; the fault timeline and thrust
+limits; the disturbance and the current; the exact hydrodynamic forcing and
+the divergence guard; the recorded samples. Sinks, progress and divergence
+messages are the NumPy loop's own (:mod:`.loop`).
+
+Agreement with the NumPy loop: every operation is the reference's, in its
+order. Where NumPy uses its own SIMD ``exp`` and ``pow`` (AVX-512 machines)
+they differ from the C library's by an ulp now and then, so runs agree to
+about 1e-12 m rather than to the bit; with NumPy's SIMD dispatch off they
+agree to the bit (``tests/test_compiled.py``).
+
+Modules: :mod:`.kernels` (scalar math), :mod:`.steps` (the step loop),
+:mod:`.pack` (a setup as arrays), :mod:`.loop` (the Python driver),
+:mod:`.mjcall` (MuJoCo by address), :mod:`._numba` (the decorator and its cache).
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+
+from auvform_mj.laws.controllers.nfftsm import NFFTSM
+from auvform_mj.laws.controllers.ntsm import NTSM
+from auvform_mj.laws.controllers.pd import PD
+from auvform_mj.laws.controllers.smc import SMC
+from auvform_mj.laws.observers.accel_free import AccelFreeObserver
+from auvform_mj.laws.observers.none import NoObserver
+from auvform_mj.laws.observers.paper import PaperObserver
+
+#: Built-in laws the compiled loop runs, by exact type (a subclass may change anything: NumPy loop).
+OBSERVERS = {PaperObserver: "paper", AccelFreeObserver: "accel_free", NoObserver: "none"}
+CONTROLLERS = {NFFTSM: "nfftsm", PD: "pd", SMC: "smc", NTSM: "ntsm"}
+ENGINES = ("auto", "compiled", "python")
+
+log = logging.getLogger("auvform_mj")
+_said: set[str] = set()
+
+
+def say_once(message: str) -> None:
+    """Log ``message`` as a warning the first time this process sees it."""
+    if message not in _said:
+        _said.add(message)
+        log.warning(message)
+
+
+def unsupported(controller, observer) -> str | None:
+    """``None`` when the compiled loop runs these laws, else why not."""
+    if type(controller) not in CONTROLLERS:
+        return f"controller {type(controller).__name__} is a Python law"
+    if type(observer) not in OBSERVERS:
+        return f"observer {type(observer).__name__} is a Python law"
+    return None
+
+
+def _toolchain() -> str | None:
+    """``None`` when numba and MuJoCo's library are there, else what is missing."""
+    try:
+        from auvform_mj.sim.compiled import _numba, mjcall
+    except ImportError as exc:
+        return f"numba is not available ({exc})"
+    if _numba.CACHE_NOTE:
+        say_once(_numba.CACHE_NOTE)
+    try:
+        mjcall.mj_step_address()
+    except mjcall.MujocoLibraryError as exc:
+        return str(exc)
+    return None
+
+
+def select(controller, observer, engine: str | None = "auto"):
+    """The loop class to run: :class:`.loop.CompiledLoop`, or ``None`` for the NumPy loop.
+
+    Raises:
+        ValueError: an unknown ``engine``, or ``"compiled"`` where it cannot run.
+    """
+    engine = engine or "auto"
+    if engine == "auto":
+        engine = os.environ.get("AUVFORM_ENGINE", "auto") or "auto"
+    if engine not in ENGINES:
+        raise ValueError(f"engine {engine!r}: expected one of {', '.join(ENGINES)}")
+    if engine == "python":
+        return None
+    why = unsupported(controller, observer) or _toolchain()
+    if why is not None:
+        if engine == "compiled":
+            raise ValueError(f"engine 'compiled': {why}")
+        say_once(f"auvform_mj: {why}: this loop runs in NumPy (the same results, about 50x slower)")
+        return None
+    from auvform_mj.sim.compiled.loop import CompiledLoop
+
+    return CompiledLoop

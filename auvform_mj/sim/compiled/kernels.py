@@ -1,0 +1,242 @@
+"""Scalar kernels of the closed loop: the NumPy reference, one vehicle and one component at a time.
+
+Each function here transcribes a readable NumPy function of the package
+(named in its docstring) operation for operation: the same operands in the
+same order, no reassociation, no fused multiply-add. The NumPy functions stay
+the documented reference; these exist only to be compiled.
+
+Powers follow NumPy exactly: ``x ** k`` with a *scalar* ``k`` takes NumPy's
+shortcuts (``k`` in 0, 1, 2, 0.5, -1: ``1``, ``x``, ``x*x``, ``sqrt``,
+``1/x``; :func:`spow`), with an *array* ``k`` every element goes to the C
+library's ``pow`` (:func:`apow`; ``pow(x, 1) = x`` and ``pow(x, 0) = 1``
+exactly, so those two are taken without the call). Where NumPy uses its own
+SIMD ``exp``/``pow`` (AVX-512 machines) the two differ by an ulp now and then;
+with NumPy's SIMD dispatch off they agree to the last bit
+(``tests/test_compiled.py``).
+"""
+
+from __future__ import annotations
+
+import math
+
+from auvform_mj.sim.compiled._numba import jit
+
+PI = math.pi
+TWO_PI = 2.0 * math.pi
+
+
+# ------------------------------------------------------------ primitives
+@jit
+def sgn(x):
+    """``np.sign``: -1, 0 or 1 (``nan`` stays ``nan``)."""
+    if x > 0.0:
+        return 1.0
+    if x < 0.0:
+        return -1.0
+    if x == 0.0:
+        return 0.0
+    return x
+
+
+@jit
+def spow(x, k):
+    """``x ** k`` for an array ``x`` and a scalar ``k`` (NumPy's fast paths)."""
+    if k == 2.0:
+        return x * x
+    if k == 1.0:
+        return x
+    if k == 0.0:
+        return 1.0
+    if k == 0.5:
+        return math.sqrt(x)
+    if k == -1.0:
+        return 1.0 / x
+    return math.pow(x, k)
+
+
+@jit
+def apow(x, k):
+    """``x ** k`` element by element (``np.power`` with an array exponent)."""
+    if k == 1.0:
+        return x
+    if k == 0.0:
+        return 1.0
+    return math.pow(x, k)
+
+
+@jit
+def xpow(x, k, scalar):
+    """:func:`spow` where the reference's exponent is a scalar, else :func:`apow`."""
+    return spow(x, k) if scalar else apow(x, k)
+
+
+@jit
+def sig(x, k):
+    """``sig^k(x) = |x|^k sign(x)`` (:func:`auvform_mj.core.primitives.sig`), ``k`` from an array
+    or a scalar that cannot hit a NumPy shortcut."""
+    return apow(abs(x), k) * sgn(x)
+
+
+@jit
+def fast_gain(x, a, one_minus_a, minus_b, c):
+    """``N(x) = a + (1 - a) exp(-b |x|^c')`` (:func:`~auvform_mj.core.primitives.fast_gain`)."""
+    ax = abs(x)
+    cp = c if ax >= 1.0 else 1.0
+    return a + one_minus_a * math.exp(minus_b * apow(ax, cp))
+
+
+@jit
+def switch_exponent(x, half):
+    """``1 + (m/(2n)) (1 + sign(|x| - 1))`` with ``half = m/(2.0 n)``
+    (:func:`~auvform_mj.core.primitives.switch_exponent`)."""
+    return 1.0 + half * (1.0 + sgn(abs(x) - 1.0))
+
+
+@jit
+def terminal_smooth(x, k4, k4m1, phi, s1, s2):
+    """``(Sc(x), dSc/dx)`` of eq. (33) (:func:`~auvform_mj.core.primitives.terminal_smooth`)."""
+    ax = abs(x)
+    if ax < phi:
+        return s1 * x + s2 * x * ax, s1 + 2.0 * s2 * ax
+    return apow(ax, k4) * sgn(x), k4 * apow(ax, k4m1)
+
+
+@jit
+def wrap_angle(a):
+    """``pi - mod(pi - a, 2 pi)`` with NumPy's ``mod`` (:func:`~auvform_mj.core.primitives.wrap_angle`)."""
+    return PI - (PI - a) % TWO_PI  # numba's float % is Python's: fmod, then the sign of the divisor, as np.mod
+
+
+@jit
+def clip1(x):
+    """``np.clip(x, -1, 1)`` (``nan`` stays ``nan``)."""
+    if x < -1.0:
+        return -1.0
+    if x > 1.0:
+        return 1.0
+    return x
+
+
+@jit
+def clip(x, lo, hi):
+    """``np.clip(x, lo, hi)``."""
+    if x < lo:
+        x = lo
+    if x > hi:
+        x = hi
+    return x
+
+
+# ------------------------------------------------------------ frames and hydrodynamics
+@jit
+def rotate(c, s, v0, v1, v2):
+    """``R(psi) v`` with ``c, s = cos psi, sin psi`` (:func:`~auvform_mj.core.primitives.rotate`)."""
+    return c * v0 - s * v1, s * v0 + c * v1, v2
+
+
+@jit
+def rotate_t(c, s, w0, w1, w2):
+    """``R(psi)^T w`` (:func:`~auvform_mj.core.primitives.rotate_t`)."""
+    return c * w0 + s * w1, -s * w0 + c * w1, w2
+
+
+@jit
+def coriolis(m0, m1, u, v, r):
+    """``C(nu) nu`` of eq. (11) (:func:`~auvform_mj.core.hydrodynamics.coriolis`)."""
+    return -m1 * v * r, m0 * u * r, (m1 - m0) * u * v
+
+
+@jit
+def drift(c, s, m0, m1, m2, l0, l1, l2, q0, q1, q2, u, v, r):
+    """``F = R (M^-1 (C nu + D nu) - S(r) nu)`` of eq. (19)
+    (:func:`~auvform_mj.core.hydrodynamics.earth_frame_drift`)."""
+    c0, c1, c2 = coriolis(m0, m1, u, v, r)
+    b0 = (c0 + (l0 + q0 * abs(u)) * u) / m0 - -r * v
+    b1 = (c1 + (l1 + q1 * abs(v)) * v) / m1 - r * u
+    b2 = (c2 + (l2 + q2 * abs(r)) * r) / m2 - 0.0
+    return rotate(c, s, b0, b1, b2)
+
+
+@jit
+def body_acceleration(m0, m1, m2, l0, l1, l2, q0, q1, q2, u, v, r, f0, f1, f2):
+    """``M^-1 (force - C nu - D nu)`` of eq. (11) (:func:`~auvform_mj.core.hydrodynamics.body_acceleration`)."""
+    c0, c1, c2 = coriolis(m0, m1, u, v, r)
+    return ((f0 - c0 - (l0 + q0 * abs(u)) * u) / m0, (f1 - c1 - (l1 + q1 * abs(v)) * v) / m1,
+            (f2 - c2 - (l2 + q2 * abs(r)) * r) / m2)
+
+
+# ------------------------------------------------------------ controllers (one component)
+@jit
+def nfftsm(p, x1, x2, dh, F, edd):
+    """``(u, S)`` of eqs. (32)-(37) (:func:`auvform_mj.laws.controllers.nfftsm.nfftsm_control`).
+
+    ``p``: the row of :data:`auvform_mj.sim.compiled.pack.NFFTSM_COLS`.
+    """
+    l3, l4, l5, l6 = p[0], p[1], p[2], p[3]
+    ax1, sg1 = abs(x1), sgn(x1)
+    cp = p[14] if ax1 >= 1.0 else 1.0
+    ex = math.exp(p[12] * apow(ax1, cp))
+    n2 = p[10] + p[11] * ex
+    n2_dot = p[13] * cp * apow(ax1, cp - 1.0) * sg1 * ex * x2
+    k3 = switch_exponent(x1, p[9])
+    pw = apow(ax1, k3 - 1.0)
+    sc, p2 = terminal_smooth(x1, p[5], p[6], p[4], p[7], p[8])
+    g = l3 * pw * ax1 * sg1 + l4 * sc
+    s = x2 + g / n2
+    u1 = -(dh - F - edd + (n2 * (l3 * k3 * pw + l4 * p2) * x2 - n2_dot * g) / (n2 * n2))
+    k5 = switch_exponent(s, p[15])
+    u2 = -(l5 * sig(s, k5) + l6 * sig(s, p[16])) / fast_gain(s, p[17], p[18], p[19], p[20])
+    return u1 + u2, s
+
+
+@jit
+def pd(p, x1, x2, dh, F, edd):
+    """(:func:`auvform_mj.laws.controllers.pd.pd_control`); ``p = (kp, kd, kp/kd)``."""
+    return F + edd - dh - p[0] * x1 - p[1] * x2, x2 + p[2] * x1
+
+
+@jit
+def smc(p, x1, x2, dh, F, edd):
+    """(:func:`auvform_mj.laws.controllers.smc.smc_control`); ``p = (c, k, eps)``."""
+    s = x2 + p[0] * x1
+    return F + edd - dh - p[0] * x2 - p[1] * clip1(s / p[2]), s
+
+
+@jit
+def ntsm(p, x1, x2, dh, F, edd):
+    """(:func:`auvform_mj.laws.controllers.ntsm.ntsm_control`); ``p = (g, beta, beta/g, 2-g, k, eps)``."""
+    s = x1 + sig(x2, p[0]) / p[1]
+    return F + edd - dh - p[2] * sig(x2, p[3]) - p[4] * clip1(s / p[5]), s
+
+
+# ------------------------------------------------------------ observers (one component)
+@jit
+def paper_observer(p, z, xh, x2p, x2, gp, h):
+    """One step of eqs. (20)-(29) (:func:`auvform_mj.laws.observers.paper.observer_update`).
+
+    Returns ``(d_hat, z, xh)``; ``p``: the row of ``PAPER_COLS``.
+    """
+    g1, g32 = p[0], p[1]
+    a_k = (x2 - x2p) / h
+    x_f = z - g1 * x2p
+    zdot = g1 * (gp - x_f)
+    xfdot = zdot - g1 * a_k
+    xt = x_f - xh
+    d_hat = -xfdot / g1 - xh
+    k1 = switch_exponent(xt, p[5])
+    corr = (p[2] * sig(xt, k1) + p[3] * sig(xt, p[4])) / fast_gain(xt, p[6], p[7], p[8], p[9])
+    xh_new = xh + h * (-g32 * xh + xfdot + g32 * x_f + corr)
+    return d_hat, z + h * zdot, xh_new
+
+
+@jit
+def accel_free_observer(p, x2h, dh, e, x2, gp, h):
+    """One step of the acceleration-free observer (:func:`auvform_mj.laws.observers.accel_free.accel_free_update`).
+
+    Returns ``(d_hat, x2_hat, e)``; ``p``: the row of ``ACCEL_FREE_COLS``.
+    """
+    sa, sb = p[8] != 0.0, p[9] != 0.0
+    x2h = x2h + h * (gp + dh + p[2] * (xpow(abs(e), p[0], sa) * sgn(e)) + p[3] * (xpow(abs(e), p[1], sb) * sgn(e)))
+    e = x2 - x2h
+    dh = dh + h * (p[4] * (xpow(abs(e), p[6], sa) * sgn(e)) + p[5] * (xpow(abs(e), p[7], sb) * sgn(e)))
+    return dh, x2h, e

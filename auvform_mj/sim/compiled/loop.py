@@ -1,0 +1,181 @@
+"""The compiled loop's Python side: :class:`CompiledLoop`, the NumPy loop with its steps compiled.
+
+It builds the same stages as the NumPy loop (so the divergence guard, the
+recording, the sensor generators and the split into runs are the very same
+objects) and hands the steps to :func:`~.steps.run_steps` in as few calls as
+the outputs allow: one call for a whole run without sinks or progress; with
+sinks, one call per recorded sample, after which the sinks get the sample
+dict the NumPy loop would give them; with progress, one call per progress
+report; with sensor noise, the normal samples are drawn from each
+formation's generator ahead of each call, in the order the NumPy loop draws
+them. A guard trip comes back to Python, which ends the formation with the
+NumPy guard itself and resumes.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from auvform_mj.sim import loop as reference
+from auvform_mj.sim.compiled import mjcall, pack, steps
+from auvform_mj.sim.recording import SERIES, Recording, Sink
+
+assert tuple(SERIES) == steps.SERIES_ORDER, "the compiled record must follow recording.SERIES"
+
+#: Physics steps per call when sensor noise is drawn ahead: bounds the buffer to about
+#: ``NOISE_VALUES`` doubles whatever the batch size.
+NOISE_VALUES = 1 << 20
+
+
+class CompiledLoop(reference.Loop):
+    """One run (or batch) of the closed loop, its steps in compiled code (:mod:`.steps`)."""
+
+    def __init__(self, setup, controller, observer, keys: Sequence[str]):
+        super().__init__(setup, controller, observer, keys)
+        n, F = len(setup.names), len(setup.scenarios)
+        plant = setup.plant
+        # One block for every recorded series: the kernel writes samples, the Recording views them.
+        T = self.rec.t.shape[0]
+        self.rec_all = np.zeros((max(1, len(keys)), T, n, 3))
+        self.rec.series = {k: self.rec_all[i] for i, k in enumerate(keys)}
+        self.slot = np.array([list(keys).index(k) if k in keys else -1 for k in SERIES], dtype=np.int64)
+        self.cur = np.zeros((len(SERIES) + 1, n, 3))
+        sens = self.sensors
+        obs_kind, self.obs_p = pack.observer_params(self.observe.observer, n)
+        ctl_kind, self.ctl_p = pack.controller_params(self.control.controller, n)
+        lp_mode, self.lp, self.lp_tgt, lp_index, U = pack.harmonic_arrays(setup.leader_path)
+        ds_mode, self.ds, self.ds_tgt, ds_index, Ud = pack.harmonic_arrays(setup.disturbance)
+        self.lp_u = np.ascontiguousarray(lp_index[setup.form])
+        self.ds_u = np.ascontiguousarray(ds_index[setup.form])
+        self.lead, self.dist = np.zeros((U, 3, 3)), np.zeros((Ud, 1, 3))
+        self.fl = np.array([setup.n_steps, setup.control_every, setup.log_every, sens.vel_every, sens.active,
+                            sens.pose_on, sens.vel_on, obs_kind, ctl_kind, lp_mode, ds_mode, self.disturbance.active,
+                            bool(setup.apf.follower_repulsion), plant._has_current], dtype=np.int64)
+        self.ist = np.zeros(6, dtype=np.int64)
+        self.alive = np.ones(n, dtype=np.uint8)
+        self.alive_f = np.ones(F, dtype=np.uint8)
+        self.counts_k = np.zeros(F, dtype=np.int64)
+        self.stp = np.zeros((5, n, 3))
+        self.trig = np.zeros((n, 4))
+        self.sens = np.ascontiguousarray(np.stack([np.broadcast_to(sens.sigma_pose, (n, 3)),
+                                                   np.broadcast_to(sens.sigma_vel, (n, 3))]), dtype=np.float64)
+        self.noise = np.zeros((0, n, 3))
+        self.delta = np.ascontiguousarray(self.reference.delta, dtype=np.float64)
+        nf = len(self.delta)
+        self.fol = np.ascontiguousarray(setup.followers, dtype=np.int64)
+        apf = setup.apf
+        self.apf = tuple(np.ascontiguousarray(np.broadcast_to(np.asarray(x, dtype=float).reshape(-1), (nf,)))
+                         for x in (apf.a, apf.b, apf.c))
+        self.apf_d1, self.apf_d2 = np.zeros((nf, 2)), np.zeros((nf, 2))
+        self.apf_H = np.zeros((nf, 2, nf, 2)) if apf.follower_repulsion else np.zeros((0, 2, 0, 2))
+        self.apf_rex = np.zeros((nf, 3))
+        nom, hyd = setup.nominal, plant.hydro
+        self.nom = np.ascontiguousarray(np.stack([np.broadcast_to(a, (n, 3)) for a in
+                                                  (nom.mass, nom.d_lin, nom.d_quad, self.control.m_hat)]))
+        self.tru = np.ascontiguousarray(np.stack([hyd.rigid, hyd.mass, hyd.d_lin, hyd.d_quad]))
+        self.current = np.ascontiguousarray(plant.current, dtype=np.float64)
+        self.lim = np.ascontiguousarray(np.stack([plant.ctrl_lo, plant.ctrl_hi]))
+        fs = setup.faults
+        self.f_steps = np.ascontiguousarray(fs.steps, dtype=np.int64)
+        self.f_eff, self.f_bias = np.ascontiguousarray(fs.effectiveness), np.ascontiguousarray(fs.bias)
+        self.obs = np.zeros((3, n, 3))
+        self.ctl = np.zeros((13, n, 3))
+        # MuJoCo by address; self.plant keeps every model and data alive while the kernel holds their addresses.
+        self.mj = mjcall.model_table(plant.plants)
+        vt = []
+        for p, fp in enumerate(plant.plants):
+            for q in range(len(fp.names)):
+                vt.append([p, *fp._qadr[q], *fp._dadr[q], *fp._act[q]])
+        self.veh = np.array(vt, dtype=np.int64).reshape(n, 10)
+        self.badw = mjcall.bad_warning_indices()
+        self.step_fn = mjcall.mj_step_address()
+
+    # ------------------------------------------------------------------ noise
+    def _blocks(self, k0: int, k1: int) -> int:
+        """Normal blocks ``(n, 3)`` that the control steps in ``[k0, k1)`` draw."""
+        s, ce = self.sensors, self.setup.control_every
+        first = -(-k0 // ce) * ce
+        ctrl = range(first, k1, ce)
+        return len(ctrl) * s.pose_on + (sum(1 for k in ctrl if k % s.vel_every == 0) if s.vel_on else 0)
+
+    def _draw(self, k0: int, k1: int) -> None:
+        """The normal samples of ``[k0, k1)`` from each formation's generator, as ``Sensors._normal`` draws them."""
+        s = self.sensors
+        nb = self._blocks(k0, k1)
+        self.noise = np.ascontiguousarray(np.concatenate(
+            [g.standard_normal((nb, c, 3)) for g, c in zip(s.rngs, s.counts)], axis=1))
+        self.ist[steps.I_NOISE] = 0
+
+    # ------------------------------------------------------------------ steps
+    def _steps(self, k0: int, k1: int, resume: bool) -> tuple[int, int]:
+        return steps.run_steps(
+            k0, k1, resume, self.setup.h, self.period, self.step_fn, self.fl, self.ist, self.mj, self.veh, self.badw,
+            self.alive, self.alive_f, self.counts_k, self.stp, self.trig, self.noise, self.sens, self.lp, self.lp_tgt,
+            self.lp_u, self.lead, self.ds, self.ds_tgt, self.ds_u, self.dist, self.delta, self.fol, self.apf,
+            self.apf_d1, self.apf_d2, self.apf_H, self.apf_rex, self.nom, self.tru, self.current, self.lim,
+            self.f_steps, self.f_eff, self.f_bias, self.obs_p, self.ctl_p, self.obs, self.ctl, self.rec.t,
+            self.rec_all, self.slot, self.cur)
+
+    def _emit(self, t: float, sinks: Sequence[Sequence[Sink]]) -> None:
+        """The sinks of the sample just recorded, as :meth:`Loop.record` calls them."""
+        j = int(self.ist[steps.I_COUNT]) - 1
+        sample = {key: self.cur[i].copy() for i, key in enumerate(SERIES)}
+        if len(sinks) == 1:
+            for sink in sinks[0]:
+                sink(j, t, sample)
+            return
+        for f, own in enumerate(sinks):
+            if own and self.guard.ended[f] is None:
+                rows = self.setup.members(f)
+                part = {key: v[rows] for key, v in sample.items()}
+                for sink in own:
+                    sink(int(self.counts_k[f]) - 1, t, part)
+
+    def run(self, progress: reference.Progress | None, sinks: Sequence[Sequence[Sink]]) -> list[Recording]:
+        setup, h, n_steps, le = self.setup, self.setup.h, self.setup.n_steps, self.setup.log_every
+        every = max(1, (n_steps + 1) // 200)
+        emit = any(len(s) for s in sinks)
+        noisy = self.sensors.pose_on or self.sensors.vel_on
+        span = max(1, NOISE_VALUES // (3 * len(setup.names) * (self.sensors.pose_on + self.sensors.vel_on) or 1))
+        self.plant.set_state(*setup.initial_state())
+        k, end, resume = 0, 0, False
+        while k <= n_steps:
+            if not resume:
+                end = n_steps + 1
+                if progress is not None:
+                    end = min(end, -(-k // every) * every + 1)
+                if emit:
+                    end = min(end, -(-k // le) * le + 1)
+                if noisy:
+                    end = min(end, k + span)
+                    self._draw(k, end)
+            status, kk = self._steps(k, end, resume)
+            resume = False
+            t = kk * h
+            if status == steps.GUARD:
+                self.guard.check(t, self.stp[3].copy(), self.stp[4].copy())
+                if self.guard.all_ended:
+                    break
+                eta, eta_dot = self.stp[0].copy(), self.stp[1].copy()
+                self.plant.set_state(self.guard.mask(eta), self.guard.mask(eta_dot))  # freeze the ended ones
+                self.alive[:] = self.guard.alive
+                self.alive_f[:] = [e is None for e in self.guard.ended]
+                self.ist[steps.I_ANY_ENDED] = 1
+                k, resume = kk, True
+                continue
+            if status == steps.REJECTED:
+                self.rejected(t)
+                break
+            last = end - 1
+            if emit and last % le == 0:
+                self._emit(last * h, sinks)
+            if progress is not None and last % every == 0:
+                progress(last / n_steps)
+            k = end
+        if progress is not None:
+            progress(1.0)
+        self.rec.count = int(self.ist[steps.I_COUNT])
+        self.counts = [int(c) for c in self.counts_k]
+        return self.split()

@@ -1,0 +1,312 @@
+"""The compiled loop (auvform_mj.sim.compiled) against the NumPy loop, its documented reference.
+
+Every comparison runs the same scenario through both engines. With NumPy's
+SIMD dispatch off they agree to the bit (test_bit_identical_without_numpy_simd),
+which pins the order of every operation. With it on (AVX-512 machines), NumPy's
+own exp and pow differ from the C library's by an ulp in a few percent of
+calls, so the default tolerances are: positions within 1e-9 m, every other
+series within 1e-9 of its own scale. A transcription error shows at 1e-3 or
+more.
+
+One allowance, where a run chatters: a vehicle that sits on its reference
+(the leader) has errors of 1e-9..1e-7, where the discrete sliding-mode law and
+the observer's one-period velocity difference amplify an ulp by 10-600 per
+step until the chattering amplitude bounds it (~1e-7 m/s^2 in d_hat and u,
+measured). The two engines then chatter with the same amplitude and another
+phase; such runs are compared with an absolute allowance of 1e-6 m/s^2 on the
+acceleration-level series (d_hat, d_true, u) and M_max x 1e-6 N on the wrench.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import logging
+import os
+import platform
+import subprocess
+import sys
+import textwrap
+
+import numpy as np
+import pytest
+
+pytest.importorskip("numba")
+
+from conftest import ROOT, short  # noqa: E402
+
+from auvform_mj.config import scenario  # noqa: E402
+from auvform_mj.sim import compiled  # noqa: E402
+from auvform_mj.sim.recording import SERIES  # noqa: E402
+from auvform_mj.sim.simulate import simulate, simulate_many  # noqa: E402
+
+# Fault onsets inside the short runs (the shipped ones are at 20-30 s).
+FAULTS = [{"after": 0.4, "channel": "surge", "effectiveness": 1.2},
+          {"after": 0.75, "channel": "sway", "effectiveness": 1.15, "bias": 3.0},
+          {"after": 0.2, "channel": "yaw", "effectiveness": 0.9}]
+
+
+def load(name: str, duration: float = 1.2, **overrides):
+    return scenario.load(name, {"scenario.duration": duration, "faults.events": FAULTS, **overrides})
+
+
+LENGTHS = ("eta", "eta_d", "eta_sensed", "x1")
+ACCELERATIONS = ("d_hat", "d_true", "u")
+WRENCHES = ("tau_cmd", "tau_applied")
+
+
+def assert_same_run(a, b, chatter: float = 0.0) -> None:
+    """Runs ``a`` (compiled) and ``b`` (NumPy) agree within the module docstring's tolerances;
+    ``chatter`` (m/s^2) is the allowance of a chattering run."""
+    assert a.diverged == b.diverged
+    np.testing.assert_array_equal(a.t, b.t)
+    assert a.series.keys() == b.series.keys()
+    mass = 300.0  # kg, above every shipped vehicle's largest m + m_A (the default AUV's m22 = 265 kg)
+    for key in a.series:
+        x, y = a.series[key], b.series[key]
+        tol = 1e-9 if key in LENGTHS else 1e-9 * (1.0 + np.abs(y).max(initial=0.0))
+        tol += chatter if key in ACCELERATIONS else (mass * chatter if key in WRENCHES else 0.0)
+        np.testing.assert_allclose(x, y, rtol=0, atol=tol, err_msg=key)
+
+
+def both(scn, **kw):
+    return simulate(scn, engine="compiled", **kw), simulate(scn, engine="python", **kw)
+
+
+@pytest.mark.parametrize("name", ["paper_case1", "paper_case2", "paper_case3"])
+def test_paper_cases_match_the_numpy_loop(name):
+    a, b = both(load(name))
+    assert_same_run(a, b)
+    # The run is not trivial: the faults switched and the thrust moved.
+    assert np.ptp(b.series["tau_applied"][:, 0, 1]) > 1.0
+
+
+def test_five_circle_matches():
+    """Follower repulsion (the full APF Hessian), REMUS 100 vehicles, an ocean current."""
+    assert_same_run(*both(load("five_circle", 1.0)))
+
+
+def test_sensor_noise_sample_and_hold_and_a_control_period_match():
+    scn = load("paper_case1", 1.0, **{"sensors.pose_noise": [2e-3, 2e-3, 1e-3], "sensors.velocity_noise": [1e-3] * 3,
+                                      "sensors.velocity_rate": 50.0, "scenario.control_every": 2,
+                                      "scenario.seed": 11})
+    a, b = both(scn)
+    assert_same_run(a, b)
+    held = b.series["eta_dot_sensed"][:, 0, 0]
+    assert np.count_nonzero(np.diff(held)) < 0.6 * len(held)  # 50 Hz sensing, 100 Hz samples: held in between
+
+
+@pytest.mark.parametrize("controller,observer", [("pd", "none"), ("smc", "accel_free"), ("ntsm", "paper"),
+                                                 ("nfftsm", "accel_free")])
+def test_baseline_laws_match(controller, observer):
+    scn = load("paper_case2", 1.0, **{"controller.kind": controller, "observer.kind": observer})
+    assert_same_run(*both(scn))
+
+
+def test_thrust_limits_match():
+    s = short("paper_case1", 1.0)
+    s["faults"]["events"] = FAULTS
+    for v in s["vehicles"]:
+        v["model"] = "remus100"
+        v["thrust_limit"] = [60.0, 80.0, 20.0]
+    a, b = both(scenario.resolve(s))
+    assert_same_run(a, b)
+    assert np.abs(b.series["tau_applied"][:, 0, 0]).max() == 60.0  # saturated
+
+
+def variants(duration: float = 1.0) -> list[dict]:
+    """A batch that differs in gains, model scale, disturbance, path (so the paths' batch form), model,
+    thrust limit, current and noise."""
+    out = []
+    for i, case in enumerate(("paper_case1", "paper_case2", "paper_case3", "paper_case2")):
+        s = short(case, duration)
+        s["faults"]["events"] = FAULTS
+        s["controller"]["lambda4"] = 2.0 + 0.25 * i
+        s["observer"]["gamma1"] = 2.0 + 0.5 * i
+        s["uncertainty"]["nominal_scale"] = 0.8 + 0.05 * i
+        s["disturbance"]["x"][0]["sin"] = 2.0 - 0.3 * i
+        if i == 3:
+            for v in s["vehicles"]:
+                v["model"] = "remus100"
+                v["thrust_limit"] = [300.0, 400.0, 80.0]
+            s["leader_path"]["x"] = [{"cos": 15.0, "omega": 0.05}]
+            s["disturbance"]["current"] = [0.2, -0.1]
+            s["sensors"]["velocity_noise"] = [1e-5, 1e-5, 1e-5]
+            s["scenario"]["seed"] = 7
+        out.append(scenario.resolve(s))
+    return out
+
+
+def test_batched_runs_match_and_equal_single_compiled_runs():
+    scns = variants()
+    fast = simulate_many(scns, chunk_bodies=6, engine="compiled")  # 2 formations per MuJoCo model
+    ref = simulate_many(scns, chunk_bodies=6, engine="python")
+    for a, b in zip(fast, ref):
+        assert_same_run(a, b, chatter=1e-6)  # the second formation's leader chatters from t = 0.2 s
+    # Scalar code has no SIMD lanes: a formation in a batch is bit for bit the formation alone.
+    for scn, a in zip(scns, fast):
+        alone = simulate(scn, engine="compiled")
+        for key in SERIES:
+            np.testing.assert_array_equal(a.series[key], alone.series[key], err_msg=key)
+
+
+def test_sinks_and_progress_see_what_the_numpy_loop_shows():
+    scn = load("paper_case3", 0.3)
+    seen = {}
+    for engine in ("compiled", "python"):
+        samples: list = []
+        fractions: list = []
+
+        def sink(j, t, sample, samples=samples):
+            samples.append((j, t, {k: v.copy() for k, v in sample.items()}))
+
+        run = simulate(scn, engine=engine, progress=fractions.append, sinks=[sink])
+        seen[engine] = (samples, fractions, run)
+    (sa, fa, ra), (sb, fb, rb) = seen["compiled"], seen["python"]
+    assert fa == fb and fa[-1] == 1.0 and len(fa) > 100
+    assert [(j, t) for j, t, _ in sa] == [(j, t) for j, t, _ in sb] == [(j, t) for j, t in enumerate(rb.t)]
+    for (_, _, x), (_, _, y) in zip(sa, sb):
+        assert x.keys() == y.keys() == set(SERIES)
+        for key in SERIES:
+            np.testing.assert_allclose(x[key], y[key], rtol=0, atol=1e-9 * (1 + np.abs(y[key]).max()), err_msg=key)
+    np.testing.assert_array_equal(np.array([s["eta"] for _, _, s in sa]), ra.series["eta"])
+
+
+def test_batched_sinks_see_their_own_run():
+    scns = variants(0.05)[:3]
+    seen = {e: {i: [] for i in range(3)} for e in ("compiled", "python")}
+    for engine in seen:
+        def sinks_for(i, scn, engine=engine):
+            return [lambda j, t, sample, i=i: seen[engine][i].append((j, t, sample["eta"].copy()))]
+        simulate_many(scns, sinks=sinks_for, engine=engine)
+    for i in range(3):
+        a, b = seen["compiled"][i], seen["python"][i]
+        assert [(j, t) for j, t, _ in a] == [(j, t) for j, t, _ in b] and a[0][2].shape == (3, 3)
+        np.testing.assert_allclose(np.array([e for *_, e in a]), np.array([e for *_, e in b]), rtol=0, atol=1e-9)
+
+
+def test_a_diverging_run_stops_with_the_same_message():
+    s = short("paper_case2", 1.0)
+    s["controller"]["lambda6"] = 1e9  # absurd reaching gain: the command blows up at once
+    bad = scenario.resolve(s)
+    a, b = both(bad)
+    assert b.diverged is not None and "thrust command" in b.diverged["message"]
+    assert a.diverged == b.diverged and len(a.t) == len(b.t)
+    # In a batch the diverged formation is frozen and the others go on (the guard's resume path).
+    good = variants(0.5)
+    fast = simulate_many([good[0], bad, good[2]], engine="compiled")
+    ref = simulate_many([good[0], bad, good[2]], engine="python")
+    for x, y in zip(fast, ref):
+        assert_same_run(x, y, chatter=1e-6)
+    assert fast[1].diverged == b.diverged and fast[0].diverged is None
+
+
+def test_a_state_mujoco_rejects_stops_with_the_same_message():
+    s = short("paper_case1", 0.1)
+    s["controller"]["kind"] = "pd"
+    for v in s["vehicles"]:
+        v["thrust_limit"] = [100.0, 100.0, 50.0]
+    s["vehicles"][0]["eta0"] = [1e10 - 0.5, 0.0, 0.0]  # crosses mjMAXVAL in the first step; forces stay finite
+    s["vehicles"][0]["eta_dot0"] = [1e3, 0.0, 0.0]
+    a, b = both(scenario.resolve(s))
+    assert b.diverged is not None and "MuJoCo rejected" in b.diverged["message"]
+    assert a.diverged == b.diverged and len(a.t) == len(b.t) == 1
+
+
+class Zero:
+    """A plug-in controller written in Python: u = 0."""
+
+    def reset(self, context):
+        pass
+
+    def compute(self, t, x1, x2, d_hat, F, eta_d_ddot):
+        return np.zeros_like(x1)
+
+
+def test_a_python_law_runs_in_numpy_and_says_so_once(caplog):
+    compiled._said.clear()
+    scn = load("paper_case1", 0.05)
+    with caplog.at_level(logging.WARNING, logger="auvform_mj"):
+        a = simulate(scn, controller=Zero())
+        simulate(scn, controller=Zero())
+    said = [r.getMessage() for r in caplog.records if "Python law" in r.getMessage()]
+    assert len(said) == 1 and "Zero" in said[0] and "NumPy" in said[0]
+    np.testing.assert_array_equal(a.series["u"], 0.0)
+    with pytest.raises(ValueError, match="engine 'compiled': controller Zero"):
+        simulate(scn, controller=Zero(), engine="compiled")
+
+
+def test_engine_choice(monkeypatch):
+    from auvform_mj.laws.controllers.pd import PD, PDParams
+    from auvform_mj.laws.observers.none import NoObserver
+    from auvform_mj.sim.compiled.loop import CompiledLoop
+
+    law, obs = PD(PDParams()), NoObserver()
+    assert compiled.select(law, obs, "auto") is CompiledLoop
+    assert compiled.select(law, obs, "python") is None
+    monkeypatch.setenv("AUVFORM_ENGINE", "python")
+    assert compiled.select(law, obs, "auto") is None
+    assert compiled.select(law, obs, "compiled") is CompiledLoop
+    with pytest.raises(ValueError, match="engine 'fast'"):
+        compiled.select(law, obs, "fast")
+
+
+def test_an_unwritable_cache_folder_falls_back_in_one_line(monkeypatch, tmp_path):
+    from auvform_mj.sim.compiled import _numba
+
+    blocked = tmp_path / "file"
+    blocked.write_text("")  # a file: no folder can be made below it
+    monkeypatch.setattr(_numba, "_candidates", lambda tag: [(blocked / "a", "x"), (blocked / "b", "y")])
+    monkeypatch.setattr(_numba.numba.config, "CACHE_DIR", _numba.numba.config.CACHE_DIR)
+    on, folder, note = _numba._choose_cache()
+    assert not on and note is not None and "\n" not in note and "compiled again in each process" in note
+
+
+BIT_EXACT = textwrap.dedent("""
+    import copy, json, sys
+    import numpy as np
+    sys.path.insert(0, sys.argv[1])
+    from test_compiled import load, variants
+    from auvform_mj.sim.simulate import simulate, simulate_many
+    out = {}
+    cases = {"paper_case1": load("paper_case1", 1.0),
+             "noise": load("paper_case2", 0.6, **{"sensors.pose_noise": [1e-3] * 3,
+                                                 "sensors.velocity_noise": [1e-3] * 3,
+                                                 "sensors.velocity_rate": 100.0, "scenario.seed": 3}),
+             "ntsm_accel_free": load("paper_case3", 0.6, **{"controller.kind": "ntsm", "observer.kind": "accel_free"})}
+    for name, scn in cases.items():
+        a, b = simulate(scn, engine="compiled"), simulate(scn, engine="python")
+        out[name] = [k for k in a.series if not np.array_equal(a.series[k], b.series[k])]
+    scns = variants(0.6)
+    for i, (a, b) in enumerate(zip(simulate_many(scns, engine="compiled"), simulate_many(scns, engine="python"))):
+        out[f"batch{i}"] = [k for k in a.series if not np.array_equal(a.series[k], b.series[k])]
+    print(json.dumps(out))
+""")
+
+
+@pytest.mark.skipif(platform.machine().lower() not in ("x86_64", "amd64"), reason="NumPy's x86 dispatch names")
+def test_bit_identical_without_numpy_simd(tmp_path):
+    """With NumPy's SIMD loops off, NumPy's exp and pow are the C library's, which the compiled
+    code calls: then the two loops agree to the last bit, which pins every operation's order."""
+    from numpy._core import _multiarray_umath as mu
+
+    off = [f for f in mu.__cpu_dispatch__ if mu.__cpu_features__.get(f)]
+    env = dict(os.environ, NPY_DISABLE_CPU_FEATURES=" ".join(off))
+    script = tmp_path / "bit_exact.py"
+    script.write_text(BIT_EXACT)
+    done = subprocess.run([sys.executable, str(script), str(ROOT / "tests")], env=env, capture_output=True, text=True,
+                          cwd=ROOT, timeout=600)
+    assert done.returncode == 0, done.stderr[-2000:]
+    differing = json.loads(done.stdout.strip().splitlines()[-1])
+    assert differing and all(v == [] for v in differing.values()), differing
+
+
+def test_the_shipped_scenarios_default_to_the_compiled_loop():
+    from auvform_mj.laws import registry
+
+    for name in ("paper_case1", "five_circle"):
+        scn = scenario.load(name)
+        ctl = registry.get("controller", scn.controller.kind).build(scn.controller.params)
+        obs = registry.get("observer", scn.observer.kind).build(scn.observer.params)
+        assert compiled.select(ctl, obs, "auto") is not None, name
+    assert copy.deepcopy(FAULTS) == FAULTS  # the shared fault list stays as written
