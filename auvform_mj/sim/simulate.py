@@ -84,7 +84,7 @@ def simulate_many(
     observer: Observer | str | None = None,
     sinks: SinksFor = (),
     progress: Progress | None = None,
-    chunk_bodies: int = 30,
+    chunk_bodies: int = 12,
     series: Sequence[str] | None = None,
     engine: str = "auto",
 ) -> list[Run]:
@@ -102,7 +102,8 @@ def simulate_many(
         sinks: sinks for every run, or ``sinks_for(i, scenario)`` giving run
             ``i``'s; each sees only its own run's vehicles, ``(N_i, 3)``.
         progress: called with the fraction done of each batch.
-        chunk_bodies: most vehicles per MuJoCo model.
+        chunk_bodies: most vehicles per MuJoCo model (12: the compiled loop's fastest,
+            0.95 us per vehicle-step against 1.16 at 30, measured with ``bench/batched.py``).
         series: the series to record (default all); fewer fit more formations in memory.
         engine: as for :func:`simulate`.
 

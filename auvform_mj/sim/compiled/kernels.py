@@ -104,7 +104,10 @@ def terminal_smooth(x, k4, k4m1, phi, s1, s2):
 @jit
 def wrap_angle(a):
     """``pi - mod(pi - a, 2 pi)`` with NumPy's ``mod`` (:func:`~auvform_mj.core.primitives.wrap_angle`)."""
-    return PI - (PI - a) % TWO_PI  # numba's float % is Python's: fmod, then the sign of the divisor, as np.mod
+    y = PI - a
+    if 0.0 <= y < TWO_PI:  # fmod(y, 2 pi) = y exactly here: skip the library call
+        return PI - y
+    return PI - y % TWO_PI  # numba's float % is Python's: fmod, then the divisor's sign, as np.mod
 
 
 @jit
@@ -167,76 +170,78 @@ def body_acceleration(m0, m1, m2, l0, l1, l2, q0, q1, q2, u, v, r, f0, f1, f2):
 
 # ------------------------------------------------------------ controllers (one component)
 @jit
-def nfftsm(p, x1, x2, dh, F, edd):
+def nfftsm(P, i, x1, x2, dh, F, edd):
     """``(u, S)`` of eqs. (32)-(37) (:func:`auvform_mj.laws.controllers.nfftsm.nfftsm_control`).
 
-    ``p``: the row of :data:`auvform_mj.sim.compiled.pack.NFFTSM_COLS`.
+    ``P[i]``: the row of :func:`auvform_mj.sim.compiled.pack.controller_params`.
     """
-    l3, l4, l5, l6 = p[0], p[1], p[2], p[3]
+    l3, l4, l5, l6 = P[i, 0], P[i, 1], P[i, 2], P[i, 3]
     ax1, sg1 = abs(x1), sgn(x1)
-    cp = p[14] if ax1 >= 1.0 else 1.0
-    ex = math.exp(p[12] * apow(ax1, cp))
-    n2 = p[10] + p[11] * ex
-    n2_dot = p[13] * cp * apow(ax1, cp - 1.0) * sg1 * ex * x2
-    k3 = switch_exponent(x1, p[9])
+    cp = P[i, 14] if ax1 >= 1.0 else 1.0
+    ex = math.exp(P[i, 12] * apow(ax1, cp))
+    n2 = P[i, 10] + P[i, 11] * ex
+    n2_dot = P[i, 13] * cp * apow(ax1, cp - 1.0) * sg1 * ex * x2
+    k3 = switch_exponent(x1, P[i, 9])
     pw = apow(ax1, k3 - 1.0)
-    sc, p2 = terminal_smooth(x1, p[5], p[6], p[4], p[7], p[8])
+    sc, p2 = terminal_smooth(x1, P[i, 5], P[i, 6], P[i, 4], P[i, 7], P[i, 8])
     g = l3 * pw * ax1 * sg1 + l4 * sc
     s = x2 + g / n2
     u1 = -(dh - F - edd + (n2 * (l3 * k3 * pw + l4 * p2) * x2 - n2_dot * g) / (n2 * n2))
-    k5 = switch_exponent(s, p[15])
-    u2 = -(l5 * sig(s, k5) + l6 * sig(s, p[16])) / fast_gain(s, p[17], p[18], p[19], p[20])
+    k5 = switch_exponent(s, P[i, 15])
+    u2 = -(l5 * sig(s, k5) + l6 * sig(s, P[i, 16])) / fast_gain(s, P[i, 17], P[i, 18], P[i, 19], P[i, 20])
     return u1 + u2, s
 
 
 @jit
-def pd(p, x1, x2, dh, F, edd):
-    """(:func:`auvform_mj.laws.controllers.pd.pd_control`); ``p = (kp, kd, kp/kd)``."""
-    return F + edd - dh - p[0] * x1 - p[1] * x2, x2 + p[2] * x1
+def pd(P, i, x1, x2, dh, F, edd):
+    """(:func:`auvform_mj.laws.controllers.pd.pd_control`); ``P[i] = (kp, kd, kp/kd)``."""
+    return F + edd - dh - P[i, 0] * x1 - P[i, 1] * x2, x2 + P[i, 2] * x1
 
 
 @jit
-def smc(p, x1, x2, dh, F, edd):
-    """(:func:`auvform_mj.laws.controllers.smc.smc_control`); ``p = (c, k, eps)``."""
-    s = x2 + p[0] * x1
-    return F + edd - dh - p[0] * x2 - p[1] * clip1(s / p[2]), s
+def smc(P, i, x1, x2, dh, F, edd):
+    """(:func:`auvform_mj.laws.controllers.smc.smc_control`); ``P[i] = (c, k, eps)``."""
+    s = x2 + P[i, 0] * x1
+    return F + edd - dh - P[i, 0] * x2 - P[i, 1] * clip1(s / P[i, 2]), s
 
 
 @jit
-def ntsm(p, x1, x2, dh, F, edd):
-    """(:func:`auvform_mj.laws.controllers.ntsm.ntsm_control`); ``p = (g, beta, beta/g, 2-g, k, eps)``."""
-    s = x1 + sig(x2, p[0]) / p[1]
-    return F + edd - dh - p[2] * sig(x2, p[3]) - p[4] * clip1(s / p[5]), s
+def ntsm(P, i, x1, x2, dh, F, edd):
+    """(:func:`auvform_mj.laws.controllers.ntsm.ntsm_control`); ``P[i] = (g, beta, beta/g, 2-g, k, eps)``."""
+    s = x1 + sig(x2, P[i, 0]) / P[i, 1]
+    return F + edd - dh - P[i, 2] * sig(x2, P[i, 3]) - P[i, 4] * clip1(s / P[i, 5]), s
 
 
 # ------------------------------------------------------------ observers (one component)
 @jit
-def paper_observer(p, z, xh, x2p, x2, gp, h):
+def paper_observer(P, i, z, xh, x2p, x2, gp, h):
     """One step of eqs. (20)-(29) (:func:`auvform_mj.laws.observers.paper.observer_update`).
 
-    Returns ``(d_hat, z, xh)``; ``p``: the row of ``PAPER_COLS``.
+    Returns ``(d_hat, z, xh)``; ``P[i]``: the row of :func:`auvform_mj.sim.compiled.pack.observer_params`.
     """
-    g1, g32 = p[0], p[1]
+    g1, g32 = P[i, 0], P[i, 1]
     a_k = (x2 - x2p) / h
     x_f = z - g1 * x2p
     zdot = g1 * (gp - x_f)
     xfdot = zdot - g1 * a_k
     xt = x_f - xh
     d_hat = -xfdot / g1 - xh
-    k1 = switch_exponent(xt, p[5])
-    corr = (p[2] * sig(xt, k1) + p[3] * sig(xt, p[4])) / fast_gain(xt, p[6], p[7], p[8], p[9])
+    k1 = switch_exponent(xt, P[i, 5])
+    corr = (P[i, 2] * sig(xt, k1) + P[i, 3] * sig(xt, P[i, 4])) / fast_gain(xt, P[i, 6], P[i, 7], P[i, 8], P[i, 9])
     xh_new = xh + h * (-g32 * xh + xfdot + g32 * x_f + corr)
     return d_hat, z + h * zdot, xh_new
 
 
 @jit
-def accel_free_observer(p, x2h, dh, e, x2, gp, h):
+def accel_free_observer(P, i, x2h, dh, e, x2, gp, h):
     """One step of the acceleration-free observer (:func:`auvform_mj.laws.observers.accel_free.accel_free_update`).
 
-    Returns ``(d_hat, x2_hat, e)``; ``p``: the row of ``ACCEL_FREE_COLS``.
+    Returns ``(d_hat, x2_hat, e)``; ``P[i]``: the row of :func:`auvform_mj.sim.compiled.pack.observer_params`.
     """
-    sa, sb = p[8] != 0.0, p[9] != 0.0
-    x2h = x2h + h * (gp + dh + p[2] * (xpow(abs(e), p[0], sa) * sgn(e)) + p[3] * (xpow(abs(e), p[1], sb) * sgn(e)))
+    sa, sb = P[i, 8] != 0.0, P[i, 9] != 0.0
+    ae, se = abs(e), sgn(e)
+    x2h = x2h + h * (gp + dh + P[i, 2] * (xpow(ae, P[i, 0], sa) * se) + P[i, 3] * (xpow(ae, P[i, 1], sb) * se))
     e = x2 - x2h
-    dh = dh + h * (p[4] * (xpow(abs(e), p[6], sa) * sgn(e)) + p[5] * (xpow(abs(e), p[7], sb) * sgn(e)))
+    ae, se = abs(e), sgn(e)
+    dh = dh + h * (P[i, 4] * (xpow(ae, P[i, 6], sa) * se) + P[i, 5] * (xpow(ae, P[i, 7], sb) * se))
     return dh, x2h, e

@@ -239,7 +239,6 @@ def control_step(k, t, period, fl, ist, eta, eta_dot, nu, trig, noise, sens, lp,
         ctl[C_F, i, 0], ctl[C_F, i, 1], ctl[C_F, i, 2] = drift(
             cs, sn, nom[0, i, 0], nom[0, i, 1], nom[0, i, 2], nom[1, i, 0], nom[1, i, 1], nom[1, i, 2],
             nom[2, i, 0], nom[2, i, 1], nom[2, i, 2], nu0, nu1, nu2)
-        op, cp = obs_p[i], ctl_p[i]
         for c in range(3):
             x1, x2 = ctl[C_X1, i, c], ctl[C_X2, i, c]
             # observe
@@ -250,12 +249,12 @@ def control_step(k, t, period, fl, ist, eta, eta_dot, nu, trig, noise, sens, lp,
                     obs[0, i, c], obs[1, i, c], obs[2, i, c] = x2, 0.0, 0.0
                 dh = 0.0
             elif ok == OBS_PAPER:
-                dh, obs[0, i, c], obs[1, i, c] = paper_observer(op, obs[0, i, c], obs[1, i, c], obs[2, i, c], x2,
+                dh, obs[0, i, c], obs[1, i, c] = paper_observer(obs_p, i, obs[0, i, c], obs[1, i, c], obs[2, i, c], x2,
                                                                 ctl[C_GPREV, i, c], period)
                 obs[2, i, c] = x2
             elif ok == OBS_ACCEL_FREE:
-                dh, obs[0, i, c], obs[2, i, c] = accel_free_observer(op, obs[0, i, c], obs[1, i, c], obs[2, i, c], x2,
-                                                                     ctl[C_GPREV, i, c], period)
+                dh, obs[0, i, c], obs[2, i, c] = accel_free_observer(obs_p, i, obs[0, i, c], obs[1, i, c],
+                                                                     obs[2, i, c], x2, ctl[C_GPREV, i, c], period)
                 obs[1, i, c] = dh
             else:
                 dh = 0.0
@@ -263,13 +262,13 @@ def control_step(k, t, period, fl, ist, eta, eta_dot, nu, trig, noise, sens, lp,
             # control
             F, edd = ctl[C_F, i, c], ctl[C_ETA_D_DDOT, i, c]
             if ck == CTL_NFFTSM:
-                u, s = nfftsm(cp, x1, x2, dh, F, edd)
+                u, s = nfftsm(ctl_p, i, x1, x2, dh, F, edd)
             elif ck == CTL_PD:
-                u, s = pd(cp, x1, x2, dh, F, edd)
+                u, s = pd(ctl_p, i, x1, x2, dh, F, edd)
             elif ck == CTL_SMC:
-                u, s = smc(cp, x1, x2, dh, F, edd)
+                u, s = smc(ctl_p, i, x1, x2, dh, F, edd)
             else:
-                u, s = ntsm(cp, x1, x2, dh, F, edd)
+                u, s = ntsm(ctl_p, i, x1, x2, dh, F, edd)
             ctl[C_U, i, c], ctl[C_S, i, c] = u, s
             ctl[C_GPREV, i, c] = u - F - edd  # the known input g of the next observer update
         t0, t1, t2 = rotate_t(cs, sn, ctl[C_U, i, 0], ctl[C_U, i, 1], ctl[C_U, i, 2])
