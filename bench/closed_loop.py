@@ -10,7 +10,7 @@ compare numbers taken seconds apart, not the absolute times):
    controller, faults, disturbance, exact hydrodynamics, guard, recording);
 3. the NumPy closed loop (``engine="python"``) over a shorter run.
 
-Each is the best of ``--repeat`` runs; the compiled loop is warmed up once
+Each is the best of ``--repeat`` rounds, interleaved; the compiled loop is warmed up once
 first (the first call loads the cached machine code, or compiles it).
 
 Usage: ``python bench/closed_loop.py [SCENARIO] [--seconds S] [--python-seconds S] [--repeat R]``.
@@ -30,13 +30,16 @@ from auvform_mj.sim.setup import build
 from auvform_mj.sim.simulate import default_laws
 
 
-def best_of(repeat: int, fn) -> float:
-    out = []
+def best_of(repeat: int, *fns) -> list[float]:
+    """Best wall time of each function over ``repeat`` rounds, the functions interleaved in
+    each round so that a change of load on the machine hits all of them alike."""
+    out = [[] for _ in fns]
     for _ in range(repeat):
-        t0 = time.perf_counter()
-        fn()
-        out.append(time.perf_counter() - t0)
-    return min(out)
+        for times, fn in zip(out, fns):
+            t0 = time.perf_counter()
+            fn()
+            times.append(time.perf_counter() - t0)
+    return [min(t) for t in out]
 
 
 def main() -> None:
@@ -65,9 +68,8 @@ def main() -> None:
         mujoco.mj_resetData(m, d)
         mujoco.mj_step(m, d, nstep=steps)
 
-    r = best_of(args.repeat, raw_python) / steps
-    rc = best_of(args.repeat, raw_c) / steps
-    c = best_of(args.repeat, lambda: run_setup(setup, *laws, engine="compiled")) / steps
+    r, rc, c = (x / steps for x in best_of(args.repeat, raw_python, raw_c,
+                                           lambda: run_setup(setup, *laws, engine="compiled")))
     n = len(setup.names)
     print(f"scenario {scn.name}: {n} vehicles, {steps} steps x {args.repeat} repeats (best of); "
           f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
@@ -78,7 +80,7 @@ def main() -> None:
     if args.python_seconds > 0:
         pset = build(scenario.load(args.scenario, {"scenario.duration": args.python_seconds}))
         plaws = default_laws(pset)
-        p = best_of(max(1, args.repeat // 2), lambda: run_setup(pset, *plaws, engine="python")) / (pset.n_steps + 1)
+        p = best_of(max(1, args.repeat // 2), lambda: run_setup(pset, *plaws, engine="python"))[0] / (pset.n_steps + 1)
         print(f"NumPy loop             {p * 1e6:9.2f} us/step  ({p / n * 1e6:.2f} us per vehicle-step)")
     print(f"ratio compiled / raw mj_step (Python loop)  {c / r:6.2f}   (issue 11: <= 2, stretch 1.5)")
     print(f"ratio compiled / mj_step(nstep)             {c / rc:6.2f}")

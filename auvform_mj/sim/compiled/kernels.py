@@ -18,11 +18,45 @@ with NumPy's SIMD dispatch off they agree to the last bit
 from __future__ import annotations
 
 import math
+import sys
+
+from llvmlite import ir
+from numba import types
+from numba.core import cgutils
+from numba.extending import intrinsic
 
 from auvform_mj.sim.compiled._numba import jit
 
 PI = math.pi
 TWO_PI = 2.0 * math.pi
+#: glibc's ``sincos`` returns exactly its ``sin`` and ``cos`` (one argument reduction for both).
+GLIBC_SINCOS = sys.platform.startswith("linux")
+
+
+@intrinsic
+def _libm_sincos(typingctx, x):
+    """``(sin x, cos x)`` from the C library's ``sincos``."""
+    if x != types.float64:
+        return None
+    sig = types.UniTuple(types.float64, 2)(x)
+
+    def codegen(context, builder, signature, args):
+        dbl = ir.DoubleType()
+        fnty = ir.FunctionType(ir.VoidType(), [dbl, dbl.as_pointer(), dbl.as_pointer()])
+        fn = cgutils.get_or_insert_function(builder.module, fnty, "sincos")
+        s, c = cgutils.alloca_once(builder, dbl), cgutils.alloca_once(builder, dbl)
+        builder.call(fn, [args[0], s, c])
+        return context.make_tuple(builder, signature.return_type, [builder.load(s), builder.load(c)])
+
+    return sig, codegen
+
+
+@jit
+def sincos(x):
+    """``(sin x, cos x)``, bit for bit ``math.sin`` and ``math.cos`` (one call on glibc)."""
+    if GLIBC_SINCOS:
+        return _libm_sincos(x)
+    return math.sin(x), math.cos(x)
 
 
 # ------------------------------------------------------------ primitives

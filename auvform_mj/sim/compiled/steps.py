@@ -29,6 +29,7 @@ from auvform_mj.sim.compiled.kernels import (
     pd,
     rotate,
     rotate_t,
+    sincos,
     smc,
     wrap_angle,
 )
@@ -89,7 +90,7 @@ def harmonic(mode, order, t, c0, c1, w, ph, ca, sa, tgt, out):
     for k in range(w.shape[0]):
         wk = w[k]
         th = wk * t + ph[k]
-        ct, st = math.cos(th), math.sin(th)
+        st, ct = sincos(th)
         u, a = tgt[k] // 3, tgt[k] % 3
         wj = 1.0
         for j in range(order + 1):
@@ -201,7 +202,7 @@ def control_step(k, t, period, fl, ist, eta, eta_dot, nu, trig, noise, sens, lp,
             if sample_vel or not fl[F_SENS]:
                 ctl[C_HELD, i, c] = eta_dot[i, c] + sens[1, i, c] * noise[bv, i, c] if bv >= 0 else eta_dot[i, c]
         if bp >= 0:
-            trig[i, 2], trig[i, 3] = math.cos(ctl[C_ETA_S, i, 2]), math.sin(ctl[C_ETA_S, i, 2])
+            trig[i, 3], trig[i, 2] = sincos(ctl[C_ETA_S, i, 2])
         else:
             trig[i, 2], trig[i, 3] = trig[i, 0], trig[i, 1]
     ist[I_HELD] = 1
@@ -344,7 +345,7 @@ def run_steps(k0, k1, resume, h, period, step_fn, fl, ist, mj, veh, badw, alive,
                 for c in range(3):
                     eta[i, c] = load_f64(qpos, veh[i, 1 + c])
                     eta_dot[i, c] = load_f64(qvel, veh[i, 4 + c])
-                cs, sn = math.cos(eta[i, 2]), math.sin(eta[i, 2])
+                sn, cs = sincos(eta[i, 2])
                 trig[i, 0], trig[i, 1] = cs, sn
                 nu[i, 0], nu[i, 1], nu[i, 2] = rotate_t(cs, sn, eta_dot[i, 0], eta_dot[i, 1], eta_dot[i, 2])
             if k % ce == 0:
