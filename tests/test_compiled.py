@@ -201,7 +201,8 @@ def test_a_diverging_run_stops_with_the_same_message():
     assert fast[1].diverged == b.diverged and fast[0].diverged is None
 
 
-def test_a_state_mujoco_rejects_stops_with_the_same_message():
+def test_a_state_mujoco_rejects_stops_with_the_same_message(monkeypatch, tmp_path):
+    monkeypatch.chdir(tmp_path)  # MuJoCo writes its warning to MUJOCO_LOG.TXT in the working folder
     s = short("paper_case1", 0.1)
     s["controller"]["kind"] = "pd"
     for v in s["vehicles"]:
@@ -234,6 +235,20 @@ def test_a_python_law_runs_in_numpy_and_says_so_once(caplog):
     np.testing.assert_array_equal(a.series["u"], 0.0)
     with pytest.raises(ValueError, match="engine 'compiled': controller Zero"):
         simulate(scn, controller=Zero(), engine="compiled")
+
+
+def test_a_communication_link_runs_in_numpy_and_says_so_once(caplog):
+    compiled._said.clear()
+    scn = scenario.load("paper_case1_link", {"scenario.duration": 0.1})
+    with caplog.at_level(logging.WARNING, logger="auvform_mj"):
+        a = simulate(scn)
+        simulate(scn)
+    said = [r.getMessage() for r in caplog.records if "[communication]" in r.getMessage()]
+    assert len(said) == 1
+    b = simulate(scn, engine="python")
+    assert "link_age" in a.series
+    for key in a.series:
+        np.testing.assert_array_equal(a.series[key], b.series[key], err_msg=key)
 
 
 def test_engine_choice(monkeypatch):

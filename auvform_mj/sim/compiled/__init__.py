@@ -8,20 +8,23 @@ environment variable ``AUVFORM_ENGINE=python``) always takes the NumPy loop;
 ``engine="compiled"`` refuses to fall back.
 
 What is compiled (each a transcription of its NumPy reference, which stays
-the documented one): the paper's observer, the acceleration-free one and
-``none``; the paper's controller and the ``pd``, ``smc`` and ``ntsm``
-baselines; the leader path and the APF offsets (with follower repulsion);
-sensor noise (drawn by NumPy from each formation's generator, in the same
-order) and the velocity sample-and-hold; the fault timeline and thrust
-limits; the disturbance and the current; the exact hydrodynamic forcing and
-the divergence guard; the recorded samples. Sinks, progress and divergence
-messages are the NumPy loop's own (:mod:`.loop`).
+the documented one; a scenario with a ``[communication]`` link runs in NumPy):
+the paper's observer, the acceleration-free one and ``none``; the paper's
+controller and the ``pd``, ``smc`` and ``ntsm`` baselines; the leader path and
+the APF offsets (with follower repulsion); sensor noise (drawn by NumPy from
+each formation's generator, in the same order) and the velocity
+sample-and-hold; the fault timeline and thrust limits; the disturbance and the
+current; the exact hydrodynamic forcing and the divergence guard; the
+recorded samples. Sinks, progress and divergence messages are the NumPy
+loop's own (:mod:`.loop`).
 
 Agreement with the NumPy loop: every operation is the reference's, in its
-order. Where NumPy uses its own SIMD ``exp`` and ``pow`` (AVX-512 machines)
-they differ from the C library's by an ulp now and then, so runs agree to
-about 1e-12 m rather than to the bit; with NumPy's SIMD dispatch off they
-agree to the bit (``tests/test_compiled.py``).
+order, so with NumPy's SIMD dispatch off the two agree to the bit
+(``tests/test_compiled.py``). Where NumPy uses its own SIMD ``exp`` and
+``pow`` (AVX-512 machines) they differ from the C library's by an ulp in a few
+percent of calls: over the shipped 100 s scenarios positions then agree to
+2e-15 m and the wrench to 4e-12 relative; a vehicle chattering on its
+reference can carry the ulps up to ~1e-7 m/s^2 in ``d_hat`` and ``u``.
 
 Modules: :mod:`.kernels` (scalar math), :mod:`.steps` (the step loop),
 :mod:`.pack` (a setup as arrays), :mod:`.loop` (the Python driver),
@@ -57,12 +60,14 @@ def say_once(message: str) -> None:
         log.warning(message)
 
 
-def unsupported(controller, observer) -> str | None:
-    """``None`` when the compiled loop runs these laws, else why not."""
+def unsupported(controller, observer, setup=None) -> str | None:
+    """``None`` when the compiled loop runs these laws (and this setup), else why not."""
     if type(controller) not in CONTROLLERS:
         return f"controller {type(controller).__name__} is a Python law"
     if type(observer) not in OBSERVERS:
         return f"observer {type(observer).__name__} is a Python law"
+    if setup is not None and setup.scenario.communication is not None:
+        return "the [communication] link stage is not compiled yet"
     return None
 
 
@@ -81,8 +86,9 @@ def _toolchain() -> str | None:
     return None
 
 
-def select(controller, observer, engine: str | None = "auto"):
-    """The loop class to run: :class:`.loop.CompiledLoop`, or ``None`` for the NumPy loop.
+def select(controller, observer, engine: str | None = "auto", setup=None):
+    """The loop class to run ``setup`` with these laws: :class:`.loop.CompiledLoop`, or ``None``
+    for the NumPy loop.
 
     Raises:
         ValueError: an unknown ``engine``, or ``"compiled"`` where it cannot run.
@@ -94,7 +100,7 @@ def select(controller, observer, engine: str | None = "auto"):
         raise ValueError(f"engine {engine!r}: expected one of {', '.join(ENGINES)}")
     if engine == "python":
         return None
-    why = unsupported(controller, observer) or _toolchain()
+    why = unsupported(controller, observer, setup) or _toolchain()
     if why is not None:
         if engine == "compiled":
             raise ValueError(f"engine 'compiled': {why}")

@@ -77,7 +77,7 @@ def _choose_cache() -> tuple[bool, str, str | None]:
         folder = parent / name
         if _writable(folder):
             _prune(parent, name)
-            numba.config.CACHE_DIR = str(folder)
+            numba.config.CACHE_DIR = str(folder)  # type: ignore[attr-defined]
             return True, str(folder), None
         tried.append(str(parent))
     return False, "", ("auvform_mj: no writable numba cache folder (" + ", ".join(tried) + "): the compiled loop "

@@ -37,10 +37,11 @@ class CompiledLoop(reference.Loop):
         n, F = len(setup.names), len(setup.scenarios)
         plant = setup.plant
         # One block for every recorded series: the kernel writes samples, the Recording views them.
+        keys = list(self.rec.series)  # what the NumPy loop records (no link series: no link here)
         T = self.rec.t.shape[0]
         self.rec_all = np.zeros((max(1, len(keys)), T, n, 3))
         self.rec.series = {k: self.rec_all[i] for i, k in enumerate(keys)}
-        self.slot = np.array([list(keys).index(k) if k in keys else -1 for k in SERIES], dtype=np.int64)
+        self.slot = np.array([keys.index(k) if k in keys else -1 for k in SERIES], dtype=np.int64)
         self.cur = np.zeros((len(SERIES) + 1, n, 3))
         sens = self.sensors
         obs_kind, self.obs_p = pack.observer_params(self.observe.observer, n)
@@ -81,7 +82,7 @@ class CompiledLoop(reference.Loop):
         self.f_steps = np.ascontiguousarray(fs.steps, dtype=np.int64)
         self.f_eff, self.f_bias = np.ascontiguousarray(fs.effectiveness), np.ascontiguousarray(fs.bias)
         self.obs = np.zeros((3, n, 3))
-        self.ctl = np.zeros((13, n, 3))
+        self.held = np.zeros((13, n, 3))  # the control step's values (rows C_*), held in between
         # MuJoCo by address; self.plant keeps every model and data alive while the kernel holds their addresses.
         self.mj = mjcall.model_table(plant.plants)
         vt = []
@@ -115,7 +116,7 @@ class CompiledLoop(reference.Loop):
             self.alive, self.alive_f, self.counts_k, self.stp, self.trig, self.noise, self.sens, self.lp, self.lp_tgt,
             self.lp_u, self.lead, self.ds, self.ds_tgt, self.ds_u, self.dist, self.delta, self.fol, self.apf,
             self.apf_d1, self.apf_d2, self.apf_H, self.apf_rex, self.nom, self.tru, self.current, self.lim,
-            self.f_steps, self.f_eff, self.f_bias, self.obs_p, self.ctl_p, self.obs, self.ctl, self.rec.t,
+            self.f_steps, self.f_eff, self.f_bias, self.obs_p, self.ctl_p, self.obs, self.held, self.rec.t,
             self.rec_all, self.slot, self.cur)
 
     def _emit(self, t: float, sinks: Sequence[Sequence[Sink]]) -> None:
@@ -166,7 +167,7 @@ class CompiledLoop(reference.Loop):
                 k, resume = kk, True
                 continue
             if status == steps.REJECTED:
-                self.rejected(t)
+                self.rejected(t, self.stp[0].copy(), self.stp[1].copy())  # named from the state before the step
                 break
             last = end - 1
             if emit and last % le == 0:

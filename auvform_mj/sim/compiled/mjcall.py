@@ -56,7 +56,9 @@ def mj_step_address() -> int:
             lib = ctypes.CDLL(str(path))
         except OSError:
             continue
-        return int(ctypes.cast(lib.mj_step, ctypes.c_void_p).value)
+        address = ctypes.cast(lib.mj_step, ctypes.c_void_p).value
+        if address:
+            return int(address)
     raise MujocoLibraryError(f"no MuJoCo shared library found beside {mujoco.__file__}")
 
 
