@@ -131,7 +131,7 @@ def test_other_vehicles_follow_simulate_exactly():
     rng = np.random.default_rng(1)
     rollout(env, 7, rng.uniform(-1, 1, (env.max_episode_steps, 3)))
     ep = env.episode()
-    ref = af.simulate(env.scenario)
+    ref = af.simulate(env.scenario, engine="python")  # the environment steps the NumPy loop
     assert ep.scenario.scenario.seed == 7 and ep.t.shape == ref.t.shape
     for key in ("eta", "eta_dot", "x1", "u", "tau_applied", "d_hat"):
         np.testing.assert_array_equal(ep.series[key][:, 1:], ref.series[key][:, 1:], err_msg=key)
