@@ -86,10 +86,20 @@ def test_five_circle_matches():
     assert_same_run(*both(load("five_circle", 1.0)))
 
 
-def test_sensor_noise_sample_and_hold_and_a_control_period_match():
-    scn = load("paper_case1", 1.0, **{"sensors.pose_noise": [2e-3, 2e-3, 1e-3], "sensors.velocity_noise": [1e-3] * 3,
-                                      "sensors.velocity_rate": 50.0, "scenario.control_every": 2,
-                                      "scenario.seed": 11})
+# Realistic noise (the sensor_noise study's range). A held velocity sample feeds the paper observer's
+# one-period difference a step each sample: that run blows up, so the held case uses accel_free.
+NOISE = {"sensors.pose_noise": [1e-5] * 3, "sensors.velocity_noise": [3e-5] * 3, "scenario.seed": 11}
+
+
+def test_sensor_noise_matches():
+    a, b = both(load("paper_case1", 1.0, **NOISE))
+    assert_same_run(a, b)
+    assert np.abs(b.series["eta_sensed"] - b.series["eta"]).max() > 1e-5  # the noise is there
+
+
+def test_a_held_velocity_and_a_control_period_match():
+    scn = load("paper_case1", 1.0, **NOISE, **{"sensors.velocity_rate": 50.0, "scenario.control_every": 2,
+                                                 "observer.kind": "accel_free"})
     a, b = both(scn)
     assert_same_run(a, b)
     held = b.series["eta_dot_sensed"][:, 0, 0]
@@ -170,6 +180,31 @@ def test_sinks_and_progress_see_what_the_numpy_loop_shows():
         for key in SERIES:
             np.testing.assert_allclose(x[key], y[key], rtol=0, atol=1e-9 * (1 + np.abs(y[key]).max()), err_msg=key)
     np.testing.assert_array_equal(np.array([s["eta"] for _, _, s in sa]), ra.series["eta"])
+
+
+#: The follower's place is 4 m behind the leader but it starts 3 m ahead: it runs through the leader
+#: (tests/test_hulls.py's crash).
+CRASH = {"scenario": {"name": "crash", "duration": 3.0},
+         "vehicles": [{"name": "lead", "role": "leader"},
+                      {"name": "f", "role": "follower", "offset": [-4.0, 0.0], "eta0": [3.0, 0.0, 2.5]}]}
+
+
+def test_hull_contacts_clearance_and_peak_acceleration_match():
+    """The hull monitor reads MuJoCo's contacts on the steps where the hulls' reach overlaps; its
+    clearance and peak acceleration are compiled. A collision (contact forces up to 1.7e6 N over a
+    few ms) carries an ulp to ~1e-7 of each series' scale, hence 1e-6 here; with NumPy's SIMD off
+    the two agree to the bit (test_bit_identical_without_numpy_simd runs this crash too)."""
+    a, b = both(scenario.load(CRASH))
+    assert len(b.series["contacts"]) >= 1 and b.series["hull_clearance"].min() < 0
+    assert a.series.keys() == b.series.keys() and a.diverged == b.diverged is None
+    np.testing.assert_array_equal(a.series["hull_pairs"], b.series["hull_pairs"])
+    c, d = a.series["contacts"], b.series["contacts"]
+    assert c.shape == d.shape
+    np.testing.assert_array_equal(c[:, :4], d[:, :4])  # the same steps and pairs
+    for key in a.series:
+        y = b.series[key]
+        np.testing.assert_allclose(a.series[key], y, rtol=0, atol=1e-6 * (1 + np.abs(y).max(initial=0.0)),
+                                   err_msg=key)
 
 
 def test_batched_sinks_see_their_own_run():
@@ -281,14 +316,16 @@ BIT_EXACT = textwrap.dedent("""
     import copy, json, sys
     import numpy as np
     sys.path.insert(0, sys.argv[1])
-    from test_compiled import load, variants
+    from test_compiled import CRASH, NOISE, load, variants
+    from auvform_mj.config import scenario
     from auvform_mj.sim.simulate import simulate, simulate_many
     out = {}
     cases = {"paper_case1": load("paper_case1", 1.0),
-             "noise": load("paper_case2", 0.6, **{"sensors.pose_noise": [1e-3] * 3,
-                                                 "sensors.velocity_noise": [1e-3] * 3,
-                                                 "sensors.velocity_rate": 100.0, "scenario.seed": 3}),
-             "ntsm_accel_free": load("paper_case3", 0.6, **{"controller.kind": "ntsm", "observer.kind": "accel_free"})}
+             "noise": load("paper_case2", 0.6, **NOISE),
+             "held": load("paper_case2", 0.6, **NOISE, **{"sensors.velocity_rate": 100.0,
+                                                          "observer.kind": "accel_free"}),
+             "ntsm_accel_free": load("paper_case3", 0.6, **{"controller.kind": "ntsm", "observer.kind": "accel_free"}),
+             "crash": scenario.load(CRASH)}
     for name, scn in cases.items():
         a, b = simulate(scn, engine="compiled"), simulate(scn, engine="python")
         out[name] = [k for k in a.series if not np.array_equal(a.series[k], b.series[k])]

@@ -8,15 +8,17 @@ environment variable ``AUVFORM_ENGINE=python``) always takes the NumPy loop;
 ``engine="compiled"`` refuses to fall back.
 
 What is compiled (each a transcription of its NumPy reference, which stays
-the documented one; a scenario with a ``[communication]`` link runs in NumPy):
+the documented one; a scenario with a ``[communication]`` link, offsets in the
+leader's frame or a course heading runs in NumPy):
 the paper's observer, the acceleration-free one and ``none``; the paper's
 controller and the ``pd``, ``smc`` and ``ntsm`` baselines; the leader path and
 the APF offsets (with follower repulsion); sensor noise (drawn by NumPy from
 each formation's generator, in the same order) and the velocity
 sample-and-hold; the fault timeline and thrust limits; the disturbance and the
 current; the exact hydrodynamic forcing and the divergence guard; the
-recorded samples. Sinks, progress and divergence messages are the NumPy
-loop's own (:mod:`.loop`).
+recorded samples; the hull monitor's peak acceleration and clearance (its
+contact events stay in Python, called only where two hulls' reach overlaps).
+Sinks, progress and divergence messages are the NumPy loop's own (:mod:`.loop`).
 
 Agreement with the NumPy loop: every operation is the reference's, in its
 order, so with NumPy's SIMD dispatch off the two agree to the bit
@@ -68,6 +70,8 @@ def unsupported(controller, observer, setup=None) -> str | None:
         return f"observer {type(observer).__name__} is a Python law"
     if setup is not None and setup.scenario.communication is not None:
         return "the [communication] link stage is not compiled yet"
+    if setup is not None and (setup.frame != "earth" or setup.heading != "given"):
+        return "formation.frame = 'leader' and leader_path.heading = 'course' are not compiled yet"
     return None
 
 

@@ -54,7 +54,7 @@ class CompiledLoop(reference.Loop):
         self.fl = np.array([setup.n_steps, setup.control_every, setup.log_every, sens.vel_every, sens.active,
                             sens.pose_on, sens.vel_on, obs_kind, ctl_kind, lp_mode, ds_mode, self.disturbance.active,
                             bool(setup.apf.follower_repulsion), plant._has_current], dtype=np.int64)
-        self.ist = np.zeros(6, dtype=np.int64)
+        self.ist = np.zeros(7, dtype=np.int64)
         self.alive = np.ones(n, dtype=np.uint8)
         self.alive_f = np.ones(F, dtype=np.uint8)
         self.counts_k = np.zeros(F, dtype=np.int64)
@@ -92,6 +92,28 @@ class CompiledLoop(reference.Loop):
         self.veh = np.array(vt, dtype=np.int64).reshape(n, 10)
         self.badw = mjcall.bad_warning_indices()
         self.step_fn = mjcall.mj_step_address()
+        # The hull monitor (self.hulls, auvform_mj.sim.hulls): its peak acceleration and clearance arrays
+        # are written here; its contact record is its own, read where two hulls may touch.
+        self.hull_R, self.hull_c = mjcall.hull_reach(plant.plants)
+        self.hull_vp = np.ascontiguousarray(plant.hull_pairs, dtype=np.int64).reshape(-1, 2)
+        self.dist_fn = mjcall.function_address("mj_geomDistance")
+        lo, hi, where, g1, g2, rsum, base = [], [], [], [], [], [], 0
+        for p, fp in enumerate(plant.plants):
+            hg = fp.hulls
+            for a, b in hg._bounds:  # each pair's geom pairs, in clearance() order
+                lo.append(base + a)
+                hi.append(base + b)
+                where.append(p)
+            g1.append(hg._g1)
+            g2.append(hg._g2)
+            rsum.append(hg._rsum)
+            base += len(hg._g1)
+        i64 = lambda x: np.ascontiguousarray(np.concatenate(x) if x else [], dtype=np.int64)  # noqa: E731
+        self.cl_plant = np.array(where, dtype=np.int64)
+        self.cl_lo, self.cl_hi = np.array(lo, dtype=np.int64), np.array(hi, dtype=np.int64)
+        self.cl_g1, self.cl_g2 = i64(g1), i64(g2)
+        self.cl_rsum = np.ascontiguousarray(np.concatenate(rsum) if rsum else [], dtype=np.float64)
+        self.cl_lower, self.cl_order = np.zeros(base), np.zeros(base, dtype=np.int64)
 
     # ------------------------------------------------------------------ noise
     def _blocks(self, k0: int, k1: int) -> int:
@@ -110,14 +132,16 @@ class CompiledLoop(reference.Loop):
         self.ist[steps.I_NOISE] = 0
 
     # ------------------------------------------------------------------ steps
-    def _steps(self, k0: int, k1: int, resume: bool) -> tuple[int, int]:
+    def _steps(self, k0: int, k1: int, resume: int) -> tuple[int, int]:
         return steps.run_steps(
             k0, k1, resume, self.setup.h, self.period, self.step_fn, self.fl, self.ist, self.mj, self.veh, self.badw,
             self.alive, self.alive_f, self.counts_k, self.stp, self.trig, self.noise, self.sens, self.lp, self.lp_tgt,
             self.lp_u, self.lead, self.ds, self.ds_tgt, self.ds_u, self.dist, self.delta, self.fol, self.apf,
             self.apf_d1, self.apf_d2, self.apf_H, self.apf_rex, self.nom, self.tru, self.current, self.lim,
             self.f_steps, self.f_eff, self.f_bias, self.obs_p, self.ctl_p, self.obs, self.held, self.rec.t,
-            self.rec_all, self.slot, self.cur)
+            self.rec_all, self.slot, self.cur, self.hull_R, self.hull_c, self.hull_vp, self.hulls.peak,
+            self.hulls.peak_t, self.dist_fn, self.cl_plant, self.cl_lo, self.cl_hi, self.cl_g1, self.cl_g2,
+            self.cl_rsum, self.cl_lower, self.cl_order, self.hulls.clearance)
 
     def _emit(self, t: float, sinks: Sequence[Sequence[Sink]]) -> None:
         """The sinks of the sample just recorded, as :meth:`Loop.record` calls them."""
@@ -141,9 +165,9 @@ class CompiledLoop(reference.Loop):
         noisy = self.sensors.pose_on or self.sensors.vel_on
         span = max(1, NOISE_VALUES // (3 * len(setup.names) * (self.sensors.pose_on + self.sensors.vel_on) or 1))
         self.plant.set_state(*setup.initial_state())
-        k, end, resume = 0, 0, False
+        k, end, resume = 0, 0, steps.FRESH
         while k <= n_steps:
-            if not resume:
+            if resume == steps.FRESH:
                 end = n_steps + 1
                 if progress is not None:
                     end = min(end, -(-k // every) * every + 1)
@@ -153,7 +177,7 @@ class CompiledLoop(reference.Loop):
                     end = min(end, k + span)
                     self._draw(k, end)
             status, kk = self._steps(k, end, resume)
-            resume = False
+            resume = steps.FRESH
             t = kk * h
             if status == steps.GUARD:
                 self.guard.check(t, self.stp[3].copy(), self.stp[4].copy())
@@ -164,7 +188,12 @@ class CompiledLoop(reference.Loop):
                 self.alive[:] = self.guard.alive
                 self.alive_f[:] = [e is None for e in self.guard.ended]
                 self.ist[steps.I_ANY_ENDED] = 1
-                k, resume = kk, True
+                k, resume = kk, steps.AT_PHYSICS
+                continue
+            if status == steps.HULLS:  # two hulls may touch: the monitor reads MuJoCo's contacts
+                self.hulls.after_step(kk)
+                self.ist[steps.I_HULL_OPEN] = bool(self.hulls.open)
+                k, resume = kk, steps.AFTER_PHYSICS
                 continue
             if status == steps.REJECTED:
                 self.rejected(t, self.stp[0].copy(), self.stp[1].copy())  # named from the state before the step

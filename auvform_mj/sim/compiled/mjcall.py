@@ -48,22 +48,27 @@ def _library_candidates() -> list[Path]:
     return found
 
 
-@lru_cache(maxsize=1)
-def mj_step_address() -> int:
-    """Address of ``mj_step`` in the MuJoCo library the Python bindings use."""
+@lru_cache(maxsize=4)
+def function_address(name: str) -> int:
+    """Address of the C function ``name`` in the MuJoCo library the Python bindings use."""
     for path in _library_candidates():
         try:
             lib = ctypes.CDLL(str(path))
         except OSError:
             continue
-        address = ctypes.cast(lib.mj_step, ctypes.c_void_p).value
+        address = ctypes.cast(getattr(lib, name), ctypes.c_void_p).value
         if address:
             return int(address)
     raise MujocoLibraryError(f"no MuJoCo shared library found beside {mujoco.__file__}")
 
 
+def mj_step_address() -> int:
+    """Address of ``mj_step``."""
+    return function_address("mj_step")
+
+
 #: Columns of the per-model address table (:func:`model_table`).
-M_MODEL, M_DATA, M_QPOS, M_QVEL, M_QACC, M_CTRL, M_QFRC, M_WARN, M_WARN_STRIDE = range(9)
+M_MODEL, M_DATA, M_QPOS, M_QVEL, M_QACC, M_CTRL, M_QFRC, M_WARN, M_WARN_STRIDE, M_GEOM_XPOS = range(10)
 
 #: MuJoCo's warnings that void a state (it zeroes the control or resets the data).
 BAD_WARNINGS = (
@@ -75,15 +80,38 @@ BAD_WARNINGS = (
 
 
 def model_table(plants) -> np.ndarray:
-    """``(P, 9)`` int64 addresses of each plant's model, data and arrays (columns ``M_*``)."""
+    """``(P, 10)`` int64 addresses of each plant's model, data and arrays (columns ``M_*``)."""
     rows = []
     for p in plants:
         m, d = p.model, p.data
         warn = d.warning.number  # a live int32 view of mjData.warning[i].number
-        assert warn.strides[0] % 4 == 0
+        assert warn.strides[0] % 4 == 0 and d.geom_xpos.flags.c_contiguous
         rows.append([m._address, d._address, d.qpos.ctypes.data, d.qvel.ctypes.data, d.qacc.ctypes.data,
-                     d.ctrl.ctypes.data, d.qfrc_applied.ctypes.data, warn.ctypes.data, warn.strides[0] // 4])
-    return np.array(rows, dtype=np.int64).reshape(-1, 9)
+                     d.ctrl.ctypes.data, d.qfrc_applied.ctypes.data, warn.ctypes.data, warn.strides[0] // 4,
+                     d.geom_xpos.ctypes.data])
+    return np.array(rows, dtype=np.int64).reshape(-1, 10)
+
+
+def hull_reach(plants) -> tuple[np.ndarray, np.ndarray]:
+    """Per vehicle of the group, ``(R, c)``: no hull geom reaches farther than ``R`` (m) in the
+    plane from the yaw axis, which sits at ``c + (x, y)`` (``c`` ``(n, 2)``, from ``qpos``).
+
+    Two vehicles whose axes are farther apart than ``R_i + R_j`` cannot touch: MuJoCo
+    finds no contact between them (each geom lies inside its bounding sphere). Reads the
+    model at the current state after ``mj_kinematics`` (which changes no state).
+    """
+    R, c = [], []
+    for p in plants:
+        m, d = p.model, p.data
+        mujoco.mj_kinematics(m, d)
+        hull = (p.hulls.geom_row >= 0) & ((m.geom_contype | m.geom_conaffinity) != 0)
+        for q, name in enumerate(p.names):
+            axis = d.xanchor[m.joint(f"{name}/yaw").id][:2]
+            g = np.nonzero(hull & (p.hulls.geom_row == q))[0]
+            reach = np.hypot(*(d.geom_xpos[g, :2] - axis).T) + m.geom_rbound[g]
+            R.append(float(reach.max()) if len(g) else -np.inf)
+            c.append(axis - d.qpos[p._qadr[q, :2]])
+    return np.array(R), np.array(c, dtype=float).reshape(-1, 2)
 
 
 def bad_warning_indices() -> np.ndarray:
@@ -103,6 +131,24 @@ def call_step(typingctx, fn, model, data):
         f = builder.inttoptr(args[0], fnty.as_pointer())
         builder.call(f, [builder.inttoptr(args[1], vp), builder.inttoptr(args[2], vp)])
         return context.get_dummy_value()
+
+    return sig, codegen
+
+
+@intrinsic
+def call_geom_distance(typingctx, fn, model, data, geom1, geom2, distmax):
+    """``fn(model, data, geom1, geom2, distmax, NULL)`` as ``mj_geomDistance`` (``double``)."""
+    if not (all(isinstance(a, types.Integer) for a in (fn, model, data, geom1, geom2)) and distmax == types.float64):
+        return None
+    sig = types.float64(fn, model, data, geom1, geom2, distmax)
+
+    def codegen(context, builder, signature, args):
+        vp, i32, dbl = ir.IntType(8).as_pointer(), ir.IntType(32), ir.DoubleType()
+        fnty = ir.FunctionType(dbl, [vp, vp, i32, i32, dbl, dbl.as_pointer()])
+        f = builder.inttoptr(args[0], fnty.as_pointer())
+        return builder.call(f, [builder.inttoptr(args[1], vp), builder.inttoptr(args[2], vp),
+                                builder.trunc(args[3], i32), builder.trunc(args[4], i32), args[5],
+                                ir.Constant(dbl.as_pointer(), None)])
 
     return sig, codegen
 

@@ -10,7 +10,11 @@ Its state lives in the arrays it is given, so the Python driver
 and go on. It returns ``(status, k)``: :data:`DONE` (all steps run),
 :data:`GUARD` (the wrench or force of a running formation is non-finite or
 huge at step ``k``: nothing stepped; the driver decides, then resumes at
-``k``) or :data:`REJECTED` (MuJoCo flagged the state after step ``k``).
+``k``), :data:`HULLS` (after step ``k``, two hulls may be touching, or a
+contact event is open: the driver lets the hull monitor read MuJoCo's
+contacts, then resumes after the physics of ``k``) or :data:`REJECTED`
+(MuJoCo flagged the state after step ``k``). The monitor's peak acceleration
+and per-sample clearance are computed here (:func:`clearance`).
 """
 
 from __future__ import annotations
@@ -36,6 +40,7 @@ from auvform_mj.sim.compiled.kernels import (
 from auvform_mj.sim.compiled.mjcall import (
     M_CTRL,
     M_DATA,
+    M_GEOM_XPOS,
     M_MODEL,
     M_QACC,
     M_QFRC,
@@ -43,13 +48,17 @@ from auvform_mj.sim.compiled.mjcall import (
     M_QVEL,
     M_WARN,
     M_WARN_STRIDE,
+    call_geom_distance,
     call_step,
     load_f64,
     load_i32,
     store_f64,
 )
 
-DONE, GUARD, REJECTED = 0, 1, 2
+DONE, GUARD, REJECTED, HULLS = 0, 1, 2, 3
+# How a call resumes at its first step: from the start, at the physics (a guard trip was
+# handled), or after the physics (the hull monitor read the step).
+FRESH, AT_PHYSICS, AFTER_PHYSICS = 0, 1, 2
 HUGE = 1e10  # mjMAXVAL, as auvform_mj.sim.stages.guard
 
 #: Recorded series in the order of :data:`auvform_mj.sim.recording.SERIES` (rows of ``cur``).
@@ -60,7 +69,7 @@ SERIES_ORDER = ("eta", "eta_dot", "nu", "eta_d", "eta_d_dot", "eta_d_ddot", "x1"
 F_NSTEPS, F_CE, F_LE, F_VEL_EVERY, F_SENS, F_POSE, F_VEL, F_OBS, F_CTL, F_LP_MODE, F_DS_MODE, F_DS_ON, F_REP, \
     F_CURRENT = range(14)
 # Integer state (int64 vector ``ist``).
-I_ENTRY, I_NOISE, I_COUNT, I_OBS_STARTED, I_HELD, I_ANY_ENDED = range(6)
+I_ENTRY, I_NOISE, I_COUNT, I_OBS_STARTED, I_HELD, I_ANY_ENDED, I_HULL_OPEN = range(7)
 # Rows of ``ctl``: the latest control step's values, held in between.
 C_ETA_S, C_HELD, C_ETA_D, C_ETA_D_DOT, C_ETA_D_DDOT, C_X1, C_X2, C_F, C_DHAT, C_U, C_S, C_TAU_CMD, C_GPREV = range(13)
 # Observer and controller kinds.
@@ -325,21 +334,57 @@ def record(j, t, fl, ist, eta, eta_dot, nu, trig, tau, nom, ctl, mj, veh, alive_
             counts[f] = j + 1
 
 
+@jit
+def clearance(j, mj, fn, cl_plant, cl_lo, cl_hi, cl_g1, cl_g2, cl_rsum, lower, order, out):
+    """Row ``j`` of the hull clearance (:meth:`auvform_mj.sim.plant.HullGeometry.clearance`): per vehicle
+    pair, the minimum of ``mj_geomDistance`` over its geom pairs, visited by increasing lower bound
+    ``|c1 - c2| - r1 - r2`` (a stable sort, as ``lexsort``) until the bound reaches the best distance."""
+    for p in range(cl_plant.shape[0]):
+        P = cl_plant[p]
+        xpos, model, data = mj[P, M_GEOM_XPOS], mj[P, M_MODEL], mj[P, M_DATA]
+        a, b = cl_lo[p], cl_hi[p]
+        best = math.inf
+        for q in range(a, b):
+            g1, g2 = 3 * cl_g1[q], 3 * cl_g2[q]
+            dx = load_f64(xpos, g1) - load_f64(xpos, g2)
+            dy = load_f64(xpos, g1 + 1) - load_f64(xpos, g2 + 1)
+            dz = load_f64(xpos, g1 + 2) - load_f64(xpos, g2 + 2)
+            centre = math.sqrt(dx * dx + dy * dy + dz * dz)
+            lower[q] = centre - cl_rsum[q]
+            if centre < best:
+                best = centre
+            r = q  # insertion into order[a:q+1], stable
+            while r > a and lower[order[r - 1]] > lower[q]:
+                order[r] = order[r - 1]
+                r -= 1
+            order[r] = q
+        for q in range(a, b):
+            o = order[q]
+            if lower[o] >= best:
+                break
+            v = call_geom_distance(fn, model, data, cl_g1[o], cl_g2[o], best)
+            if v < best:
+                best = v
+        out[j, p] = best
+
+
 @entry
 def run_steps(k0, k1, resume, h, period, step_fn, fl, ist, mj, veh, badw, alive, alive_f, counts,
               stp, trig, noise, sens, lp, lp_tgt, lp_u, lead, ds, ds_tgt, ds_u, dist, delta, fol, apf, apf_d1, apf_d2,
               apf_H, apf_rex, nom, tru, current, lim, f_steps, f_eff, f_bias, obs_p, ctl_p, obs, ctl, rec_t, rec, slot,
-              cur):
+              cur, hull_R, hull_c, hull_vp, peak, peak_t, dist_fn, cl_plant, cl_lo, cl_hi, cl_g1, cl_g2, cl_rsum,
+              cl_lower, cl_order, clear):
     """Physics steps ``k0 <= k < k1``; returns ``(status, k)`` (module docstring).
 
-    With ``resume``, step ``k0`` starts at its physics (the driver handled its guard trip).
+    ``resume``: where step ``k0`` starts (:data:`FRESH`, :data:`AT_PHYSICS`, :data:`AFTER_PHYSICS`).
     """
     n = veh.shape[0]
     eta, eta_dot, nu, tau, force = stp[0], stp[1], stp[2], stp[3], stp[4]
     n_steps, ce, le = fl[F_NSTEPS], fl[F_CE], fl[F_LE]
     for k in range(k0, k1):
         t = k * h
-        if not (resume and k == k0):
+        start = resume if k == k0 else FRESH
+        if start == FRESH:
             for i in range(n):
                 qpos, qvel = mj[veh[i, 0], M_QPOS], mj[veh[i, 0], M_QVEL]
                 for c in range(3):
@@ -390,18 +435,40 @@ def run_steps(k0, k1, resume, h, period, step_fn, fl, ist, mj, veh, badw, alive,
                             bad = True
             if bad:
                 return GUARD, k
-        # physics: ended formations frozen (no forces), then mj_step of every model
-        masked = ist[I_ANY_ENDED] != 0
-        for i in range(n):
-            p = veh[i, 0]
-            ctrl, qfrc = mj[p, M_CTRL], mj[p, M_QFRC]
-            for c in range(3):
-                if masked and not alive[i]:
-                    tau[i, c], force[i, c] = 0.0, 0.0
-                store_f64(ctrl, veh[i, 7 + c], tau[i, c])
-                store_f64(qfrc, veh[i, 4 + c], force[i, c])
-        for p in range(mj.shape[0]):
-            call_step(step_fn, mj[p, M_MODEL], mj[p, M_DATA])
+        if start != AFTER_PHYSICS:
+            # physics: ended formations frozen (no forces), then mj_step of every model
+            masked = ist[I_ANY_ENDED] != 0
+            for i in range(n):
+                p = veh[i, 0]
+                ctrl, qfrc = mj[p, M_CTRL], mj[p, M_QFRC]
+                for c in range(3):
+                    if masked and not alive[i]:
+                        tau[i, c], force[i, c] = 0.0, 0.0
+                    store_f64(ctrl, veh[i, 7 + c], tau[i, c])
+                    store_f64(qfrc, veh[i, 4 + c], force[i, c])
+            for p in range(mj.shape[0]):
+                call_step(step_fn, mj[p, M_MODEL], mj[p, M_DATA])
+            # the hull monitor (auvform_mj.sim.hulls): peak planar acceleration of each vehicle ...
+            for i in range(n):
+                qacc = mj[veh[i, 0], M_QACC]
+                a = math.hypot(load_f64(qacc, veh[i, 4]), load_f64(qacc, veh[i, 5]))
+                if a > peak[i]:
+                    peak[i], peak_t[i] = a, k * h
+            # ... and contacts: MuJoCo can only find one where two hulls' reach overlaps; then
+            # (or while an event is open) the monitor itself reads the step's contacts.
+            near = ist[I_HULL_OPEN] != 0
+            for q in range(hull_vp.shape[0]):
+                i, j = hull_vp[q, 0], hull_vp[q, 1]
+                if not (alive[i] and alive[j]):
+                    near = True  # frozen formations sit at the origin: let the monitor look
+                    break
+                dx = eta[i, 0] + hull_c[i, 0] - eta[j, 0] - hull_c[j, 0]
+                dy = eta[i, 1] + hull_c[i, 1] - eta[j, 1] - hull_c[j, 1]
+                if math.sqrt(dx * dx + dy * dy) <= hull_R[i] + hull_R[j] + 1e-6:
+                    near = True
+                    break
+            if near:
+                return HULLS, k
         recording = k % le == 0
         if recording or k == n_steps:
             for p in range(mj.shape[0]):
@@ -409,6 +476,9 @@ def run_steps(k0, k1, resume, h, period, step_fn, fl, ist, mj, veh, badw, alive,
                     if load_i32(mj[p, M_WARN], badw[w] * mj[p, M_WARN_STRIDE]) > 0:
                         return REJECTED, k
         if recording:
-            record(ist[I_COUNT], t, fl, ist, eta, eta_dot, nu, trig, tau, nom, ctl, mj, veh, alive_f, counts,
-                   rec_t, rec, slot, cur)
+            j = ist[I_COUNT]
+            record(j, t, fl, ist, eta, eta_dot, nu, trig, tau, nom, ctl, mj, veh, alive_f, counts, rec_t, rec, slot,
+                   cur)
+            if cl_plant.shape[0]:
+                clearance(j, mj, dist_fn, cl_plant, cl_lo, cl_hi, cl_g1, cl_g2, cl_rsum, cl_lower, cl_order, clear)
     return DONE, k1
