@@ -59,13 +59,15 @@ def main() -> None:
     run_setup(build(scenario.load(args.scenario, {"scenario.duration": 0.01})), *default_laws(setup), engine="compiled")
     warm = time.perf_counter() - t0
 
+    # From the scenario's initial state, not mj_resetData: at qpos = 0 every hull sits at the origin
+    # and MuJoCo would spend the steps on their contacts.
     def raw_python():
-        mujoco.mj_resetData(m, d)
+        setup.plant.set_state(*setup.initial_state())
         for _ in range(steps):
             mujoco.mj_step(m, d)
 
     def raw_c():
-        mujoco.mj_resetData(m, d)
+        setup.plant.set_state(*setup.initial_state())
         mujoco.mj_step(m, d, nstep=steps)
 
     r, rc, c = (x / steps for x in best_of(args.repeat, raw_python, raw_c,
