@@ -117,7 +117,7 @@ def test_thrust_limits_match():
     s = short("paper_case1", 1.0)
     s["faults"]["events"] = FAULTS
     for v in s["vehicles"]:
-        v["model"] = "remus100"
+        v["model"] = "remus100_virtual_sway"
         v["thrust_limit"] = [60.0, 80.0, 20.0]
     a, b = both(scenario.resolve(s))
     assert_same_run(a, b)
@@ -137,7 +137,7 @@ def variants(duration: float = 1.0) -> list[dict]:
         s["disturbance"]["x"][0]["sin"] = 2.0 - 0.3 * i
         if i == 3:
             for v in s["vehicles"]:
-                v["model"] = "remus100"
+                v["model"] = "remus100_virtual_sway"
                 v["thrust_limit"] = [300.0, 400.0, 80.0]
             s["leader_path"]["x"] = [{"cos": 15.0, "omega": 0.05}]
             s["disturbance"]["current"] = [0.2, -0.1]
