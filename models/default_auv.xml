@@ -1,5 +1,5 @@
 <!--
-  Default planar AUV (SPEC §3): the parameter set most used across the planar
+  Default planar AUV (docs/model.md §3): the parameter set most used across the planar
   AUV formation-control literature, m11 = 215 kg, m22 = 265 kg, m33 = 80 kg m^2.
 
   Only the totals enter the dynamics. This file holds the rigid-body part

@@ -5,7 +5,7 @@
   REMUS 100, horizontal-plane subset (Prestero, MIT thesis 2001).
   Rigid body: m = 30.48 kg, I_z = 3.45 kg m^2 (this file); added mass and
   damping in remus100_virtual_sway.toml. Its sway added mass (35.5 kg) exceeds its rigid
-  mass, the case that breaks lagged added-mass schemes (SPEC §10).
+  mass, the case that breaks lagged added-mass schemes (docs/model.md §10).
   Hull: length 1.33 m, diameter 0.19 m. Same planar root and actuators as
   default_auv.xml.
 -->

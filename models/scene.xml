@@ -1,7 +1,7 @@
 <!--
   The scene every formation is attached to: sea floor, lights, cameras and
   the physics options. Hydrodynamics are applied from Python as external
-  forces (SPEC §10), so MuJoCo's own fluid model and gravity are off.
+  forces (docs/model.md §10), so MuJoCo's own fluid model and gravity are off.
   Vehicles are attached in code (auvform_mj/plant.py) with name prefixes.
 -->
 <mujoco model="auv_formation">
