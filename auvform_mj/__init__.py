@@ -49,8 +49,20 @@ _EXPORTS = {
     "gain": "auvform_mj.laws.gains",
 }
 __all__ = [
-    "SERIES", "ControlOutput", "Controller", "LawContext", "LawSpec", "Observer", "Run", "Scenario",
-    "ScenarioError", "__version__", "gain", "load", "simulate", "simulate_many",
+    "SERIES",
+    "ControlOutput",
+    "Controller",
+    "LawContext",
+    "LawSpec",
+    "Observer",
+    "Run",
+    "Scenario",
+    "ScenarioError",
+    "__version__",
+    "gain",
+    "load",
+    "simulate",
+    "simulate_many",
 ]
 
 if TYPE_CHECKING:

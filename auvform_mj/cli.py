@@ -95,7 +95,12 @@ class ProgressBar:
             # A terminal that reports a size of 0 x 0 (a fresh pty) would get no bar from tqdm at all.
             size = shutil.get_terminal_size((100, 24))
             self._bar = tqdm(
-                total=1000, desc=self.label, file=self.stream, leave=True, ncols=size.columns, nrows=size.lines,
+                total=1000,
+                desc=self.label,
+                file=self.stream,
+                leave=True,
+                ncols=size.columns,
+                nrows=size.lines,
                 bar_format="{desc} {bar} {percentage:3.0f}% [{elapsed} elapsed, {remaining} left]",
             )
             ProgressBar._open.add(self)
@@ -324,11 +329,15 @@ def cmd_check(args) -> int:
 def _add_render_options(p: argparse.ArgumentParser) -> None:
     """The video options shared by ``render`` and ``run --video``."""
     p.add_argument("--fps", type=float, default=30.0, help="frames per second (default 30)")
-    p.add_argument("--size", default="1280x720", metavar="WxH",
-                   help="frame size in pixels, even numbers (default 1280x720)")
-    p.add_argument("--camera", default="top",
-                   help="top (follows the formation from above), top_fixed (from above, framing the whole range), "
-                   "chase (oblique, behind), or overview")
+    p.add_argument(
+        "--size", default="1280x720", metavar="WxH", help="frame size in pixels, even numbers (default 1280x720)"
+    )
+    p.add_argument(
+        "--camera",
+        default="top",
+        help="top (follows the formation from above), top_fixed (from above, framing the whole range), "
+        "chase (oblique, behind), or overview",
+    )
     p.add_argument("--start", type=float, default=0.0, help="first frame time, s (default 0)")
     p.add_argument("--end", type=float, default=None, help="end time, s (default: end of the run)")
 
@@ -497,8 +506,19 @@ def cmd_sweep(args) -> int:
     out = Path(args.out) if args.out else Path("renders") / "sweeps" / base.name
     try:
         out, summary = sweep_mod.sweep(
-            base, args.vary, args.grid, args.samples, args.seed, out, args.backend, args.workers, args.cluster,
-            progress=True, engine=args.engine, resume=args.resume, max_samples=args.max_samples,
+            base,
+            args.vary,
+            args.grid,
+            args.samples,
+            args.seed,
+            out,
+            args.backend,
+            args.workers,
+            args.cluster,
+            progress=True,
+            engine=args.engine,
+            resume=args.resume,
+            max_samples=args.max_samples,
         )
     except sweep_mod.SweepSpecError as exc:
         raise UsageError(str(exc)) from None
@@ -536,8 +556,9 @@ def cmd_report(args) -> int:
     from auvform_mj.sweeps import report as report_mod
 
     try:
-        paths, notes = report_mod.report(Path(args.sweep_dir), x=args.x, group=args.group, y=args.y or (),
-                                         facet=args.facet)
+        paths, notes = report_mod.report(
+            Path(args.sweep_dir), x=args.x, group=args.group, y=args.y or (), facet=args.facet
+        )
     except report_mod.ReportError as exc:
         raise UsageError(str(exc)) from None
     for path in paths:
@@ -559,30 +580,56 @@ def _add_sweep_parsers(sub) -> None:
     """The ``sweep`` and ``study`` subcommands."""
     from auvform_mj.sweeps.options import MAX_SAMPLES
 
-    sw = sub.add_parser("sweep", help="Monte-Carlo/grid sweep of a scenario: sweep.parquet, summary.json, samples/",
-                        epilog=_SWEEP_EXITS)
+    sw = sub.add_parser(
+        "sweep", help="Monte-Carlo/grid sweep of a scenario: sweep.parquet, summary.json, samples/", epilog=_SWEEP_EXITS
+    )
     sw.add_argument("scenario", help="base scenario file, or the name of a shipped scenario")
     sw.add_argument("--samples", type=int, help="random draws per grid point (needed with --vary)")
     sw.add_argument("--seed", type=int, default=0, help="sweep seed; sample j's values and seed derive from it")
-    sw.add_argument("--vary", action="append", default=[], metavar="KEY=DIST",
-                    help="e.g. controller.lambda4=uniform(1,3); DIST: uniform, normal, loguniform, choice")
-    sw.add_argument("--grid", action="append", default=[], metavar="KEY=VALUES",
-                    help="e.g. controller.kind=nfftsm,pd or vehicles[0].eta0[0]=logspace(0.1,100,7) (real units)")
+    sw.add_argument(
+        "--vary",
+        action="append",
+        default=[],
+        metavar="KEY=DIST",
+        help="e.g. controller.lambda4=uniform(1,3); DIST: uniform, normal, loguniform, choice",
+    )
+    sw.add_argument(
+        "--grid",
+        action="append",
+        default=[],
+        metavar="KEY=VALUES",
+        help="e.g. controller.kind=nfftsm,pd or vehicles[0].eta0[0]=logspace(0.1,100,7) (real units)",
+    )
     sw.add_argument("--out", help="sweep folder (default: renders/sweeps/<scenario name>/)")
     sw.add_argument("--workers", type=int, help="worker processes for --backend process (default: all cores)")
-    sw.add_argument("--backend", choices=("serial", "process", "dask"),
-                    help="default: process, or dask when --cluster is given")
+    sw.add_argument(
+        "--backend", choices=("serial", "process", "dask"), help="default: process, or dask when --cluster is given"
+    )
     sw.add_argument("--cluster", metavar="ADDRESS", help="Dask scheduler address, e.g. tcp://host:8786")
-    sw.add_argument("--engine", choices=("batched", "single"), default="batched",
-                    help="batched (default): many formations per vectorised loop; single: one run per sample")
-    sw.add_argument("--resume", action="store_true",
-                    help="finish the interrupted sweep in --out (same scenario and options): run only the samples "
-                    "not done")
-    sw.add_argument("--max-samples", type=int, default=MAX_SAMPLES, metavar="N",
-                    help=f"refuse sweeps of more samples than this (grid values x --samples; default {MAX_SAMPLES})")
+    sw.add_argument(
+        "--engine",
+        choices=("batched", "single"),
+        default="batched",
+        help="batched (default): many formations per vectorised loop; single: one run per sample",
+    )
+    sw.add_argument(
+        "--resume",
+        action="store_true",
+        help="finish the interrupted sweep in --out (same scenario and options): run only the samples not done",
+    )
+    sw.add_argument(
+        "--max-samples",
+        type=int,
+        default=MAX_SAMPLES,
+        metavar="N",
+        help=f"refuse sweeps of more samples than this (grid values x --samples; default {MAX_SAMPLES})",
+    )
     sw.set_defaults(func=cmd_sweep)
-    st = sub.add_parser("study", help="run a study (scenarios/studies/*.toml): its sweeps and their figures",
-                        epilog=_SWEEP_EXITS.replace("some sample", "some sample of a sweep"))
+    st = sub.add_parser(
+        "study",
+        help="run a study (scenarios/studies/*.toml): its sweeps and their figures",
+        epilog=_SWEEP_EXITS.replace("some sample", "some sample of a sweep"),
+    )
     st.add_argument("study", nargs="+", help="study files or shipped study names (actuation, fixed_time, sensor_noise)")
     st.add_argument("--out", help="parent folder of the study folders (default: renders/studies/)")
     st.add_argument("--workers", type=int, help="worker processes (default: all cores)")
@@ -594,33 +641,46 @@ def _add_sweep_parsers(sub) -> None:
 def _add_limit_options(p: argparse.ArgumentParser) -> None:
     """The resource limits shared by ``run`` and ``check`` (see :mod:`auvform_mj.sim.budget`)."""
     g = p.add_argument_group("limits")
-    g.add_argument("--max-memory", metavar="SIZE",
-                   help="most memory for the recording, e.g. 8G (default: 50%% of the memory available now)")
+    g.add_argument(
+        "--max-memory",
+        metavar="SIZE",
+        help="most memory for the recording, e.g. 8G (default: 50%% of the memory available now)",
+    )
     g.add_argument("--max-steps", type=int, metavar="N", help="most physics steps (default 100000000)")
 
 
 def build_parser() -> argparse.ArgumentParser:
     p = _ArgParser(prog="auvform", description="Fixed-time AUV formation control in MuJoCo.")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_ArgParser)
-    r = sub.add_parser("run", help="run a scenario headless and write its run folder",
-                       description="Run a scenario headless, print its summary and write its run folder "
-                                   "(scenario.toml, timeseries.npz, metrics.json) as one set.")
+    r = sub.add_parser(
+        "run",
+        help="run a scenario headless and write its run folder",
+        description="Run a scenario headless, print its summary and write its run folder "
+        "(scenario.toml, timeseries.npz, metrics.json) as one set.",
+    )
     r.add_argument("scenario", help="scenario file, or the name of a shipped scenario")
     r.add_argument("--out", help="run folder (default: renders/<scenario name>/); a new run replaces it whole")
     r.add_argument("--video", action="store_true", help="then render the run to video.mp4 in the run folder")
     r.add_argument("--plots", action="store_true", help="then write the paper's figures into the run folder's figures/")
-    r.add_argument("--strict", action="store_true",
-                   help=f"exit {EXIT_WARNINGS} when the run raises any plausibility warning (metrics.json 'warnings'; "
-                   "thresholds in the scenario's [warnings])")
+    r.add_argument(
+        "--strict",
+        action="store_true",
+        help=f"exit {EXIT_WARNINGS} when the run raises any plausibility warning (metrics.json 'warnings'; "
+        "thresholds in the scenario's [warnings])",
+    )
     rr = r.add_argument_group("Rerun")
     rr.add_argument(
-        "--rerun", metavar="MODE",
+        "--rerun",
+        metavar="MODE",
         help="Rerun output: 'save' writes run.rrd into the run folder, 'spawn' opens a viewer and streams live, "
         "'connect' streams to a running viewer (at --rerun-url)",
     )
-    rr.add_argument("--rerun-url", metavar="URL",
-                    help="viewer address for --rerun connect (default rerun+http://127.0.0.1:9876/proxy); "
-                    "alone it implies --rerun connect")
+    rr.add_argument(
+        "--rerun-url",
+        metavar="URL",
+        help="viewer address for --rerun connect (default rerun+http://127.0.0.1:9876/proxy); "
+        "alone it implies --rerun connect",
+    )
     _add_limit_options(r)
     _add_render_options(r.add_argument_group("video (with --video)"))  # type: ignore[arg-type]  # same add_argument
     r.set_defaults(func=cmd_run)
@@ -632,25 +692,29 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("scenario")
     _add_limit_options(c)
     c.set_defaults(func=cmd_check)
-    rd = sub.add_parser("render", help="render a run folder offscreen to a new video in it, "
-                        "named after camera, size and range (e.g. video_chase_640x480_0-10s.mp4)")
+    rd = sub.add_parser(
+        "render",
+        help="render a run folder offscreen to a new video in it, "
+        "named after camera, size and range (e.g. video_chase_640x480_0-10s.mp4)",
+    )
     rd.add_argument("run", help="run folder (scenario.toml + timeseries.npz)")
     _add_render_options(rd)
-    rd.add_argument("--out", metavar="FILE",
-                    help="video file (default: RUN/video_<camera>_<W>x<H>_<start>-<end>s.mp4)")
+    rd.add_argument("--out", metavar="FILE", help="video file (default: RUN/video_<camera>_<W>x<H>_<start>-<end>s.mp4)")
     rd.add_argument("--force", action="store_true", help="replace the video file if it exists")
     rd.set_defaults(func=cmd_render)
     pl = sub.add_parser("plot", help="the paper's figures (Figs. 2-12 and the sliding variable) of run folders, as PNG")
-    pl.add_argument("runs", nargs="+", metavar="RUN",
-                    help="run folders; two or more of one formation also get Figs. 4-7")
+    pl.add_argument(
+        "runs", nargs="+", metavar="RUN", help="run folders; two or more of one formation also get Figs. 4-7"
+    )
     pl.add_argument(
         "--out",
         help="folder for the comparison figures (Figs. 4-7) of several runs "
         "(default: paper_figures/ beside the runs for paper_case1..3, comparison_figures/ otherwise)",
     )
     pl.set_defaults(func=cmd_plot)
-    tb = sub.add_parser("tune-baselines",
-                        help="fair protocol: tune each baseline to the paper controller's settling time")
+    tb = sub.add_parser(
+        "tune-baselines", help="fair protocol: tune each baseline to the paper controller's settling time"
+    )
     tb.add_argument("scenario", nargs="?", default="paper_case1")
     tb.add_argument("--duration", type=float, default=10.0, help="simulated seconds per trial (default 10)")
     tb.set_defaults(func=cmd_tune_baselines)
@@ -658,17 +722,27 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("run", help="run folder (run.rrd is built from timeseries.npz if missing or older) or .rrd file")
     v.add_argument("--rebuild", action="store_true", help="rebuild run.rrd from the run folder first")
     v.add_argument("--no-spawn", action="store_true", help="only build the recording if needed and print its path")
-    v.add_argument("--screenshot", metavar="PNG",
-                   help="render the layout headless to PNG (needs a Vulkan driver: a GPU's or Mesa's lavapipe)")
+    v.add_argument(
+        "--screenshot",
+        metavar="PNG",
+        help="render the layout headless to PNG (needs a Vulkan driver: a GPU's or Mesa's lavapipe)",
+    )
     v.set_defaults(func=cmd_view)
     _add_sweep_parsers(sub)
     rp = sub.add_parser("report", help="figures of a sweep folder into <SWEEP_DIR>/figures/")
     rp.add_argument("sweep_dir", metavar="SWEEP_DIR")
-    rp.add_argument("--x", default="init_error_planar_m",
-                    help="abscissa: a follower column suffix (default init_error_planar_m) or a varied key path")
+    rp.add_argument(
+        "--x",
+        default="init_error_planar_m",
+        help="abscissa: a follower column suffix (default init_error_planar_m) or a varied key path",
+    )
     rp.add_argument("--group", help="categorical column for colours (default: the first choice(...) key)")
-    rp.add_argument("--y", action="append", metavar="COLUMN",
-                    help="also draw this per-follower column against --x (repeatable), e.g. formation_error_rms_m")
+    rp.add_argument(
+        "--y",
+        action="append",
+        metavar="COLUMN",
+        help="also draw this per-follower column against --x (repeatable), e.g. formation_error_rms_m",
+    )
     rp.add_argument("--facet", metavar="COLUMN", help="one panel per value of this column in the --y figures")
     rp.set_defaults(func=cmd_report)
     return p

@@ -149,8 +149,10 @@ def full_action_scale(scn: Scenario, setup: Setup, row: int) -> np.ndarray:
         return setup.thrust_limit()[row].astype(float)
     model = load_vehicle_model(resolve_model_path(v.model))
     if model.max_thrust is None:
-        raise ValueError(f"vehicles[{row}] ({v.name}): no thrust_limit and model {v.model!r} has no "
-                         "[limits] max_thrust; pass action_scale=(X, Y, N) to scale the action")
+        raise ValueError(
+            f"vehicles[{row}] ({v.name}): no thrust_limit and model {v.model!r} has no "
+            "[limits] max_thrust; pass action_scale=(X, Y, N) to scale the action"
+        )
     return np.asarray(model.max_thrust, dtype=float)
 
 
@@ -203,13 +205,18 @@ class FormationFollowerEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         law_every = self.scenario.scenario.control_every
         self.control_every = law_every if control_every is None else int(control_every)
         if self.control_every < 1 or self.control_every % law_every:
-            raise ValueError(f"control_every = {control_every!r}: expected a positive multiple of the scenario's "
-                             f"scenario.control_every = {law_every}")
+            raise ValueError(
+                f"control_every = {control_every!r}: expected a positive multiple of the scenario's "
+                f"scenario.control_every = {law_every}"
+            )
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode = {render_mode!r}: expected None or 'rgb_array'")
         self.render_mode, self.w = render_mode, float(w)
-        self.scale = (full_action_scale(self.scenario, self._setup, self.row) if action_scale is None
-                      else np.asarray(action_scale, dtype=float).reshape(3))
+        self.scale = (
+            full_action_scale(self.scenario, self._setup, self.row)
+            if action_scale is None
+            else np.asarray(action_scale, dtype=float).reshape(3)
+        )
         if not (np.all(np.isfinite(self.scale)) and np.all(self.scale > 0)):
             raise ValueError(f"action_scale = {self.scale.tolist()}: expected three positive numbers")
         self.n_steps, self.h = self._setup.n_steps, self._setup.h
@@ -259,8 +266,11 @@ class FormationFollowerEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         reward = -(float(obs[:3] @ obs[:3]) + self.w * float(a @ a))
         info = self._info()
         if terminated:
-            info["diverged"] = loop.guard.ended[0] or {"t": self.k * self.h, "vehicle": self.follower,
-                                                       "message": "observation became non-finite"}
+            info["diverged"] = loop.guard.ended[0] or {
+                "t": self.k * self.h,
+                "vehicle": self.follower,
+                "message": "observation became non-finite",
+            }
         return obs, reward, terminated, truncated and not terminated, info
 
     def _sense(self) -> None:
@@ -352,8 +362,9 @@ class FrameRenderer:
 
         self.mj = mj = mujoco
         m = self.model = setup.plant.model
-        self.qadr = np.array([[m.jnt_qposadr[m.joint(f"{v}/{j}").id] for j in JOINTS] for v in setup.names],
-                             dtype=np.intp)
+        self.qadr = np.array(
+            [[m.jnt_qposadr[m.joint(f"{v}/{j}").id] for j in JOINTS] for v in setup.names], dtype=np.intp
+        )
         m.vis.global_.offwidth = max(width, m.vis.global_.offwidth)  # visual settings only; physics unchanged
         m.vis.global_.offheight = max(height, m.vis.global_.offheight)
         self.data = mj.MjData(m)
@@ -391,8 +402,14 @@ class FrameRenderer:
         if scn.ngeom >= scn.maxgeom:
             return
         g = scn.geoms[scn.ngeom]
-        self.mj.mjv_initGeom(g, self.mj.mjtGeom.mjGEOM_SPHERE, np.array([0.35, 0.0, 0.0]), pos, np.eye(3).ravel(),
-                             np.array([0.2, 1.0, 0.4, 0.45], dtype=np.float32))
+        self.mj.mjv_initGeom(
+            g,
+            self.mj.mjtGeom.mjGEOM_SPHERE,
+            np.array([0.35, 0.0, 0.0]),
+            pos,
+            np.eye(3).ravel(),
+            np.array([0.2, 1.0, 0.4, 0.45], dtype=np.float32),
+        )
         g.category = self.mj.mjtCatBit.mjCAT_DECOR
         g.transparent = 1
         scn.ngeom += 1

@@ -74,23 +74,30 @@ def main() -> None:
 
     t_raw = cpu_best(args.repeat, raw)
     per_b, per_s, per_raw = t_batch / vsteps, t_single / (steps * nveh), t_raw / vsteps
-    print(f"{args.formations} formations x {nveh} vehicles, {steps} steps, {len(setup.plant.plants)} MuJoCo models "
-          f"(<= {args.chunk} vehicles); CPU time, best of {args.repeat}; load average {os.getloadavg()[0]:.1f} "
-          f"on {os.cpu_count()} cores")
+    print(
+        f"{args.formations} formations x {nveh} vehicles, {steps} steps, {len(setup.plant.plants)} MuJoCo models "
+        f"(<= {args.chunk} vehicles); CPU time, best of {args.repeat}; load average {os.getloadavg()[0]:.1f} "
+        f"on {os.cpu_count()} cores"
+    )
     print(f"raw mj_step (nstep)   {per_raw * 1e6:8.3f} us per vehicle-step")
-    print(f"batched, compiled     {per_b * 1e6:8.3f} us per vehicle-step   "
-          f"(batched / raw mj_step = {per_b / per_raw:.2f})")
+    print(
+        f"batched, compiled     {per_b * 1e6:8.3f} us per vehicle-step   "
+        f"(batched / raw mj_step = {per_b / per_raw:.2f})"
+    )
     print(f"single, compiled      {per_s * 1e6:8.3f} us per vehicle-step   (single / batched = {per_s / per_b:.2f})")
     if args.python_seconds > 0:
         pscns = batch(args.python_seconds)
         psteps = round(args.python_seconds / setup.h) + 1
         t_py = cpu_best(1, lambda: simulate_many(pscns, chunk_bodies=args.chunk, series=ROW_SERIES, engine="python"))
         per_py = t_py / (psteps * nveh * args.formations)
-        print(f"batched, NumPy        {per_py * 1e6:8.3f} us per vehicle-step   "
-              f"(NumPy / compiled = {per_py / per_b:.1f})")
+        print(
+            f"batched, NumPy        {per_py * 1e6:8.3f} us per vehicle-step   (NumPy / compiled = {per_py / per_b:.1f})"
+        )
     run_steps = nveh * (round(60.0 / setup.h) + 1)
-    print(f"implied: {60.0 / (per_b * run_steps):.0f} runs of 60 s per minute per core "
-          "(batched, compiled; build, validation and metrics included)")
+    print(
+        f"implied: {60.0 / (per_b * run_steps):.0f} runs of 60 s per minute per core "
+        "(batched, compiled; build, validation and metrics included)"
+    )
 
 
 if __name__ == "__main__":

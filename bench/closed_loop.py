@@ -70,11 +70,14 @@ def main() -> None:
         setup.plant.set_state(*setup.initial_state())
         mujoco.mj_step(m, d, nstep=steps)
 
-    r, rc, c = (x / steps for x in best_of(args.repeat, raw_python, raw_c,
-                                           lambda: run_setup(setup, *laws, engine="compiled")))
+    r, rc, c = (
+        x / steps for x in best_of(args.repeat, raw_python, raw_c, lambda: run_setup(setup, *laws, engine="compiled"))
+    )
     n = len(setup.names)
-    print(f"scenario {scn.name}: {n} vehicles, {steps} steps x {args.repeat} repeats (best of); "
-          f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
+    print(
+        f"scenario {scn.name}: {n} vehicles, {steps} steps x {args.repeat} repeats (best of); "
+        f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores"
+    )
     print(f"first compiled call    {warm:9.3f} s    (loads the cached machine code, or compiles it)")
     print(f"raw mj_step (Python)   {r * 1e6:9.2f} us/step")
     print(f"raw mj_step (nstep)    {rc * 1e6:9.2f} us/step")

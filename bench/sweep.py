@@ -27,9 +27,23 @@ import time
 
 def one(samples: int, seconds: float, workers: int, out: str) -> tuple[float, float]:
     """Wall and CPU seconds (this sweep's processes) of one sweep."""
-    cmd = [sys.executable, "-m", "auvform_mj", "sweep", "paper_case1", "--samples", str(samples),
-           "--grid", f"scenario.duration={seconds:g}", "--vary", "vehicles[0].eta0[0]=uniform(-6,-2)",
-           "--workers", str(workers), "--out", out]
+    cmd = [
+        sys.executable,
+        "-m",
+        "auvform_mj",
+        "sweep",
+        "paper_case1",
+        "--samples",
+        str(samples),
+        "--grid",
+        f"scenario.duration={seconds:g}",
+        "--vary",
+        "vehicles[0].eta0[0]=uniform(-6,-2)",
+        "--workers",
+        str(workers),
+        "--out",
+        out,
+    ]
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     done = subprocess.run(cmd, capture_output=True, text=True)
@@ -47,16 +61,20 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=60.0, help="simulated seconds per run")
     ap.add_argument("--workers", default="1,2", help="worker counts to time, comma-separated")
     args = ap.parse_args()
-    print(f"{args.samples} runs of {args.seconds:g} s of paper_case1, batched engine; "
-          f"load average before {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores")
+    print(
+        f"{args.samples} runs of {args.seconds:g} s of paper_case1, batched engine; "
+        f"load average before {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores"
+    )
     scale = 60.0 / args.seconds  # report runs of 60 s
     rates = {}
     with tempfile.TemporaryDirectory() as tmp:
         for w in (int(x) for x in args.workers.split(",")):
             wall, cpu = one(args.samples, args.seconds, w, os.path.join(tmp, f"w{w}"))
             rates[w] = 60.0 * args.samples / wall / scale
-            print(f"workers {w}: wall {wall:6.1f} s, CPU {cpu:6.1f} s: {rates[w]:6.0f} runs of 60 s per minute (wall), "
-                  f"{60.0 * args.samples / cpu / scale:6.0f} per CPU-minute; load average now {os.getloadavg()[0]:.2f}")
+            print(
+                f"workers {w}: wall {wall:6.1f} s, CPU {cpu:6.1f} s: {rates[w]:6.0f} runs of 60 s per minute (wall), "
+                f"{60.0 * args.samples / cpu / scale:6.0f} per CPU-minute; load average now {os.getloadavg()[0]:.2f}"
+            )
     if 1 in rates and 2 in rates:
         print(f"parallel efficiency, 2 workers: {rates[2] / (2 * rates[1]):.0%}")
 

@@ -21,8 +21,9 @@ S2 = 1 / np.sqrt(2)
 
 
 def plant_of(*models):
-    return FormationPlant([VehicleSpec(f"v{i}", load_vehicle_model(models_dir() / f"{m}.toml"))
-                           for i, m in enumerate(models)])
+    return FormationPlant(
+        [VehicleSpec(f"v{i}", load_vehicle_model(models_dir() / f"{m}.toml")) for i, m in enumerate(models)]
+    )
 
 
 def vectored(n):
@@ -126,8 +127,12 @@ def test_saturated_allocation_matches_brute_force_over_faces():
                 z[free] = np.linalg.solve(H[i][np.ix_(free, free)], rhs)
             g = H[i] @ z + c
             tol = 1e-12 * (1 + np.abs(c).max())
-            if (np.all(z >= zl - 1e-12) and np.all(z <= zh + 1e-12) and np.all(g[face < 0] >= -tol)
-                    and np.all(g[face > 0] <= tol)):
+            if (
+                np.all(z >= zl - 1e-12)
+                and np.all(z <= zh + 1e-12)
+                and np.all(g[face < 0] >= -tol)
+                and np.all(g[face > 0] <= tol)
+            ):
                 best = z
                 break
         assert best is not None
@@ -171,8 +176,14 @@ def test_rate_limit_and_dead_zone():
     for k in range(1, 301):
         x = lag(x, np.array([[250.0]]), 0.001, np.zeros((1, 1)), np.array([[1000.0]]))
         assert x[0, 0] == pytest.approx(min(250.0, 1000.0 * 0.001 * k), abs=1e-9)
-    y = lag(np.zeros((1, 1)), np.array([[1.5]]), 0.001, np.zeros((1, 1)), np.full((1, 1), np.inf),
-            dead_zone=np.array([[2.0]]))
+    y = lag(
+        np.zeros((1, 1)),
+        np.array([[1.5]]),
+        0.001,
+        np.zeros((1, 1)),
+        np.full((1, 1), np.inf),
+        dead_zone=np.array([[2.0]]),
+    )
     assert y[0, 0] == 0.0
 
 
@@ -191,8 +202,9 @@ def test_allocation_matrix_from_the_model_is_what_mujoco_applies():
         p.data.ctrl[p._thr_ids] = ctrl[p._thr_rows, p._thr_cols]
         mujoco.mj_forward(p.model, p.data)
         q = p.data.qfrc_actuator[p._dadr]
-        np.testing.assert_allclose(rotate_t(psi, q), [p.bank.geometry[0, :, k], p.bank.geometry[1, :, min(k, 1)]],
-                                   atol=1e-12)
+        np.testing.assert_allclose(
+            rotate_t(psi, q), [p.bank.geometry[0, :, k], p.bank.geometry[1, :, min(k, 1)]], atol=1e-12
+        )
     # The vectored layout: columns (1, -+1, -+0.5445) / sqrt 2 scaled; 566 N, 636 N, 490 N m of reach.
     np.testing.assert_allclose(p.bank.geometry[0, :2], [[S2] * 4, [-S2, S2, S2, -S2]], atol=1e-12)
     np.testing.assert_allclose(p.bank.capacity(p.bank.geometry)[0], [565.685, 636.396, 490.025], atol=1e-3)
@@ -215,14 +227,18 @@ def test_rudder_is_prestero():
 
 def test_underactuated_remus_is_refused_a_fully_actuated_law(root, tmp_path):
     scn = af.load("remus_current").replace("controller.kind", "nfftsm")
-    with pytest.raises(ScenarioError, match=r"controller.kind = 'nfftsm': needs a fully actuated vehicle; "
-                                            r"vehicles\[0\].model = 'remus100' is underactuated \(propeller and "
-                                            r"rudder\): use controller.kind = 'los'"):
+    with pytest.raises(
+        ScenarioError,
+        match=r"controller.kind = 'nfftsm': needs a fully actuated vehicle; "
+        r"vehicles\[0\].model = 'remus100' is underactuated \(propeller and "
+        r"rudder\): use controller.kind = 'los'",
+    ):
         build(scn)
     path = tmp_path / "s.toml"
     path.write_text(scn.to_toml())
-    proc = subprocess.run([sys.executable, "-m", "auvform_mj", "check", str(path)], capture_output=True, text=True,
-                          cwd=tmp_path)
+    proc = subprocess.run(
+        [sys.executable, "-m", "auvform_mj", "check", str(path)], capture_output=True, text=True, cwd=tmp_path
+    )
     assert proc.returncode == 2
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and "is underactuated (propeller and rudder)" in lines[0] and "Traceback" not in proc.stderr
@@ -230,16 +246,21 @@ def test_underactuated_remus_is_refused_a_fully_actuated_law(root, tmp_path):
 
 
 def test_thrust_limit_is_for_ideal_actuation_only():
-    with pytest.raises(ScenarioError, match=r"vehicles\[0\].thrust_limit = 'model': vehicle model "
-                                            r"'default_auv_thrusters' has its own thrusters"):
+    with pytest.raises(
+        ScenarioError,
+        match=r"vehicles\[0\].thrust_limit = 'model': vehicle model "
+        r"'default_auv_thrusters' has its own thrusters",
+    ):
         af.load("paper_case1_thrusters", {"vehicles[0].thrust_limit": "model"})
 
 
 def test_scenario_actuation_changes_reach_the_plant_and_mujoco():
     """[actuation] limit_scale and time_constant change the run's thrusters, MuJoCo's ctrlrange included
     (else MuJoCo would clamp a thrust the dynamics count on)."""
-    scn = af.load("paper_case1_thrusters", {"actuation.limit_scale": 2.0, "actuation.time_constant": 0.05,
-                                            "actuation.rate_limit": "none"})
+    scn = af.load(
+        "paper_case1_thrusters",
+        {"actuation.limit_scale": 2.0, "actuation.time_constant": 0.05, "actuation.rate_limit": "none"},
+    )
     st = build(scn)
     assert np.all(st.actuators.hi == 500.0) and np.all(st.actuators.lo == -400.0)
     assert np.all(st.actuators.time_constant == 0.05) and np.all(np.isinf(st.actuators.rate_limit))
@@ -256,8 +277,10 @@ def test_faulted_thrusters_move_the_hull_as_the_model_says():
     from auvform_mj.sim.loop import Loop
     from auvform_mj.sim.simulate import default_laws
 
-    scn = af.load("paper_case1_thrusters", {"scenario.duration": 0.05, "faults.effectiveness": [0.7, 1.3, 0.8],
-                                            "faults.bias": [30.0, -20.0, 10.0]})
+    scn = af.load(
+        "paper_case1_thrusters",
+        {"scenario.duration": 0.05, "faults.effectiveness": [0.7, 1.3, 0.8], "faults.bias": [30.0, -20.0, 10.0]},
+    )
     st = build(scn)
     loop = Loop(st, *default_laws(st), keys=tuple(SERIES))
     st.plant.set_state(*st.initial_state())

@@ -89,8 +89,12 @@ def test_a_law_installed_through_an_entry_point_is_selectable_by_kind(tmp_path):
 
 @pytest.mark.slow
 def test_the_custom_controller_example_runs():
-    proc = subprocess.run([sys.executable, str(ROOT / "examples" / "custom_controller.py"), "--duration", "4"],
-                          capture_output=True, text=True, check=True)
+    proc = subprocess.run(
+        [sys.executable, str(ROOT / "examples" / "custom_controller.py"), "--duration", "4"],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
     lines = proc.stdout.splitlines()
     assert lines[0] == "paper's law (nfftsm)   settles in 1.12 s", proc.stdout
     assert lines[1].startswith("surface PD (this file) settles in ")

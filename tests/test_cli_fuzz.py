@@ -26,14 +26,50 @@ from auvform_mj import cli
 SHIPPED = {p.name: p.read_bytes() for p in sorted(SCENARIOS.glob("*.toml"))}
 NUMBER = re.compile(rb"(?<![A-Za-z_0-9.])-?[0-9]+(?:\.[0-9]+)?(?:[eE][+-]?[0-9]+)?")
 EXTREMES = [
-    b"0", b"-0.0", b"-1", b"1", b"0.5", b"3", b"1e308", b"-1e308", b"1e-320", b"5e-324", b"1e7", b"1e-9",
-    b"1e10", b"1e11", b"1e300", b"9223372036854775807", b"-9223372036854775808", b"inf", b"-inf", b"nan",
+    b"0",
+    b"-0.0",
+    b"-1",
+    b"1",
+    b"0.5",
+    b"3",
+    b"1e308",
+    b"-1e308",
+    b"1e-320",
+    b"5e-324",
+    b"1e7",
+    b"1e-9",
+    b"1e10",
+    b"1e11",
+    b"1e300",
+    b"9223372036854775807",
+    b"-9223372036854775808",
+    b"inf",
+    b"-inf",
+    b"nan",
 ]
-OTHER_TYPES = [b'"text"', b"true", b"[]", b"{}", b"[1, 2, 3]", b"{ c0 = 1.0 }", b'"model"', b'"none"', b"[[1]]",
-               b'"../models/scene.xml"', b'"/etc/passwd"', b"1979-05-27"]
+OTHER_TYPES = [
+    b'"text"',
+    b"true",
+    b"[]",
+    b"{}",
+    b"[1, 2, 3]",
+    b"{ c0 = 1.0 }",
+    b'"model"',
+    b'"none"',
+    b"[[1]]",
+    b'"../models/scene.xml"',
+    b'"/etc/passwd"',
+    b"1979-05-27",
+]
 #: Keys absent from the shipped files, set by a dotted key at the top (before any table header).
-INSERTS = [b"sensors.velocity_rate = ", b"output.log_every = ", b"output.settle_tol = ", b"sensors.pose_noise = ",
-           b"sensors.velocity_noise = ", b"scenario_extra = "]
+INSERTS = [
+    b"sensors.velocity_rate = ",
+    b"output.log_every = ",
+    b"output.settle_tol = ",
+    b"sensors.pose_noise = ",
+    b"sensors.velocity_noise = ",
+    b"scenario_extra = ",
+]
 #: Longest an in-process ``check`` may take: it compiles the vehicle models, about 20 ms each.
 TIME_BOUND_S = 5.0
 
@@ -62,7 +98,7 @@ def mutated(draw) -> bytes:
             nums = list(NUMBER.finditer(lines[i]))
             if nums:
                 m = nums[draw(st.integers(0, len(nums) - 1))]
-                lines[i] = lines[i][: m.start()] + draw(st.sampled_from(EXTREMES)) + lines[i][m.end():]
+                lines[i] = lines[i][: m.start()] + draw(st.sampled_from(EXTREMES)) + lines[i][m.end() :]
         elif op == "type":
             if b"=" in lines[i]:
                 lines[i] = lines[i].split(b"=", 1)[0] + b"= " + draw(st.sampled_from(OTHER_TYPES))
@@ -106,8 +142,12 @@ def fuzz_file(tmp_path_factory):
     return tmp_path_factory.mktemp("fuzz") / "scenario.toml"
 
 
-@settings(max_examples=150, deadline=timedelta(seconds=TIME_BOUND_S), database=None,
-          suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
+@settings(
+    max_examples=150,
+    deadline=timedelta(seconds=TIME_BOUND_S),
+    database=None,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
+)
 @pytest.mark.slow
 @given(doc=mutated())
 @_examples(KNOWN)

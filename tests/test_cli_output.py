@@ -63,11 +63,19 @@ def test_readme_list_block_is_what_the_tool_prints():
 
 def test_readme_exit_status_table_matches_the_cli():
     text = (ROOT / "README.md").read_text()
-    rows = dict(re.findall(r"^\| (\d+) \| (.+?) \|$", text[text.index("## Exit status"):], re.M))
+    rows = dict(re.findall(r"^\| (\d+) \| (.+?) \|$", text[text.index("## Exit status") :], re.M))
     from auvform_mj.sweeps import sweep
 
-    codes = {cli.EXIT_OK, cli.EXIT_DIVERGED, cli.EXIT_BAD_INPUT, cli.EXIT_WARNINGS, cli.EXIT_IO, cli.EXIT_SOFTWARE,
-             cli.EXIT_INTERRUPTED, sweep.EXIT_NO_RESULT}
+    codes = {
+        cli.EXIT_OK,
+        cli.EXIT_DIVERGED,
+        cli.EXIT_BAD_INPUT,
+        cli.EXIT_WARNINGS,
+        cli.EXIT_IO,
+        cli.EXIT_SOFTWARE,
+        cli.EXIT_INTERRUPTED,
+        sweep.EXIT_NO_RESULT,
+    }
     assert {int(c) for c in rows} == codes
     # sweeps share the codes they have in common with run
     assert (sweep.EXIT_IO, sweep.EXIT_INTERRUPTED) == (cli.EXIT_IO, cli.EXIT_INTERRUPTED)
@@ -86,9 +94,11 @@ def test_rerun_save_works_before_or_after_the_scenario(tmp_path, order):
 
 def test_rerun_options_parse_in_any_order():
     p = cli.build_parser()
-    for argv in (["run", "--rerun", "connect", "--rerun-url", "rerun+http://h:1/proxy", "paper_case1"],
-                 ["run", "paper_case1", "--rerun-url", "rerun+http://h:1/proxy", "--rerun", "connect"],
-                 ["run", "--rerun-url", "rerun+http://h:1/proxy", "paper_case1"]):
+    for argv in (
+        ["run", "--rerun", "connect", "--rerun-url", "rerun+http://h:1/proxy", "paper_case1"],
+        ["run", "paper_case1", "--rerun-url", "rerun+http://h:1/proxy", "--rerun", "connect"],
+        ["run", "--rerun-url", "rerun+http://h:1/proxy", "paper_case1"],
+    ):
         a = p.parse_args(argv)
         assert a.scenario == "paper_case1" and a.rerun_url == "rerun+http://h:1/proxy", argv
         assert a.rerun in ("connect", None)
@@ -96,8 +106,10 @@ def test_rerun_options_parse_in_any_order():
 
 def test_rerun_bad_mode_or_url_is_one_line(tmp_path, capsys):
     scn = str(short_scenario(tmp_path))
-    assert cli.main(["run", scn, "--rerun", "save", "--rerun-url", "rerun+http://h:1/proxy",
-                     "--out", str(tmp_path / "o")]) == 2
+    assert (
+        cli.main(["run", scn, "--rerun", "save", "--rerun-url", "rerun+http://h:1/proxy", "--out", str(tmp_path / "o")])
+        == 2
+    )
     assert capsys.readouterr().err.strip() == "auvform: error: --rerun save takes no URL, got 'rerun+http://h:1/proxy'"
     assert cli.main(["run", scn, "--rerun-url", "http://h:1", "--out", str(tmp_path / "o")]) == 2
     assert "expected a URL starting with rerun://" in capsys.readouterr().err
@@ -132,8 +144,9 @@ def test_progress_bar_has_an_eta_and_interrupted_gets_its_own_line(tmp_path):
     # On a terminal (a pty), 100 s of paper case 1 shows the tqdm bar; Ctrl-C (SIGINT) then ends it.
     pid, fd = pty.fork()
     if pid == 0:  # the child: the real command on the pty
-        os.execv(sys.executable, [sys.executable, "-m", "auvform_mj", "run", "paper_case1",
-                                  "--out", str(tmp_path / "out")])
+        os.execv(
+            sys.executable, [sys.executable, "-m", "auvform_mj", "run", "paper_case1", "--out", str(tmp_path / "out")]
+        )
     buf = bytearray()
     try:
         assert _read_until(fd, b" left]", buf, 60.0), bytes(buf)
@@ -171,17 +184,18 @@ def test_diverged_is_1_and_names_time_and_vehicle_without_numpy_warnings(tmp_pat
     proc = auvform("run", str(scn), "--out", str(tmp_path / "out"))
     assert proc.returncode == 1
     lines = proc.stderr.strip().splitlines()
-    assert len(lines) == 1 and re.match(r"auvform: diverged at t = \d+\.\d{3} s: .* \(vehicle auv1\); run stopped",
-                                        lines[0]), proc.stderr
+    assert len(lines) == 1 and re.match(
+        r"auvform: diverged at t = \d+\.\d{3} s: .* \(vehicle auv1\); run stopped", lines[0]
+    ), proc.stderr
     assert runfolder.read_metrics(tmp_path / "out")["diverged"]["vehicle"] == "auv1"
 
 
 # ------------------------------------------------------------------ help, list
 def test_run_help_groups_the_video_options():
     text = auvform("run", "--help").stdout
-    group = text[text.index("video (with --video):"):]
+    group = text[text.index("video (with --video):") :]
     for opt in ("--fps", "--size", "--camera", "--start", "--end"):
-        assert opt in group and opt not in text[text.index("options:"):text.index("video (with --video):")], opt
+        assert opt in group and opt not in text[text.index("options:") : text.index("video (with --video):")], opt
 
 
 def test_list_descriptions_are_distinct():

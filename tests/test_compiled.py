@@ -41,9 +41,11 @@ from auvform_mj.sim.recording import SERIES  # noqa: E402
 from auvform_mj.sim.simulate import simulate, simulate_many  # noqa: E402
 
 # Fault onsets inside the short runs (the shipped ones are at 20-30 s).
-FAULTS = [{"after": 0.4, "channel": "surge", "effectiveness": 1.2},
-          {"after": 0.75, "channel": "sway", "effectiveness": 1.15, "bias": 3.0},
-          {"after": 0.2, "channel": "yaw", "effectiveness": 0.9}]
+FAULTS = [
+    {"after": 0.4, "channel": "surge", "effectiveness": 1.2},
+    {"after": 0.75, "channel": "sway", "effectiveness": 1.15, "bias": 3.0},
+    {"after": 0.2, "channel": "yaw", "effectiveness": 0.9},
+]
 
 
 def load(name: str, duration: float = 1.2, **overrides):
@@ -98,16 +100,21 @@ def test_sensor_noise_matches():
 
 
 def test_a_held_velocity_and_a_control_period_match():
-    scn = load("paper_case1", 1.0, **NOISE, **{"sensors.velocity_rate": 50.0, "scenario.control_every": 2,
-                                                 "observer.kind": "accel_free"})
+    scn = load(
+        "paper_case1",
+        1.0,
+        **NOISE,
+        **{"sensors.velocity_rate": 50.0, "scenario.control_every": 2, "observer.kind": "accel_free"},
+    )
     a, b = both(scn)
     assert_same_run(a, b)
     held = b.series["eta_dot_sensed"][:, 0, 0]
     assert np.count_nonzero(np.diff(held)) < 0.6 * len(held)  # 50 Hz sensing, 100 Hz samples: held in between
 
 
-@pytest.mark.parametrize("controller,observer", [("pd", "none"), ("smc", "accel_free"), ("ntsm", "paper"),
-                                                 ("nfftsm", "accel_free")])
+@pytest.mark.parametrize(
+    "controller,observer", [("pd", "none"), ("smc", "accel_free"), ("ntsm", "paper"), ("nfftsm", "accel_free")]
+)
 def test_baseline_laws_match(controller, observer):
     scn = load("paper_case2", 1.0, **{"controller.kind": controller, "observer.kind": observer})
     assert_same_run(*both(scn))
@@ -184,9 +191,13 @@ def test_sinks_and_progress_see_what_the_numpy_loop_shows():
 
 #: The follower's place is 4 m behind the leader but it starts 3 m ahead: it runs through the leader
 #: (tests/test_hulls.py's crash).
-CRASH = {"scenario": {"name": "crash", "duration": 3.0},
-         "vehicles": [{"name": "lead", "role": "leader"},
-                      {"name": "f", "role": "follower", "offset": [-4.0, 0.0], "eta0": [3.0, 0.0, 2.5]}]}
+CRASH = {
+    "scenario": {"name": "crash", "duration": 3.0},
+    "vehicles": [
+        {"name": "lead", "role": "leader"},
+        {"name": "f", "role": "follower", "offset": [-4.0, 0.0], "eta0": [3.0, 0.0, 2.5]},
+    ],
+}
 
 
 def test_hull_contacts_clearance_and_peak_acceleration_match():
@@ -203,16 +214,17 @@ def test_hull_contacts_clearance_and_peak_acceleration_match():
     np.testing.assert_array_equal(c[:, :4], d[:, :4])  # the same steps and pairs
     for key in a.series:
         y = b.series[key]
-        np.testing.assert_allclose(a.series[key], y, rtol=0, atol=1e-6 * (1 + np.abs(y).max(initial=0.0)),
-                                   err_msg=key)
+        np.testing.assert_allclose(a.series[key], y, rtol=0, atol=1e-6 * (1 + np.abs(y).max(initial=0.0)), err_msg=key)
 
 
 def test_batched_sinks_see_their_own_run():
     scns = variants(0.05)[:3]
     seen = {e: {i: [] for i in range(3)} for e in ("compiled", "python")}
     for engine in seen:
+
         def sinks_for(i, scn, engine=engine):
             return [lambda j, t, sample, i=i: seen[engine][i].append((j, t, sample["eta"].copy()))]
+
         simulate_many(scns, sinks=sinks_for, engine=engine)
     for i in range(3):
         a, b = seen["compiled"][i], seen["python"][i]
@@ -346,8 +358,14 @@ def test_bit_identical_without_numpy_simd(tmp_path):
     env = dict(os.environ, NPY_DISABLE_CPU_FEATURES=" ".join(off))
     script = tmp_path / "bit_exact.py"
     script.write_text(BIT_EXACT)
-    done = subprocess.run([sys.executable, str(script), str(ROOT / "tests")], env=env, capture_output=True, text=True,
-                          cwd=ROOT, timeout=600)
+    done = subprocess.run(
+        [sys.executable, str(script), str(ROOT / "tests")],
+        env=env,
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        timeout=600,
+    )
     assert done.returncode == 0, done.stderr[-2000:]
     differing = json.loads(done.stdout.strip().splitlines()[-1])
     assert differing and all(v == [] for v in differing.values()), differing

@@ -36,9 +36,10 @@ def test_u1_cancels_the_exact_surface_derivative(x10, w):
     g = lambda s: sliding_surface(CTL, x1(s), x2(s)) - x2(s)  # noqa: E731
     g_dot = (g(t + h) - g(t - h)) / (2 * h)
     u1 = -g_dot
-    u2_expected = -(CTL.lambda5 * np.abs(S) ** np.where(np.abs(S) > 1, 1 + 35 / 33, 1.0) * np.sign(S)
-                    + CTL.lambda6 * np.abs(S) ** 0.6 * np.sign(S)) / (
-        CTL.a3 + (1 - CTL.a3) * np.exp(-CTL.b3 * np.abs(S) ** np.where(np.abs(S) >= 1, 2.0, 1.0)))
+    u2_expected = -(
+        CTL.lambda5 * np.abs(S) ** np.where(np.abs(S) > 1, 1 + 35 / 33, 1.0) * np.sign(S)
+        + CTL.lambda6 * np.abs(S) ** 0.6 * np.sign(S)
+    ) / (CTL.a3 + (1 - CTL.a3) * np.exp(-CTL.b3 * np.abs(S) ** np.where(np.abs(S) >= 1, 2.0, 1.0)))
     np.testing.assert_allclose(u - u1, u2_expected, rtol=1e-5, atol=1e-6 * np.max(np.abs(u)))
 
 

@@ -51,8 +51,9 @@ def test_series_are_finite_and_named(runs):
     assert run.names == tuple(v.name for v in scn.vehicles) and run.roles == tuple(v.role for v in scn.vehicles)
     assert run.roles.count("leader") == 1
     assert set(af.SERIES) <= set(run.series)  # every per-vehicle series; hull and link records beside them
-    np.testing.assert_allclose(run.t, np.arange(samples) * scn.output.log_every * scn.scenario.timestep,
-                               rtol=0, atol=1e-12)
+    np.testing.assert_allclose(
+        run.t, np.arange(samples) * scn.output.log_every * scn.scenario.timestep, rtol=0, atol=1e-12
+    )
     for key in af.SERIES:
         x = run.series[key]
         assert x.shape == (samples, n, 3), key

@@ -95,8 +95,11 @@ def test_held_dvl_diverges_the_paper_observer_but_not_the_accel_free_one(tmp_pat
         scn = with_("paper_case2", 3.0, **{"sensors.velocity_rate": 10.0, "observer.kind": kind})
         path = tmp_path / f"{kind}.toml"
         path.write_text(scn.to_toml())
-        proc = subprocess.run([sys.executable, "-m", "auvform_mj.cli", "run", str(path), "--out", str(tmp_path / kind)],
-                              capture_output=True, text=True)
+        proc = subprocess.run(
+            [sys.executable, "-m", "auvform_mj.cli", "run", str(path), "--out", str(tmp_path / kind)],
+            capture_output=True,
+            text=True,
+        )
         met = json.loads((tmp_path / kind / "metrics.json").read_text())
         if kind == "paper":
             assert proc.returncode == 1 and "diverged at t = " in proc.stderr and "Traceback" not in proc.stderr
@@ -156,8 +159,9 @@ def test_slower_control_rate_holds_the_command(monkeypatch):
     # the wrench delivered at the sample's step, less the bias (E = 1 before the faults).
     k = np.rint(run.t / H).astype(int)
     np.testing.assert_array_equal(run.series["tau_applied"], np.array(delivered)[k])
-    np.testing.assert_allclose(run.series["tau_cmd"] + np.array([0.3, 0.4, 0.2]), np.array(delivered)[k],
-                               rtol=1e-15, atol=1e-12)
+    np.testing.assert_allclose(
+        run.series["tau_cmd"] + np.array([0.3, 0.4, 0.2]), np.array(delivered)[k], rtol=1e-15, atol=1e-12
+    )
 
 
 def test_slower_control_rate_still_tracks_and_log_every_must_fit():

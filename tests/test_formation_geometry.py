@@ -74,8 +74,10 @@ def _circle_doc(frame):
         "scenario": {"name": "turning", "duration": 2.0},
         "leader_path": {"x": [{"cos": 15.0, "omega": 0.05}], "y": [{"sin": 15.0, "omega": 0.05}], "heading": "course"},
         "formation": {"frame": frame},
-        "vehicles": [{"name": "lead", "role": "leader"},
-                     {"name": "f", "role": "follower", "offset": [-r_eq, 0.0]}],  # at the APF equilibrium
+        "vehicles": [
+            {"name": "lead", "role": "leader"},
+            {"name": "f", "role": "follower", "offset": [-r_eq, 0.0]},
+        ],  # at the APF equilibrium
     }
 
 

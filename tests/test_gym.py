@@ -102,8 +102,9 @@ def test_observation_and_reward_definitions_on_one_step():
     eta = run.series["eta"][j]
     d = eta[0] - eta[2]
     cl, sl = np.cos(eta[2, 2]), np.sin(eta[2, 2])
-    np.testing.assert_allclose(obs[6:9], [cl * d[0] + sl * d[1], -sl * d[0] + cl * d[1], wrap_angle(d[2])],
-                               rtol=0, atol=1e-12)
+    np.testing.assert_allclose(
+        obs[6:9], [cl * d[0] + sl * d[1], -sl * d[0] + cl * d[1], wrap_angle(d[2])], rtol=0, atol=1e-12
+    )
 
 
 def test_action_is_scaled_held_and_passes_the_faults():

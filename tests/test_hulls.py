@@ -63,6 +63,7 @@ def capsule(tmp_path_factory):
 
 def _segment_distance_2d(p0, p1, q0, q1):
     """Distance between two planar segments: 0 if they cross, else the least endpoint-to-segment distance."""
+
     def point_seg(x, a, b):
         ab = b - a
         s = np.clip(np.dot(x - a, ab) / np.dot(ab, ab), 0.0, 1.0)
@@ -84,13 +85,16 @@ def _axis(pose):
     return np.array([x, y]) - u, np.array([x, y]) + u
 
 
-@pytest.mark.parametrize("pose_b", [
-    (0.0, 1.0, 0.0),        # side by side, parallel: 1 - 2 r
-    (2.5, 0.0, 0.0),        # nose to tail in line: 2.5 - 2 half - 2 r
-    (1.5, 1.5, np.pi / 2),  # T-shape, B's end towards A's side
-    (2.0, -0.9, 0.7),       # skewed
-    (-1.3, 0.6, -2.4),
-])
+@pytest.mark.parametrize(
+    "pose_b",
+    [
+        (0.0, 1.0, 0.0),  # side by side, parallel: 1 - 2 r
+        (2.5, 0.0, 0.0),  # nose to tail in line: 2.5 - 2 half - 2 r
+        (1.5, 1.5, np.pi / 2),  # T-shape, B's end towards A's side
+        (2.0, -0.9, 0.7),  # skewed
+        (-1.3, 0.6, -2.4),
+    ],
+)
 def test_clearance_is_the_analytic_capsule_distance(capsule, pose_b):
     model = load_vehicle_model(capsule)
     plant = FormationPlant([VehicleSpec("a", model), VehicleSpec("b", model)])
@@ -122,8 +126,11 @@ def test_pruned_clearance_equals_the_brute_force_minimum_over_every_geom_pair():
 
 def test_formations_of_a_batch_never_touch(capsule):
     model = load_vehicle_model(capsule)
-    specs = [VehicleSpec("a", model, collision_group=0), VehicleSpec("b", model, collision_group=1),
-             VehicleSpec("c", model, collision_group=1)]
+    specs = [
+        VehicleSpec("a", model, collision_group=0),
+        VehicleSpec("b", model, collision_group=1),
+        VehicleSpec("c", model, collision_group=1),
+    ]
     plant = FormationPlant(specs)
     assert plant.hulls.pairs.tolist() == [[1, 2]]
     plant.set_state(np.array([[0.0, 0.0, 0.0], [0.0, 0.1, 0.0], [5.0, 0.0, 0.0]]), np.zeros((3, 3)))
@@ -164,9 +171,13 @@ def test_contacts_on_a_collision_course_are_one_event_with_the_momentum_exchange
 @pytest.fixture(scope="module")
 def crash():
     """The follower's place is 4 m behind the leader (x = -4) but it starts 3 m ahead: it runs through the leader."""
-    doc = {"scenario": {"name": "crash", "duration": 3.0},
-           "vehicles": [{"name": "lead", "role": "leader"},
-                        {"name": "f", "role": "follower", "offset": [-4.0, 0.0], "eta0": [3.0, 0.0, 2.5]}]}
+    doc = {
+        "scenario": {"name": "crash", "duration": 3.0},
+        "vehicles": [
+            {"name": "lead", "role": "leader"},
+            {"name": "f", "role": "follower", "offset": [-4.0, 0.0], "eta0": [3.0, 0.0, 2.5]},
+        ],
+    }
     return simulate(load(doc))
 
 
@@ -181,12 +192,14 @@ def test_a_closed_loop_collision_is_in_metrics_and_raises_contact_warnings(crash
 
 def _legacy_build_spec(original):
     """The plant as it was before hull contacts: contacts disabled, no geom collides."""
+
     def build(*args, **kwargs):
         spec = original(*args, **kwargs)
         spec.option.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_CONTACT)
         for g in spec.geoms:
             g.contype = g.conaffinity = 0
         return spec
+
     return build
 
 

@@ -128,8 +128,9 @@ def test_constant_acceleration_errs_by_the_taylor_remainder_only():
 
 def test_delays_round_to_the_nearest_control_step_halves_up():
     P = 0.001
-    np.testing.assert_array_equal(delay_steps(np.array([0.0, 0.00049, 0.0005, 0.0015, 0.3, 0.5]), P),
-                                  [0, 0, 1, 2, 300, 500])
+    np.testing.assert_array_equal(
+        delay_steps(np.array([0.0, 0.00049, 0.0005, 0.0015, 0.3, 0.5]), P), [0, 0, 1, 2, 300, 500]
+    )
 
 
 def test_jitter_delays_lie_within_latency_and_latency_plus_jitter():
@@ -226,20 +227,41 @@ def test_state_content_carries_the_leaders_actual_pose():
     lead = np.array([path.evaluate(t, 0)[0] for t in ideal.t])
     delta = ideal.series["eta_d"][:, :2, :2] - lead[:, None, :2]
     # Every step, no delay: a follower's desired pose is the leader's true (= sensed) pose plus its offset.
-    np.testing.assert_allclose(state.series["eta_d"][:, :2, :2], state.series["eta"][:, 2:3, :2] + delta,
-                               rtol=0, atol=1e-12)
+    np.testing.assert_allclose(
+        state.series["eta_d"][:, :2, :2], state.series["eta"][:, 2:3, :2] + delta, rtol=0, atol=1e-12
+    )
     assert np.abs(state.series["eta"][:, 2] - lead).max() > 1e-7  # the leader does not sit on its path
 
 
 def test_batched_links_equal_single_runs():
     base = load("paper_case1", {"scenario.duration": 1.5})
-    scns = [base.with_overrides({"communication": c, "scenario.seed": s}) for c, s in (
-        ({"rate": 10.0, "latency": 0.05, "loss": 0.3}, 1),
-        ({"rate": 20.0, "latency": 0.12, "jitter": 0.04, "bursts": {"mean_burst": 3.0, "mean_gap": 5.0},
-          "predict": "constant_velocity"}, 2),
-        ({"links": [{"from": "auv3", "to": "auv1", "loss": 0.5}, {"from": "auv1", "to": "auv2", "latency": 0.1}],
-          "content": "state", "predict": "constant_acceleration"}, 3),
-    )]
+    scns = [
+        base.with_overrides({"communication": c, "scenario.seed": s})
+        for c, s in (
+            ({"rate": 10.0, "latency": 0.05, "loss": 0.3}, 1),
+            (
+                {
+                    "rate": 20.0,
+                    "latency": 0.12,
+                    "jitter": 0.04,
+                    "bursts": {"mean_burst": 3.0, "mean_gap": 5.0},
+                    "predict": "constant_velocity",
+                },
+                2,
+            ),
+            (
+                {
+                    "links": [
+                        {"from": "auv3", "to": "auv1", "loss": 0.5},
+                        {"from": "auv1", "to": "auv2", "latency": 0.1},
+                    ],
+                    "content": "state",
+                    "predict": "constant_acceleration",
+                },
+                3,
+            ),
+        )
+    ]
     runs = simulate_many(scns)
     for scn, run in zip(scns, runs):
         alone = simulate(scn)
@@ -269,25 +291,37 @@ def test_link_metrics_and_the_case_file():
 
 
 # ------------------------------------------------------------------ validation
-@pytest.mark.parametrize("comm, message", [
-    ({"rate": 0.3}, "communication.rate = 0.3: its period must be a whole number of control periods"),
-    ({"loss": 1.2}, "communication.loss = 1.2: must lie in [0, 1]"),
-    ({"latency": -0.1}, "communication.latency = -0.1: must be >= 0"),
-    ({"predict": "linear"}, "communication.predict = 'linear': must be one of 'hold'"),
-    ({"content": "all"}, "communication.content = 'all': must be one of 'reference', 'state'"),
-    ({"loss": 0.1, "bursts": {"mean_burst": 2.0, "mean_gap": 4.0}}, "communication.loss = 0.1: give either"),
-    ({"bursts": {"mean_burst": 0.5, "mean_gap": 4.0}}, "communication.bursts.mean_burst = 0.5: must be >= 1"),
-    ({"bursts": {"mean_gap": 4.0}}, "communication.bursts.mean_burst: missing required key"),
-    ({"links": [{"from": "auv3", "to": "auv3"}]}, "communication.links[0].to = 'auv3': the leader receives nothing"),
-    ({"links": [{"from": "auv9", "to": "auv1"}]}, "communication.links[0].from = 'auv9': no such vehicle"),
-    ({"links": [{"from": "auv3", "to": "auv1"}]},
-     "communication.links = ['auv3->auv1']: follower 'auv2' is on no chain"),
-    ({"links": [{"from": "auv3", "to": "auv1"}, {"from": "auv2", "to": "auv1"}, {"from": "auv3", "to": "auv1"}]},
-     "communication.links[2].to = 'auv1': duplicate link from 'auv3'"),
-    ({"links": [{"from": "auv3", "to": "auv1", "rate": 0.7}, {"from": "auv3", "to": "auv2"}]},
-     "communication.links[0].rate = 0.7: its period"),
-    ({"lag": 1.0}, "communication.lag = 1.0: unknown key"),
-])
+@pytest.mark.parametrize(
+    "comm, message",
+    [
+        ({"rate": 0.3}, "communication.rate = 0.3: its period must be a whole number of control periods"),
+        ({"loss": 1.2}, "communication.loss = 1.2: must lie in [0, 1]"),
+        ({"latency": -0.1}, "communication.latency = -0.1: must be >= 0"),
+        ({"predict": "linear"}, "communication.predict = 'linear': must be one of 'hold'"),
+        ({"content": "all"}, "communication.content = 'all': must be one of 'reference', 'state'"),
+        ({"loss": 0.1, "bursts": {"mean_burst": 2.0, "mean_gap": 4.0}}, "communication.loss = 0.1: give either"),
+        ({"bursts": {"mean_burst": 0.5, "mean_gap": 4.0}}, "communication.bursts.mean_burst = 0.5: must be >= 1"),
+        ({"bursts": {"mean_gap": 4.0}}, "communication.bursts.mean_burst: missing required key"),
+        (
+            {"links": [{"from": "auv3", "to": "auv3"}]},
+            "communication.links[0].to = 'auv3': the leader receives nothing",
+        ),
+        ({"links": [{"from": "auv9", "to": "auv1"}]}, "communication.links[0].from = 'auv9': no such vehicle"),
+        (
+            {"links": [{"from": "auv3", "to": "auv1"}]},
+            "communication.links = ['auv3->auv1']: follower 'auv2' is on no chain",
+        ),
+        (
+            {"links": [{"from": "auv3", "to": "auv1"}, {"from": "auv2", "to": "auv1"}, {"from": "auv3", "to": "auv1"}]},
+            "communication.links[2].to = 'auv1': duplicate link from 'auv3'",
+        ),
+        (
+            {"links": [{"from": "auv3", "to": "auv1", "rate": 0.7}, {"from": "auv3", "to": "auv2"}]},
+            "communication.links[0].rate = 0.7: its period",
+        ),
+        ({"lag": 1.0}, "communication.lag = 1.0: unknown key"),
+    ],
+)
 def test_bad_communication_input_is_one_line_naming_the_key(comm, message):
     with pytest.raises(ScenarioError) as err:
         load("paper_case1", {"communication": comm})
@@ -295,9 +329,17 @@ def test_bad_communication_input_is_one_line_naming_the_key(comm, message):
 
 
 def test_per_link_values_override_the_table_and_follow_it_otherwise():
-    scn = load("paper_case1", {"communication": {
-        "rate": 2.0, "latency": 0.5, "bursts": {"mean_burst": 2.0, "mean_gap": 6.0},
-        "links": [{"from": "auv3", "to": "auv1", "latency": 1.0, "loss": 0.2}, {"from": "auv3", "to": "auv2"}]}})
+    scn = load(
+        "paper_case1",
+        {
+            "communication": {
+                "rate": 2.0,
+                "latency": 0.5,
+                "bursts": {"mean_burst": 2.0, "mean_gap": 6.0},
+                "links": [{"from": "auv3", "to": "auv1", "latency": 1.0, "loss": 0.2}, {"from": "auv3", "to": "auv2"}],
+            }
+        },
+    )
     a, b = scn.communication.links
     assert (a.rate, a.latency, a.loss, a.bursts) == (2.0, 1.0, 0.2, None)
     assert (b.rate, b.latency, b.loss, b.bursts.mean_burst, b.bursts.loss_rate) == (2.0, 0.5, 0.0, 2.0, 0.25)
@@ -354,8 +396,12 @@ def test_sweep_rows_carry_the_link_columns_and_the_report_draws_them(tmp_path):
     from auvform_mj.sweeps import report, sweep
 
     base = load("paper_case1_link", {"scenario.duration": 1.5}).to_dict()
-    out, summary = sweep.sweep(base, grid=["communication.predict=hold,constant_velocity",
-                                           "communication.latency=0.0,0.3"], out=tmp_path / "sw", backend="serial")
+    out, summary = sweep.sweep(
+        base,
+        grid=["communication.predict=hold,constant_velocity", "communication.latency=0.0,0.3"],
+        out=tmp_path / "sw",
+        backend="serial",
+    )
     rows = sweep.read_rows(out)
     assert summary["counts"]["completed"] == 4
     for r in rows:
@@ -363,10 +409,17 @@ def test_sweep_rows_carry_the_link_columns_and_the_report_draws_them(tmp_path):
         for key in sweep.LINK_COLUMNS:
             # The batched engine's row equals the sample run alone (as tests/test_batch.py: to 1e-9).
             assert r[f"auv1.{key}"] == pytest.approx(alone.metrics["vehicles"]["auv1"][key], abs=1e-9), key
-    paths, _ = report.report(out, x="communication.latency", group="communication.predict",
-                             y=["formation_error_rms_m", "link_age_mean_s"], facet="communication.predict")
-    assert {p.name for p in paths} >= {"formation_error_rms_m_vs_communication_latency.png",
-                                       "link_age_mean_s_vs_communication_latency.png"}
+    paths, _ = report.report(
+        out,
+        x="communication.latency",
+        group="communication.predict",
+        y=["formation_error_rms_m", "link_age_mean_s"],
+        facet="communication.predict",
+    )
+    assert {p.name for p in paths} >= {
+        "formation_error_rms_m_vs_communication_latency.png",
+        "link_age_mean_s_vs_communication_latency.png",
+    }
     with pytest.raises(report.ReportError, match="--y bogus: not a per-follower column"):
         report.report(out, y=["bogus"])
 

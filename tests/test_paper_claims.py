@@ -58,7 +58,7 @@ def test_apf_radial_error_decays_at_the_linearised_rate():
     # Near r* the radial error decays at lambda = b exp(-r*^2/c) (2 r*^2/c - 1) = 0.2046 /s
     # (the radial eigenvalue of apf_jacobian there). Between 50 and 100 s the error is <= 1e-4 m,
     # so the quadratic term changes the rate by ~1e-4 relative; Euler at h shifts it by lambda h / 2 = 1e-4.
-    lam = APF.b * math.exp(-SPACING**2 / APF.c) * (2 * SPACING**2 / APF.c - 1)
+    lam = APF.b * math.exp(-(SPACING**2) / APF.c) * (2 * SPACING**2 / APF.c - 1)
     e = np.array([[-0.8, 0.6]]) * SPACING
     radial = e[0] / SPACING
     assert radial @ apf_jacobian(e, APF)[0, :, 0, :] @ radial == pytest.approx(lam, rel=1e-9)

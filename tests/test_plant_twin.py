@@ -56,8 +56,11 @@ def forces(t, scale):
 
 @pytest.mark.parametrize(
     "model, scale, current",
-    [("default_auv", 1.0, (0.0, 0.0)), ("remus100_virtual_sway", 0.05, (0.0, 0.0)),
-     ("remus100_virtual_sway", 0.05, (0.3, -0.2))],
+    [
+        ("default_auv", 1.0, (0.0, 0.0)),
+        ("remus100_virtual_sway", 0.05, (0.0, 0.0)),
+        ("remus100_virtual_sway", 0.05, (0.3, -0.2)),
+    ],
 )
 def test_mujoco_plant_matches_numpy_twin(model, scale, current):
     h, steps = 0.001, 10_000
@@ -82,8 +85,9 @@ def test_mujoco_plant_matches_numpy_twin(model, scale, current):
     assert np.max(np.abs(qd[0] - eta_dot)) < 1e-9
 
 
-@pytest.mark.parametrize("model, axis", [("remus100_virtual_sway", 1), ("remus100_virtual_sway", 2), ("default_auv", 1),
-                                         ("default_auv", 2)])
+@pytest.mark.parametrize(
+    "model, axis", [("remus100_virtual_sway", 1), ("remus100_virtual_sway", 2), ("default_auv", 1), ("default_auv", 2)]
+)
 def test_lagged_added_mass_diverges_in_mujoco_where_added_exceeds_rigid(model, axis):
     """Why docs/model.md §10 solves for nu' exactly: REMUS's sway (35.5 > 30.48 kg) and yaw
     (4.88 > 3.45 kg m^2) added inertia exceed the rigid one.

@@ -12,9 +12,13 @@ BOUNDS = {"T0": 0.25, "T1": 0.25, "T2": 0.25, "T": 0.5}
 
 
 def scenario(**warnings):
-    doc = {"scenario": {"name": "w", "duration": 1.0},
-           "vehicles": [{"name": "lead", "role": "leader"},
-                        {"name": "f", "role": "follower", "offset": [-4.0, 0.0], "thrust_limit": [100.0, 100.0, 50.0]}]}
+    doc = {
+        "scenario": {"name": "w", "duration": 1.0},
+        "vehicles": [
+            {"name": "lead", "role": "leader"},
+            {"name": "f", "role": "follower", "offset": [-4.0, 0.0], "thrust_limit": [100.0, 100.0, 50.0]},
+        ],
+    }
     if warnings:
         doc["warnings"] = warnings
     return load(doc)
@@ -25,10 +29,16 @@ def quiet_run():
     nu = np.zeros((T, 2, 3))
     nu[:, :, 0] = 0.5
     return {
-        "t": np.linspace(0.0, 1.0, T), "names": np.array(["lead", "f"]), "roles": np.array(["leader", "follower"]),
-        "x1": np.zeros((T, 2, 3)), "nu": nu, "tau_applied": np.full((T, 2, 3), 10.0),
-        "hull_pairs": np.array([[0, 1]]), "hull_clearance": np.full((T, 1), 3.0),
-        "contacts": np.zeros((0, 7)), "peak_acceleration": np.array([[1.0, 0.0], [2.0, 0.1]]),
+        "t": np.linspace(0.0, 1.0, T),
+        "names": np.array(["lead", "f"]),
+        "roles": np.array(["leader", "follower"]),
+        "x1": np.zeros((T, 2, 3)),
+        "nu": nu,
+        "tau_applied": np.full((T, 2, 3), 10.0),
+        "hull_pairs": np.array([[0, 1]]),
+        "hull_clearance": np.full((T, 1), 3.0),
+        "contacts": np.zeros((0, 7)),
+        "peak_acceleration": np.array([[1.0, 0.0], [2.0, 0.1]]),
     }
 
 
@@ -55,8 +65,10 @@ def test_hull_contact_one_warning_per_event():
     a = quiet_run()
     a["contacts"] = np.array([[0.2, 0.3, 0, 1, 5.0, 100.0, 0.01], [0.6, 0.61, 0, 1, 1.0, 10.0, 0.001]])
     ws = plausibility.check(a, scenario(), BOUNDS)
-    assert [(w["code"], w["vehicle"], w["t"]) for w in ws] == [("hull_contact", "lead-f", 0.2),
-                                                                ("hull_contact", "lead-f", 0.6)]
+    assert [(w["code"], w["vehicle"], w["t"]) for w in ws] == [
+        ("hull_contact", "lead-f", 0.2),
+        ("hull_contact", "lead-f", 0.6),
+    ]
 
 
 def test_hull_clearance_below_its_threshold_at_the_closest_sample():

@@ -114,8 +114,12 @@ EVENTS = {
 
 def _fault_lines(fig) -> set[float]:
     """x of every fault-onset mark on the figure's data axes."""
-    return {round(float(line.get_xdata()[0]), 9) for ax in fig.axes for line in ax.get_lines()
-            if line.get_gid() == plots.FAULT_GID}
+    return {
+        round(float(line.get_xdata()[0]), 9)
+        for ax in fig.axes
+        for line in ax.get_lines()
+        if line.get_gid() == plots.FAULT_GID
+    }
 
 
 def _strip_texts(fig) -> list:
@@ -132,11 +136,16 @@ def test_fault_markers_are_per_vehicle(runs):
     for i, name in ((i1, "auv1"), (i2, "auv2")):
         fig = plots.draw_disturbance(run, i)
         assert _fault_lines(fig) == {round(on[name], 9)}, name
-        assert [t.get_text().strip() for t in _strip_texts(fig)] == [faults.fault_onsets(
-            run.scenario.vehicles, run.timestep, vehicle=name)[0][1]]
+        assert [t.get_text().strip() for t in _strip_texts(fig)] == [
+            faults.fault_onsets(run.scenario.vehicles, run.timestep, vehicle=name)[0][1]
+        ]
         plt.close(fig)
-    for fig in (plots.draw_errors(run, "x1"), plots.draw_controls(run), plots.draw_distances(run),
-                plots.draw_sliding(run)):
+    for fig in (
+        plots.draw_errors(run, "x1"),
+        plots.draw_controls(run),
+        plots.draw_distances(run),
+        plots.draw_sliding(run),
+    ):
         assert _fault_lines(fig) == {round(on["auv1"], 9), round(on["auv2"], 9)}
         labels = sorted(t.get_text().strip() for t in _strip_texts(fig))
         assert labels == ["auv1: yaw e=0.9", "auv2: sway bias=5"]  # named: not every shown vehicle has it
@@ -151,9 +160,16 @@ def test_fault_markers_are_per_vehicle(runs):
 def test_fault_labels_sit_in_a_strip_clear_of_each_other_and_of_the_curves(runs):
     """Crowded onsets (0.50, 0.55, 0.60 s on a 2 s axis): the labels are in the strip above
     the axes (no label on a data axes) and no two of their boxes overlap."""
-    run = _with_events(plots.load_run(runs[0]), {n: [{"after": a, "channel": c, "effectiveness": 1.1}
-                                                     for a, c in ((0.5, "yaw"), (0.55, "sway"), (0.6, "surge"))]
-                                                 for n in ("auv1", "auv2", "auv3")})
+    run = _with_events(
+        plots.load_run(runs[0]),
+        {
+            n: [
+                {"after": a, "channel": c, "effectiveness": 1.1}
+                for a, c in ((0.5, "yaw"), (0.55, "sway"), (0.6, "surge"))
+            ]
+            for n in ("auv1", "auv2", "auv3")
+        },
+    )
     fig = plots.draw_errors(run, "x1")
     fig.canvas.draw()
     data_axes = [ax for ax in fig.axes if ax.axison]
@@ -172,12 +188,14 @@ def test_fault_labels_sit_in_a_strip_clear_of_each_other_and_of_the_curves(runs)
 def _synthetic(t: np.ndarray, x1: np.ndarray, tol: float = 0.01) -> plots.Run:
     """A one-follower run with the given ``x1`` (T, 2, 3), for the window and floor tests."""
     n = len(t)
-    series = {k: np.zeros((n, 2, 3)) for k in ("eta", "eta_d", "x2", "s", "d_hat", "d_true", "tau_cmd",
-                                               "tau_applied")}
+    series = {k: np.zeros((n, 2, 3)) for k in ("eta", "eta_d", "x2", "s", "d_hat", "d_true", "tau_cmd", "tau_applied")}
     series["x1"] = x1
     # Only what the figures read of a scenario: the tolerance, the timestep and the (empty) fault timeline.
-    scn = SimpleNamespace(output=SimpleNamespace(settle_tol=tol), scenario=SimpleNamespace(timestep=0.001),
-                          vehicles=[SimpleNamespace(name=n_, faults=SimpleNamespace(events=())) for n_ in ("f", "L")])
+    scn = SimpleNamespace(
+        output=SimpleNamespace(settle_tol=tol),
+        scenario=SimpleNamespace(timestep=0.001),
+        vehicles=[SimpleNamespace(name=n_, faults=SimpleNamespace(events=())) for n_ in ("f", "L")],
+    )
     return plots.Run(Path("."), "synthetic", scn, t, series, ["f", "L"], ["follower", "leader"])
 
 
@@ -205,8 +223,10 @@ def test_log_panels_mark_the_display_floor_only_where_values_hit_it():
     x1[:, 0, 2] = 1e-6
     fig = plots.draw_errors(_synthetic(t, x1), "x1")
     log_axes = [ax for ax in fig.axes if ax.axison and ax.get_yscale() == "log"]
-    marked = [any(line.get_ydata()[0] == plots.LOG_FLOOR for line in ax.get_lines() if len(line.get_ydata()) == 2)
-              for ax in log_axes]
+    marked = [
+        any(line.get_ydata()[0] == plots.LOG_FLOOR for line in ax.get_lines() if len(line.get_ydata()) == 2)
+        for ax in log_axes
+    ]
     assert marked == [False, True, False]
     assert log_axes[1].get_ylim()[0] < plots.LOG_FLOOR  # the band below the floor is in view
     assert any("display floor" in txt.get_text() for txt in log_axes[1].texts)

@@ -21,7 +21,7 @@ RNG = np.random.default_rng(7)
 
 def test_sig_values_and_oddness():
     x = np.array([-8.0, -0.25, 0.0, 0.25, 8.0])
-    np.testing.assert_allclose(sig(x, 1 / 3), [-2.0, -0.25 ** (1 / 3), 0.0, 0.25 ** (1 / 3), 2.0], rtol=1e-15)
+    np.testing.assert_allclose(sig(x, 1 / 3), [-2.0, -(0.25 ** (1 / 3)), 0.0, 0.25 ** (1 / 3), 2.0], rtol=1e-15)
     y = RNG.normal(size=100) * 5
     np.testing.assert_array_equal(sig(-y, 0.6), -sig(y, 0.6))
     np.testing.assert_allclose(sig(y, 1.0), y, rtol=0, atol=0)

@@ -92,8 +92,9 @@ def test_rotation_is_orthogonal_and_rotate_t_inverts_rotate(psi, v):
     np.testing.assert_allclose(w, v @ R.T, rtol=0, atol=8 * EPS * np.abs(v).max())
     np.testing.assert_allclose(rotate_t(psis, w), v, rtol=0, atol=8 * EPS * np.abs(v).max())
     # Lengths in the plane are preserved.
-    np.testing.assert_allclose(np.linalg.norm(w[:, :2], axis=1), np.linalg.norm(v[:, :2], axis=1),
-                               rtol=0, atol=8 * EPS * np.abs(v).max())
+    np.testing.assert_allclose(
+        np.linalg.norm(w[:, :2], axis=1), np.linalg.norm(v[:, :2], axis=1), rtol=0, atol=8 * EPS * np.abs(v).max()
+    )
 
 
 # ------------------------------------------------------- scenarios: overrides
@@ -118,9 +119,17 @@ VALID = {
     "sensors.velocity_noise": vec(3, 0.0, 1e-2),
     "sensors.pose_noise[2]": real(0.0, 1e-2),
     "faults.bias": vec(3, -5.0, 5.0),
-    "faults.events": st.lists(st.fixed_dictionaries(
-        {"after": real(0.0, 100.0), "channel": st.sampled_from(["surge", "sway", "yaw"]),
-         "effectiveness": real(0.1, 2.0)}, optional={"bias": real(-5.0, 5.0)}), max_size=4),
+    "faults.events": st.lists(
+        st.fixed_dictionaries(
+            {
+                "after": real(0.0, 100.0),
+                "channel": st.sampled_from(["surge", "sway", "yaw"]),
+                "effectiveness": real(0.1, 2.0),
+            },
+            optional={"bias": real(-5.0, 5.0)},
+        ),
+        max_size=4,
+    ),
     "vehicles[0].eta0[1]": real(-50.0, 50.0),
     "vehicles[1].offset[0]": real(0.5, 10.0),
     "vehicles[1].eta_dot0": vec(3, -1.0, 1.0),
@@ -135,8 +144,10 @@ INVALID = {
     "sensors.velocity_noise[1]": (real(-1, -1e-9), "must be >= 0"),
     "vehicles[0].eta0[1]": (st.one_of(st.text(max_size=5), st.just(float("nan")), st.just(float("inf"))), ""),
     "scenario.control_every": (st.one_of(st.integers(-5, 0), real(1.1, 1.9)), ""),
-    "controller.kind": (st.text(min_size=1, max_size=8).filter(lambda s: s not in registry.names("controller")),
-                        "must be one of"),
+    "controller.kind": (
+        st.text(min_size=1, max_size=8).filter(lambda s: s not in registry.names("controller")),
+        "must be one of",
+    ),
 }
 
 CASCADE = {"faults.bias", "faults.events"}  # the top-level [faults] is copied into each vehicle

@@ -169,16 +169,21 @@ def test_active_faults_follow_the_event_times():
     assert render.active_faults(vehicles, h, 20.0009) == ["bias 0.3/0.4/0.2"]
     assert render.active_faults(vehicles, h, 20.001) == ["yaw e=0.9 (from 20.001 s)", "bias 0.3/0.4/0.2"]
     lines = render.active_faults(vehicles, h, 30.5)
-    assert lines == ["surge e=1.2 (from 30.001 s)", "sway e=1.15 (from 28.001 s)", "yaw e=0.9 (from 20.001 s)",
-                     "bias 0.3/0.4/0.2"]
+    assert lines == [
+        "surge e=1.2 (from 30.001 s)",
+        "sway e=1.15 (from 28.001 s)",
+        "yaw e=0.9 (from 20.001 s)",
+        "bias 0.3/0.4/0.2",
+    ]
 
 
 def test_overlay_faults_switch_at_the_loops_step():
     """The overlay's fault stretch at t is the loop's schedule entry of the step holding t, for
     every onset, at the onset step time k h and one step before it (follower-only events here)."""
     scn = scenario.load("paper_case1").replace(
-        "vehicles[0].faults.events", [{"after": 0.3, "channel": "sway", "bias": 5.0},
-                                      {"after": 0.0305, "channel": "yaw", "effectiveness": 0.5}])
+        "vehicles[0].faults.events",
+        [{"after": 0.3, "channel": "sway", "bias": 5.0}, {"after": 0.0305, "channel": "yaw", "effectiveness": 0.5}],
+    )
     h = scn.scenario.timestep
     assert h == 0.001
     ft = render.FaultText(scn.vehicles, h)
@@ -231,8 +236,20 @@ def test_render_writes_a_new_name_and_never_overwrites_without_force(run_dir, ca
     refuses (exit 2, one line) to replace an existing video, and replaces it with --force."""
     run_video = run_dir / render.VIDEO
     run_video.write_bytes(b"the run's own 100 s video")
-    argv = ["render", str(run_dir), "--fps", "5", "--size", "64x48", "--camera", "chase", "--start", "0.2",
-            "--end", "0.6"]
+    argv = [
+        "render",
+        str(run_dir),
+        "--fps",
+        "5",
+        "--size",
+        "64x48",
+        "--camera",
+        "chase",
+        "--start",
+        "0.2",
+        "--end",
+        "0.6",
+    ]
     assert cli.main(argv) == 0
     named = run_dir / "video_chase_64x48_0.2-0.6s.mp4"
     assert named.is_file() and run_video.read_bytes() == b"the run's own 100 s video"

@@ -96,9 +96,13 @@ def assert_series_equal(batches: dict, arrays: dict) -> None:
             planar = np.hypot(eta[:, i, 0] - eta[:, leader, 0], eta[:, i, 1] - eta[:, leader, 1])
             np.testing.assert_array_equal(got, planar)
         for j, c in enumerate(AXES):
-            for path, key in ((f"plots/x1/{v}/{c}", "x1"), (f"plots/x2/{v}/{c}", "x2"), (f"plots/s/{v}/{c}", "s"),
-                              (f"plots/disturbance/{v}/{c}/d_hat", "d_hat"),
-                              (f"plots/disturbance/{v}/{c}/d", "d_true")):
+            for path, key in (
+                (f"plots/x1/{v}/{c}", "x1"),
+                (f"plots/x2/{v}/{c}", "x2"),
+                (f"plots/s/{v}/{c}", "s"),
+                (f"plots/disturbance/{v}/{c}/d_hat", "d_hat"),
+                (f"plots/disturbance/{v}/{c}/d", "d_true"),
+            ):
                 got_ns, got = scalars(batches, path)
                 np.testing.assert_array_equal(got_ns, ns, err_msg=path)
                 np.testing.assert_array_equal(got, arrays[key][:, i, j], err_msg=path)
@@ -133,8 +137,17 @@ def test_entity_paths_for_every_vehicle(short_run):
     b = read_rrd(rerun_out.save_run(folder, scn, arrays, met))
     names = [v["name"] for v in scn["vehicles"]]
     followers = [v["name"] for v in scn["vehicles"] if v["role"] == "follower"]
-    expected = {"world", "world/sea_floor", "world/reference_path", "scenario", "summary", "log/summary",
-                "plots/reference/settle_tol/upper", "plots/reference/settle_tol/lower", "plots/reference/apf_spacing"}
+    expected = {
+        "world",
+        "world/sea_floor",
+        "world/reference_path",
+        "scenario",
+        "summary",
+        "log/summary",
+        "plots/reference/settle_tol/upper",
+        "plots/reference/settle_tol/lower",
+        "plots/reference/apf_spacing",
+    }
     for v in names:
         expected |= {f"world/vehicles/{v}", f"world/vehicles/{v}/marker", f"world/trails/{v}"}
         expected |= {f"world/vehicles/{v}/hull/{s}" for s in ("ellipsoids", "boxes", "cylinders")}
@@ -179,12 +192,18 @@ def test_reference_lines_and_text_log(short_run, tmp_path):
     scn2 = scenario.load(shipped_scenarios()["paper_case1"]).to_dict()
     scn2["scenario"]["duration"] = DURATION
     for v in scn2["vehicles"]:
-        v["faults"]["events"] = [{"after": 0.5, "channel": "surge", "effectiveness": 1.2},
-                                 {"after": 50.0, "channel": "yaw", "effectiveness": 0.9}]  # beyond the run: left out
-    met2 = dict(met, bounds_s=dict(met["bounds_s"], T=1.25),
-                diverged={"t": 1.5, "vehicle": "auv1", "message": "state became non-finite at t = 1.500 s"})
-    rrd = rerun_out.write_recording(tmp_path / "x.rrd", rerun_out.Scene.from_scenario(scn2, scenario.dumps(scn2)),
-                                    arrays, met2)
+        v["faults"]["events"] = [
+            {"after": 0.5, "channel": "surge", "effectiveness": 1.2},
+            {"after": 50.0, "channel": "yaw", "effectiveness": 0.9},
+        ]  # beyond the run: left out
+    met2 = dict(
+        met,
+        bounds_s=dict(met["bounds_s"], T=1.25),
+        diverged={"t": 1.5, "vehicle": "auv1", "message": "state became non-finite at t = 1.500 s"},
+    )
+    rrd = rerun_out.write_recording(
+        tmp_path / "x.rrd", rerun_out.Scene.from_scenario(scn2, scenario.dumps(scn2)), arrays, met2
+    )
     b = read_rrd(rrd)
     tol = scn["output"]["settle_tol"]
     ns, up = scalars(b, "plots/reference/settle_tol/upper")
@@ -213,8 +232,7 @@ def test_live_stream_equals_run_folder(short_run, tmp_path):
     scn, folder, arrays, met = short_run
     rec = rr.RecordingStream(rerun_out.APP_ID, recording_id="live-test")
     rec.save(tmp_path / "live.rrd")
-    live = rerun_out.LiveStream(rec, rerun_out.Scene.from_scenario(scn, scenario.dumps(scn)), period_s=0.0,
-                                  budget=None)
+    live = rerun_out.LiveStream(rec, rerun_out.Scene.from_scenario(scn, scenario.dumps(scn)), period_s=0.0, budget=None)
     again = simulation.simulate(scn, sinks=(live,))
     live.close(met)
     # The sink did not disturb the loop: the same run, bit for bit.
@@ -272,8 +290,10 @@ def test_cli_bad_input_exits_2(short_run, tmp_path, capsys):
     for argv, needle in (
         (["run", str(spec), "--rerun", "bogus"], "expected one of save, spawn, connect"),
         (["run", str(spec), "--rerun", "save", "--rerun-url", "rerun+http://x/proxy"], "takes no URL"),
-        (["run", str(spec), "--rerun", "connect", "--rerun-url", "http://127.0.0.1:9876"],
-         "expected a URL starting with"),
+        (
+            ["run", str(spec), "--rerun", "connect", "--rerun-url", "http://127.0.0.1:9876"],
+            "expected a URL starting with",
+        ),
         (["view", str(tmp_path / "nothing")], "not a run folder"),
         (["view", str(tmp_path)], "no timeseries.npz"),
     ):
@@ -317,9 +337,13 @@ def test_geom_codes_are_mujocos():
 
     G = mujoco.mjtGeom
     assert style._GEOM_PLANE == int(G.mjGEOM_PLANE)
-    assert (scene_mod.GEOM_SPHERE, scene_mod.GEOM_CAPSULE, scene_mod.GEOM_ELLIPSOID, scene_mod.GEOM_CYLINDER,
-            scene_mod.GEOM_BOX) == tuple(int(g) for g in (G.mjGEOM_SPHERE, G.mjGEOM_CAPSULE, G.mjGEOM_ELLIPSOID,
-                                                            G.mjGEOM_CYLINDER, G.mjGEOM_BOX))
+    assert (
+        scene_mod.GEOM_SPHERE,
+        scene_mod.GEOM_CAPSULE,
+        scene_mod.GEOM_ELLIPSOID,
+        scene_mod.GEOM_CYLINDER,
+        scene_mod.GEOM_BOX,
+    ) == tuple(int(g) for g in (G.mjGEOM_SPHERE, G.mjGEOM_CAPSULE, G.mjGEOM_ELLIPSOID, G.mjGEOM_CYLINDER, G.mjGEOM_BOX))
 
 
 #: A pod on a body turned 90 deg about z, holding a box tilted 30 deg about x by ``euler``
@@ -370,8 +394,12 @@ def test_scene_reads_every_geom_pose_size_and_colour_from_the_compiled_model(pod
     geoms = scene_mod.vehicle_geoms(model, name)
     assert len(geoms) == 11  # the default hull's nine and the pod's two
     G = mujoco.mjtGeom
-    kind_of = {int(G.mjGEOM_BOX): "boxes", int(G.mjGEOM_ELLIPSOID): "ellipsoids",
-               int(G.mjGEOM_CYLINDER): "cylinders", int(G.mjGEOM_CAPSULE): "capsules"}
+    kind_of = {
+        int(G.mjGEOM_BOX): "boxes",
+        int(G.mjGEOM_ELLIPSOID): "ellipsoids",
+        int(G.mjGEOM_CYLINDER): "cylinders",
+        int(G.mjGEOM_CAPSULE): "capsules",
+    }
     seen = {k: 0 for k in hull.shapes}
     for g in geoms:  # shapes keep the geoms' model order within each kind
         kind = kind_of[int(model.geom_type[g])]

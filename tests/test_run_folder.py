@@ -61,8 +61,15 @@ def test_run_writes_the_contract(tmp_path):
     assert set(met) >= {"scenario", "duration_s", "timestep_s", "bounds_s", "min_pairwise_distance_m", "vehicles"}
     assert set(met["bounds_s"]) == {"T0", "T1", "T2", "T"}
     assert set(met["vehicles"]["auv1"]) == {
-        "role", "settling_time_s", "spacing_settling_time_s", "final_distance_to_leader_m", "max_abs_x1_after_settling",
-        "observer_rms", "peak_acceleration_m_s2", "peak_acceleration_t_s"}
+        "role",
+        "settling_time_s",
+        "spacing_settling_time_s",
+        "final_distance_to_leader_m",
+        "max_abs_x1_after_settling",
+        "observer_rms",
+        "peak_acceleration_m_s2",
+        "peak_acceleration_t_s",
+    }
     # Hulls (sim/hulls.py): every pair's surface clearance per sample, contact events, peak accelerations.
     assert ts["hull_pairs"].tolist() == [[0, 1], [0, 2], [1, 2]] and ts["hull_clearance"].shape == (T, 3)
     assert ts["contacts"].shape == (0, 7) and ts["peak_acceleration"].shape == (3, 2)
@@ -199,8 +206,12 @@ sys.exit(main(sys.argv[3:]))
 
 def start_held(tmp_path, *args):
     marker, release = tmp_path / "marker", tmp_path / "release"
-    proc = subprocess.Popen([sys.executable, "-c", DRIVER, str(marker), str(release), *args],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [sys.executable, "-c", DRIVER, str(marker), str(release), *args],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     t0 = time.monotonic()
     while not marker.exists():
         assert proc.poll() is None, proc.communicate()
@@ -257,8 +268,15 @@ def test_two_concurrent_runs_never_mix_the_folder(tmp_path):
     for sub, dur in (("a", OLD_S), ("b", NEW_S)):
         (tmp_path / sub).mkdir()
         files.append(write_short(tmp_path / sub, duration=dur))
-    procs = [subprocess.Popen([sys.executable, "-m", "auvform_mj", "run", str(f), "--out", str(folder)],
-                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for f in files]
+    procs = [
+        subprocess.Popen(
+            [sys.executable, "-m", "auvform_mj", "run", str(f), "--out", str(folder)],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        for f in files
+    ]
     results = [(p.wait(timeout=60), p.communicate()[1]) for p in procs]
     codes = sorted(rc for rc, _ in results)
     assert codes in ([0, 0], [0, 2]), results  # in turn, or the second refused
@@ -322,8 +340,11 @@ def test_out_is_checked_before_simulating(tmp_path, capsys):
     mine = tmp_path / "mine"
     mine.mkdir()
     (mine / "notes.txt").write_text("keep me")
-    for out, needle in ((a_file, "is a file, not a folder"), (a_file / "sub", "is a file, not a folder"),
-                        (mine, "is not a run folder (no scenario.toml)")):
+    for out, needle in (
+        (a_file, "is a file, not a folder"),
+        (a_file / "sub", "is a file, not a folder"),
+        (mine, "is not a run folder (no scenario.toml)"),
+    ):
         t0 = time.monotonic()
         assert cli.main(["run", "paper_case1", "--out", str(out)]) == 2
         assert time.monotonic() - t0 < 5.0  # before 100 s of simulation (about 25 s)

@@ -95,7 +95,12 @@ def test_serial_sweep_rows_and_summary(serial_dir):
         assert "diverged at t" in r["message"] and r["auv1.settling_time_s"] is None
     summ = json.loads((serial_dir / sweep.SUMMARY).read_text())
     assert summ["counts"] == {
-        "samples": 6, "completed": 4, "diverged": 2, "errors": 0, "completed_not_settled": 0, "pending": 0
+        "samples": 6,
+        "completed": 4,
+        "diverged": 2,
+        "errors": 0,
+        "completed_not_settled": 0,
+        "pending": 0,
     }
     assert summ["complete"] and not (serial_dir / sweep.JOURNAL).exists()  # merged into the parquet, then removed
     assert [f["name"] for f in summ["failures"]] == ["paper_case1_s00004", "paper_case1_s00005"]
@@ -114,9 +119,7 @@ def test_process_pool_gives_the_same_rows(serial_dir, base_file, tmp_path):
 
 def test_dask_local_cluster_gives_the_same_rows(serial_dir, base_file, tmp_path):
     distributed = pytest.importorskip("distributed")
-    with distributed.LocalCluster(
-        n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None
-    ) as cluster:
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
         assert cli.main(_args(base_file, tmp_path, "--cluster", cluster.scheduler_address)) == 1
     assert_same_rows(sweep.read_rows(tmp_path), sweep.read_rows(serial_dir))
     tp = json.loads((tmp_path / sweep.SUMMARY).read_text())["throughput"]
@@ -187,14 +190,23 @@ def test_report_observer_figure_and_group(tmp_path):
         r = {"index": j, "name": f"s{j}", "seed": j, "observer.kind": kind, "sensors.noise": sigma}
         r.update({f"auv1.{c}": 1.0 + j for c in sweep.FOLLOWER_COLUMNS})
         r.update({f"auv1.observer_rms_{a}": sigma * (100 if kind == "paper" else 1) for a in "x y psi".split()})
-        r.update(bound_T_s=191.4, diverged=j == 5, diverged_t=0.3 if j == 5 else None, diverged_vehicle=None,
-                 error=False, message="diverged" if j == 5 else None, wall_s=1.0)
+        r.update(
+            bound_T_s=191.4,
+            diverged=j == 5,
+            diverged_t=0.3 if j == 5 else None,
+            diverged_vehicle=None,
+            error=False,
+            message="diverged" if j == 5 else None,
+            wall_s=1.0,
+        )
         if j == 5:
             r["auv1.settling_time_s"] = None
         rows.append(r)
     sweep.write_parquet(tmp_path / sweep.PARQUET, rows)
-    varied = {"observer.kind": {"kind": "choice", "args": ["paper", "accel_free"]},
-              "sensors.noise": {"kind": "grid", "values": [1e-4, 1e-3, 1e-2]}}
+    varied = {
+        "observer.kind": {"kind": "choice", "args": ["paper", "accel_free"]},
+        "sensors.noise": {"kind": "grid", "values": [1e-4, 1e-3, 1e-2]},
+    }
     (tmp_path / sweep.SUMMARY).write_text(json.dumps({"scenario": "x", "duration_s": 60.0, "spec": {"varied": varied}}))
     assert report.default_group(json.loads((tmp_path / sweep.SUMMARY).read_text()), rows) == "observer.kind"
     paths, notes = report.report(tmp_path)
@@ -256,9 +268,21 @@ def test_grid_rejects_with_one_line(base, text, names):
 def test_cli_bad_vary_exits_2_without_traceback(base_file, tmp_path):
     for text in ("controller.lambda4=gauss(0,1)", "controller.lamda4=uniform(1,2)"):
         p = subprocess.run(
-            [sys.executable, "-m", "auvform_mj.cli", "sweep", str(base_file), "--samples", "2", "--vary", text,
-             "--out", str(tmp_path)],
-            capture_output=True, text=True,
+            [
+                sys.executable,
+                "-m",
+                "auvform_mj.cli",
+                "sweep",
+                str(base_file),
+                "--samples",
+                "2",
+                "--vary",
+                text,
+                "--out",
+                str(tmp_path),
+            ],
+            capture_output=True,
+            text=True,
         )
         assert p.returncode == 2 and "Traceback" not in p.stderr
         assert p.stderr.strip().count("\n") == 0 and text in p.stderr
@@ -284,8 +308,10 @@ def test_samples_are_deterministic_and_prefix_stable(base):
         sweep.parse_vary("disturbance.current[1]=normal(0,0.1)", base),
         sweep.parse_vary("formation.follower_repulsion=choice(true,false)", base),
     ]
-    grid = [sweep.parse_grid("controller.lambda4=logspace(0.1,10,3)", base),
-            sweep.parse_grid("controller.m2=35,37", base)]
+    grid = [
+        sweep.parse_grid("controller.lambda4=logspace(0.1,10,3)", base),
+        sweep.parse_grid("controller.m2=35,37", base),
+    ]
     a = sweep.make_samples(base, vary, grid, 4, 11)
     b = sweep.make_samples(base, vary, grid, 4, 11)
     assert len(a) == 3 * 2 * 4 and [s.values for s in a] == [s.values for s in b]
@@ -327,8 +353,14 @@ def run_one_failing_second(scn):
     """A stand-in engine whose second sample raises; the others give a fixed row."""
     if scn["scenario"]["name"].endswith("_s00001"):
         raise FloatingPointError("synthetic failure")
-    return {"auv1.settling_time_s": 1.0, "diverged": False, "diverged_t": None, "diverged_vehicle": None,
-            "error": False, "message": None}
+    return {
+        "auv1.settling_time_s": 1.0,
+        "diverged": False,
+        "diverged_t": None,
+        "diverged_vehicle": None,
+        "error": False,
+        "message": None,
+    }
 
 
 @pytest.mark.parametrize("backend", ["serial", "process"])

@@ -54,8 +54,10 @@ _STRINGS = {
     "actuation.rate_limit": ["none", 500.0],
 }
 #: Keys that only change together with another (a one-value --grid each).
-_JOINT = {"controller.ntsm.p": {"controller.ntsm.p": 7, "controller.ntsm.q": 5},
-          "controller.ntsm.q": {"controller.ntsm.p": 7, "controller.ntsm.q": 5}}
+_JOINT = {
+    "controller.ntsm.p": {"controller.ntsm.p": 7, "controller.ntsm.q": 5},
+    "controller.ntsm.q": {"controller.ntsm.p": 7, "controller.ntsm.q": 5},
+}
 #: Keys a sweep cannot change alone, and why (each is refused with one line).
 _FIXED = {"role": "exactly one leader, and only followers have an offset"}
 
@@ -138,8 +140,16 @@ def test_defaults_follow_the_varied_key(base):
 
 def test_a_varied_fault_changes_the_rows(base, tmp_path):
     """The issue's case: faults.effectiveness[0] drawn per sample used to give identical rows."""
-    out, _ = sweep.sweep(base, ["faults.effectiveness[0]=uniform(0.3,0.9)"], ["scenario.duration=0.3"], 2, 0,
-                         tmp_path, "serial", engine="single")
+    out, _ = sweep.sweep(
+        base,
+        ["faults.effectiveness[0]=uniform(0.3,0.9)"],
+        ["scenario.duration=0.3"],
+        2,
+        0,
+        tmp_path,
+        "serial",
+        engine="single",
+    )
     a, b = sweep.read_rows(out)
     assert a["faults.effectiveness[0]"] != b["faults.effectiveness[0]"]
     # Surge effectiveness scales the applied surge force from t = 0; 1e-6 relative is far above rounding.
@@ -149,8 +159,9 @@ def test_a_varied_fault_changes_the_rows(base, tmp_path):
 # ----------------------------------------------------------- choice(...) checks
 def test_every_choice_is_checked_even_if_never_drawn(base):
     vary = [sweep.parse_vary("controller.kind=choice(nfftsm,bogus)", base)]
-    seed = next(s for s in range(50) if sweep.plan_samples(base, vary, [], 1, s).values_of(0)["controller.kind"]
-                == "nfftsm")
+    seed = next(
+        s for s in range(50) if sweep.plan_samples(base, vary, [], 1, s).values_of(0)["controller.kind"] == "nfftsm"
+    )
     plan = sweep.plan_samples(base, vary, [], 1, seed)
     with pytest.raises(SweepSpecError) as exc:
         plan.check()
@@ -175,8 +186,10 @@ def test_bad_options_are_refused_before_anything_is_written(tmp_path, capsys):
         (["--samples", "2", "--workers", "0"], "--workers 0"),
         (["--samples", "200000"], "--samples 200000: more than the limit of 100000"),
         (["--grid", "controller.lambda4=linspace(1,3,1e9)"], "n = 1000000000"),
-        (["--grid", "controller.lambda4=linspace(1,3,400)", "--grid", "controller.lambda6=linspace(1,3,300)"],
-         "120000 samples (400 x 300 grid values x 1 draws)"),
+        (
+            ["--grid", "controller.lambda4=linspace(1,3,400)", "--grid", "controller.lambda6=linspace(1,3,300)"],
+            "120000 samples (400 x 300 grid values x 1 draws)",
+        ),
         (["--samples", "6", "--max-samples", "5"], "limit of 5"),
         (["--samples", "2", "--max-samples", "0"], "--max-samples 0"),
     ]
@@ -228,8 +241,9 @@ def test_sample_files_are_written_as_samples_finish(base, tmp_path):
         seen.append((scn["scenario"]["name"], sorted(p.name for p in (tmp_path / "samples").iterdir())))
         return {"diverged": False, "diverged_t": None, "diverged_vehicle": None, "error": False, "message": None}
 
-    sweep.sweep(base, ["controller.lambda4=uniform(1,3)"], [], 4, 0, tmp_path, "serial", run_one=run_one,
-                engine="single")
+    sweep.sweep(
+        base, ["controller.lambda4=uniform(1,3)"], [], 4, 0, tmp_path, "serial", run_one=run_one, engine="single"
+    )
     names = [f"paper_case1_s{j:05d}" for j in range(4)]
     assert seen == [(names[j], [f"{n}.toml" for n in names[:j]]) for j in range(4)]
 

@@ -142,14 +142,31 @@ def test_resume_refuses_another_sweep(base_file, tmp_path):
 def stand_in(scn):
     """A stand-in engine: a row from the sample's own values, no simulation."""
     x = scn["vehicles"][0]["eta0"][0]
-    return {"auv1.settling_time_s": abs(x), "diverged": False, "diverged_t": None, "diverged_vehicle": None,
-            "error": False, "message": None}
+    return {
+        "auv1.settling_time_s": abs(x),
+        "diverged": False,
+        "diverged_t": None,
+        "diverged_vehicle": None,
+        "error": False,
+        "message": None,
+    }
 
 
 def _sweep(tmp_path, **kw):
     base = short("paper_case1", 1.0)
-    return sweep.sweep(base, ["vehicles[0].eta0[0]=uniform(-5,-3)"], [], 6, 0, tmp_path, "process", 2,
-                       run_one=stand_in, engine="single", **kw)
+    return sweep.sweep(
+        base,
+        ["vehicles[0].eta0[0]=uniform(-5,-3)"],
+        [],
+        6,
+        0,
+        tmp_path,
+        "process",
+        2,
+        run_one=stand_in,
+        engine="single",
+        **kw,
+    )
 
 
 def test_a_dead_worker_is_retried_once_on_a_fresh_worker(tmp_path, monkeypatch):
@@ -235,7 +252,9 @@ def test_an_interrupted_batched_sweep_resumes_to_the_same_table(tmp_path, monkey
     partial = sweep.json.loads((tmp_path / "cut" / sweep.SUMMARY).read_text())
     assert not partial["complete"] and partial["counts"]["pending"] == 4
     assert sorted(p.name for p in (tmp_path / "cut" / "samples").iterdir()) == [
-        "paper_case1_s00000.toml", "paper_case1_s00001.toml"]
+        "paper_case1_s00000.toml",
+        "paper_case1_s00001.toml",
+    ]
     monkeypatch.setitem(_STOP, "at", None)
     # Other task sizes on resuming: a batched row does not depend on which samples share its batch.
     out, summary = sweep.sweep(*args, out=tmp_path / "cut", resume=True, chunk_size=3, **kw)

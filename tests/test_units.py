@@ -90,8 +90,11 @@ def test_smc_reaches_the_boundary_layer_at_rate_k_then_decays_at_k_over_eps():
     np.testing.assert_allclose(s0, x20[0] + p.c * x10[0], rtol=1e-15)
     t = np.arange(steps + 1) * dt
     t_r = (np.abs(s0) - p.eps) / p.k
-    exact = np.where(t[:, None] < t_r, s0 - np.sign(s0) * p.k * t[:, None],
-                     np.sign(s0) * p.eps * np.exp(-(p.k / p.eps) * np.clip(t[:, None] - t_r, 0, None)))
+    exact = np.where(
+        t[:, None] < t_r,
+        s0 - np.sign(s0) * p.k * t[:, None],
+        np.sign(s0) * p.eps * np.exp(-(p.k / p.eps) * np.clip(t[:, None] - t_r, 0, None)),
+    )
     # RK4 is exact on the linear reaching phase; the kink at |s| = eps costs O(k dt^2) once (~5e-8).
     np.testing.assert_allclose(s, exact, rtol=0, atol=1e-6)
     for j in range(3):  # boundary-layer invariance: once inside, |s| <= eps for good
@@ -136,7 +139,12 @@ def test_tuning_maps_one_rate_to_the_documented_gains():
     np.testing.assert_allclose(np.roots([1, pd["kd"], pd["kp"]]), [-w, -w], rtol=1e-6)
     assert tuning.gains("smc", w, {"c": 0.0, "k": 0.0, "eps": 0.1}) == {"c": w, "k": w, "eps": 0.1}
     assert tuning.gains("ntsm", w, {"beta": 0, "p": 5, "q": 3, "k": 0, "eps": 0.05}) == {
-        "beta": w, "p": 5, "q": 3, "k": w, "eps": 0.05}
+        "beta": w,
+        "p": 5,
+        "q": 3,
+        "k": w,
+        "eps": 0.05,
+    }
     with pytest.raises(ValueError, match="unknown baseline 'nfftsm'"):
         tuning.gains("nfftsm", w, {})
     # The shipped baseline gains came from that map (rounded to 6 decimals by as_toml).
@@ -192,16 +200,21 @@ def test_tuning_says_when_no_rate_reaches_the_target(monkeypatch):
 
 
 # ------------------------------------------------------------- fault timeline
-@pytest.mark.parametrize("t0, h, k", [
-    (0.3, 0.1, 4),  # 0.3 / 0.1 = 2.9999999999999996: still "at" step 3, so it applies from 4
-    (0.7, 0.1, 8),  # 6.999999999999999
-    (0.0, 1e-3, 1),  # an event "after 0" applies from the first step after t = 0
-    (20.0, 1e-3, 20001), (28.0, 1e-3, 28001), (30.0, 1e-3, 30001),
-    (0.0305, 1e-3, 31),  # between steps: the next one
-    (3 * 0.1 * (1 - 5e-10), 0.1, 4),  # within the 1e-9 relative snap: counts as 0.3
-    (3 * 0.1 * (1 - 5e-9), 0.1, 3),  # beyond it: genuinely before step 3
-    (3 * 0.1 * (1 + 5e-9), 0.1, 4),
-])
+@pytest.mark.parametrize(
+    "t0, h, k",
+    [
+        (0.3, 0.1, 4),  # 0.3 / 0.1 = 2.9999999999999996: still "at" step 3, so it applies from 4
+        (0.7, 0.1, 8),  # 6.999999999999999
+        (0.0, 1e-3, 1),  # an event "after 0" applies from the first step after t = 0
+        (20.0, 1e-3, 20001),
+        (28.0, 1e-3, 28001),
+        (30.0, 1e-3, 30001),
+        (0.0305, 1e-3, 31),  # between steps: the next one
+        (3 * 0.1 * (1 - 5e-10), 0.1, 4),  # within the 1e-9 relative snap: counts as 0.3
+        (3 * 0.1 * (1 - 5e-9), 0.1, 3),  # beyond it: genuinely before step 3
+        (3 * 0.1 * (1 + 5e-9), 0.1, 4),
+    ],
+)
 def test_first_step_after_edge_cases(t0, h, k):
     assert first_step_after(t0, h) == k
 
@@ -212,13 +225,18 @@ EVENTS = [  # file order matters where two land on one step and channel
     {"after": 0.02, "channel": "yaw", "effectiveness": 0.7, "bias": -1.0},  # 0.02 exactly: from step 21
     {"after": 0.0305, "channel": "surge", "bias": 5.0},
 ]
-OWN = {"effectiveness": [0.9, 1.0, 1.0], "bias": [0.0, 0.1, 0.0],
-       "events": [{"after": 0.015, "channel": "surge", "effectiveness": 1.3}]}
+OWN = {
+    "effectiveness": [0.9, 1.0, 1.0],
+    "bias": [0.0, 0.1, 0.0],
+    "events": [{"after": 0.015, "channel": "surge", "effectiveness": 1.3}],
+}
 
 
 def fault_scenario(duration=0.05):
-    return af.load("paper_case1", {"scenario.duration": duration, "output.log_every": 1, "faults.events": EVENTS,
-                                   "vehicles[1].faults": OWN})
+    return af.load(
+        "paper_case1",
+        {"scenario.duration": duration, "output.log_every": 1, "faults.events": EVENTS, "vehicles[1].faults": OWN},
+    )
 
 
 def expected_timeline(scn, k):
@@ -278,8 +296,9 @@ def test_the_loop_applies_each_fault_from_its_step():
     for j in k:
         E, B = expected_timeline(scn, j)
         # Eq. (12): one multiply and one add (no thrust limits on the paper vehicles).
-        np.testing.assert_allclose(run.series["tau_applied"][j], E * run.series["tau_cmd"][j] + B,
-                                   rtol=1e-15, atol=1e-12, err_msg=f"step {j}")
+        np.testing.assert_allclose(
+            run.series["tau_applied"][j], E * run.series["tau_cmd"][j] + B, rtol=1e-15, atol=1e-12, err_msg=f"step {j}"
+        )
 
 
 # ------------------------------------------------------------------- sensors
@@ -300,8 +319,15 @@ def test_velocity_sample_and_hold_changes_exactly_every_100_steps():
 
 def test_sensor_noise_sigma_is_density_times_sqrt_rate():
     dens_p, dens_v = [1e-3, 2e-3, 5e-4], [4e-3, 1e-3, 2e-3]
-    scn = af.load("paper_case2", {"sensors.velocity_rate": 10.0, "scenario.control_every": 2,
-                                  "sensors.pose_noise": dens_p, "sensors.velocity_noise": dens_v})
+    scn = af.load(
+        "paper_case2",
+        {
+            "sensors.velocity_rate": 10.0,
+            "scenario.control_every": 2,
+            "sensors.pose_noise": dens_p,
+            "sensors.velocity_noise": dens_v,
+        },
+    )
     sen = Sensors([scn], np.zeros(3, dtype=int))
     n_draw = 4000
     zero = np.zeros((3, 3))
@@ -339,8 +365,9 @@ def test_sensors_of_a_batch_draw_what_each_scenario_draws_alone():
 
 
 def test_held_velocity_reaches_the_recording():
-    scn = af.load("paper_case2", {"scenario.duration": 0.5, "sensors.velocity_rate": 10.0,
-                                  "observer.kind": "accel_free"})
+    scn = af.load(
+        "paper_case2", {"scenario.duration": 0.5, "sensors.velocity_rate": 10.0, "observer.kind": "accel_free"}
+    )
     run = af.simulate(scn)
     sensed, true = run.series["eta_dot_sensed"], run.series["eta_dot"]
     block = np.floor(run.t / 0.1 + 1e-9).astype(int)
@@ -384,8 +411,13 @@ class NoGains:
 
 def test_as_spec_from_a_class_and_from_a_lawspec():
     spec = registry.as_spec("toy", ToyLaw, "controller")
-    assert (spec.name, spec.role, spec.gains, spec.inline, spec.summary) == ("toy", "controller", ToyGains, False,
-                                                                            "A toy law.")
+    assert (spec.name, spec.role, spec.gains, spec.inline, spec.summary) == (
+        "toy",
+        "controller",
+        ToyGains,
+        False,
+        "A toy law.",
+    )
     built = spec.build(ToyGains(3.0))
     assert isinstance(built, ToyLaw) and built.gains == ToyGains(3.0)
     bare = registry.as_spec("bare", NoGains, "observer")

@@ -54,18 +54,24 @@ CASES = [
     (edit("vehicles.0.eta0", [1.0, float("nan"), 0.0]), "vehicles[0].eta0[1] = nan: must be finite"),
     (edit("vehicles.0.model", "nautilus"), "vehicles[0].model = 'nautilus': unknown vehicle model"),
     (edit("leader_path.x", [{"c1": 0.1, "omgea": 1.0}]), "leader_path.x[0].omgea = 1.0: unknown key"),
-    (edit("faults.events", [{"after": 3.0, "channel": "heave", "effectiveness": 1.0}]),
-     "faults.events[0].channel = 'heave': must be one of"),
+    (
+        edit("faults.events", [{"after": 3.0, "channel": "heave", "effectiveness": 1.0}]),
+        "faults.events[0].channel = 'heave': must be one of",
+    ),
     (edit("output.log_every", 0), "output.log_every = 0: must be > 0"),
     (edit("scenario.duration", 0.0015), "scenario.duration = 0.0015: must be a whole number of timesteps"),
     # Times converted to step counts: refused where the count overflows (these once raised OverflowError)
     (edit("scenario.duration", 1e300), "scenario.duration = 1e+300: it spans more than 2**53 timesteps of 0.001 s"),
     (edit("sensors.velocity_rate", 1e-320), "sensors.velocity_rate = 1e-320: its period spans more than 2**53"),
     (edit("sensors.velocity_rate", 5e-324), "sensors.velocity_rate = 5e-324: its period spans more than 2**53"),
-    (edit("faults.events", [{"after": 1e308, "channel": "surge", "effectiveness": 1.2}]),
-     "faults.events[0].after = 1e+308: it spans more than 2**53 timesteps of 0.001 s"),
-    (edit("vehicles.0.faults", {"events": [{"after": 1e20, "channel": "yaw", "bias": 1.0}]}),
-     "vehicles[0].faults.events[0].after = 1e+20: it spans more than 2**53 timesteps"),
+    (
+        edit("faults.events", [{"after": 1e308, "channel": "surge", "effectiveness": 1.2}]),
+        "faults.events[0].after = 1e+308: it spans more than 2**53 timesteps of 0.001 s",
+    ),
+    (
+        edit("vehicles.0.faults", {"events": [{"after": 1e20, "channel": "yaw", "bias": 1.0}]}),
+        "vehicles[0].faults.events[0].after = 1e+20: it spans more than 2**53 timesteps",
+    ),
 ]
 
 
@@ -105,12 +111,15 @@ def test_paper_scenarios_are_the_paper_set_up():
     assert r["vehicles"][0]["faults"]["bias"] == [0.3, 0.4, 0.2]
 
 
-@pytest.mark.parametrize("args, needle", [
-    (["check", "no_such_scenario"], "no such scenario file or shipped scenario"),
-    (["run", "{bad}"], "no such scenario"),
-    (["bounds"], "the following arguments are required"),
-    (["frobnicate"], "invalid choice"),
-])
+@pytest.mark.parametrize(
+    "args, needle",
+    [
+        (["check", "no_such_scenario"], "no such scenario file or shipped scenario"),
+        (["run", "{bad}"], "no such scenario"),
+        (["bounds"], "the following arguments are required"),
+        (["frobnicate"], "invalid choice"),
+    ],
+)
 def test_cli_exits_2_with_one_line_and_no_traceback(args, needle):
     proc = subprocess.run([sys.executable, "-m", "auvform_mj.cli", *args], capture_output=True, text=True)
     assert proc.returncode == 2
@@ -166,12 +175,15 @@ def with_model(tmp_path, model: str) -> Path:
     return scenario_with(tmp_path, 'name = "auv1"\n', f'name = "auv1"\nmodel = "{model}"\n')
 
 
-@pytest.mark.parametrize("target, needle", [
-    ("/etc/passwd", "not valid TOML"),
-    ("/etc", "is a directory"),
-    ("/bin/sh", "not UTF-8 text"),
-    ("/dev/null", "is not a regular file"),
-])
+@pytest.mark.parametrize(
+    "target, needle",
+    [
+        ("/etc/passwd", "not valid TOML"),
+        ("/etc", "is a directory"),
+        ("/bin/sh", "not UTF-8 text"),
+        ("/dev/null", "is not a regular file"),
+    ],
+)
 def test_a_model_path_that_is_not_a_vehicle_file(tmp_path, capsys, target, needle):
     if not os.path.exists(target):
         pytest.skip(f"{target} not on this system")
@@ -183,16 +195,19 @@ def test_a_model_path_that_is_not_a_vehicle_file(tmp_path, capsys, target, needl
         assert needle in err, err
 
 
-@pytest.mark.parametrize("toml_edit, xml_edit, needle", [
-    (("", ""), ('mass="185"', 'mass="0"'), "mass and inertia of moving bodies must be larger than mjMINVAL"),
-    (("", ""), ('mass="185"', 'mass="-185"'), "mass and inertia of moving bodies must be larger than mjMINVAL"),
-    (("X_u = -70.0", 'X_u = "heavy"'), ("", ""), "damping.X_u = 'heavy': expected a finite number"),
-    (("N_rdot = -20.0", "N_rdot = [1, 2]"), ("", ""), "added_mass.N_rdot = [1, 2]: expected a finite number"),
-    (("[damping]", "[dampin]"), ("", ""), "missing table [damping] of hydrodynamic derivatives"),
-    (("max_thrust = [1000.0, 1000.0, 400.0]", "max_thrust = 5"), ("", ""), "limits.max_thrust = 5"),
-    (("", ""), ('name="x" type="slide"', 'name="surge_x" type="slide"'), "probe/x"),
-    (("", ""), ("<mujoco", "<mujoco><worldbody>"), "XML parse error"),
-])
+@pytest.mark.parametrize(
+    "toml_edit, xml_edit, needle",
+    [
+        (("", ""), ('mass="185"', 'mass="0"'), "mass and inertia of moving bodies must be larger than mjMINVAL"),
+        (("", ""), ('mass="185"', 'mass="-185"'), "mass and inertia of moving bodies must be larger than mjMINVAL"),
+        (("X_u = -70.0", 'X_u = "heavy"'), ("", ""), "damping.X_u = 'heavy': expected a finite number"),
+        (("N_rdot = -20.0", "N_rdot = [1, 2]"), ("", ""), "added_mass.N_rdot = [1, 2]: expected a finite number"),
+        (("[damping]", "[dampin]"), ("", ""), "missing table [damping] of hydrodynamic derivatives"),
+        (("max_thrust = [1000.0, 1000.0, 400.0]", "max_thrust = 5"), ("", ""), "limits.max_thrust = 5"),
+        (("", ""), ('name="x" type="slide"', 'name="surge_x" type="slide"'), "probe/x"),
+        (("", ""), ("<mujoco", "<mujoco><worldbody>"), "XML parse error"),
+    ],
+)
 def test_a_vehicle_model_that_does_not_load_or_compile(tmp_path, capsys, toml_edit, xml_edit, needle):
     model = custom_vehicle(tmp_path, toml_edit, xml_edit)
     scn = with_model(tmp_path, str(model))
@@ -259,8 +274,13 @@ def test_a_run_too_long_or_too_big_is_refused_with_the_remedy(tmp_path, capsys, 
     p = scenario_with(tmp_path, "duration = 100.0", "duration = 100000.0")
     p.write_text(p.read_text().replace("[scenario]", "[output]\nlog_every = 1\n\n[scenario]", 1))
     rc, err = check_line(capsys, p)
-    assert rc == 2 and ("the recording needs 110.3 GiB (100000001 samples x (3 vehicles x 16 series x 3 + 3 hull pairs)"
-                        " x 8 bytes)") in err
+    assert (
+        rc == 2
+        and (
+            "the recording needs 110.3 GiB (100000001 samples x (3 vehicles x 16 series x 3 + 3 hull pairs) x 8 bytes)"
+        )
+        in err
+    )
     assert "above the limit of 8.0 GiB (50% of the memory available now)" in err, err
     assert "raise output.log_every (now 1), shorten scenario.duration (now 100000 s)" in err, err
     # --max-memory and --max-steps move the limits both ways

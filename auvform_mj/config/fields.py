@@ -125,8 +125,6 @@ def table(path: str, data: Any, fields: dict[str, Field]) -> dict:
     return out
 
 
-
-
 _KINDS: dict[Any, Callable[[str, Any], Any]] = {float: number, int: integer, bool: boolean, str: string}
 
 

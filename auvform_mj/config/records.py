@@ -210,7 +210,8 @@ class Bursts:
     def loss_rate(self) -> float:
         """Long-run fraction of messages lost."""
         return (self.mean_burst * self.loss_in_bad + self.mean_gap * self.loss_in_good) / (
-            self.mean_burst + self.mean_gap)
+            self.mean_burst + self.mean_gap
+        )
 
 
 @dataclass(frozen=True)
@@ -257,9 +258,17 @@ def _communication(d: dict | None) -> CommunicationSettings | None:
         own_loss = "loss" in e or "bursts" in e  # a link's own loss model replaces the table's whole
         src = e if own_loss else d
         bursts = src.get("bursts")
-        links.append(LinkSettings(
-            e["from"], e["to"], e.get("rate", d["rate"]), e.get("latency", d["latency"]), e.get("jitter", d["jitter"]),
-            0.0 if bursts else src.get("loss", 0.0), None if bursts is None else Bursts(**bursts)))
+        links.append(
+            LinkSettings(
+                e["from"],
+                e["to"],
+                e.get("rate", d["rate"]),
+                e.get("latency", d["latency"]),
+                e.get("jitter", d["jitter"]),
+                0.0 if bursts else src.get("loss", 0.0),
+                None if bursts is None else Bursts(**bursts),
+            )
+        )
     return CommunicationSettings(d["content"], d["predict"], tuple(links))
 
 
@@ -273,9 +282,11 @@ def _faults(d: dict) -> FaultSettings:
 
 def _actuation(d: dict) -> ActuationSettings:
     rate = d["rate_limit"]
-    return ActuationSettings(None if d["time_constant"] == "model" else float(d["time_constant"]),
-                             None if rate == "model" else (float("inf") if rate == "none" else float(rate)),
-                             float(d["limit_scale"]))
+    return ActuationSettings(
+        None if d["time_constant"] == "model" else float(d["time_constant"]),
+        None if rate == "model" else (float("inf") if rate == "none" else float(rate)),
+        float(d["limit_scale"]),
+    )
 
 
 def _law(d: dict, role: str) -> LawSettings:
@@ -300,23 +311,36 @@ def records(resolved: dict) -> dict[str, Any]:
     return {
         "scenario": RunSettings(**r["scenario"]),
         "output": OutputSettings(**r["output"]),
-        "leader_path": LeaderPath(*(_terms(r["leader_path"][a]) for a in ("x", "y", "psi")),  # type: ignore[misc, arg-type]
-                                  heading=r["leader_path"]["heading"]),
-        "disturbance": DisturbanceSettings(*(_terms(r["disturbance"][a]) for a in ("x", "y", "psi")),  # type: ignore[misc, arg-type]
-                                           current=tuple(r["disturbance"]["current"])),
+        "leader_path": LeaderPath(
+            *(_terms(r["leader_path"][a]) for a in ("x", "y", "psi")),  # type: ignore[misc, arg-type]
+            heading=r["leader_path"]["heading"],
+        ),
+        "disturbance": DisturbanceSettings(
+            *(_terms(r["disturbance"][a]) for a in ("x", "y", "psi")),  # type: ignore[misc, arg-type]
+            current=tuple(r["disturbance"]["current"]),
+        ),
         "uncertainty": UncertaintySettings(**r["uncertainty"]),
         "formation": FormationSettings(**r["formation"]),
         "observer": _law(r["observer"], "observer"),
         "controller": _law(r["controller"], "controller"),
-        "sensors": SensorSettings(tuple(r["sensors"]["pose_noise"]), tuple(r["sensors"]["velocity_noise"]),
-                                  r["sensors"]["velocity_rate"]),
+        "sensors": SensorSettings(
+            tuple(r["sensors"]["pose_noise"]), tuple(r["sensors"]["velocity_noise"]), r["sensors"]["velocity_rate"]
+        ),
         "faults": _faults(r["faults"]),
         "communication": _communication(r.get("communication")),
         "warnings": WarningSettings(**r["warnings"]),
         "actuation": _actuation(r["actuation"]),
         "vehicles": tuple(
-            Vehicle(v["name"], v["role"], v["model"], tuple(v["offset"]) if "offset" in v else None,
-                    tuple(v["eta0"]), tuple(v["eta_dot0"]), lim(v["thrust_limit"]), _faults(v["faults"]))
+            Vehicle(
+                v["name"],
+                v["role"],
+                v["model"],
+                tuple(v["offset"]) if "offset" in v else None,
+                tuple(v["eta0"]),
+                tuple(v["eta_dot0"]),
+                lim(v["thrust_limit"]),
+                _faults(v["faults"]),
+            )
             for v in r["vehicles"]
         ),
     }

@@ -197,15 +197,18 @@ def _actuation(path: Path, data: dict) -> ActuationSpec | None:
             raise ModelError(f"{where}.kind = {kind!r}: expected one of {', '.join(map(repr, KINDS))}")
         bad = set(a) - _ACT_KEYS[kind]
         if bad:
-            raise ModelError(f"{where}.{sorted(bad)[0]}: unknown key for a {kind}; expected one of "
-                             + ", ".join(sorted(_ACT_KEYS[kind])))
+            raise ModelError(
+                f"{where}.{sorted(bad)[0]}: unknown key for a {kind}; expected one of "
+                + ", ".join(sorted(_ACT_KEYS[kind]))
+            )
         name = a.get("name")
         if not isinstance(name, str) or not name or name in names:
             raise ModelError(f"{where}.name = {name!r}: expected a unique actuator name of the MJCF")
         names.add(name)
 
-        def val(key: str, default: float | None = None, positive: bool = False, where: str = where,
-                a: dict = a) -> float:
+        def val(
+            key: str, default: float | None = None, positive: bool = False, where: str = where, a: dict = a
+        ) -> float:
             v = a.get(key, default)
             if v is None:
                 raise ModelError(f"{where}.{key}: missing")
@@ -213,8 +216,11 @@ def _actuation(path: Path, data: dict) -> ActuationSpec | None:
                 raise ModelError(f"{where}.{key} = {v!r}: expected a number {'> 0' if positive else '>= 0'}")
             return float(v)
 
-        common = dict(time_constant=val("time_constant"), rate_limit=val("rate_limit", np.inf, positive=True)
-                      if a.get("rate_limit") is not None else np.inf, dead_zone=val("dead_zone", 0.0))
+        common = dict(
+            time_constant=val("time_constant"),
+            rate_limit=val("rate_limit", np.inf, positive=True) if a.get("rate_limit") is not None else np.inf,
+            dead_zone=val("dead_zone", 0.0),
+        )
         if kind == "thruster":
             acts.append(ActuatorSpec(name, kind, -val("reverse"), val("forward", positive=True), **common))
         else:
@@ -222,8 +228,17 @@ def _actuation(path: Path, data: dict) -> ActuationSpec | None:
             n_uudr = a.get("N_uudr")
             if n_uudr is not None and not _finite(n_uudr):
                 raise ModelError(f"{where}.N_uudr = {n_uudr!r}: expected a number")
-            acts.append(ActuatorSpec(name, kind, -lim, lim, lift=val("Y_uudr", positive=True),
-                                     moment=None if n_uudr is None else float(n_uudr), **common))
+            acts.append(
+                ActuatorSpec(
+                    name,
+                    kind,
+                    -lim,
+                    lim,
+                    lift=val("Y_uudr", positive=True),
+                    moment=None if n_uudr is None else float(n_uudr),
+                    **common,
+                )
+            )
     summary = table.get("summary", "")
     if not isinstance(summary, str):
         raise ModelError(f"{path}: actuation.summary = {summary!r}: expected a string")

@@ -39,8 +39,20 @@ from auvform_mj.core.faults import CHANNELS
 __all__ = ["AXES", "CHANNELS", "Scenario", "ScenarioError", "load", "locate", "resolve", "dumps"]
 
 #: Tables of a resolved scenario, in file order.
-SECTIONS = ("scenario", "output", "leader_path", "disturbance", "uncertainty", "formation",
-            "observer", "controller", "sensors", "faults", "warnings", "actuation")
+SECTIONS = (
+    "scenario",
+    "output",
+    "leader_path",
+    "disturbance",
+    "uncertainty",
+    "formation",
+    "observer",
+    "controller",
+    "sensors",
+    "faults",
+    "warnings",
+    "actuation",
+)
 #: Most physics steps any time in a scenario may span: step counts stay exact
 #: integers in float64 (the run's own limit is far lower, see auvform_mj.sim.budget).
 MAX_STEPS = 2**53
@@ -91,8 +103,10 @@ def resolve(data: dict, base_dir: Path | None = None) -> dict:
         out["vehicles"] = vehicles  # type: ignore[assignment]
     _check_event_steps(out)
     if out["observer"]["input"] is None:  # the paper's input with ideal actuation, the achievable wrench otherwise
-        ideal = all(_vehicle_model(f"vehicles[{i}]", v["model"], resolve_model_path(v["model"], base_dir)).ideal
-                    for i, v in enumerate(out["vehicles"]))
+        ideal = all(
+            _vehicle_model(f"vehicles[{i}]", v["model"], resolve_model_path(v["model"], base_dir)).ideal
+            for i, v in enumerate(out["vehicles"])
+        )
         out["observer"]["input"] = "commanded" if ideal else "achievable"
     return out
 
@@ -112,7 +126,6 @@ def _check_event_steps(out: dict) -> None:
     for path, faults in where:
         for j, ev in enumerate(faults["events"]):
             _steps(f"{path}.events[{j}].after", ev["after"], ev["after"], h)
-
 
 
 def _whole_control_periods(path: str, rate: float, out: dict) -> None:
@@ -164,8 +177,11 @@ def _communication(raw: Any, out: dict, vehicles: list[dict]) -> dict:
         reached.update(frontier)
     cut = [n for n, r in roles.items() if r == "follower" and n not in reached]
     if cut:
-        fail("communication.links", [f"{e['from']}->{e['to']}" for e in com["links"]],
-             f"follower {cut[0]!r} is on no chain of links from the leader {leader!r}")
+        fail(
+            "communication.links",
+            [f"{e['from']}->{e['to']}" for e in com["links"]],
+            f"follower {cut[0]!r} is on no chain of links from the leader {leader!r}",
+        )
     return com
 
 
@@ -214,8 +230,12 @@ def _vehicles(raw: Any, out: dict, base_dir: Path | None) -> list[dict]:
         except ModelError as exc:
             fail(f"{vp}.model", veh["model"], str(exc))
         if veh["thrust_limit"] != "none" and not _vehicle_model(vp, veh["model"], path).ideal:
-            fail(f"{vp}.thrust_limit", veh["thrust_limit"], f"vehicle model {veh['model']!r} has its own thrusters "
-                 f"([actuation] in {path.name}); thrust_limit applies to ideal actuation only")
+            fail(
+                f"{vp}.thrust_limit",
+                veh["thrust_limit"],
+                f"vehicle model {veh['model']!r} has its own thrusters "
+                f"([actuation] in {path.name}); thrust_limit applies to ideal actuation only",
+            )
         if veh["thrust_limit"] == "model":
             lim = load_vehicle_model(path).max_thrust
             if lim is None:
@@ -271,8 +291,6 @@ def read(spec: str | Path) -> tuple[dict, Path]:
     except TextError as exc:
         raise ScenarioError(str(exc)) from None
     return data, path.parent
-
-
 
 
 # ------------------------------------------------------------------ key paths
@@ -440,7 +458,6 @@ class Scenario:
 
     def __hash__(self) -> int:
         return hash(self.to_toml())
-
 
 
 def load(scenario: str | Path | Scenario | Mapping[str, Any], overrides: Mapping[str, Any] | None = None) -> Scenario:

@@ -113,31 +113,42 @@ def _after(path: str, v: Any):
 
 
 WARNING_FIELDS = {
-    "saturation_share": Field(number, 0.05, _share,
-                              doc="actuator_saturated: a channel at its limit in more than this share of the samples"),
+    "saturation_share": Field(
+        number, 0.05, _share, doc="actuator_saturated: a channel at its limit in more than this share of the samples"
+    ),
     "min_clearance": Field(number, 0.5, nonneg, doc="hull_clearance: hull surface-to-surface distance below this, m"),
-    "formation_error": Field(number, 0.5, positive,
-                             doc="formation_lost: a follower farther than this from its desired position, m"),
-    "formation_after": Field(_after, "bound",
-                             doc="formation_lost: checked from this time on, s; 'bound': the fixed-time bound T"),
-    "max_acceleration": Field(number, 0.5 * 9.80665, positive,
-                              doc="peak_acceleration: planar acceleration above this, m/s^2 (default 0.5 g)"),
+    "formation_error": Field(
+        number, 0.5, positive, doc="formation_lost: a follower farther than this from its desired position, m"
+    ),
+    "formation_after": Field(
+        _after, "bound", doc="formation_lost: checked from this time on, s; 'bound': the fixed-time bound T"
+    ),
+    "max_acceleration": Field(
+        number, 0.5 * 9.80665, positive, doc="peak_acceleration: planar acceleration above this, m/s^2 (default 0.5 g)"
+    ),
     "backwards_share": Field(number, 0.5, _share, doc="leader_backwards: surge u < 0 in more than this share"),
     "sideways_share": Field(number, 0.5, _share, doc="leader_sideways: |v| > |u| in more than this share"),
-    "min_speed": Field(number, 0.05, nonneg,
-                       doc="leader_backwards/_sideways: samples slower than this, m/s, are not judged"),
+    "min_speed": Field(
+        number, 0.05, nonneg, doc="leader_backwards/_sideways: samples slower than this, m/s, are not judged"
+    ),
 }
 
 VEHICLE_FIELDS = {
     "name": Field(string, REQUIRED, doc="identifier (letters, digits, _)"),
     "role": Field(string, REQUIRED, one_of("leader", "follower")),
     "model": Field(string, "default_auv", doc="shipped model name or path to a vehicle .toml"),
-    "offset": Field(vector(2), None, doc="followers: initial APF offset delta_i(0) from the leader reference, m "
-                    "(in the frame formation.frame)"),
+    "offset": Field(
+        vector(2),
+        None,
+        doc="followers: initial APF offset delta_i(0) from the leader reference, m (in the frame formation.frame)",
+    ),
     "eta0": Field(vector(3), None, doc="initial pose (x, y, psi), m, m, rad; default: on its desired pose"),
     "eta_dot0": Field(vector(3), None, doc="initial earth-frame velocity; default: the leader path's"),
-    "thrust_limit": Field(_thrust_limit, "none",
-                          doc="'none', 'model' (the vehicle file's max_thrust) or |tau| limits [X, Y, N] (ctrlrange)"),
+    "thrust_limit": Field(
+        _thrust_limit,
+        "none",
+        doc="'none', 'model' (the vehicle file's max_thrust) or |tau| limits [X, Y, N] (ctrlrange)",
+    ),
     "faults": Field(_faults, None, doc="actuator faults; default: the top-level [faults]"),
 }
 
@@ -176,8 +187,11 @@ def _link_fields(default: Any) -> dict[str, Field]:
         "latency": Field(number, d(0.0), nonneg, doc="constant delay of each message, s"),
         "jitter": Field(number, d(0.0), nonneg, doc="each message's delay adds uniform [0, jitter), s"),
         "loss": Field(number, d(0.0), _probability, doc="i.i.d. probability that a message is lost"),
-        "bursts": Field(lambda p, v: table(p, v, BURST_FIELDS), None,
-                        doc="Gilbert-Elliott loss instead of loss: {mean_burst, mean_gap, loss_in_bad, loss_in_good}"),
+        "bursts": Field(
+            lambda p, v: table(p, v, BURST_FIELDS),
+            None,
+            doc="Gilbert-Elliott loss instead of loss: {mean_burst, mean_gap, loss_in_bad, loss_in_good}",
+        ),
     }
 
 
@@ -191,16 +205,23 @@ LINK_FIELDS = {
 def _links(path: str, v: Any) -> list[dict]:
     if not isinstance(v, list) or not v:
         fail(path, v, "expected one or more link tables {from, to, ...}")
-    return [{k: x for k, x in table(f"{path}[{i}]", e, LINK_FIELDS).items() if x is not None}
-            for i, e in enumerate(v)]
+    return [{k: x for k, x in table(f"{path}[{i}]", e, LINK_FIELDS).items() if x is not None} for i, e in enumerate(v)]
 
 
 COMMUNICATION_FIELDS = {
     **_link_fields(0.0),
-    "content": Field(string, "reference", one_of(*CONTENTS),
-                     doc="'reference' (the leader's reference state) or 'state' (its sensed state)"),
-    "predict": Field(string, "hold", one_of(*PREDICTORS),
-                     doc="estimate from the last message: 'hold', 'constant_velocity', 'constant_acceleration'"),
+    "content": Field(
+        string,
+        "reference",
+        one_of(*CONTENTS),
+        doc="'reference' (the leader's reference state) or 'state' (its sensed state)",
+    ),
+    "predict": Field(
+        string,
+        "hold",
+        one_of(*PREDICTORS),
+        doc="estimate from the last message: 'hold', 'constant_velocity', 'constant_acceleration'",
+    ),
     "links": Field(_links, None, doc="directed edges {from, to, ...}; default: the leader to every follower"),
 }
 
@@ -224,12 +245,17 @@ def _model_or(check: str):
 #: ``[actuation]``: scenario-wide changes to the thrusters and fins of vehicles that have them
 #: (docs/actuation.md); vehicles with ideal actuation ignore it.
 ACTUATION_FIELDS = {
-    "time_constant": Field(_model_or("nonneg"), "model",
-                           doc="every actuator's first-order lag, s; 'model': each its own"),
-    "rate_limit": Field(_model_or("positive_or_none"), "model",
-                        doc="every thruster's rate limit, N/s ('none': unlimited); fins keep theirs"),
-    "limit_scale": Field(number, 1.0, positive,
-                         doc="scales every thruster's forward and reverse limit; fins keep theirs"),
+    "time_constant": Field(
+        _model_or("nonneg"), "model", doc="every actuator's first-order lag, s; 'model': each its own"
+    ),
+    "rate_limit": Field(
+        _model_or("positive_or_none"),
+        "model",
+        doc="every thruster's rate limit, N/s ('none': unlimited); fins keep theirs",
+    ),
+    "limit_scale": Field(
+        number, 1.0, positive, doc="scales every thruster's forward and reverse limit; fins keep theirs"
+    ),
 }
 
 SCHEMA: dict[str, dict[str, Field]] = {
@@ -247,8 +273,12 @@ SCHEMA: dict[str, dict[str, Field]] = {
     },
     "leader_path": {
         **_series(PAPER_PATH),
-        "heading": Field(string, "given", one_of("given", "course"),
-                         doc="'given': psi_l is leader_path.psi (the paper); 'course': the path velocity's direction"),
+        "heading": Field(
+            string,
+            "given",
+            one_of("given", "course"),
+            doc="'given': psi_l is leader_path.psi (the paper); 'course': the path velocity's direction",
+        ),
     },
     "disturbance": {
         **_series({}),
@@ -262,14 +292,19 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "b": Field(number, 2.5, positive),
         "c": Field(number, 3.5, positive),
         "follower_repulsion": Field(boolean, False),
-        "frame": Field(string, "earth", one_of("earth", "leader"),
-                       doc="frame of the offsets delta_i: 'earth' (the paper) or 'leader' (rotating with psi_l)"),
+        "frame": Field(
+            string,
+            "earth",
+            one_of("earth", "leader"),
+            doc="frame of the offsets delta_i: 'earth' (the paper) or 'leader' (rotating with psi_l)",
+        ),
     },
     "sensors": {
         "pose_noise": Field(vector(3), [0.0, 0.0, 0.0], doc="pose noise density, m/sqrt(Hz), rad/sqrt(Hz)"),
         "velocity_noise": Field(vector(3), [0.0, 0.0, 0.0], doc="velocity noise density, m/s/sqrt(Hz)"),
-        "velocity_rate": Field(number, 0.0,
-                               doc="velocity sensor rate, Hz, held between samples; 0: every control step"),
+        "velocity_rate": Field(
+            number, 0.0, doc="velocity sensor rate, Hz, held between samples; 0: every control step"
+        ),
     },
     "faults": FAULT_FIELDS,
     "warnings": WARNING_FIELDS,
@@ -278,8 +313,6 @@ SCHEMA: dict[str, dict[str, Field]] = {
 
 #: ``observer.input``: what the observer is told the actuators deliver (docs/actuation.md).
 OBSERVER_INPUTS = ("commanded", "achievable")
-
-
 
 
 # ------------------------------------------------------------------ law tables
@@ -324,8 +357,11 @@ def law_table(role: str, data: Any) -> dict:
     plugin_subs = [k for k in data if k not in inline_keys and k != "kind" and k not in builtin]
     for k in plugin_subs:
         if k not in registry.plugins(role):
-            fail(f"{role}.{k}", data[k], "unknown key; expected one of " + ", ".join(
-                ["kind", *inline_keys, *subs, *registry.plugins(role)]))
+            fail(
+                f"{role}.{k}",
+                data[k],
+                "unknown key; expected one of " + ", ".join(["kind", *inline_keys, *subs, *registry.plugins(role)]),
+            )
     out: dict = {"kind": kind, **extra}
     for spec in inline:
         assert spec.gains is not None  # an inline law has gains

@@ -81,8 +81,9 @@ class ActuationSpec:
     def names(self) -> tuple[str, ...]:
         return tuple(a.name for a in self.actuators)
 
-    def with_overrides(self, time_constant: float | None = None, rate_limit: float | None = None,
-                       limit_scale: float = 1.0) -> ActuationSpec:
+    def with_overrides(
+        self, time_constant: float | None = None, rate_limit: float | None = None, limit_scale: float = 1.0
+    ) -> ActuationSpec:
         """This vehicle's actuators with a scenario's ``[actuation]`` changes: every actuator's
         time constant, every thruster's rate limit and a factor on every thruster's limits
         (``None``: keep each its own; fins keep their angle limits and rates)."""
@@ -184,8 +185,14 @@ def at_limit(value: np.ndarray, lo: float, hi: float, rel: float = 1e-9) -> np.n
     return (value >= hi * (1.0 - rel)) | ((value <= lo * (1.0 - rel)) & (lo < 0))
 
 
-def lag(state: np.ndarray, target: np.ndarray, dt: float, time_constant: np.ndarray, rate_limit: np.ndarray,
-        dead_zone: np.ndarray | None = None) -> np.ndarray:
+def lag(
+    state: np.ndarray,
+    target: np.ndarray,
+    dt: float,
+    time_constant: np.ndarray,
+    rate_limit: np.ndarray,
+    dead_zone: np.ndarray | None = None,
+) -> np.ndarray:
     """One step of each actuator's first-order lag with a rate limit, ``(n, K)``.
 
     The target is held over the step; the lag is integrated exactly,
@@ -204,8 +211,9 @@ def lag_factors(dt: float, time_constant: np.ndarray, rate_limit: np.ndarray) ->
     return 1.0 - keep, rate_limit * dt
 
 
-def lag_step(state: np.ndarray, target: np.ndarray, gain: np.ndarray, max_step: np.ndarray,
-             dead_zone: np.ndarray | None = None) -> np.ndarray:
+def lag_step(
+    state: np.ndarray, target: np.ndarray, gain: np.ndarray, max_step: np.ndarray, dead_zone: np.ndarray | None = None
+) -> np.ndarray:
     """:func:`lag` with its :func:`lag_factors` precomputed."""
     if dead_zone is not None:
         target = np.where(np.abs(target) < dead_zone, 0.0, target)
@@ -247,9 +255,16 @@ def weights(B: np.ndarray, lo: np.ndarray, hi: np.ndarray, priority: np.ndarray)
         return np.where(reach > 0, priority / reach, 0.0)
 
 
-def allocate(B: np.ndarray, tau: np.ndarray, lo: np.ndarray, hi: np.ndarray, w: np.ndarray,
-             pinv: np.ndarray | None = None, hint: tuple[np.ndarray, np.ndarray] | None = None,
-             gram: np.ndarray | None = None) -> Allocation:
+def allocate(
+    B: np.ndarray,
+    tau: np.ndarray,
+    lo: np.ndarray,
+    hi: np.ndarray,
+    w: np.ndarray,
+    pinv: np.ndarray | None = None,
+    hint: tuple[np.ndarray, np.ndarray] | None = None,
+    gram: np.ndarray | None = None,
+) -> Allocation:
     """Actuator targets for the body wrenches ``tau`` ``(n, 3)``.
 
     In normalised states ``z = f / r`` (``r_k = max(|lo_k|, |hi_k|)``) with
@@ -292,8 +307,9 @@ def allocate(B: np.ndarray, tau: np.ndarray, lo: np.ndarray, hi: np.ndarray, w: 
     if sat.any():
         rows = np.nonzero(sat)[0]
         warm = None if hint is None else (hint[0][rows], hint[1][rows])
-        zs, iters, bad, (hl, hh) = box_least_squares(A[rows], b[rows], zlo[rows], zhi[rows], hint=warm,
-                                                     H=None if gram is None else gram[rows])
+        zs, iters, bad, (hl, hh) = box_least_squares(
+            A[rows], b[rows], zlo[rows], zhi[rows], hint=warm, H=None if gram is None else gram[rows]
+        )
         out[rows] = zs * r_safe[rows]
         unconverged[rows] = bad
         held[0][rows], held[1][rows] = hl, hh
@@ -314,10 +330,15 @@ def gram_matrix(A: np.ndarray, eps: float = REGULARISATION) -> np.ndarray:
     return H + (eps * np.where(scale > 0, scale, 1.0))[:, None, None] * np.eye(K)
 
 
-def box_least_squares(A: np.ndarray, b: np.ndarray, lo: np.ndarray, hi: np.ndarray,
-                      eps: float = REGULARISATION, hint: tuple[np.ndarray, np.ndarray] | None = None,
-                      H: np.ndarray | None = None,
-                      ) -> tuple[np.ndarray, int, np.ndarray, tuple[np.ndarray, np.ndarray]]:
+def box_least_squares(
+    A: np.ndarray,
+    b: np.ndarray,
+    lo: np.ndarray,
+    hi: np.ndarray,
+    eps: float = REGULARISATION,
+    hint: tuple[np.ndarray, np.ndarray] | None = None,
+    H: np.ndarray | None = None,
+) -> tuple[np.ndarray, int, np.ndarray, tuple[np.ndarray, np.ndarray]]:
     """``argmin |A z - b|^2 + e |z|^2`` subject to ``lo <= z <= hi``, for each of ``m`` problems.
 
     ``e = eps`` x the mean of ``diag(A^T A)``: the quadratic ``1/2 z^T H z + c^T z``
@@ -381,13 +402,17 @@ def box_least_squares(A: np.ndarray, b: np.ndarray, lo: np.ndarray, hi: np.ndarr
     g = np.einsum("mkl,ml->mk", H, z) + c
     tol = 1e-9 * (1.0 + np.abs(z))
     ok_state = (z >= lo - tol) & (z <= hi + tol)
-    ok_grad = np.where(at_lo, g >= -gtol, True) & np.where(at_hi, g <= gtol, True) & \
-        np.where(at_lo | at_hi, True, np.abs(g) <= 1e3 * gtol)
+    ok_grad = (
+        np.where(at_lo, g >= -gtol, True)
+        & np.where(at_hi, g <= gtol, True)
+        & np.where(at_lo | at_hi, True, np.abs(g) <= 1e3 * gtol)
+    )
     return np.clip(z, lo, hi), it, ~(ok_state & ok_grad).all(axis=1), (at_lo, at_hi)
 
 
-def _solve_held(H: np.ndarray, c: np.ndarray, lo: np.ndarray, hi: np.ndarray, at_lo: np.ndarray,
-                at_hi: np.ndarray) -> np.ndarray:
+def _solve_held(
+    H: np.ndarray, c: np.ndarray, lo: np.ndarray, hi: np.ndarray, at_lo: np.ndarray, at_hi: np.ndarray
+) -> np.ndarray:
     """The minimiser of ``1/2 z^T H z + c^T z`` with the held states at their bounds ``(m, K)``."""
     held = at_lo | at_hi
     zh = np.where(at_lo, lo, np.where(at_hi, hi, 0.0))
@@ -397,8 +422,13 @@ def _solve_held(H: np.ndarray, c: np.ndarray, lo: np.ndarray, hi: np.ndarray, at
     return np.linalg.solve(Hm, rhs[:, :, None])[:, :, 0]
 
 
-def _primal_active_set(H: np.ndarray, c: np.ndarray, lo: np.ndarray, hi: np.ndarray, gtol: np.ndarray,
-                       ) -> tuple[np.ndarray, int, np.ndarray, tuple[np.ndarray, np.ndarray]]:
+def _primal_active_set(
+    H: np.ndarray,
+    c: np.ndarray,
+    lo: np.ndarray,
+    hi: np.ndarray,
+    gtol: np.ndarray,
+) -> tuple[np.ndarray, int, np.ndarray, tuple[np.ndarray, np.ndarray]]:
     """Primal active-set method for the box QP (see :func:`box_least_squares`), batched."""
     m, K = lo.shape
     z = np.clip(np.linalg.solve(H, -c[:, :, None])[:, :, 0], lo, hi)

@@ -84,8 +84,17 @@ def fault_events(vehicles: Sequence[Any], h: float) -> list[FaultEvent]:
     for i, v in enumerate(vehicles):
         for e in _get(_get(v, "faults"), "events"):
             k = first_step_after(float(_get(e, "after")), h)
-            out.append(FaultEvent(k, k * h, i, str(_get(v, "name")), str(_get(e, "channel")),
-                                  _get(e, "effectiveness"), _get(e, "bias")))
+            out.append(
+                FaultEvent(
+                    k,
+                    k * h,
+                    i,
+                    str(_get(v, "name")),
+                    str(_get(e, "channel")),
+                    _get(e, "effectiveness"),
+                    _get(e, "bias"),
+                )
+            )
     out.sort(key=lambda e: (e.step, e.vehicle, CHANNELS.index(e.channel)))
     return out
 

@@ -44,9 +44,7 @@ class Hydrodynamics:
 
     def scaled(self, factor: float | np.ndarray) -> Hydrodynamics:
         """Nominal model: every coefficient times ``factor`` (docs/model.md §4, 0.8 default)."""
-        return Hydrodynamics(
-            self.rigid * factor, self.added * factor, self.d_lin * factor, self.d_quad * factor
-        )
+        return Hydrodynamics(self.rigid * factor, self.added * factor, self.d_lin * factor, self.d_quad * factor)
 
 
 def coriolis(mass: np.ndarray, nu: np.ndarray) -> np.ndarray:

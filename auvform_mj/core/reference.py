@@ -251,7 +251,11 @@ def apf_flow(delta: np.ndarray, p: ApfParams) -> tuple[np.ndarray, np.ndarray]:
 
 
 def desired_states(
-    leader: np.ndarray, delta: np.ndarray, d1: np.ndarray, d2: np.ndarray, follower_rows: np.ndarray,
+    leader: np.ndarray,
+    delta: np.ndarray,
+    d1: np.ndarray,
+    d2: np.ndarray,
+    follower_rows: np.ndarray,
     frame: str = "earth",
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Desired pose and its derivatives for every vehicle (docs/model.md §5).

@@ -15,9 +15,7 @@ def fixed_time_bound(lam_odd: float, lam_even: float, m: int, n: int, p: int, q:
     ``mu = m/n``, ``omega = p/q``; ``(l_o, l_e)`` is the odd/even lambda pair.
     """
     mu, om = m / n, p / q
-    return 1.0 / (lam_odd * mu) + math.log1p(lam_odd / (2.0 ** ((om - 1.0) / 2.0) * lam_even)) / (
-        lam_odd * (1.0 - om)
-    )
+    return 1.0 / (lam_odd * mu) + math.log1p(lam_odd / (2.0 ** ((om - 1.0) / 2.0) * lam_even)) / (lam_odd * (1.0 - om))
 
 
 def settling_bounds(obs: ObserverParams, ctl: ControllerParams) -> dict[str, float]:

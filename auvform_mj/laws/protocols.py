@@ -155,11 +155,9 @@ class WrenchController(Protocol):
 
     actuation: str
 
-    def reset(self, context: LawContext) -> None:
-        ...
+    def reset(self, context: LawContext) -> None: ...
 
-    def compute_wrench(self, t: float, state: LawInput) -> ControlResult:
-        ...
+    def compute_wrench(self, t: float, state: LawInput) -> ControlResult: ...
 
 
 def split_output(result: ControlResult) -> tuple[np.ndarray, np.ndarray | None]:

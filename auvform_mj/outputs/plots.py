@@ -245,15 +245,15 @@ def _fill_strip(strip, onsets: Sequence[Onset], t_lo: float, t_hi: float, below=
     rows: list[list[tuple[float, float]]] = [[] for _ in _STRIP_LEVELS]
     stems: list[tuple[float, int]] = []  # (x px, level) of each stem drawn
     for o in _in_range(onsets, t_lo, t_hi):
-        txt = strip.text(o.t, _STRIP_LEVELS[0], f" {o.label}", fontsize=7, color=o.colour, ha="left", va="bottom",
-                         clip_on=False)
+        txt = strip.text(
+            o.t, _STRIP_LEVELS[0], f" {o.label}", fontsize=7, color=o.colour, ha="left", va="bottom", clip_on=False
+        )
         ext = txt.get_window_extent(renderer)
         if ext.x1 > box.x1:
             txt.set_text(f"{o.label} ")
             txt.set_horizontalalignment("right")
             ext = txt.get_window_extent(renderer)
-        level = next((k for k, row in enumerate(rows) if all(ext.x1 < a or ext.x0 > b for a, b in row)),
-                     len(rows) - 1)
+        level = next((k for k, row in enumerate(rows) if all(ext.x1 < a or ext.x0 > b for a, b in row)), len(rows) - 1)
         # A stem of an earlier label must not pass through this one either.
         while level < len(rows) - 1 and any(ext.x0 <= x <= ext.x1 for x, lv in stems if lv < level):
             level += 1
@@ -293,8 +293,16 @@ def _mark_floor(ax, clipped: bool) -> None:
     ax.set_ylim(bottom=lo)
     ax.axhspan(lo, LOG_FLOOR, color="0.9", zorder=0, lw=0)
     ax.axhline(LOG_FLOOR, color="0.45", lw=0.8, ls="-.", zorder=1)
-    ax.text(0.995, LOG_FLOOR, "display floor 1e-9: smaller values drawn here", fontsize=6.5, color="0.3",
-            ha="right", va="top", transform=transforms.blended_transform_factory(ax.transAxes, ax.transData))
+    ax.text(
+        0.995,
+        LOG_FLOOR,
+        "display floor 1e-9: smaller values drawn here",
+        fontsize=6.5,
+        color="0.3",
+        ha="right",
+        va="top",
+        transform=transforms.blended_transform_factory(ax.transAxes, ax.transData),
+    )
 
 
 def _time_axes(nrows: int, ncols: int, title: str, width: float = 10.0, strip: bool = False):
@@ -375,8 +383,9 @@ def draw_trajectories(run: Run, instants: int = 5):
         for i in range(len(run.names)):
             ax.plot(*p[i], marker="o", ms=5, color=vehicle_colour(i), mec="k", mew=0.6, zorder=4)
             c, s = np.cos(eta[k, i, 2]), np.sin(eta[k, i, 2])
-            ax.annotate("", p[i] + arrow * np.array([c, s]), p[i], arrowprops=dict(arrowstyle="->", lw=0.8, color="k"),
-                        zorder=4)
+            ax.annotate(
+                "", p[i] + arrow * np.array([c, s]), p[i], arrowprops=dict(arrowstyle="->", lw=0.8, color="k"), zorder=4
+            )
         ax.annotate(f"t = {t[k]:.3g} s", p[L], xytext=(6, 6), textcoords="offset points", fontsize=8, zorder=5)
     ax.set_aspect("equal", adjustable="datalim")
     ax.set_xlabel("x [m]")
@@ -395,8 +404,9 @@ def draw_distances(run: Run):
     F = [f for f in run.followers if f != L]
     onsets = run.onsets(F)
     rng = [(float(t[0]), float(t[-1]))]
-    fig, axes, strips = _time_axes(1, 1, f"Distances between the AUVs ({run.name})", width=9.0,
-                                   strip=_needs_strip(onsets, rng))
+    fig, axes, strips = _time_axes(
+        1, 1, f"Distances between the AUVs ({run.name})", width=9.0, strip=_needs_strip(onsets, rng)
+    )
     fig.set_size_inches(9.0, 4.2 + (STRIP_IN if strips is not None else 0.0))
     ax = axes[0, 0]
     for k, i in enumerate(F):
@@ -478,8 +488,15 @@ def draw_errors(run: Run, key: str):
         (run.t, run.series[key][:, i], run.names[i], vehicle_colour(i), FOLLOWER_DASHES[k % len(FOLLOWER_DASHES)])
         for k, i in enumerate(run.followers)
     ]
-    return _error_figure([run], lines, f"{what} errors {key} of the followers ({run.name})", names, units,
-                         run.onsets(run.followers), _zoom_window([run]))
+    return _error_figure(
+        [run],
+        lines,
+        f"{what} errors {key} of the followers ({run.name})",
+        names,
+        units,
+        run.onsets(run.followers),
+        _zoom_window([run]),
+    )
 
 
 def draw_sliding(run: Run):
@@ -490,8 +507,15 @@ def draw_sliding(run: Run):
         (run.t, run.series["s"][:, i], run.names[i], vehicle_colour(i), FOLLOWER_DASHES[k % len(FOLLOWER_DASHES)])
         for k, i in enumerate(run.followers)
     ]
-    return _error_figure([run], lines, f"Sliding variable S (eq. 32) of the followers ({run.name})", names,
-                         VEL_UNITS, run.onsets(run.followers), _zoom_window([run]))
+    return _error_figure(
+        [run],
+        lines,
+        f"Sliding variable S (eq. 32) of the followers ({run.name})",
+        names,
+        VEL_UNITS,
+        run.onsets(run.followers),
+        _zoom_window([run]),
+    )
 
 
 def _transient_limits(t: np.ndarray, ys: Sequence[np.ndarray], t_zoom: float) -> tuple[float, float] | None:
@@ -541,8 +565,9 @@ def draw_controls(run: Run):
     onsets = run.onsets(run.followers)
     late = t >= min(t_zoom, t[-1] * 0.5)
     ranges = [(0.0, t_zoom), (float(t[late][0]), float(t[-1]))]
-    fig, axes, strips = _time_axes(3, 2, f"Control inputs of the followers ({run.name})",
-                                   strip=_needs_strip(onsets, ranges))
+    fig, axes, strips = _time_axes(
+        3, 2, f"Control inputs of the followers ({run.name})", strip=_needs_strip(onsets, ranges)
+    )
     m = t <= t_zoom
     insets = []
     for row in range(3):
@@ -601,8 +626,9 @@ def draw_disturbance(run: Run, i: int):
     d_hat, d_true = run.series["d_hat"][:, i], run.series["d_true"][:, i]
     onsets = run.onsets([i])
     ranges = [(float(t[0]), float(t[-1]))] * 2
-    fig, axes, strips = _time_axes(3, 2, f"Disturbance estimation of {run.names[i]} ({run.name})",
-                                   strip=_needs_strip(onsets, ranges))
+    fig, axes, strips = _time_axes(
+        3, 2, f"Disturbance estimation of {run.names[i]} ({run.name})", strip=_needs_strip(onsets, ranges)
+    )
     c = vehicle_colour(i)
     for row in range(3):
         a0, a1 = axes[row]
@@ -639,14 +665,22 @@ def draw_link(run: Run):
     F = [f for f in run.followers if f != run.leader]
     onsets = run.onsets(F)
     rng = [(float(t[0]), float(t[-1]))]
-    fig, axes, strips = _time_axes(2, 1, f"Leader messages and the formation ({run.name})",
-                                   strip=_needs_strip(onsets, rng))
+    fig, axes, strips = _time_axes(
+        2, 1, f"Leader messages and the formation ({run.name})", strip=_needs_strip(onsets, rng)
+    )
     for k, i in enumerate(F):
         dash = FOLLOWER_DASHES[k % len(FOLLOWER_DASHES)]
         axes[0, 0].plot(t, age[:, i], color=vehicle_colour(i), lw=1.1, ls=dash, label=run.names[i])
         gone = lost[:, i] > 0
-        axes[0, 0].plot(t[gone], age[gone, i], ls="none", marker="x", ms=5, color="#d62728",
-                        label="message lost" if k == 0 and gone.any() else None)
+        axes[0, 0].plot(
+            t[gone],
+            age[gone, i],
+            ls="none",
+            marker="x",
+            ms=5,
+            color="#d62728",
+            label="message lost" if k == 0 and gone.any() else None,
+        )
         axes[1, 0].plot(t, _log_abs(err[:, i]), color=vehicle_colour(i), lw=1.1, ls=dash, label=run.names[i])
     axes[0, 0].set_ylabel("message age [s]")
     axes[1, 0].set_ylabel("formation error [m]")
@@ -691,8 +725,9 @@ def draw_thrusters(run: Run):
 
     vehicles = actuators_of(run)
     rows = max(len(spec.actuators) for _, spec in vehicles)
-    fig, axes = plt.subplots(rows, len(vehicles), figsize=(3.6 * len(vehicles) + 1.0, 1.7 * rows + 1.0),
-                             sharex=True, squeeze=False)
+    fig, axes = plt.subplots(
+        rows, len(vehicles), figsize=(3.6 * len(vehicles) + 1.0, 1.7 * rows + 1.0), sharex=True, squeeze=False
+    )
     t = run.t
     for col, (i, spec) in enumerate(vehicles):
         c = vehicle_colour(i)
@@ -715,8 +750,14 @@ def draw_thrusters(run: Run):
             ax.grid(alpha=0.3)
         axes[-1, col].set_xlabel("time [s]")
     handles, labels = axes[0, 0].get_legend_handles_labels()
-    fig.legend(handles + [plt.Line2D([], [], color="#d62728", ls=":")], labels + ["limits"], fontsize=7,
-               loc="lower center", ncol=3, frameon=False)
+    fig.legend(
+        handles + [plt.Line2D([], [], color="#d62728", ls=":")],
+        labels + ["limits"],
+        fontsize=7,
+        loc="lower center",
+        ncol=3,
+        frameon=False,
+    )
     fig.suptitle(f"Thruster use against limits ({run.name})", fontsize=10)
     fig.tight_layout(rect=(0, 0.04, 1, 1))
     return fig
@@ -835,8 +876,15 @@ def plot_cases(runs: Sequence[Run], out: Path) -> list[Path]:
                 colour, dash = CASE_STYLES[j % len(CASE_STYLES)]
                 lines.append((r.t, r.series[key][:, r.names.index(name)], labels[j], colour, dash))
             # This follower's own fault onsets, over every run.
-            fig = _error_figure(runs, lines, f"{what} errors of {name} under different initial conditions", names,
-                                units, figure_onsets(runs, [name]), t_zoom)
+            fig = _error_figure(
+                runs,
+                lines,
+                f"{what} errors of {name} under different initial conditions",
+                names,
+                units,
+                figure_onsets(runs, [name]),
+                t_zoom,
+            )
             paths.append(_save(fig, out / f"{stem}{what.lower()}_errors_{name}_cases.png"))
     return paths
 

@@ -209,8 +209,11 @@ def claim(folder: Path, need_bytes: int = 0) -> Claim:
         if same:
             break
         os.close(fd)
-    info = {"pid": os.getpid(), "host": socket.gethostname(),
-            "started": datetime.datetime.now().astimezone().isoformat(timespec="seconds")}
+    info = {
+        "pid": os.getpid(),
+        "host": socket.gethostname(),
+        "started": datetime.datetime.now().astimezone().isoformat(timespec="seconds"),
+    }
     os.ftruncate(fd, 0)
     os.pwrite(fd, json.dumps(info).encode(), 0)
     c = Claim(folder, fd, lock)
@@ -221,8 +224,10 @@ def claim(folder: Path, need_bytes: int = 0) -> Claim:
             if free < need_bytes:
                 from auvform_mj.sim.budget import human
 
-                raise WriteFailed(errno.ENOSPC, f"{shown}: the run folder needs about {human(need_bytes)}, "
-                                                f"only {human(free)} is free there")
+                raise WriteFailed(
+                    errno.ENOSPC,
+                    f"{shown}: the run folder needs about {human(need_bytes)}, only {human(free)} is free there",
+                )
     except BaseException:
         c.release()
         raise
@@ -292,8 +297,9 @@ def write_run(folder: Path, resolved: Any, arrays: dict, metrics: dict) -> Path:
             _swap(new, folder)
         except OSError as exc:
             shutil.rmtree(new, ignore_errors=True)
-            raise WriteFailed(exc.errno, f"writing {shown}: {exc.strerror or exc}; "
-                                         "the previous run folder is unchanged") from exc
+            raise WriteFailed(
+                exc.errno, f"writing {shown}: {exc.strerror or exc}; the previous run folder is unchanged"
+            ) from exc
         except BaseException:
             shutil.rmtree(new, ignore_errors=True)
             raise

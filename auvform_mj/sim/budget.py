@@ -90,9 +90,13 @@ def estimate(scn: Any) -> Budget:
     n_steps = round(_get(scn, "scenario", "duration") / h)
     log_every = _get(scn, "output", "log_every")
     link = scn.get("communication") if isinstance(scn, dict) else scn.communication
-    return Budget(n_steps, n_steps // log_every + 1, len(_get(scn, "vehicles")),
-                  n_series=N_SERIES + _actuation_series(scn),
-                  n_link_series=0 if link is None else N_LINK_SERIES)
+    return Budget(
+        n_steps,
+        n_steps // log_every + 1,
+        len(_get(scn, "vehicles")),
+        n_series=N_SERIES + _actuation_series(scn),
+        n_link_series=0 if link is None else N_LINK_SERIES,
+    )
 
 
 def _actuation_series(scn: Any) -> int:
@@ -158,9 +162,7 @@ def human(n: float) -> str:
     raise AssertionError("unreachable")
 
 
-def check(
-    scn: Any, max_memory: int | None = None, max_steps: int | None = None
-) -> Budget:
+def check(scn: Any, max_memory: int | None = None, max_steps: int | None = None) -> Budget:
     """Refuse a run above its limits, before anything is allocated.
 
     Args:

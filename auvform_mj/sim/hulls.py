@@ -109,8 +109,9 @@ class HullMonitor:
         every = sorted(self.events + [self._event(p) for p in self.open])
         ev = [(e[0], e[1], local[e[2]], local[e[3]], *e[4:]) for e in every if e[2] in local and e[3] in local]
         return {
-            "hull_pairs": np.array([[local[int(a)], local[int(b)]] for a, b in self.pairs[cols]],
-                                   dtype=np.int64).reshape(-1, 2),
+            "hull_pairs": np.array(
+                [[local[int(a)], local[int(b)]] for a, b in self.pairs[cols]], dtype=np.int64
+            ).reshape(-1, 2),
             "hull_clearance": self.clearance[:count, cols],
             "contacts": np.array(ev, dtype=float).reshape(-1, len(CONTACT_COLUMNS)),
             "peak_acceleration": np.stack([self.peak[rows], self.peak_t[rows]], axis=1),

@@ -56,8 +56,9 @@ Progress = Callable[[float], None]
 
 def law_context(setup: Setup) -> LawContext:
     """What the laws of a run may know (:class:`~auvform_mj.laws.protocols.LawContext`)."""
-    return LawContext(setup.nominal, setup.thrust_limit(), setup.h * setup.control_every,
-                      tuple(setup.names), tuple(setup.roles))
+    return LawContext(
+        setup.nominal, setup.thrust_limit(), setup.h * setup.control_every, tuple(setup.names), tuple(setup.roles)
+    )
 
 
 def errors(eta: np.ndarray, eta_dot: np.ndarray, eta_d: np.ndarray, eta_d_dot: np.ndarray):
@@ -75,8 +76,16 @@ class Loop:
         context = law_context(setup)
         self.period = context.control_period
         self.sensors = Sensors(setup.scenarios, setup.form)
-        self.reference = FormationReference(setup.leader_path, setup.apf, setup.initial_offsets(), setup.form,
-                                            setup.followers, self.period, setup.frame, setup.heading)
+        self.reference = FormationReference(
+            setup.leader_path,
+            setup.apf,
+            setup.initial_offsets(),
+            setup.form,
+            setup.followers,
+            self.period,
+            setup.frame,
+            setup.heading,
+        )
         # A batch shares one kind of link (batch_key): all formations have [communication] or none.
         lead_path = CourseHeading(setup.leader_path) if setup.heading == "course" else setup.leader_path
         self.link = Link(setup.scenarios, lead_path, self.period) if setup.scenario.communication else None
@@ -88,9 +97,20 @@ class Loop:
         self.guard = DivergenceGuard(setup.names, setup.form, len(setup.scenarios))
         # Actuation (docs/actuation.md): thrusters and fins, and the observer's input.
         bank = setup.actuators
-        self.thrusters = None if bank is None else ThrusterStage(
-            bank, setup.plant.ideal, setup.plant.ctrl_lo, setup.plant.ctrl_hi, setup.plant.current, setup.h,
-            self.period, self.control.underactuated)
+        self.thrusters = (
+            None
+            if bank is None
+            else ThrusterStage(
+                bank,
+                setup.plant.ideal,
+                setup.plant.ctrl_lo,
+                setup.plant.ctrl_hi,
+                setup.plant.current,
+                setup.h,
+                self.period,
+                self.control.underactuated,
+            )
+        )
         self.achievable = setup.scenario.observer.input == "achievable"
         self.tau_ach: np.ndarray | None = None
         widths: dict[str, int] = {}
@@ -108,15 +128,21 @@ class Loop:
         """Sense, reference, observe and control at physics step ``k``."""
         eta_s, eta_dot_s = self.sensors.read(k, eta, eta_dot)
         psi_s = eta_s[:, 2]
-        lead = None if self.link is None else self.link.receive(k // self.setup.control_every, t, eta_s,
-                                                                 eta_dot_s, self.ctl)
+        lead = (
+            None
+            if self.link is None
+            else self.link.receive(k // self.setup.control_every, t, eta_s, eta_dot_s, self.ctl)
+        )
         eta_d, eta_d_dot, eta_d_ddot = self.reference.desired(t, lead)
         x1, x2 = errors(eta_s, eta_dot_s, eta_d, eta_d_dot)
         nu_s = rotate_t(psi_s, eta_dot_s) if self.sensors.active else nu
         F = earth_frame_drift(self.nominal, psi_s, nu_s)
         d_hat = self.observe.estimate(x2, self.period)
-        state = LawInput(eta_s, eta_dot_s, nu_s, eta_d, eta_d_dot, eta_d_ddot, x1, x2, d_hat, F) \
-            if self.control.underactuated else None
+        state = (
+            LawInput(eta_s, eta_dot_s, nu_s, eta_d, eta_d_dot, eta_d_ddot, x1, x2, d_hat, F)
+            if self.control.underactuated
+            else None
+        )
         u, s, self.tau_cmd = self.control.command(t, x1, x2, d_hat, F, eta_d_ddot, psi_s, state)
         if self.thrusters is not None:
             self.tau_ach = self.thrusters.allocate(self.tau_cmd, nu_s)
@@ -125,8 +151,20 @@ class Loop:
         # The observer's known input: the command (the paper's), or what the actuators can deliver.
         u_known = rotate(psi_s, self.tau_ach / self.nominal.mass) if self.achievable else u  # type: ignore[operator]
         self.observe.known_input(u_known, F, eta_d_ddot)
-        self.ctl = dict(eta_sensed=eta_s, eta_dot_sensed=eta_dot_s, eta_d=eta_d, eta_d_dot=eta_d_dot,
-                        eta_d_ddot=eta_d_ddot, x1=x1, x2=x2, F=F, d_hat=d_hat, u=u, s=s, u_known=u_known)
+        self.ctl = dict(
+            eta_sensed=eta_s,
+            eta_dot_sensed=eta_dot_s,
+            eta_d=eta_d,
+            eta_d_dot=eta_d_dot,
+            eta_d_ddot=eta_d_ddot,
+            x1=x1,
+            x2=x2,
+            F=F,
+            d_hat=d_hat,
+            u=u,
+            s=s,
+            u_known=u_known,
+        )
 
     def physics_step(self, k: int, t: float, eta: np.ndarray, eta_dot: np.ndarray, nu: np.ndarray):
         """Actuate, disturb and step MuJoCo; returns ``tau_applied``, or ``None`` when every formation has ended."""
@@ -161,8 +199,10 @@ class Loop:
         if not self.plant.diverged():
             return False
         mag = np.nan_to_num(np.abs(eta) + np.abs(eta_dot), nan=np.inf).max(axis=1)
-        who = [self.setup.names[rows[int(np.argmax(mag[rows]))]] for rows in map(self.setup.members,
-                                                                               range(len(self.counts)))]
+        who = [
+            self.setup.names[rows[int(np.argmax(mag[rows]))]]
+            for rows in map(self.setup.members, range(len(self.counts)))
+        ]
         self.guard.end_all(t, "MuJoCo rejected the state (non-finite or beyond 1e10)", who)
         return True
 
@@ -175,12 +215,22 @@ class Loop:
         else:
             x1, x2, F = c["x1"], c["x2"], c["F"]
         sample = {
-            "eta": eta, "eta_dot": eta_dot, "nu": nu,  # pre-step state (plant.state() returns copies)
-            "eta_d": c["eta_d"], "eta_d_dot": c["eta_d_dot"], "eta_d_ddot": c["eta_d_ddot"],
-            "x1": x1, "x2": x2, "s": c["s"], "d_hat": c["d_hat"],
-            "d_true": self.plant.acceleration() - c["u_known"] + F, "u": c["u"],
-            "tau_cmd": self.tau_cmd, "tau_applied": tau_applied,
-            "eta_sensed": c["eta_sensed"], "eta_dot_sensed": c["eta_dot_sensed"],
+            "eta": eta,
+            "eta_dot": eta_dot,
+            "nu": nu,  # pre-step state (plant.state() returns copies)
+            "eta_d": c["eta_d"],
+            "eta_d_dot": c["eta_d_dot"],
+            "eta_d_ddot": c["eta_d_ddot"],
+            "x1": x1,
+            "x2": x2,
+            "s": c["s"],
+            "d_hat": c["d_hat"],
+            "d_true": self.plant.acceleration() - c["u_known"] + F,
+            "u": c["u"],
+            "tau_cmd": self.tau_cmd,
+            "tau_applied": tau_applied,
+            "eta_sensed": c["eta_sensed"],
+            "eta_dot_sensed": c["eta_dot_sensed"],
         }
         if self.link is not None:
             sample.update(self.link.sample(eta, c["eta_d"]))
@@ -246,9 +296,15 @@ class Loop:
         return parts
 
 
-def run_setup(setup: Setup, controller: Controller, observer: Observer, progress: Progress | None = None,
-              sinks: Sequence[Sequence[Sink]] = (), keys: Sequence[str] = ALL_SERIES,
-              engine: str = "auto") -> list[Recording]:
+def run_setup(
+    setup: Setup,
+    controller: Controller,
+    observer: Observer,
+    progress: Progress | None = None,
+    sinks: Sequence[Sequence[Sink]] = (),
+    keys: Sequence[str] = ALL_SERIES,
+    engine: str = "auto",
+) -> list[Recording]:
     """Run a built setup with the given laws; one :class:`Recording` per formation.
 
     ``sinks`` holds one list of sinks per formation (or is empty). ``engine``:

@@ -184,7 +184,8 @@ def actuation_metrics(arrays: dict, scenario: Any) -> dict:
             "actuation": "ideal" if vm.actuation is None else (vm.actuation.summary or "thrusters"),
             "tau_cmd_peak": [float(x) for x in np.abs(cmd[:, i]).max(axis=0)] if len(t) else None,
             "shortfall_rms": [float(x) for x in np.sqrt(np.mean((cmd[:, i] - ach[:, i]) ** 2, axis=0))]
-            if len(t) else None,
+            if len(t)
+            else None,
             "planar_error_rms_m": float(np.sqrt(np.mean(planar[late, i] ** 2))) if late.any() else None,
             "final_planar_error_m": float(planar[-1, i]) if len(t) else None,
         }
@@ -193,13 +194,19 @@ def actuation_metrics(arrays: dict, scenario: Any) -> dict:
             acts = []
             for k, act in enumerate(spec.actuators):
                 at = at_limit(arrays["thrust_cmd"][:, i, k], act.lo, act.hi)
-                acts.append({
-                    "name": act.name, "kind": act.kind, "unit": act.unit, "lo": act.lo, "hi": act.hi,
-                    "time_constant_s": act.time_constant,
-                    "rate_limit": None if not np.isfinite(act.rate_limit) else act.rate_limit,
-                    "saturated_share": float(at.mean()) if len(t) else None,
-                    "peak_abs": float(np.abs(arrays["thrust"][:, i, k]).max()) if len(t) else None,
-                })
+                acts.append(
+                    {
+                        "name": act.name,
+                        "kind": act.kind,
+                        "unit": act.unit,
+                        "lo": act.lo,
+                        "hi": act.hi,
+                        "time_constant_s": act.time_constant,
+                        "rate_limit": None if not np.isfinite(act.rate_limit) else act.rate_limit,
+                        "saturated_share": float(at.mean()) if len(t) else None,
+                        "peak_abs": float(np.abs(arrays["thrust"][:, i, k]).max()) if len(t) else None,
+                    }
+                )
             rec["actuators"] = acts
         out["vehicles"][name] = rec
     return out
@@ -218,12 +225,21 @@ def hull_metrics(arrays: dict, names: list[str]) -> dict:
     per_pair = []
     for p, (i, j) in enumerate(pairs):
         k = int(np.nanargmin(clear[:, p])) if not np.isnan(clear[:, p]).all() else None
-        per_pair.append({"pair": [names[int(i)], names[int(j)]],
-                         "min_m": None if k is None else float(clear[k, p]), "t": None if k is None else float(t[k])})
+        per_pair.append(
+            {
+                "pair": [names[int(i)], names[int(j)]],
+                "min_m": None if k is None else float(clear[k, p]),
+                "t": None if k is None else float(t[k]),
+            }
+        )
     mins = [q["min_m"] for q in per_pair if q["min_m"] is not None]
     contacts = [
-        {"t": float(row[0]), "t_end": float(row[1]), "pair": [names[int(row[2])], names[int(row[3])]],
-         **{c: float(x) for c, x in zip(CONTACT_COLUMNS[4:], row[4:])}}
+        {
+            "t": float(row[0]),
+            "t_end": float(row[1]),
+            "pair": [names[int(row[2])], names[int(row[3])]],
+            **{c: float(x) for c, x in zip(CONTACT_COLUMNS[4:], row[4:])},
+        }
         for row in arrays["contacts"]
     ]
     return {"min_hull_clearance_m": min(mins) if mins else None, "hull_clearance": per_pair, "contacts": contacts}
@@ -244,7 +260,8 @@ def summary_table(metrics: dict, settle_tol: float | None = None) -> str:
     link = any("link_age_mean_s" in v for v in metrics["vehicles"].values())
     rows: list[tuple[str, ...]] = [
         ("vehicle", "role", "settling", "spacing 1 %", "dist. to leader", "observer RMS (x, y, psi)")
-        + (("msg age mean/max", "lost", "formation RMS") if link else ())]
+        + (("msg age mean/max", "lost", "formation RMS") if link else ())
+    ]
     for name, v in metrics["vehicles"].items():
         rms = v["observer_rms"]
         row: tuple[str, ...] = (
@@ -256,9 +273,15 @@ def summary_table(metrics: dict, settle_tol: float | None = None) -> str:
             "-" if rms is None else ", ".join(f"{x:.2e}" for x in rms),
         )
         if link:
-            row += ("-", "-", "-") if "link_age_mean_s" not in v else (
-                f"{_fmt(v['link_age_mean_s'])}/{_fmt(v['link_age_max_s'], ' s')}", str(v["messages_lost"]),
-                _fmt(v["formation_error_rms_m"], " m"))
+            row += (
+                ("-", "-", "-")
+                if "link_age_mean_s" not in v
+                else (
+                    f"{_fmt(v['link_age_mean_s'])}/{_fmt(v['link_age_max_s'], ' s')}",
+                    str(v["messages_lost"]),
+                    _fmt(v["formation_error_rms_m"], " m"),
+                )
+            )
         rows.append(row)
     widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
     lines = ["  ".join(c.ljust(w) for c, w in zip(r, widths)).rstrip() for r in rows]
@@ -268,13 +291,16 @@ def summary_table(metrics: dict, settle_tol: float | None = None) -> str:
     lines.append(f"settling: tracking the APF-shaped reference, max |x1|{tol} from then on")
     spacing = metrics.get("apf_spacing_m")
     if spacing is not None:
-        lines.append(f"spacing 1 %: distance to the leader within 1 % of the APF equilibrium {spacing:.4f} m "
-                     "from then on")
+        lines.append(
+            f"spacing 1 %: distance to the leader within 1 % of the APF equilibrium {spacing:.4f} m from then on"
+        )
     dmin = _fmt(metrics["min_pairwise_distance_m"], " m")
     lines.append(f"fixed-time bound T = {b['T']:.1f} s; min pairwise distance {dmin}")
     if "min_hull_clearance_m" in metrics:
-        lines.append(f"min hull clearance {_fmt(metrics['min_hull_clearance_m'], ' m')} (surface to surface); "
-                     f"{len(metrics['contacts'])} hull contact(s)")
+        lines.append(
+            f"min hull clearance {_fmt(metrics['min_hull_clearance_m'], ' m')} (surface to surface); "
+            f"{len(metrics['contacts'])} hull contact(s)"
+        )
     if "actuation" in metrics:
         lines.append(actuation_summary(metrics["actuation"]))
     return "\n".join(lines)
@@ -289,6 +315,8 @@ def actuation_summary(act: dict) -> str:
         sat = "" if most is None else f"; {most['name']} at a limit {share:.0f} % of the time"
         peak = "-" if v["tau_cmd_peak"] is None else "/".join(f"{x:.3g}" for x in v["tau_cmd_peak"])
         rms, final = _fmt(v["planar_error_rms_m"], " m"), _fmt(v["final_planar_error_m"], " m")
-        lines.append(f"  {name} ({v['actuation']}): planar error RMS (t >= 10 s) {rms}, final {final}; "
-                     f"peak |tau_cmd| {peak} N, N, N m{sat}")
+        lines.append(
+            f"  {name} ({v['actuation']}): planar error RMS (t >= 10 s) {rms}, final {final}; "
+            f"peak |tau_cmd| {peak} N, N, N m{sat}"
+        )
     return "\n".join(lines)

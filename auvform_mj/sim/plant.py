@@ -137,16 +137,23 @@ class FormationPlant:
         """Ideal rows keep the surge/sway/yaw actuators; the others get their thrusters' columns."""
         m, n = self.model, len(vehicles)
         ideal_names = [v.name for v in vehicles if v.model.ideal]
-        self._act = np.array([[m.actuator(f"{v}/{a}").id for a in ACTUATORS] for v in ideal_names],
-                             dtype=np.intp).reshape(-1, 3)
+        self._act = np.array(
+            [[m.actuator(f"{v}/{a}").id for a in ACTUATORS] for v in ideal_names], dtype=np.intp
+        ).reshape(-1, 3)
         self.ctrl_lo, self.ctrl_hi = np.full((n, 3), -np.inf), np.full((n, 3), np.inf)
-        self.ctrl_lo[self.ideal] = np.where(m.actuator_ctrllimited[self._act] == 1,
-                                            m.actuator_ctrlrange[self._act, 0], -np.inf)
-        self.ctrl_hi[self.ideal] = np.where(m.actuator_ctrllimited[self._act] == 1,
-                                            m.actuator_ctrlrange[self._act, 1], np.inf)
+        self.ctrl_lo[self.ideal] = np.where(
+            m.actuator_ctrllimited[self._act] == 1, m.actuator_ctrlrange[self._act, 0], -np.inf
+        )
+        self.ctrl_hi[self.ideal] = np.where(
+            m.actuator_ctrllimited[self._act] == 1, m.actuator_ctrlrange[self._act, 1], np.inf
+        )
         self.bank = actuator_bank(m, vehicles)
-        ids = [(i, k, m.actuator(f"{v.name}/{a.name}").id) for i, v in enumerate(vehicles)
-               if v.model.actuation is not None for k, a in enumerate(v.model.actuation.actuators)]
+        ids = [
+            (i, k, m.actuator(f"{v.name}/{a.name}").id)
+            for i, v in enumerate(vehicles)
+            if v.model.actuation is not None
+            for k, a in enumerate(v.model.actuation.actuators)
+        ]
         self._thr_rows, self._thr_cols, self._thr_ids = (np.array(c, dtype=np.intp) for c in zip(*ids))
 
     # -------------------------------------------------------------- geometry
@@ -182,8 +189,9 @@ class FormationPlant:
         return self.data.qacc[self._dadr]
 
     # ------------------------------------------------------------------ step
-    def hydro_force(self, psi: np.ndarray, nu: np.ndarray, tau_c: np.ndarray, tau_d: np.ndarray,
-                    tau_act: np.ndarray | None = None) -> np.ndarray:
+    def hydro_force(
+        self, psi: np.ndarray, nu: np.ndarray, tau_c: np.ndarray, tau_d: np.ndarray, tau_act: np.ndarray | None = None
+    ) -> np.ndarray:
         """:func:`hydro_force` with this plant's coefficients and current."""
         return hydro_force(self.hydro, self.current if self._has_current else None, psi, nu, tau_c, tau_d, tau_act)
 
@@ -346,9 +354,15 @@ class HullGeometry:
             out[p] = best
         return out
 
+
 def hydro_force(
-    hyd: Hydrodynamics, current: np.ndarray | None, psi: np.ndarray, nu: np.ndarray,
-    tau_c: np.ndarray, tau_d: np.ndarray, tau_act: np.ndarray | None = None,
+    hyd: Hydrodynamics,
+    current: np.ndarray | None,
+    psi: np.ndarray,
+    nu: np.ndarray,
+    tau_c: np.ndarray,
+    tau_d: np.ndarray,
+    tau_act: np.ndarray | None = None,
 ) -> np.ndarray:
     """Generalised force ``R (M_RB nu' + C_RB(nu) nu - tau_act)`` of docs/model.md §10, ``(n, 3)``.
 
@@ -425,8 +439,10 @@ def actuator_bank(m: mujoco.MjModel, vehicles: Sequence[VehicleSpec]) -> Actuato
             if a.kind == "fin" and a.moment is not None:
                 arm = geom[i, 2, k] * a.lift
                 if abs(arm - a.moment) > 0.01 * abs(a.moment):
-                    raise ModelError(f"{where}: N_uudr = {a.moment} but its site gives {arm:.4g} "
-                                     f"(x_fin Y_uudr): move the site or correct the .toml")
+                    raise ModelError(
+                        f"{where}: N_uudr = {a.moment} but its site gives {arm:.4g} "
+                        f"(x_fin Y_uudr): move the site or correct the .toml"
+                    )
     return ActuatorBank(geom, pos, fin, lift, lo, hi, tc, rate, dz, valid, prio)
 
 
@@ -509,8 +525,12 @@ class PlantGroup:
 
     def contacts(self) -> list[tuple[int, int, float, float]]:
         """:meth:`HullGeometry.contacts` of every model, rows of the group."""
-        return [(i + sl.start, j + sl.start, f, dist) for p, sl in zip(self.plants, self._slices)
-                if p.data.ncon for i, j, f, dist in p.hulls.contacts()]
+        return [
+            (i + sl.start, j + sl.start, f, dist)
+            for p, sl in zip(self.plants, self._slices)
+            if p.data.ncon
+            for i, j, f, dist in p.hulls.contacts()
+        ]
 
     def clearance(self) -> np.ndarray:
         """:meth:`HullGeometry.clearance` of every model, ``(P,)`` in :attr:`hull_pairs` order, m."""
@@ -537,9 +557,19 @@ def concat_banks(plants: Sequence[FormationPlant]) -> ActuatorBank | None:
                 out[:, : x.shape[1]] = x
         return out
 
-    fills: dict[str, float | bool] = {"geometry": 0.0, "position": 0.0, "fin": False, "lift": 0.0, "lo": 0.0,
-                                      "hi": 0.0, "time_constant": 0.0, "rate_limit": np.inf, "dead_zone": 0.0,
-                                      "valid": False, "priority": 1.0}
+    fills: dict[str, float | bool] = {
+        "geometry": 0.0,
+        "position": 0.0,
+        "fin": False,
+        "lift": 0.0,
+        "lo": 0.0,
+        "hi": 0.0,
+        "time_constant": 0.0,
+        "rate_limit": np.inf,
+        "dead_zone": 0.0,
+        "valid": False,
+        "priority": 1.0,
+    }
     return ActuatorBank(**{k: np.concatenate([part(p, k, f) for p in plants]) for k, f in fills.items()})
 
 

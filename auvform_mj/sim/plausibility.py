@@ -45,8 +45,15 @@ import numpy as np
 from auvform_mj.core.faults import CHANNELS
 
 #: The warning codes, in the order they are reported.
-CODES = ("actuator_saturated", "hull_contact", "hull_clearance", "formation_lost", "peak_acceleration",
-         "leader_backwards", "leader_sideways")
+CODES = (
+    "actuator_saturated",
+    "hull_contact",
+    "hull_clearance",
+    "formation_lost",
+    "peak_acceleration",
+    "leader_backwards",
+    "leader_sideways",
+)
 
 SATURATED_REL = 1e-9  # a delivered value within this relative distance of its limit is at the limit
 
@@ -98,24 +105,42 @@ def check(arrays: dict, scenario: Any, bounds: dict) -> list[dict]:
     for i, ch, sat in saturation_channels(arrays, scenario):
         share = float(np.count_nonzero(sat)) / n_t
         if share > w.saturation_share:
-            out.append(warning("actuator_saturated", names[i], t[np.argmax(sat)],
-                               f"{names[i]} {ch} at its limit in {100 * share:.1f} % of the samples "
-                               f"(threshold {100 * w.saturation_share:g} %)"))
+            out.append(
+                warning(
+                    "actuator_saturated",
+                    names[i],
+                    t[np.argmax(sat)],
+                    f"{names[i]} {ch} at its limit in {100 * share:.1f} % of the samples "
+                    f"(threshold {100 * w.saturation_share:g} %)",
+                )
+            )
 
     pair = lambda i, j: f"{names[int(i)]}-{names[int(j)]}"  # noqa: E731
     for t0, t1, i, j, imp, peak, depth in arrays.get("contacts", np.zeros((0, 7))):
-        out.append(warning("hull_contact", pair(i, j), t0,
-                           f"hulls of {names[int(i)]} and {names[int(j)]} touched from t = {t0:.3f} to {t1:.3f} s: "
-                           f"impulse {imp:.3g} N s, peak force {peak:.3g} N, penetration {1e3 * depth:.1f} mm"))
+        out.append(
+            warning(
+                "hull_contact",
+                pair(i, j),
+                t0,
+                f"hulls of {names[int(i)]} and {names[int(j)]} touched from t = {t0:.3f} to {t1:.3f} s: "
+                f"impulse {imp:.3g} N s, peak force {peak:.3g} N, penetration {1e3 * depth:.1f} mm",
+            )
+        )
 
     clear = arrays.get("hull_clearance")
     if clear is not None and clear.size:
         for p, (i, j) in enumerate(arrays["hull_pairs"]):
             k = int(np.nanargmin(clear[:, p])) if not np.isnan(clear[:, p]).all() else 0
             if clear[k, p] < w.min_clearance:  # NaN (never sampled) compares False
-                out.append(warning("hull_clearance", pair(i, j), t[k],
-                                   f"hulls of {names[int(i)]} and {names[int(j)]} {clear[k, p]:.3f} m apart "
-                                   f"at t = {t[k]:.2f} s (threshold {w.min_clearance:g} m)"))
+                out.append(
+                    warning(
+                        "hull_clearance",
+                        pair(i, j),
+                        t[k],
+                        f"hulls of {names[int(i)]} and {names[int(j)]} {clear[k, p]:.3f} m apart "
+                        f"at t = {t[k]:.2f} s (threshold {w.min_clearance:g} m)",
+                    )
+                )
 
     after = float(bounds["T"]) if w.formation_after == "bound" else float(w.formation_after)
     late = t >= after
@@ -125,18 +150,30 @@ def check(arrays: dict, scenario: Any, bounds: dict) -> list[dict]:
             lost = late & (err[:, i] > w.formation_error)
             if role == "follower" and lost.any():
                 k = int(np.argmax(lost))
-                out.append(warning("formation_lost", name, t[k],
-                                   f"{name} {err[k, i]:.3g} m from its desired position at t = {t[k]:.2f} s, after "
-                                   f"t = {after:.3g} s (threshold {w.formation_error:g} m; peak "
-                                   f"{err[late, i].max():.3g} m)"))
+                out.append(
+                    warning(
+                        "formation_lost",
+                        name,
+                        t[k],
+                        f"{name} {err[k, i]:.3g} m from its desired position at t = {t[k]:.2f} s, after "
+                        f"t = {after:.3g} s (threshold {w.formation_error:g} m; peak "
+                        f"{err[late, i].max():.3g} m)",
+                    )
+                )
 
     peak = arrays.get("peak_acceleration")
     if peak is not None:
         for i, (a, ta) in enumerate(peak):
             if a > w.max_acceleration:
-                out.append(warning("peak_acceleration", names[i], ta,
-                                   f"{names[i]} accelerated at {a:.3g} m/s^2 = {a / 9.80665:.2f} g at t = {ta:.3f} s "
-                                   f"(threshold {w.max_acceleration:.3g} m/s^2)"))
+                out.append(
+                    warning(
+                        "peak_acceleration",
+                        names[i],
+                        ta,
+                        f"{names[i]} accelerated at {a:.3g} m/s^2 = {a / 9.80665:.2f} g at t = {ta:.3f} s "
+                        f"(threshold {w.max_acceleration:.3g} m/s^2)",
+                    )
+                )
 
     if "nu" in arrays and "leader" in roles:
         lead = roles.index("leader")
@@ -148,9 +185,15 @@ def check(arrays: dict, scenario: Any, bounds: dict) -> list[dict]:
         ):
             share = float(np.count_nonzero(mask)) / n_t
             if share > limit:
-                out.append(warning(code, names[lead], t[np.argmax(mask)],
-                                   f"leader {names[lead]} swam {what} in {100 * share:.0f} % of the samples "
-                                   f"(threshold {100 * limit:g} %)"))
+                out.append(
+                    warning(
+                        code,
+                        names[lead],
+                        t[np.argmax(mask)],
+                        f"leader {names[lead]} swam {what} in {100 * share:.0f} % of the samples "
+                        f"(threshold {100 * limit:g} %)",
+                    )
+                )
     return out
 
 

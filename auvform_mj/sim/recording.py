@@ -24,7 +24,7 @@ SERIES = {
     "s": "sliding variable S (eq. 32; a baseline's own s)",
     "d_hat": "observer estimate of the composite disturbance, m/s^2 (eq. 29)",
     "d_true": "composite disturbance, qacc - u + F (true state), same step (docs/model.md §6); with "
-              "observer.input = 'achievable', u is the achievable R M_hat^-1 tau_achievable the observer is given",
+    "observer.input = 'achievable', u is the achievable R M_hat^-1 tau_achievable the observer is given",
     "u": "control in acceleration units, earth frame (eqs. 36-37)",
     "tau_cmd": "controller command tau_A = M_hat R^T u, body frame, N N N.m",
     "tau_applied": "delivered wrench E tau_A + tau_bar (after limits), body frame",
@@ -40,7 +40,7 @@ ACTUATION_SERIES = {
     "thrust": "actuator states (T, N, K) after lag, rate limit and dead zone, same units",
     "actuator_force": "force along each actuator's axis (T, N, K), N (a fin's lift at its angle of attack)",
     "tau_achievable": "wrench the controller's actuator model predicts (T, N, 3), body frame; the observer's "
-                      "input with observer.input = 'achievable'",
+    "input with observer.input = 'achievable'",
 }
 
 #: Per-vehicle series recorded only over a ``[communication]`` link, each ``(T, N)``: name -> meaning.
@@ -77,12 +77,22 @@ class Recording:
     extras: dict = field(default_factory=dict)  # set by the loop at the end: sim/hulls.py ARRAYS
 
     @classmethod
-    def allocate(cls, names: Sequence[str], roles: Sequence[str], n_samples: int,
-                 keys: Sequence[str] = tuple(SERIES), widths: dict[str, int] | None = None) -> Recording:
+    def allocate(
+        cls,
+        names: Sequence[str],
+        roles: Sequence[str],
+        n_samples: int,
+        keys: Sequence[str] = tuple(SERIES),
+        widths: dict[str, int] | None = None,
+    ) -> Recording:
         """Zeroed series ``(n_samples, N, 3)``, ``(n_samples, N)`` (link) or ``(n_samples, N, widths[key])``."""
         n, widths = len(names), widths or {}
-        return cls(list(names), list(roles), np.zeros(n_samples),
-                   {k: np.zeros((n_samples, n, *((widths[k],) if k in widths else trailing_shape(k)))) for k in keys})
+        return cls(
+            list(names),
+            list(roles),
+            np.zeros(n_samples),
+            {k: np.zeros((n_samples, n, *((widths[k],) if k in widths else trailing_shape(k)))) for k in keys},
+        )
 
     def store(self, t: float, sample: dict) -> int:
         """Append one sample; returns its index."""
@@ -102,5 +112,11 @@ class Recording:
 
     def part(self, rows: np.ndarray, count: int, diverged: dict | None) -> Recording:
         """One formation's recording (vehicle ``rows``, first ``count`` samples) of a batch."""
-        return Recording([self.names[i] for i in rows], [self.roles[i] for i in rows], self.t[:count].copy(),
-                         {k: v[:count, rows] for k, v in self.series.items()}, count, diverged)
+        return Recording(
+            [self.names[i] for i in rows],
+            [self.roles[i] for i in rows],
+            self.t[:count].copy(),
+            {k: v[:count, rows] for k, v in self.series.items()},
+            count,
+            diverged,
+        )

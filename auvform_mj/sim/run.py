@@ -43,8 +43,7 @@ class Run:
         arrays = rec.arrays()
         met = metrics_mod.compute(arrays, scenario, bounds, rec.diverged)
         series = {k: v for k, v in arrays.items() if k not in ("t", "names", "roles")}
-        return cls(scenario, arrays["t"], tuple(rec.names), tuple(rec.roles), series, met, dict(bounds),
-                   rec.diverged)
+        return cls(scenario, arrays["t"], tuple(rec.names), tuple(rec.roles), series, met, dict(bounds), rec.diverged)
 
     def arrays(self) -> dict[str, np.ndarray]:
         """The ``timeseries.npz`` layout: ``t``, ``names``, ``roles`` and every series."""
@@ -68,8 +67,16 @@ class Run:
         arrays = read_timeseries(folder)
         met = read_metrics(folder)
         series = {k: v for k, v in arrays.items() if k not in ("t", "names", "roles")}
-        return cls(load(folder / SCENARIO), arrays["t"], tuple(str(x) for x in arrays["names"]),
-                   tuple(str(x) for x in arrays["roles"]), series, met, dict(met["bounds_s"]), met.get("diverged"))
+        return cls(
+            load(folder / SCENARIO),
+            arrays["t"],
+            tuple(str(x) for x in arrays["names"]),
+            tuple(str(x) for x in arrays["roles"]),
+            series,
+            met,
+            dict(met["bounds_s"]),
+            met.get("diverged"),
+        )
 
     def settling_time(self, vehicle: str) -> float | None:
         """A vehicle's settling time (s; ``None`` if it never settles)."""

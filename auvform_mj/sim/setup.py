@@ -44,10 +44,20 @@ def batch_key(scn: Scenario) -> tuple:
     off, or alone): same time grid, sensor rate and laws, and all with a ``[communication]``
     link or all without (links of any settings batch together)."""
     s = scn.scenario
-    return (s.timestep, s.duration, s.control_every, scn.output.log_every, scn.observer.kind,
-            scn.controller.kind, scn.sensors.velocity_rate, scn.formation.follower_repulsion,
-            scn.communication is not None, scn.formation.frame, scn.leader_path.heading,
-            scn.observer.input)
+    return (
+        s.timestep,
+        s.duration,
+        s.control_every,
+        scn.output.log_every,
+        scn.observer.kind,
+        scn.controller.kind,
+        scn.sensors.velocity_rate,
+        scn.formation.follower_repulsion,
+        scn.communication is not None,
+        scn.formation.frame,
+        scn.leader_path.heading,
+        scn.observer.input,
+    )
 
 
 @dataclass
@@ -150,8 +160,11 @@ def _plants(scns: Sequence[Scenario], chunk_bodies: int) -> tuple[PlantGroup, li
         for v in s.vehicles:
             model = vehicle_model(v.model, s)
             # Unique MuJoCo names across a batch; a single run keeps the plain names.
-            chunk.append(VehicleSpec(v.name if len(scns) == 1 else f"f{f}_{v.name}", model, v.thrust_limit,
-                                     collision_group=groups))
+            chunk.append(
+                VehicleSpec(
+                    v.name if len(scns) == 1 else f"f{f}_{v.name}", model, v.thrust_limit, collision_group=groups
+                )
+            )
             chunk_current.append(list(s.disturbance.current))
             names.append(v.name)
             roles.append(v.role)
@@ -169,9 +182,11 @@ def build(scns: Scenario | Sequence[Scenario], chunk_bodies: int = 30) -> Setup:
     """
     scns = [scns] if isinstance(scns, Scenario) else list(scns)
     if len({batch_key(s) for s in scns}) > 1:
-        raise ValueError("scenarios in one batch must share timestep, duration, control_every, log_every, "
-                         "observer and controller kinds, sensors.velocity_rate, follower_repulsion and "
-                         "whether they have [communication]")
+        raise ValueError(
+            "scenarios in one batch must share timestep, duration, control_every, log_every, "
+            "observer and controller kinds, sensors.velocity_rate, follower_repulsion and "
+            "whether they have [communication]"
+        )
     if len(scns) > 1 and scns[0].formation.follower_repulsion:
         raise ValueError("follower repulsion couples a formation's followers: run such scenarios one at a time")
     for scn in scns:
@@ -185,8 +200,10 @@ def build(scns: Scenario | Sequence[Scenario], chunk_bodies: int = 30) -> Setup:
         scenarios=scns,
         plant=plant,
         nominal=plant.hydro.scaled(scale[form][:, None] if len(set(scale)) > 1 else scale[0]),
-        apf=stack_gains([ApfParams(s.formation.a, s.formation.b, s.formation.c, s.formation.follower_repulsion)
-                         for s in scns], form[followers]),
+        apf=stack_gains(
+            [ApfParams(s.formation.a, s.formation.b, s.formation.c, s.formation.follower_repulsion) for s in scns],
+            form[followers],
+        ),
         leader_path=HarmonicBatch([HarmonicSeries.from_terms(s.leader_path.axes()) for s in scns]),
         disturbance=HarmonicBatch([HarmonicSeries.from_terms(s.disturbance.axes()) for s in scns]),
         faults=FaultSchedule.from_vehicles([v for s in scns for v in s.vehicles], sc.timestep),
@@ -249,8 +266,11 @@ def check_actuation(scn: Scenario) -> None:
     for i, v in enumerate(scn.vehicles):
         rank, words = actuated_axes(v.model)
         if rank < 3:
-            under = [n for n in registry.names("controller")
-                     if registry.get("controller", n).actuation == "underactuated"]
+            under = [
+                n for n in registry.names("controller") if registry.get("controller", n).actuation == "underactuated"
+            ]
             hint = f": use controller.kind = {under[0]!r} (docs/actuation.md)" if under else ""
-            raise ScenarioError(f"controller.kind = {kind!r}: needs a fully actuated vehicle; vehicles[{i}].model = "
-                                f"{v.model!r} is underactuated ({words}){hint}")
+            raise ScenarioError(
+                f"controller.kind = {kind!r}: needs a fully actuated vehicle; vehicles[{i}].model = "
+                f"{v.model!r} is underactuated ({words}){hint}"
+            )

@@ -73,8 +73,14 @@ def simulate(
     """
     scn = _scenario(scenario)
     setup = build(scn)
-    rec = run_setup(setup, _law("controller", controller, setup), _law("observer", observer, setup),
-                    progress, [list(sinks)], engine=engine)[0]
+    rec = run_setup(
+        setup,
+        _law("controller", controller, setup),
+        _law("observer", observer, setup),
+        progress,
+        [list(sinks)],
+        engine=engine,
+    )[0]
     return Run.from_recording(scn, rec, setup.bounds)
 
 
@@ -122,8 +128,15 @@ def simulate_many(
     out: list[Run | None] = [None] * len(scns)
     for idx in groups.values():
         setup = build([scns[i] for i in idx], chunk_bodies)
-        recs = run_setup(setup, _law("controller", controller, setup), _law("observer", observer, setup),
-                         progress, [list(sinks_for(i, scns[i])) for i in idx], keys, engine)
+        recs = run_setup(
+            setup,
+            _law("controller", controller, setup),
+            _law("observer", observer, setup),
+            progress,
+            [list(sinks_for(i, scns[i])) for i in idx],
+            keys,
+            engine,
+        )
         for f, (i, rec) in enumerate(zip(idx, recs)):
             out[i] = Run.from_recording(scns[i], rec, setup.bounds_of(f))
     return [r for r in out if r is not None]

@@ -294,8 +294,9 @@ def run_sweep(
     try:
         for task, pairs in _stream(backend, tasks, n_workers, client, run_one, run_many):
             by_index = dict(pairs)
-            rows = [(s, {"index": s.index, "name": s.name, "seed": s.seed, **s.values, **by_index[s.index]})
-                    for s in task]
+            rows = [
+                (s, {"index": s.index, "name": s.name, "seed": s.seed, **s.values, **by_index[s.index]}) for s in task
+            ]
             if on_rows is not None:
                 on_rows(rows)
             results.update((s.index, row) for s, row in rows)

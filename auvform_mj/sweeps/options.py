@@ -290,8 +290,12 @@ def _split_option(option: str, text: str) -> tuple[str, str]:
 
 
 def _type_name(v: Any) -> str:
-    return "true/false" if isinstance(v, bool) else "an integer" if isinstance(v, int) else (
-        "a number" if isinstance(v, float) else "a string"
+    return (
+        "true/false"
+        if isinstance(v, bool)
+        else "an integer"
+        if isinstance(v, int)
+        else ("a number" if isinstance(v, float) else "a string")
     )
 
 

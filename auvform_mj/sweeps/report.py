@@ -288,24 +288,47 @@ def fig_settling(rows: list[dict], summary: dict, x: str, group: str | None, pat
         for vi, v in enumerate(fol):
             xs = _x_values(rows, x, v)
             xs_first = xs_first or xs
-            pts = [(xs[i], rows[i][f"{v}.settling_time_s"]) for i in idx
-                   if xs[i] is not None and not _failed(rows[i]) and rows[i].get(f"{v}.settling_time_s") is not None]
+            pts = [
+                (xs[i], rows[i][f"{v}.settling_time_s"])
+                for i in idx
+                if xs[i] is not None and not _failed(rows[i]) and rows[i].get(f"{v}.settling_time_s") is not None
+            ]
             label = glabel if len(fol) == 1 else f"{glabel}, {v}"
             if pts:
                 ax.scatter(*zip(*pts), marker=_MARKERS[vi % len(_MARKERS)], color=_colour(gi), alpha=0.8, label=label)
                 settled_all += [p[1] for p in pts]
             div = [xv for i in idx if (xv := xs[i]) is not None and rows[i].get("diverged")]
             if div:
-                ax.scatter(div, [0.97 - 0.035 * gi] * len(div), marker="x", color=_FAIL, s=60, transform=top,
-                           clip_on=False, label=None if shown["diverged"] else "diverged (at top)")
+                ax.scatter(
+                    div,
+                    [0.97 - 0.035 * gi] * len(div),
+                    marker="x",
+                    color=_FAIL,
+                    s=60,
+                    transform=top,
+                    clip_on=False,
+                    label=None if shown["diverged"] else "diverged (at top)",
+                )
                 shown["diverged"] = True
-            never = [xv for i in idx if (xv := xs[i]) is not None and not _failed(rows[i])
-                     and rows[i].get(f"{v}.settling_time_s") is None]
+            never = [
+                xv
+                for i in idx
+                if (xv := xs[i]) is not None and not _failed(rows[i]) and rows[i].get(f"{v}.settling_time_s") is None
+            ]
             if never:
                 # In the group's colour, one row per group, so one can tell whose runs failed.
-                ax.scatter(never, [0.95 - 0.035 * gi] * len(never), marker="^", color=_colour(gi), s=60,
-                           edgecolors="black", linewidths=0.8, transform=top, clip_on=False,
-                           label=None if shown["not_settled"] else "did not settle within the run (top, group colour)")
+                ax.scatter(
+                    never,
+                    [0.95 - 0.035 * gi] * len(never),
+                    marker="^",
+                    color=_colour(gi),
+                    s=60,
+                    edgecolors="black",
+                    linewidths=0.8,
+                    transform=top,
+                    clip_on=False,
+                    label=None if shown["not_settled"] else "did not settle within the run (top, group colour)",
+                )
                 shown["not_settled"] = True
     _bound_line(ax, rows, xs_first or [])
     if "scenario.duration" not in summary.get("spec", {}).get("varied", {}) and summary.get("duration_s"):
@@ -337,8 +360,10 @@ def _title(what: str, rows: list[dict], summary: dict) -> str:
 def _points(rows: list[dict], idx: list[int], xs: list, col: str) -> tuple[list, list]:
     """``(x, value)`` pairs of column ``col`` for rows ``idx``: completed runs, then diverged ones."""
     have = [i for i in idx if xs[i] is not None and rows[i].get(col) is not None]
-    return ([(xs[i], rows[i][col]) for i in have if not rows[i].get("diverged")],
-            [(xs[i], rows[i][col]) for i in have if rows[i].get("diverged")])
+    return (
+        [(xs[i], rows[i][col]) for i in have if not rows[i].get("diverged")],
+        [(xs[i], rows[i][col]) for i in have if rows[i].get("diverged")],
+    )
 
 
 def _draw(ax, ok: list, bad: list, vi: int, gi: int, label: str, line: bool) -> list:
@@ -351,8 +376,13 @@ def _draw(ax, ok: list, bad: list, vi: int, gi: int, label: str, line: bool) -> 
         else:
             ax.scatter(*zip(*ok), **style)
     if bad:
-        ax.scatter(*zip(*bad), marker="x", color=_FAIL, s=50,
-                   label="diverged (up to divergence)" if gi == 0 and vi == 0 else None)
+        ax.scatter(
+            *zip(*bad),
+            marker="x",
+            color=_FAIL,
+            s=50,
+            label="diverged (up to divergence)" if gi == 0 and vi == 0 else None,
+        )
     return [p[1] for p in ok + bad]
 
 
@@ -428,8 +458,9 @@ def per_follower_columns() -> dict[str, str]:
     return {**sweep_mod.FOLLOWER_COLUMNS, **sweep_mod.LINK_COLUMNS}
 
 
-def fig_metric(rows: list[dict], summary: dict, x: str, y: str, group: str | None, facet: str | None,
-               path: Path) -> Path:
+def fig_metric(
+    rows: list[dict], summary: dict, x: str, y: str, group: str | None, facet: str | None, path: Path
+) -> Path:
     """Per-follower column ``y`` against ``x``: one panel per value of ``facet``, groups in colour,
     followers by marker, joined in ``x``; a completed run without a value is a triangle at the top."""
     fol = followers(rows)
@@ -440,8 +471,15 @@ def fig_metric(rows: list[dict], summary: dict, x: str, y: str, group: str | Non
         panels = [(v, [i for i, r in enumerate(rows) if r.get(facet) == v]) for v in values]
     ncol = math.ceil(math.sqrt(len(panels)))  # 4 panels: 2 x 2
     nrow = math.ceil(len(panels) / ncol)
-    fig, axes = plt.subplots(nrow, ncol, figsize=(4.2 * ncol + 2.5, 3.8 * nrow), layout="constrained",
-                             sharex=True, sharey=True, squeeze=False)
+    fig, axes = plt.subplots(
+        nrow,
+        ncol,
+        figsize=(4.2 * ncol + 2.5, 3.8 * nrow),
+        layout="constrained",
+        sharex=True,
+        sharey=True,
+        squeeze=False,
+    )
     vals: list = []
     for p, (value, members) in enumerate(panels):
         ax = axes.flat[p]
@@ -452,15 +490,25 @@ def fig_metric(rows: list[dict], summary: dict, x: str, y: str, group: str | Non
                 xs = _x_values(rows, x, v)
                 label = glabel if len(fol) == 1 else f"{glabel}, {v}"
                 vals += _draw(ax, *_points(rows, idx, xs, f"{v}.{y}"), vi, gi, label if p == 0 else "", line=True)
-                never = [xs[i] for i in idx if xs[i] is not None and not _failed(rows[i])
-                         and rows[i].get(f"{v}.{y}") is None]
+                never = [
+                    xs[i] for i in idx if xs[i] is not None and not _failed(rows[i]) and rows[i].get(f"{v}.{y}") is None
+                ]
                 if never:
-                    ax.scatter(never, [0.96 - 0.03 * gi] * len(never), marker="^", color=_colour(gi), s=40,
-                               edgecolors="black", linewidths=0.6, transform=top, clip_on=False)
+                    ax.scatter(
+                        never,
+                        [0.96 - 0.03 * gi] * len(never),
+                        marker="^",
+                        color=_colour(gi),
+                        s=40,
+                        edgecolors="black",
+                        linewidths=0.6,
+                        transform=top,
+                        clip_on=False,
+                    )
         if value is not None:
             ax.set_title(f"{short_key(facet or '')} = {value}", fontsize=10)
         ax.grid(True, which="both", alpha=0.3)
-    for ax in axes.flat[len(panels):]:
+    for ax in axes.flat[len(panels) :]:
         ax.set_visible(False)
     _set_yscale(axes.flat[0], vals)
     _set_xscale(axes.flat[0], [a for v in fol for a in _x_values(rows, x, v)])
@@ -470,14 +518,16 @@ def fig_metric(rows: list[dict], summary: dict, x: str, y: str, group: str | Non
         ax.set_ylabel(Y_LABELS.get(y, y))
     handles, labels = axes.flat[0].get_legend_handles_labels()
     if handles:
-        fig.legend(handles, labels, fontsize=8, loc="outside right center", title="triangle at top: no value",
-                   title_fontsize=7)
+        fig.legend(
+            handles, labels, fontsize=8, loc="outside right center", title="triangle at top: no value", title_fontsize=7
+        )
     fig.suptitle(_title(y, rows, summary))
     return _save(fig, path)
 
 
-def report(sweep_dir: Path, x: str = DEFAULT_X, group: str | None = None, y: Sequence[str] = (),
-           facet: str | None = None) -> tuple[list[Path], list[str]]:
+def report(
+    sweep_dir: Path, x: str = DEFAULT_X, group: str | None = None, y: Sequence[str] = (), facet: str | None = None
+) -> tuple[list[Path], list[str]]:
     """Write the figures of a sweep folder into ``<sweep_dir>/figures/``.
 
     Args:

@@ -38,7 +38,7 @@ FOLLOWER_COLUMNS = {
         for ax, unit in zip(AXES, ("m/s^2", "m/s^2", "rad/s^2"))
     },
     "planar_error_rms_m": "RMS of |x1| in the plane, sqrt(x^2 + y^2), for t >= 10 s, m; null if the run is shorter "
-                          "or diverged (the formation error where heading or settling say little: docs/actuation.md)",
+    "or diverged (the formation error where heading or settling say little: docs/actuation.md)",
     "init_error_planar_m": "|x1(0)| in the plane, sqrt(x^2 + y^2), m",
     "init_error_norm": "|x1(0)| over (x, y, psi), Euclidean (m and rad mixed)",
 }
@@ -51,7 +51,7 @@ LINK_COLUMNS = {
     "messages_lost": "messages to the follower lost over the run",
     "formation_error_rms_m": "RMS planar distance from its place in the formation (true leader) for t >= 10 s, m",
     "formation_settling_time_s": "first time after which the formation error < output.settle_tol to the end, s; "
-                                 "null if never or diverged",
+    "null if never or diverged",
 }
 
 #: Sample-level columns besides the varied key paths and the per-follower ones.
@@ -300,9 +300,14 @@ def summarise(base: dict, run: Any, spec: dict, total: int | None = None) -> dic
     rows = run.rows
     total = len(rows) if total is None else total
     fails = [
-        {"index": r["index"], "name": r["name"], "kind": "diverged" if r.get("diverged") else "error",
-         "message": r.get("message")}
-        for r in rows if failed(r)
+        {
+            "index": r["index"],
+            "name": r["name"],
+            "kind": "diverged" if r.get("diverged") else "error",
+            "message": r.get("message"),
+        }
+        for r in rows
+        if failed(r)
     ]
     settle_cols = [c for c in columns(rows) if c.endswith(".settling_time_s")]
     # A one-value grid on scenario.duration sets every sample's length.

@@ -127,14 +127,22 @@ def run(
             continue
         base = base_scenario(sw, path.parent)
         folder, summary = sweep_mod.sweep(
-            base, sw.get("vary", []), sw.get("grid", []), sw.get("samples"), sw.get("seed", 0), out / sw["name"],
-            workers=workers, progress=True, resume=resume,
+            base,
+            sw.get("vary", []),
+            sw.get("grid", []),
+            sw.get("samples"),
+            sw.get("seed", 0),
+            out / sw["name"],
+            workers=workers,
+            progress=True,
+            resume=resume,
         )
         log(sweep_mod.summary_text(summary, folder))
         status = worst(status, sweep_mod.exit_status(summary))
         rep = sw.get("report", {})
-        written, notes = report_mod.report(folder, rep.get("x", report_mod.DEFAULT_X), rep.get("group"),
-                                           rep.get("y", ()), rep.get("facet"))
+        written, notes = report_mod.report(
+            folder, rep.get("x", report_mod.DEFAULT_X), rep.get("group"), rep.get("y", ()), rep.get("facet")
+        )
         for p in written:
             log(f"  figure: {p}")
         for note in notes:

@@ -199,15 +199,64 @@ from auvform_mj.sweeps.samples import (
 from auvform_mj.sweeps.workers import WorkerPoolError
 
 __all__ = [
-    "BACKENDS", "BASE", "DISTRIBUTIONS", "FOLLOWER_COLUMNS", "JOURNAL", "LINK_COLUMNS", "MAX_BATCH", "MAX_SAMPLES",
-    "PARQUET", "ROW_COLUMNS", "ROW_SERIES", "SAMPLES", "SUMMARY", "Base", "Dist", "Grid", "Journal", "Sample",
-    "SamplePlan", "SweepIOError", "SweepInterrupted", "SweepProgress", "SweepRun", "SweepSpecError", "Vary",
+    "BACKENDS",
+    "BASE",
+    "DISTRIBUTIONS",
+    "FOLLOWER_COLUMNS",
+    "JOURNAL",
+    "LINK_COLUMNS",
+    "MAX_BATCH",
+    "MAX_SAMPLES",
+    "PARQUET",
+    "ROW_COLUMNS",
+    "ROW_SERIES",
+    "SAMPLES",
+    "SUMMARY",
+    "Base",
+    "Dist",
+    "Grid",
+    "Journal",
+    "Sample",
+    "SamplePlan",
+    "SweepIOError",
+    "SweepInterrupted",
+    "SweepProgress",
+    "SweepRun",
+    "SweepSpecError",
+    "Vary",
     "WorkerPoolError",
-    "as_base", "check_backend", "check_leaf", "columns", "connect", "default_workers", "error_row", "exit_status",
-    "get_value", "linked", "make_samples", "parse_dist", "parse_grid", "parse_grid_values", "parse_path",
-    "parse_vary", "plan_samples", "read_raw", "read_rows", "result_row", "run_batched", "run_chunk",
-    "run_scenario", "run_sweep", "sample_name", "set_raw", "set_value", "spec_of", "summarise", "summary_text",
-    "sweep", "write_parquet",
+    "as_base",
+    "check_backend",
+    "check_leaf",
+    "columns",
+    "connect",
+    "default_workers",
+    "error_row",
+    "exit_status",
+    "get_value",
+    "linked",
+    "make_samples",
+    "parse_dist",
+    "parse_grid",
+    "parse_grid_values",
+    "parse_path",
+    "parse_vary",
+    "plan_samples",
+    "read_raw",
+    "read_rows",
+    "result_row",
+    "run_batched",
+    "run_chunk",
+    "run_scenario",
+    "run_sweep",
+    "sample_name",
+    "set_raw",
+    "set_value",
+    "spec_of",
+    "summarise",
+    "summary_text",
+    "sweep",
+    "write_parquet",
 ]
 
 #: Exit statuses of ``auvform sweep`` and ``auvform study`` (module docstring).
@@ -254,11 +303,19 @@ class SweepProgress:
 
 
 # --------------------------------------------------------------- the folder
-def fingerprint(base: Base, vary: Sequence[Vary], grid: Sequence[Grid], samples: int | None, seed: int,
-                engine: str) -> str:
+def fingerprint(
+    base: Base, vary: Sequence[Vary], grid: Sequence[Grid], samples: int | None, seed: int, engine: str
+) -> str:
     """What makes two sweeps the same sweep (so that one may resume the other)."""
-    doc = {"raw": base.raw, "base_dir": str(base.base_dir), "vary": [v.text for v in vary],
-           "grid": [g.text for g in grid], "samples": samples, "seed": seed, "engine": engine}
+    doc = {
+        "raw": base.raw,
+        "base_dir": str(base.base_dir),
+        "vary": [v.text for v in vary],
+        "grid": [g.text for g in grid],
+        "samples": samples,
+        "seed": seed,
+        "engine": engine,
+    }
     return hashlib.sha256(json.dumps(doc, sort_keys=True, default=str).encode()).hexdigest()
 
 
@@ -391,8 +448,17 @@ class _Job:
     out: Path
 
 
-def _prepare(base: Any, vary: Sequence[str], grid: Sequence[str], samples: int | None, seed: int,
-             out: Path | None, engine_id: str, max_samples: int, base_dir: Path | None) -> _Job:
+def _prepare(
+    base: Any,
+    vary: Sequence[str],
+    grid: Sequence[str],
+    samples: int | None,
+    seed: int,
+    out: Path | None,
+    engine_id: str,
+    max_samples: int,
+    base_dir: Path | None,
+) -> _Job:
     """Parse and check the whole request; nothing is written but the (empty) ``out`` folder."""
     base = as_base(base, base_dir)
     if isinstance(max_samples, bool) or not isinstance(max_samples, int) or max_samples < 1:
@@ -414,8 +480,9 @@ def _execute(job: _Job, client: Any, resume: bool, progress: bool, run_kw: dict)
     bar = SweepProgress(job.base.name, len(job.plan), start=len(done)) if progress else None
     try:
         with _terminate_as_interrupt():
-            run = run_sweep(job.plan, cluster=client, progress=bar, done=done,
-                            on_rows=_keeper(job.out, journal, ran), **run_kw)
+            run = run_sweep(
+                job.plan, cluster=client, progress=bar, done=done, on_rows=_keeper(job.out, journal, ran), **run_kw
+            )
     except KeyboardInterrupt:
         journal.close()
         _, rows = Journal.read(job.out / JOURNAL)

@@ -104,5 +104,11 @@ class LOS:
         return ControlOutput(*los_control(self.gains, self.m_hat, state))
 
 
-SPEC = LawSpec("los", "controller", LOS, LOSParams, actuation=LOS.actuation,
-               summary="line-of-sight guidance with surge and heading control, for underactuated vehicles")
+SPEC = LawSpec(
+    "los",
+    "controller",
+    LOS,
+    LOSParams,
+    actuation=LOS.actuation,
+    summary="line-of-sight guidance with surge and heading control, for underactuated vehicles",
+)

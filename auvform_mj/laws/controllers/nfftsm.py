@@ -107,5 +107,11 @@ class NFFTSM:
         return ControlOutput(*nfftsm_control(self.gains, x1, x2, d_hat, F, eta_d_ddot))
 
 
-SPEC = LawSpec("nfftsm", "controller", NFFTSM, ControllerParams, inline=True,
-               summary="the paper's nonsingular fast fixed-time terminal sliding mode (eqs. 32-37)")
+SPEC = LawSpec(
+    "nfftsm",
+    "controller",
+    NFFTSM,
+    ControllerParams,
+    inline=True,
+    summary="the paper's nonsingular fast fixed-time terminal sliding mode (eqs. 32-37)",
+)

@@ -19,6 +19,7 @@ from auvform_mj.laws.registry import LawSpec
 # Defaults (docs/model.md §12): critically damped at omega = 10 rad/s for |e| = e_s = 0.02.
 _OMEGA, _ES, _ALPHA, _BETA = 10.0, 0.02, 0.6, 1.2
 
+
 @dataclass(frozen=True)
 class AccelFreeParams:
     """Gains of the homogeneous fixed-time observer family (Menard, Moulay,
@@ -96,5 +97,10 @@ class AccelFreeObserver:
         return d_hat
 
 
-SPEC = LawSpec("accel_free", "observer", AccelFreeObserver, AccelFreeParams,
-               summary="homogeneous fixed-time observer from the velocity error only (extension)")
+SPEC = LawSpec(
+    "accel_free",
+    "observer",
+    AccelFreeObserver,
+    AccelFreeParams,
+    summary="homogeneous fixed-time observer from the velocity error only (extension)",
+)

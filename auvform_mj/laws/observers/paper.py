@@ -115,5 +115,11 @@ class PaperObserver:
         return d_hat
 
 
-SPEC = LawSpec("paper", "observer", PaperObserver, ObserverParams, inline=True,
-               summary="the paper's fixed-time disturbance observer (eqs. 20-29)")
+SPEC = LawSpec(
+    "paper",
+    "observer",
+    PaperObserver,
+    ObserverParams,
+    inline=True,
+    summary="the paper's fixed-time disturbance observer (eqs. 20-29)",
+)

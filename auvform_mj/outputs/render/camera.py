@@ -74,8 +74,20 @@ class CameraPath:
         start, end: the rendered range, s (``top_fixed`` frames it).
     """
 
-    def __init__(self, kind: str, t, eta, eta_d, leader: int, radius: float, fovy: float, aspect: float,
-                 band: tuple[float, float], start: float = 0.0, end: float | None = None):
+    def __init__(
+        self,
+        kind: str,
+        t,
+        eta,
+        eta_d,
+        leader: int,
+        radius: float,
+        fovy: float,
+        aspect: float,
+        band: tuple[float, float],
+        start: float = 0.0,
+        end: float | None = None,
+    ):
         self.kind = kind
         dt = float(np.median(np.diff(t)))
         pts = np.concatenate([eta[:, :, :2], eta_d[:, :, :2]], axis=1)  # (T, 2N, 2)

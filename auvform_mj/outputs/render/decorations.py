@@ -83,9 +83,28 @@ class Decorations:
         fovy: vertical field of view, rad; aspect: width / height; trail_s: trail length, s.
     """
 
-    def __init__(self, mj, model, ghost, qadr, ghost_geoms, colours, roles: Sequence[str], leader: int,
-                 t, eta, radius: float, nose, r_eq, floor_z: float, grid_rgba, top: bool,
-                 fovy: float, aspect: float, trail_s: float):
+    def __init__(
+        self,
+        mj,
+        model,
+        ghost,
+        qadr,
+        ghost_geoms,
+        colours,
+        roles: Sequence[str],
+        leader: int,
+        t,
+        eta,
+        radius: float,
+        nose,
+        r_eq,
+        floor_z: float,
+        grid_rgba,
+        top: bool,
+        fovy: float,
+        aspect: float,
+        trail_s: float,
+    ):
         self.mj, self.model, self.ghost, self.qadr = mj, model, ghost, qadr
         self.ghost_geoms, self.colours, self.roles, self.leader = ghost_geoms, colours, list(roles), leader
         self.t, self.eta, self.radius, self.nose, self.r_eq = t, eta, radius, nose, r_eq
@@ -153,8 +172,14 @@ class Decorations:
             r, g_, b = self.colours[i]
             rgba = np.array([0.5 + 0.5 * r, 0.5 + 0.5 * g_, 0.5 + 0.5 * b, alpha], dtype=_f32)
             for gid in self.ghost_geoms[i]:
-                self.geom(m.geom_type[gid], m.geom_size[gid] * 1.06, self.ghost.geom_xpos[gid],
-                          self.ghost.geom_xmat[gid], rgba, 0.4)
+                self.geom(
+                    m.geom_type[gid],
+                    m.geom_size[gid] * 1.06,
+                    self.ghost.geom_xpos[gid],
+                    self.ghost.geom_xmat[gid],
+                    rgba,
+                    0.4,
+                )
 
     def trails(self, t: float, eta: np.ndarray) -> None:
         """The last ``trail_s`` seconds of recorded path, fading with age."""
@@ -216,8 +241,14 @@ class Decorations:
         x, y = eta[self.leader, 0], eta[self.leader, 1]
         mast = 1.0 + 0.3 * self.radius
         self.line(np.array([x, y, 0.2]), np.array([x, y, mast]), LEADER_BEACON, 3.0)
-        self.geom(self.mj.mjtGeom.mjGEOM_SPHERE, np.array([0.16, 0.16, 0.16]), np.array([x, y, mast]),
-                  np.eye(3).ravel(), LEADER_BEACON, 0.8)
+        self.geom(
+            self.mj.mjtGeom.mjGEOM_SPHERE,
+            np.array([0.16, 0.16, 0.16]),
+            np.array([x, y, mast]),
+            np.eye(3).ravel(),
+            LEADER_BEACON,
+            0.8,
+        )
 
     def floor_grid(self, cam, spacing: float = 1.0) -> None:
         """Grid lines on the floor around the camera's lookat, ``spacing`` m apart.

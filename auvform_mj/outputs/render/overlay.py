@@ -156,8 +156,9 @@ def active_faults(vehicles: Sequence, h: float, t: float, terse: bool = False) -
 
 
 # ------------------------------------------------------------------ hull labels
-def place_labels(sizes: Sequence[tuple[int, int]], anchors: np.ndarray, obstacles: np.ndarray, width: int,
-                 height: int, gap: int = 5) -> np.ndarray:
+def place_labels(
+    sizes: Sequence[tuple[int, int]], anchors: np.ndarray, obstacles: np.ndarray, width: int, height: int, gap: int = 5
+) -> np.ndarray:
     """Top-left pixels of the hull labels, each beside its own anchor box and clear of every obstacle.
 
     Candidates around the anchor (above, above right, above left, below, right,
@@ -183,7 +184,9 @@ def place_labels(sizes: Sequence[tuple[int, int]], anchors: np.ndarray, obstacle
             (cx - w / 2, y0 - gap - h),
             (x1 - 0.25 * (x1 - x0), y0 - gap - h),
             (x0 + 0.25 * (x1 - x0) - w, y0 - gap - h),
-            (cx - w / 2, y1 + gap), (x1 + gap, cy - h / 2), (x0 - gap - w, cy - h / 2),
+            (cx - w / 2, y1 + gap),
+            (x1 + gap, cy - h / 2),
+            (x0 - gap - w, cy - h / 2),
         ]
         best = None
         for x, y in cands:

@@ -128,11 +128,13 @@ class Replay:
         self.radius = float(max((m.geom_rbound[g] + np.linalg.norm(m.geom_pos[g], axis=1)).max() for g in self._geoms))
         self._hull_box = self._body_boxes()
         # Per vehicle, its box's 8 corners and its planar outline at z = 0, body frame (hull_screen).
-        self._hull_pts = np.array([
-            [[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])]
-            + [[lo[0], lo[1], 0.0], [hi[0], lo[1], 0.0], [hi[0], hi[1], 0.0], [lo[0], hi[1], 0.0]]
-            for lo, hi in self._hull_box
-        ])  # (N, 12, 3)
+        self._hull_pts = np.array(
+            [
+                [[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])]
+                + [[lo[0], lo[1], 0.0], [hi[0], lo[1], 0.0], [hi[0], hi[1], 0.0], [lo[0], hi[1], 0.0]]
+                for lo, hi in self._hull_box
+            ]
+        )  # (N, 12, 3)
         # A ghost is the hull's large pieces only (hull, nose, tail; not fins or
         # masts): transparent geoms are drawn twice, and the shape reads without them.
         ghost_geoms = [g[m.geom_rbound[g] >= 0.3 * m.geom_rbound[g].max()] for g in self._geoms]
@@ -154,9 +156,25 @@ class Replay:
         self._recolour()
         self._visuals(w, h)
         self.decorations = Decorations(
-            mj, m, self.ghost, self._qadr, ghost_geoms, self.colours, self.roles, self.leader, self.t, self.eta,
-            self.radius, np.array([hi[0] for _, hi in self._hull_box]), self.r_eq, self._floor_z, self._grid_rgba,
-            self.top, self.fovy, self.aspect, options.trail_s,
+            mj,
+            m,
+            self.ghost,
+            self._qadr,
+            ghost_geoms,
+            self.colours,
+            self.roles,
+            self.leader,
+            self.t,
+            self.eta,
+            self.radius,
+            np.array([hi[0] for _, hi in self._hull_box]),
+            self.r_eq,
+            self._floor_z,
+            self._grid_rgba,
+            self.top,
+            self.fovy,
+            self.aspect,
+            options.trail_s,
         )
         self.rgb = np.zeros((h, w, 3), dtype=np.uint8)
         self._make_sprites()
@@ -231,8 +249,12 @@ class Replay:
             f = min(max((D - self._floor_z - start) / depth, 0.0), 1.0)
             hl = m.vis.headlight
             k = float(np.mean(hl.ambient) + np.mean(hl.diffuse))
-            k += float(sum(np.mean(m.light_ambient[i]) + np.mean(m.light_diffuse[i]) * max(0.0, -m.light_dir[i, 2])
-                           for i in range(m.nlight)))
+            k += float(
+                sum(
+                    np.mean(m.light_ambient[i]) + np.mean(m.light_diffuse[i]) * max(0.0, -m.light_dir[i, 2])
+                    for i in range(m.nlight)
+                )
+            )
             water = np.asarray(m.vis.rgba.fog, dtype=float)[:3] / max(k, 1e-3)
             sand[:3] = (1 - f) * sand[:3] + f * water
             self._grid_rgba[:3] = (1 - f) * self._grid_rgba[:3] + f * water
@@ -252,8 +274,13 @@ class Replay:
         # Fog is off by default in an mjvScene; shadows and reflections are the
         # expensive passes of software GL, and the look does not need them.
         sky = int(not self.top)  # looking straight down, the floor hides the sky
-        for flag, on in ((R.mjRND_FOG, int(self._fog)), (R.mjRND_HAZE, 1), (R.mjRND_SKYBOX, sky),
-                         (R.mjRND_SHADOW, 0), (R.mjRND_REFLECTION, 0)):
+        for flag, on in (
+            (R.mjRND_FOG, int(self._fog)),
+            (R.mjRND_HAZE, 1),
+            (R.mjRND_SKYBOX, sky),
+            (R.mjRND_SHADOW, 0),
+            (R.mjRND_REFLECTION, 0),
+        ):
             self.scene.flags[flag] = on
         self.opt = mj.MjvOption()
         self.pert = mj.MjvPerturb()
@@ -271,8 +298,19 @@ class Replay:
         r_top = (lines * self.font_px + 12) / self.options.height
         r_bot = 1.5 * self.font_px / self.options.height
         o = self.options
-        return CameraPath(o.camera, self.t, self.eta, self.eta_d, self.leader, self.radius, self.fovy, self.aspect,
-                          (r_top, r_bot), o.start, o.end)
+        return CameraPath(
+            o.camera,
+            self.t,
+            self.eta,
+            self.eta_d,
+            self.leader,
+            self.radius,
+            self.fovy,
+            self.aspect,
+            (r_top, r_bot),
+            o.start,
+            o.end,
+        )
 
     # ------------------------------------------------------------ drawing
     def _set_camera(self, t: float):
@@ -361,8 +399,10 @@ class Replay:
         """
         p = self._hull_pts
         c, s = np.cos(eta[:, 2])[:, None], np.sin(eta[:, 2])[:, None]
-        world = np.stack([eta[:, :1] + c * p[..., 0] - s * p[..., 1], eta[:, 1:2] + s * p[..., 0] + c * p[..., 1],
-                          p[..., 2]], axis=-1)  # (N, 12, 3): rotated by psi about z, moved to (x, y)
+        world = np.stack(
+            [eta[:, :1] + c * p[..., 0] - s * p[..., 1], eta[:, 1:2] + s * p[..., 0] + c * p[..., 1], p[..., 2]],
+            axis=-1,
+        )  # (N, 12, 3): rotated by psi about z, moved to (x, y)
         px = self.project(world.reshape(-1, 3)).reshape(len(eta), 12, 2)
         boxes = np.concatenate([px[:, :8].min(axis=1), px[:, :8].max(axis=1)], axis=1)
         return boxes, list(px[:, 8:])
@@ -382,8 +422,12 @@ class Replay:
             pts = self.project(np.array([[x, y, 0.2], [x, y, mast + 0.2], [x + 0.2, y, mast], [x - 0.2, y, mast]]))
             beacon = np.array([*pts.min(axis=0) - 2, *pts.max(axis=0) + 2])
             obstacles.append(beacon[None])
-            anchors[self.leader] = [min(boxes[self.leader, 0], beacon[0]), min(boxes[self.leader, 1], beacon[1]),
-                                    max(boxes[self.leader, 2], beacon[2]), max(boxes[self.leader, 3], beacon[3])]
+            anchors[self.leader] = [
+                min(boxes[self.leader, 0], beacon[0]),
+                min(boxes[self.leader, 1], beacon[1]),
+                max(boxes[self.leader, 2], beacon[2]),
+                max(boxes[self.leader, 3], beacon[3]),
+            ]
         sizes = [sp.size for sp in self._label_sprites]
         pos = place_labels(sizes, anchors, np.concatenate(obstacles), self.options.width, self.options.height)
         return pos, boxes, prints
@@ -501,9 +545,11 @@ class Replay:
             left, right = self.legend_lines()
             # The edge legend stands above the camera name and, in the top views, the scale bar.
             bottom = self.options.height - self._camera_sprite.y0 + (self.font_px + 16 if self.top else 4)
-            self._static_sprites = [capture(lambda: self._draw_legend(left)),
-                                    capture(lambda: self._draw_legend(right, right=True, bottom=bottom)),
-                                    self._camera_sprite]
+            self._static_sprites = [
+                capture(lambda: self._draw_legend(left)),
+                capture(lambda: self._draw_legend(right, right=True, bottom=bottom)),
+                self._camera_sprite,
+            ]
             static_boxes = [sprite_box(sp) for sp in self._static_sprites]
             for j in self.faults.entries:
                 self._fault_sprites[j] = capture(partial(self._draw_faults, self.faults.lines(j) or ["none"]))

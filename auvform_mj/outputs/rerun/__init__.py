@@ -109,7 +109,6 @@ Colours are :mod:`auvform_mj.outputs.style`'s, one per vehicle as in the
 figures and the video; the leader's marker is gold.
 """
 
-
 from auvform_mj.outputs.rerun.blueprint import TIMELINE, blueprint
 from auvform_mj.outputs.rerun.live import (
     CONNECT_TIMEOUT_S,
@@ -146,10 +145,37 @@ from auvform_mj.outputs.rerun.viewer import (
 )
 
 __all__ = [
-    "APP_ID", "CONNECT_TIMEOUT_S", "LIVE_BUDGET", "LIVE_PERIOD_S", "LINK_LOGGED", "LOGGED", "MODES", "PATH_DT", "RRD",
+    "APP_ID",
+    "CONNECT_TIMEOUT_S",
+    "LIVE_BUDGET",
+    "LIVE_PERIOD_S",
+    "LINK_LOGGED",
+    "LOGGED",
+    "MODES",
+    "PATH_DT",
+    "RRD",
     "TIMELINE",
-    "TRAIL_DT", "TRAIL_S", "Hull", "LiveStream", "Output", "Scene", "ScreenshotError", "ViewerError", "_ns",
-    "blueprint", "build_recording", "check_screenshot_support", "compiled_model", "distances", "hull_from_model",
-    "open_viewer", "parse_target", "resolve_recording", "save_run", "screenshot", "spawn_local_viewer",
-    "vulkan_drivers", "write_recording",
+    "TRAIL_DT",
+    "TRAIL_S",
+    "Hull",
+    "LiveStream",
+    "Output",
+    "Scene",
+    "ScreenshotError",
+    "ViewerError",
+    "_ns",
+    "blueprint",
+    "build_recording",
+    "check_screenshot_support",
+    "compiled_model",
+    "distances",
+    "hull_from_model",
+    "open_viewer",
+    "parse_target",
+    "resolve_recording",
+    "save_run",
+    "screenshot",
+    "spawn_local_viewer",
+    "vulkan_drivers",
+    "write_recording",
 ]

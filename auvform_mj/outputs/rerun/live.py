@@ -70,8 +70,6 @@ def parse_target(values: Sequence[str]) -> tuple[str, str | None]:
     return mode, None
 
 
-
-
 class ViewerError(RuntimeError):
     """No viewer took the live stream; ``str()`` is a one-line message for users."""
 
@@ -203,12 +201,15 @@ def spawn_local_viewer(port: int = DEFAULT_PORT) -> str:
         return url
     _ensure_viewer_on_path()
     env = dict(os.environ, RERUN_APP_ONLY="true")  # as rec.spawn: no analytics prompt
-    proc = subprocess.Popen(viewer_command("--port", str(port), "--expect-data-soon"), start_new_session=True,
-                            stdin=subprocess.DEVNULL, env=env)
+    proc = subprocess.Popen(
+        viewer_command("--port", str(port), "--expect-data-soon"),
+        start_new_session=True,
+        stdin=subprocess.DEVNULL,
+        env=env,
+    )
     if not wait_listening(proc, port):
         raise ViewerError(f"--rerun spawn: the Rerun viewer did not start listening on {BIND}:{port}")
     return url
-
 
 
 class Output:
@@ -230,8 +231,11 @@ class Output:
         scene = Scene.from_scenario(scn, dumps(scn))
         rec = _stream(rr)
         if mode == "spawn":
-            _check_display("--rerun spawn", "use --rerun save (then 'auvform view' where there is a display) "
-                           "or --rerun connect URL to a viewer elsewhere")
+            _check_display(
+                "--rerun spawn",
+                "use --rerun save (then 'auvform view' where there is a display) "
+                "or --rerun connect URL to a viewer elsewhere",
+            )
             url = spawn_local_viewer()
         rec.connect_grpc(url, default_blueprint=blueprint(scene))
         live = LiveStream(rec, scene)
@@ -256,5 +260,3 @@ class Output:
                 print(f"auvform: warning: {exc}", file=sys.stderr)
             return None
         return save_run(folder, self.scn, arrays, metrics)
-
-

@@ -54,16 +54,26 @@ def qmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Hamilton product of wxyz quaternions."""
     w1, x1, y1, z1 = a
     w2, x2, y2, z2 = b
-    return np.array([w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2, w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
-                     w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2, w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2])
+    return np.array(
+        [
+            w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
+            w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+            w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
+            w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
+        ]
+    )
 
 
 def quat_matrix(q: np.ndarray) -> np.ndarray:
     """Rotation matrix ``(3, 3)`` of the unit wxyz quaternion ``q``."""
     w, x, y, z = q
-    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-                     [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-                     [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )
 
 
 def body_poses(model: Any) -> tuple[np.ndarray, np.ndarray]:
@@ -155,8 +165,14 @@ def hull_from_model(model: Any, name: str) -> Hull:
             add("cylinders", c, q, colour, lengths=2.0 * size[1], radii=size[0])
         elif kind == GEOM_CAPSULE:
             # Rerun's capsule starts at its translation and runs along its +z.
-            add("capsules", c - quat_matrix(q) @ np.array([0.0, 0.0, size[1]]), q, colour,
-                lengths=2.0 * size[1], radii=size[0])
+            add(
+                "capsules",
+                c - quat_matrix(q) @ np.array([0.0, 0.0, size[1]]),
+                q,
+                colour,
+                lengths=2.0 * size[1],
+                radii=size[0],
+            )
         else:
             skipped.append(_GEOM_NAMES.get(kind, f"type {kind}"))
             continue
@@ -173,8 +189,14 @@ def hull_from_model(model: Any, name: str) -> Hull:
 def _generic_hull() -> Hull:
     """A 2 m x 0.4 m grey ellipsoid for a vehicle whose model cannot be built."""
     hs = np.array([1.0, 0.2, 0.2])
-    shapes = {"ellipsoids": {"centers": np.zeros((1, 3)), "quaternions": np.array([[0.0, 0.0, 0.0, 1.0]]),
-                             "colors": np.array([[160, 160, 160, 255]], dtype=np.uint8), "half_sizes": hs[None]}}
+    shapes = {
+        "ellipsoids": {
+            "centers": np.zeros((1, 3)),
+            "quaternions": np.array([[0.0, 0.0, 0.0, 1.0]]),
+            "colors": np.array([[160, 160, 160, 255]], dtype=np.uint8),
+            "half_sizes": hs[None],
+        }
+    }
     return Hull(shapes, -hs, hs)
 
 
@@ -324,12 +346,22 @@ class Scene:
             spacing = None
         half_z = 0.02
         return cls(
-            scenario=scn, text=text, names=names, roles=roles, leader=leader, followers=followers,
-            colors=colors, hulls=hulls, path=path,
-            floor_center=np.r_[0.5 * (lo + hi), floor_z - half_z], floor_half=np.r_[0.5 * (hi - lo), half_z],
+            scenario=scn,
+            text=text,
+            names=names,
+            roles=roles,
+            leader=leader,
+            followers=followers,
+            colors=colors,
+            hulls=hulls,
+            path=path,
+            floor_center=np.r_[0.5 * (lo + hi), floor_z - half_z],
+            floor_half=np.r_[0.5 * (hi - lo), half_z],
             floor_z=floor_z,
             sample_dt=float(sc.timestep) * int(scn.output.log_every),
-            spacing=spacing, notes=notes, thrusters=thrusters,
+            spacing=spacing,
+            notes=notes,
+            thrusters=thrusters,
         )
 
     @property
@@ -352,6 +384,11 @@ class Scene:
         out = []
         for (step, channel, what), who in sorted(merged.items()):
             change = ", ".join(f"{k} -> {val:g}" for k, val in what)
-            out.append((step * h, f"fault onset (eq. 12): {channel} {change} on {', '.join(who)}, "
-                                  f"from step {step} (t = {step * h:g} s)"))
+            out.append(
+                (
+                    step * h,
+                    f"fault onset (eq. 12): {channel} {change} on {', '.join(who)}, "
+                    f"from step {step} (t = {step * h:g} s)",
+                )
+            )
         return out

@@ -61,12 +61,17 @@ def distances(eta: np.ndarray, leader: int, follower: int) -> np.ndarray:
 def _send_static(rr, rec, scene: Scene) -> None:
     """Everything that does not change over the run."""
     rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
-    rec.log("world/sea_floor", rr.Boxes3D(centers=[scene.floor_center], half_sizes=[scene.floor_half],
-                                          colors=[_SAND_RGB], fill_mode="solid"), static=True)
-    rec.log("world/reference_path", rr.LineStrips3D([scene.path], colors=[_REF_RGB], radii=0.015,
-                                                    labels=["leader reference"]), static=True)
-    kinds = {"ellipsoids": rr.Ellipsoids3D, "boxes": rr.Boxes3D,
-             "cylinders": rr.Cylinders3D, "capsules": rr.Capsules3D}
+    rec.log(
+        "world/sea_floor",
+        rr.Boxes3D(centers=[scene.floor_center], half_sizes=[scene.floor_half], colors=[_SAND_RGB], fill_mode="solid"),
+        static=True,
+    )
+    rec.log(
+        "world/reference_path",
+        rr.LineStrips3D([scene.path], colors=[_REF_RGB], radii=0.015, labels=["leader reference"]),
+        static=True,
+    )
+    kinds = {"ellipsoids": rr.Ellipsoids3D, "boxes": rr.Boxes3D, "cylinders": rr.Cylinders3D, "capsules": rr.Capsules3D}
     for i, (v, hull) in enumerate(zip(scene.names, scene.hulls)):
         base = f"world/vehicles/{v}"
         reach = float(np.max(np.abs(np.r_[hull.lo, hull.hi])))
@@ -77,26 +82,49 @@ def _send_static(rr, rec, scene: Scene) -> None:
                 kw["translations"] = kw.pop("centers")
             rec.log(f"{base}/hull/{shape}", kinds[shape](**kw, fill_mode="solid"), static=True)
         lead = i == scene.leader
-        rec.log(f"{base}/marker", rr.Points3D([[0.0, 0.0, hull.hi[2] + 0.35]], radii=0.15 if lead else 0.08,
-                                             colors=[_LEADER_RGB if lead else scene.colors[i]],
-                                             labels=[f"{v} (leader)" if lead else v],
-                                             show_labels=True), static=True)
+        rec.log(
+            f"{base}/marker",
+            rr.Points3D(
+                [[0.0, 0.0, hull.hi[2] + 0.35]],
+                radii=0.15 if lead else 0.08,
+                colors=[_LEADER_RGB if lead else scene.colors[i]],
+                labels=[f"{v} (leader)" if lead else v],
+                show_labels=True,
+            ),
+            static=True,
+        )
         rec.log(f"world/trails/{v}", rr.LineStrips3D.from_fields(colors=[scene.colors[i]], radii=0.03), static=True)
     for i, th in enumerate(scene.thrusters):  # thrust arrows (docs/actuation.md): colour and labels fixed
         if th is not None:
-            rec.log(f"world/vehicles/{scene.names[i]}/thrust", rr.Arrows3D.from_fields(
-                colors=[[230, 80, 40]] * len(th.names), radii=0.025, labels=th.names), static=True)
+            rec.log(
+                f"world/vehicles/{scene.names[i]}/thrust",
+                rr.Arrows3D.from_fields(colors=[[230, 80, 40]] * len(th.names), radii=0.025, labels=th.names),
+                static=True,
+            )
     for i in scene.followers:
         v, hull = scene.names[i], scene.hulls[i]
         reach = float(np.max(np.abs(np.r_[hull.lo, hull.hi])))
         rec.log(f"world/desired/{v}", rr.TransformAxes3D(axis_length=0.8 * reach), static=True)
-        rec.log(f"world/desired/{v}/ghost", rr.Ellipsoids3D(
-            centers=[0.5 * (hull.lo + hull.hi)], half_sizes=[0.5 * (hull.hi - hull.lo)],
-            colors=[np.r_[scene.colors[i], 90].astype(np.uint8)], fill_mode="densewireframe"), static=True)
-        rec.log(f"world/formation/{v}", rr.LineStrips3D.from_fields(colors=[np.r_[scene.colors[i], 200]],
-                                                                     radii=0.02, show_labels=True), static=True)
-        rec.log(f"plots/distance/{v}", rr.SeriesLines(names=f"{v}-{scene.names[scene.leader]}",
-                                                       colors=[scene.colors[i]], widths=2), static=True)
+        rec.log(
+            f"world/desired/{v}/ghost",
+            rr.Ellipsoids3D(
+                centers=[0.5 * (hull.lo + hull.hi)],
+                half_sizes=[0.5 * (hull.hi - hull.lo)],
+                colors=[np.r_[scene.colors[i], 90].astype(np.uint8)],
+                fill_mode="densewireframe",
+            ),
+            static=True,
+        )
+        rec.log(
+            f"world/formation/{v}",
+            rr.LineStrips3D.from_fields(colors=[np.r_[scene.colors[i], 200]], radii=0.02, show_labels=True),
+            static=True,
+        )
+        rec.log(
+            f"plots/distance/{v}",
+            rr.SeriesLines(names=f"{v}-{scene.names[scene.leader]}", colors=[scene.colors[i]], widths=2),
+            static=True,
+        )
     for i, v in enumerate(scene.names):
         col = scene.colors[i]
         dark = (col * 0.45).astype(np.uint8)
@@ -104,14 +132,21 @@ def _send_static(rr, rec, scene: Scene) -> None:
             for group in ("x1", "x2", "s"):
                 rec.log(f"plots/{group}/{v}/{c}", rr.SeriesLines(names=v, colors=[col], widths=1.5), static=True)
             # A wide grey band under the estimate: where they agree, both stay visible.
-            rec.log(f"plots/disturbance/{v}/{c}/d", rr.SeriesLines(names="d (true)", colors=[[150, 150, 150]],
-                                                                    widths=5), static=True)
-            rec.log(f"plots/disturbance/{v}/{c}/d_hat", rr.SeriesLines(names="d_hat", colors=[col], widths=1.5),
-                    static=True)
+            rec.log(
+                f"plots/disturbance/{v}/{c}/d",
+                rr.SeriesLines(names="d (true)", colors=[[150, 150, 150]], widths=5),
+                static=True,
+            )
+            rec.log(
+                f"plots/disturbance/{v}/{c}/d_hat", rr.SeriesLines(names="d_hat", colors=[col], widths=1.5), static=True
+            )
         for ch in CHANNELS:
             rec.log(f"plots/tau/{v}/{ch}/cmd", rr.SeriesLines(names="tau_cmd", colors=[col], widths=1.5), static=True)
-            rec.log(f"plots/tau/{v}/{ch}/applied", rr.SeriesLines(names="tau_applied", colors=[dark], widths=1.5),
-                    static=True)
+            rec.log(
+                f"plots/tau/{v}/{ch}/applied",
+                rr.SeriesLines(names="tau_applied", colors=[dark], widths=1.5),
+                static=True,
+            )
     # Reference lines: two samples span the run; a series line joins them.
     tol = float(scene.scenario.output.settle_tol)
     span = np.array([0.0, float(scene.scenario.scenario.duration)])
@@ -121,17 +156,18 @@ def _send_static(rr, rec, scene: Scene) -> None:
         rec.send_columns(p, indexes=_time(rr, span), columns=rr.Scalars.columns(scalars=np.full(2, sign * tol)))
     if scene.spacing is not None:
         p = "plots/reference/apf_spacing"
-        rec.log(p, rr.SeriesLines(names=f"APF spacing {scene.spacing:.4f} m", colors=[_REF_RGB], widths=1),
-                static=True)
+        rec.log(p, rr.SeriesLines(names=f"APF spacing {scene.spacing:.4f} m", colors=[_REF_RGB], widths=1), static=True)
         rec.send_columns(p, indexes=_time(rr, span), columns=rr.Scalars.columns(scalars=np.full(2, scene.spacing)))
     rec.log("scenario", rr.TextDocument(f"```toml\n{scene.text}\n```", media_type=rr.MediaType.MARKDOWN), static=True)
     events = scene.fault_events()
     notes = [(0.0, n) for n in scene.notes]
     if events or notes:
         rows = notes + events
-        rec.send_columns("log/events", indexes=_time(rr, np.array([t for t, _ in rows])),
-                         columns=rr.TextLog.columns(text=[m for _, m in rows],
-                                                    level=["WARN"] * len(rows)))
+        rec.send_columns(
+            "log/events",
+            indexes=_time(rr, np.array([t for t, _ in rows])),
+            columns=rr.TextLog.columns(text=[m for _, m in rows], level=["WARN"] * len(rows)),
+        )
 
 
 def _send_rows(rr, rec, scene: Scene, t: np.ndarray, s: dict, lo: int, hi: int) -> None:
@@ -144,9 +180,11 @@ def _send_rows(rr, rec, scene: Scene, t: np.ndarray, s: dict, lo: int, hi: int) 
     idx = _time(rr, t[lo:hi])
     eta, eta_d = s["eta"][lo:hi], s["eta_d"][lo:hi]
     for i, v in enumerate(scene.names):
-        rec.send_columns(f"world/vehicles/{v}", indexes=idx,
-                         columns=rr.Transform3D.columns(translation=_planar(eta[:, i]),
-                                                        quaternion=_yaw_quat(eta[:, i, 2])))
+        rec.send_columns(
+            f"world/vehicles/{v}",
+            indexes=idx,
+            columns=rr.Transform3D.columns(translation=_planar(eta[:, i]), quaternion=_yaw_quat(eta[:, i, 2])),
+        )
     if "actuator_force" in s:  # one arrow per thruster or fin, body frame, length ~ its force
         for i, th in enumerate(scene.thrusters):
             if th is None:
@@ -155,18 +193,26 @@ def _send_rows(rr, rec, scene: Scene, t: np.ndarray, s: dict, lo: int, hi: int) 
             f = np.nan_to_num(s["actuator_force"][lo:hi, i, :K]) * th.metres_per_newton
             vec = (f[:, :, None] * th.directions[None]).reshape(-1, 3)
             org = np.broadcast_to(th.origins, (hi - lo, K, 3)).reshape(-1, 3)
-            rec.send_columns(f"world/vehicles/{scene.names[i]}/thrust", indexes=idx,
-                             columns=rr.Arrows3D.columns(vectors=vec, origins=org).partition([K] * (hi - lo)))
+            rec.send_columns(
+                f"world/vehicles/{scene.names[i]}/thrust",
+                indexes=idx,
+                columns=rr.Arrows3D.columns(vectors=vec, origins=org).partition([K] * (hi - lo)),
+            )
     L = scene.leader
     for i in scene.followers:
         v = scene.names[i]
-        rec.send_columns(f"world/desired/{v}", indexes=idx,
-                         columns=rr.Transform3D.columns(translation=_planar(eta_d[:, i]),
-                                                        quaternion=_yaw_quat(eta_d[:, i, 2])))
+        rec.send_columns(
+            f"world/desired/{v}",
+            indexes=idx,
+            columns=rr.Transform3D.columns(translation=_planar(eta_d[:, i]), quaternion=_yaw_quat(eta_d[:, i, 2])),
+        )
         d = distances(eta, L, i)
         edge = np.stack([_planar(eta[:, L]), _planar(eta[:, i])], axis=1)
-        rec.send_columns(f"world/formation/{v}", indexes=idx,
-                         columns=rr.LineStrips3D.columns(strips=edge, labels=[f"{x:.3f} m" for x in d]))
+        rec.send_columns(
+            f"world/formation/{v}",
+            indexes=idx,
+            columns=rr.LineStrips3D.columns(strips=edge, labels=[f"{x:.3f} m" for x in d]),
+        )
         rec.send_columns(f"plots/distance/{v}", indexes=idx, columns=rr.Scalars.columns(scalars=d))
     # Trails: every TRAIL_DT, the positions of the last TRAIL_S at TRAIL_DT spacing.
     stride = max(1, int(round(TRAIL_DT / scene.sample_dt)))
@@ -176,20 +222,25 @@ def _send_rows(rr, rec, scene: Scene, t: np.ndarray, s: dict, lo: int, hi: int) 
         tidx = _time(rr, t[ks])
         for i, v in enumerate(scene.names):
             xy = _planar(s["eta"][:, i])
-            strips = [xy[max(0, k - window): k + 1: stride] for k in ks]
+            strips = [xy[max(0, k - window) : k + 1 : stride] for k in ks]
             rec.send_columns(f"world/trails/{v}", indexes=tidx, columns=rr.LineStrips3D.columns(strips=strips))
     for i, v in enumerate(scene.names):
         for j, c in enumerate(AXES):
             for group in ("x1", "x2", "s"):
-                rec.send_columns(f"plots/{group}/{v}/{c}", indexes=idx,
-                                 columns=rr.Scalars.columns(scalars=s[group][lo:hi, i, j]))
+                rec.send_columns(
+                    f"plots/{group}/{v}/{c}", indexes=idx, columns=rr.Scalars.columns(scalars=s[group][lo:hi, i, j])
+                )
             for key, leaf in (("d_true", "d"), ("d_hat", "d_hat")):
-                rec.send_columns(f"plots/disturbance/{v}/{c}/{leaf}", indexes=idx,
-                                 columns=rr.Scalars.columns(scalars=s[key][lo:hi, i, j]))
+                rec.send_columns(
+                    f"plots/disturbance/{v}/{c}/{leaf}",
+                    indexes=idx,
+                    columns=rr.Scalars.columns(scalars=s[key][lo:hi, i, j]),
+                )
         for j, ch in enumerate(CHANNELS):
             for key, leaf in (("tau_cmd", "cmd"), ("tau_applied", "applied")):
-                rec.send_columns(f"plots/tau/{v}/{ch}/{leaf}", indexes=idx,
-                                 columns=rr.Scalars.columns(scalars=s[key][lo:hi, i, j]))
+                rec.send_columns(
+                    f"plots/tau/{v}/{ch}/{leaf}", indexes=idx, columns=rr.Scalars.columns(scalars=s[key][lo:hi, i, j])
+                )
     if scene.link:
         _send_link(rr, rec, scene, t, s, lo, hi)
 
@@ -200,18 +251,30 @@ def _send_link(rr, rec, scene: Scene, t: np.ndarray, s: dict, lo: int, hi: int) 
     rows = []
     for i in scene.followers:
         v = scene.names[i]
-        rec.send_columns(f"plots/link/age/{v}", indexes=idx,
-                         columns=rr.Scalars.columns(scalars=s["link_age"][lo:hi, i]))
-        rec.send_columns(f"plots/link/formation_error/{v}", indexes=idx,
-                         columns=rr.Scalars.columns(scalars=s["formation_error"][lo:hi, i]))
+        rec.send_columns(
+            f"plots/link/age/{v}", indexes=idx, columns=rr.Scalars.columns(scalars=s["link_age"][lo:hi, i])
+        )
+        rec.send_columns(
+            f"plots/link/formation_error/{v}",
+            indexes=idx,
+            columns=rr.Scalars.columns(scalars=s["formation_error"][lo:hi, i]),
+        )
         for k in lo + np.flatnonzero(s["link_lost"][lo:hi, i] > 0):
             n = int(s["link_lost"][k, i])
-            rows.append((float(t[k]), f"{n} message{'s' if n > 1 else ''} to {v} lost; it acts on leader "
-                                      f"information {s['link_age'][k, i]:.2f} s old"))
+            rows.append(
+                (
+                    float(t[k]),
+                    f"{n} message{'s' if n > 1 else ''} to {v} lost; it acts on leader "
+                    f"information {s['link_age'][k, i]:.2f} s old",
+                )
+            )
     if rows:
         rows.sort()
-        rec.send_columns("log/link", indexes=_time(rr, np.array([r[0] for r in rows])),
-                         columns=rr.TextLog.columns(text=[r[1] for r in rows], level=["WARN"] * len(rows)))
+        rec.send_columns(
+            "log/link",
+            indexes=_time(rr, np.array([r[0] for r in rows])),
+            columns=rr.TextLog.columns(text=[r[1] for r in rows], level=["WARN"] * len(rows)),
+        )
 
 
 def _send_closing(rr, rec, scene: Scene, t: np.ndarray, s: dict, metrics: dict | None) -> None:
@@ -226,8 +289,11 @@ def _send_closing(rr, rec, scene: Scene, t: np.ndarray, s: dict, metrics: dict |
     if t[0] <= T <= t_end:
         rows.append((T, "INFO", f"fixed-time settling bound T = {T:.2f} s (eqs. 24, 38, 39)"))
         # A vertical segment: two samples at the same time, spanning the plotted range.
-        lines = {"distance": np.concatenate([distances(s["eta"], scene.leader, i) for i in scene.followers])
-                 if scene.followers else None}
+        lines = {
+            "distance": np.concatenate([distances(s["eta"], scene.leader, i) for i in scene.followers])
+            if scene.followers
+            else None
+        }
         for group in ("x1", "x2"):
             for j, c in enumerate(AXES):
                 lines[f"{group}/{c}"] = s[group][:, :, j].ravel()
@@ -236,18 +302,27 @@ def _send_closing(rr, rec, scene: Scene, t: np.ndarray, s: dict, metrics: dict |
                 continue
             p = f"plots/reference/bound_T/{key}"
             rec.log(p, rr.SeriesLines(names=f"bound T = {T:.1f} s", colors=[[200, 60, 60]], widths=1), static=True)
-            rec.send_columns(p, indexes=_time(rr, np.array([T, T])),
-                             columns=rr.Scalars.columns(scalars=np.array([np.min(vals), np.max(vals)])))
+            rec.send_columns(
+                p,
+                indexes=_time(rr, np.array([T, T])),
+                columns=rr.Scalars.columns(scalars=np.array([np.min(vals), np.max(vals)])),
+            )
     div = metrics.get("diverged")
     if div:
         rows.append((float(div["t"]), "ERROR", div["message"]))
     if rows:
-        rec.send_columns("log/events", indexes=_time(rr, np.array([r[0] for r in rows])),
-                         columns=rr.TextLog.columns(text=[r[2] for r in rows], level=[r[1] for r in rows]))
+        rec.send_columns(
+            "log/events",
+            indexes=_time(rr, np.array([r[0] for r in rows])),
+            columns=rr.TextLog.columns(text=[r[2] for r in rows], level=[r[1] for r in rows]),
+        )
     _send_hulls(rr, rec, scene, t, s, metrics)
     table = summary_table(metrics)
-    rec.send_columns("log/summary", indexes=_time(rr, np.array([t_end])),
-                     columns=rr.TextLog.columns(text=[f"run ended at t = {t_end:g} s\n{table}"], level=["INFO"]))
+    rec.send_columns(
+        "log/summary",
+        indexes=_time(rr, np.array([t_end])),
+        columns=rr.TextLog.columns(text=[f"run ended at t = {t_end:g} s\n{table}"], level=["INFO"]),
+    )
     rec.log("summary", rr.TextDocument(f"```\n{table}\n```", media_type=rr.MediaType.MARKDOWN), static=True)
 
 
@@ -265,9 +340,13 @@ def _send_hulls(rr, rec, scene: Scene, t: np.ndarray, s: dict, metrics: dict) ->
     """
     warns = sorted(metrics.get("warnings", []), key=lambda w: w["t"])
     if warns:
-        rec.send_columns("log/warnings", indexes=_time(rr, np.array([w["t"] for w in warns])),
-                         columns=rr.TextLog.columns(text=[f"{w['code']}: {w['message']}" for w in warns],
-                                                    level=["WARN"] * len(warns)))
+        rec.send_columns(
+            "log/warnings",
+            indexes=_time(rr, np.array([w["t"] for w in warns])),
+            columns=rr.TextLog.columns(
+                text=[f"{w['code']}: {w['message']}" for w in warns], level=["WARN"] * len(warns)
+            ),
+        )
     by_pair: dict[tuple[str, str], list[dict]] = {}
     for c in metrics.get("contacts", []):
         by_pair.setdefault((c["pair"][0], c["pair"][1]), []).append(c)
@@ -280,10 +359,16 @@ def _send_hulls(rr, rec, scene: Scene, t: np.ndarray, s: dict, metrics: dict) ->
             times += [c["t"], c["t_end"]]
             points += [[mid[0], mid[1], 0.0]]
             labels += [f"contact {a}-{b}: {c['impulse_Ns']:.3g} N s"]
-        rec.send_columns(f"world/contacts/{a}-{b}", indexes=_time(rr, np.array(times)),
-                         columns=rr.Points3D.columns(positions=points, labels=labels,
-                                                     colors=[_CONTACT_RGB] * len(points), radii=[0.3] * len(points),
-                                                     ).partition([1, 0] * len(events)))
+        rec.send_columns(
+            f"world/contacts/{a}-{b}",
+            indexes=_time(rr, np.array(times)),
+            columns=rr.Points3D.columns(
+                positions=points,
+                labels=labels,
+                colors=[_CONTACT_RGB] * len(points),
+                radii=[0.3] * len(points),
+            ).partition([1, 0] * len(events)),
+        )
     clear = s.get("hull_clearance")
     if clear is not None and len(clear) == len(t):
         for p, (i, j) in enumerate(s["hull_pairs"]):
@@ -366,5 +451,3 @@ def build_recording(folder: Path, out: Path | None = None) -> Path:
     metrics = runfolder.read_metrics(folder) if (folder / runfolder.METRICS).is_file() else None
     arrays = runfolder.read_timeseries(folder)
     return write_recording(out or folder / RRD, Scene.from_scenario(scn, text), arrays, metrics)
-
-

@@ -85,6 +85,7 @@ def vulkan_icd_dirs() -> list[Path]:
 def vulkan_drivers() -> list[Path]:
     """The Vulkan driver manifests the loader would find (``VK_DRIVER_FILES`` /
     ``VK_ICD_FILENAMES`` replace the search, ``VK_ADD_DRIVER_FILES`` adds to it)."""
+
     def files(var: str) -> list[Path]:
         return [Path(p) for p in os.environ.get(var, "").split(os.pathsep) if p]
 
@@ -160,7 +161,10 @@ def screenshot(rrd: Path, png: Path, max_size: int = 1600, settle_s: float = 5.0
         with open(log, "wb") as out:
             proc = subprocess.Popen(
                 viewer_command("--headless", "--port", str(port), "--hide-welcome-screen"),
-                stdin=subprocess.DEVNULL, stdout=out, stderr=subprocess.STDOUT, env=env,
+                stdin=subprocess.DEVNULL,
+                stdout=out,
+                stderr=subprocess.STDOUT,
+                env=env,
             )
         try:
             if not wait_listening(proc, port):
@@ -183,4 +187,3 @@ def screenshot(rrd: Path, png: Path, max_size: int = 1600, settle_s: float = 5.0
     png.parent.mkdir(parents=True, exist_ok=True)
     runfolder.atomic_write(png, partial(_write, data), binary=True)
     return png
-

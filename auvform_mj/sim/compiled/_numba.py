@@ -80,8 +80,14 @@ def _choose_cache() -> tuple[bool, str, str | None]:
             numba.config.CACHE_DIR = str(folder)  # type: ignore[attr-defined]
             return True, str(folder), None
         tried.append(str(parent))
-    return False, "", ("auvform_mj: no writable numba cache folder (" + ", ".join(tried) + "): the compiled loop "
-                       "is compiled again in each process (several seconds)")
+    return (
+        False,
+        "",
+        (
+            "auvform_mj: no writable numba cache folder (" + ", ".join(tried) + "): the compiled loop "
+            "is compiled again in each process (several seconds)"
+        ),
+    )
 
 
 CACHE, CACHE_DIR, CACHE_NOTE = _choose_cache()

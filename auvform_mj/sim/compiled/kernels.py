@@ -198,8 +198,11 @@ def drift(c, s, m0, m1, m2, l0, l1, l2, q0, q1, q2, u, v, r):
 def body_acceleration(m0, m1, m2, l0, l1, l2, q0, q1, q2, u, v, r, f0, f1, f2):
     """``M^-1 (force - C nu - D nu)`` of eq. (11) (:func:`~auvform_mj.core.hydrodynamics.body_acceleration`)."""
     c0, c1, c2 = coriolis(m0, m1, u, v, r)
-    return ((f0 - c0 - (l0 + q0 * abs(u)) * u) / m0, (f1 - c1 - (l1 + q1 * abs(v)) * v) / m1,
-            (f2 - c2 - (l2 + q2 * abs(r)) * r) / m2)
+    return (
+        (f0 - c0 - (l0 + q0 * abs(u)) * u) / m0,
+        (f1 - c1 - (l1 + q1 * abs(v)) * v) / m1,
+        (f2 - c2 - (l2 + q2 * abs(r)) * r) / m2,
+    )
 
 
 # ------------------------------------------------------------ controllers (one component)

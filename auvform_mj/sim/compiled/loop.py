@@ -51,30 +51,51 @@ class CompiledLoop(reference.Loop):
         self.lp_u = np.ascontiguousarray(lp_index[setup.form])
         self.ds_u = np.ascontiguousarray(ds_index[setup.form])
         self.lead, self.dist = np.zeros((U, 3, 3)), np.zeros((Ud, 1, 3))
-        self.fl = np.array([setup.n_steps, setup.control_every, setup.log_every, sens.vel_every, sens.active,
-                            sens.pose_on, sens.vel_on, obs_kind, ctl_kind, lp_mode, ds_mode, self.disturbance.active,
-                            bool(setup.apf.follower_repulsion), plant._has_current], dtype=np.int64)
+        self.fl = np.array(
+            [
+                setup.n_steps,
+                setup.control_every,
+                setup.log_every,
+                sens.vel_every,
+                sens.active,
+                sens.pose_on,
+                sens.vel_on,
+                obs_kind,
+                ctl_kind,
+                lp_mode,
+                ds_mode,
+                self.disturbance.active,
+                bool(setup.apf.follower_repulsion),
+                plant._has_current,
+            ],
+            dtype=np.int64,
+        )
         self.ist = np.zeros(7, dtype=np.int64)
         self.alive = np.ones(n, dtype=np.uint8)
         self.alive_f = np.ones(F, dtype=np.uint8)
         self.counts_k = np.zeros(F, dtype=np.int64)
         self.stp = np.zeros((5, n, 3))
         self.trig = np.zeros((n, 4))
-        self.sens = np.ascontiguousarray(np.stack([np.broadcast_to(sens.sigma_pose, (n, 3)),
-                                                   np.broadcast_to(sens.sigma_vel, (n, 3))]), dtype=np.float64)
+        self.sens = np.ascontiguousarray(
+            np.stack([np.broadcast_to(sens.sigma_pose, (n, 3)), np.broadcast_to(sens.sigma_vel, (n, 3))]),
+            dtype=np.float64,
+        )
         self.noise = np.zeros((0, n, 3))
         self.delta = np.ascontiguousarray(self.reference.delta, dtype=np.float64)
         nf = len(self.delta)
         self.fol = np.ascontiguousarray(setup.followers, dtype=np.int64)
         apf = setup.apf
-        self.apf = tuple(np.ascontiguousarray(np.broadcast_to(np.asarray(x, dtype=float).reshape(-1), (nf,)))
-                         for x in (apf.a, apf.b, apf.c))
+        self.apf = tuple(
+            np.ascontiguousarray(np.broadcast_to(np.asarray(x, dtype=float).reshape(-1), (nf,)))
+            for x in (apf.a, apf.b, apf.c)
+        )
         self.apf_d1, self.apf_d2 = np.zeros((nf, 2)), np.zeros((nf, 2))
         self.apf_H = np.zeros((nf, 2, nf, 2)) if apf.follower_repulsion else np.zeros((0, 2, 0, 2))
         self.apf_rex = np.zeros((nf, 3))
         nom, hyd = setup.nominal, plant.hydro
-        self.nom = np.ascontiguousarray(np.stack([np.broadcast_to(a, (n, 3)) for a in
-                                                  (nom.mass, nom.d_lin, nom.d_quad, self.control.m_hat)]))
+        self.nom = np.ascontiguousarray(
+            np.stack([np.broadcast_to(a, (n, 3)) for a in (nom.mass, nom.d_lin, nom.d_quad, self.control.m_hat)])
+        )
         self.tru = np.ascontiguousarray(np.stack([hyd.rigid, hyd.mass, hyd.d_lin, hyd.d_quad]))
         self.current = np.ascontiguousarray(plant.current, dtype=np.float64)
         self.lim = np.ascontiguousarray(np.stack([plant.ctrl_lo, plant.ctrl_hi]))
@@ -127,21 +148,78 @@ class CompiledLoop(reference.Loop):
         """The normal samples of ``[k0, k1)`` from each formation's generator, as ``Sensors._normal`` draws them."""
         s = self.sensors
         nb = self._blocks(k0, k1)
-        self.noise = np.ascontiguousarray(np.concatenate(
-            [g.standard_normal((nb, c, 3)) for g, c in zip(s.rngs, s.counts)], axis=1))
+        self.noise = np.ascontiguousarray(
+            np.concatenate([g.standard_normal((nb, c, 3)) for g, c in zip(s.rngs, s.counts)], axis=1)
+        )
         self.ist[steps.I_NOISE] = 0
 
     # ------------------------------------------------------------------ steps
     def _steps(self, k0: int, k1: int, resume: int) -> tuple[int, int]:
         return steps.run_steps(
-            k0, k1, resume, self.setup.h, self.period, self.step_fn, self.fl, self.ist, self.mj, self.veh, self.badw,
-            self.alive, self.alive_f, self.counts_k, self.stp, self.trig, self.noise, self.sens, self.lp, self.lp_tgt,
-            self.lp_u, self.lead, self.ds, self.ds_tgt, self.ds_u, self.dist, self.delta, self.fol, self.apf,
-            self.apf_d1, self.apf_d2, self.apf_H, self.apf_rex, self.nom, self.tru, self.current, self.lim,
-            self.f_steps, self.f_eff, self.f_bias, self.obs_p, self.ctl_p, self.obs, self.held, self.rec.t,
-            self.rec_all, self.slot, self.cur, self.hull_R, self.hull_c, self.hull_vp, self.hulls.peak,
-            self.hulls.peak_t, self.dist_fn, self.cl_plant, self.cl_lo, self.cl_hi, self.cl_g1, self.cl_g2,
-            self.cl_rsum, self.cl_lower, self.cl_order, self.hulls.clearance)
+            k0,
+            k1,
+            resume,
+            self.setup.h,
+            self.period,
+            self.step_fn,
+            self.fl,
+            self.ist,
+            self.mj,
+            self.veh,
+            self.badw,
+            self.alive,
+            self.alive_f,
+            self.counts_k,
+            self.stp,
+            self.trig,
+            self.noise,
+            self.sens,
+            self.lp,
+            self.lp_tgt,
+            self.lp_u,
+            self.lead,
+            self.ds,
+            self.ds_tgt,
+            self.ds_u,
+            self.dist,
+            self.delta,
+            self.fol,
+            self.apf,
+            self.apf_d1,
+            self.apf_d2,
+            self.apf_H,
+            self.apf_rex,
+            self.nom,
+            self.tru,
+            self.current,
+            self.lim,
+            self.f_steps,
+            self.f_eff,
+            self.f_bias,
+            self.obs_p,
+            self.ctl_p,
+            self.obs,
+            self.held,
+            self.rec.t,
+            self.rec_all,
+            self.slot,
+            self.cur,
+            self.hull_R,
+            self.hull_c,
+            self.hull_vp,
+            self.hulls.peak,
+            self.hulls.peak_t,
+            self.dist_fn,
+            self.cl_plant,
+            self.cl_lo,
+            self.cl_hi,
+            self.cl_g1,
+            self.cl_g2,
+            self.cl_rsum,
+            self.cl_lower,
+            self.cl_order,
+            self.hulls.clearance,
+        )
 
     def _emit(self, t: float, sinks: Sequence[Sequence[Sink]]) -> None:
         """The sinks of the sample just recorded, as :meth:`Loop.record` calls them."""

@@ -86,9 +86,20 @@ def model_table(plants) -> np.ndarray:
         m, d = p.model, p.data
         warn = d.warning.number  # a live int32 view of mjData.warning[i].number
         assert warn.strides[0] % 4 == 0 and d.geom_xpos.flags.c_contiguous
-        rows.append([m._address, d._address, d.qpos.ctypes.data, d.qvel.ctypes.data, d.qacc.ctypes.data,
-                     d.ctrl.ctypes.data, d.qfrc_applied.ctypes.data, warn.ctypes.data, warn.strides[0] // 4,
-                     d.geom_xpos.ctypes.data])
+        rows.append(
+            [
+                m._address,
+                d._address,
+                d.qpos.ctypes.data,
+                d.qvel.ctypes.data,
+                d.qacc.ctypes.data,
+                d.ctrl.ctypes.data,
+                d.qfrc_applied.ctypes.data,
+                warn.ctypes.data,
+                warn.strides[0] // 4,
+                d.geom_xpos.ctypes.data,
+            ]
+        )
     return np.array(rows, dtype=np.int64).reshape(-1, 10)
 
 
@@ -146,9 +157,17 @@ def call_geom_distance(typingctx, fn, model, data, geom1, geom2, distmax):
         vp, i32, dbl = ir.IntType(8).as_pointer(), ir.IntType(32), ir.DoubleType()
         fnty = ir.FunctionType(dbl, [vp, vp, i32, i32, dbl, dbl.as_pointer()])
         f = builder.inttoptr(args[0], fnty.as_pointer())
-        return builder.call(f, [builder.inttoptr(args[1], vp), builder.inttoptr(args[2], vp),
-                                builder.trunc(args[3], i32), builder.trunc(args[4], i32), args[5],
-                                ir.Constant(dbl.as_pointer(), None)])
+        return builder.call(
+            f,
+            [
+                builder.inttoptr(args[1], vp),
+                builder.inttoptr(args[2], vp),
+                builder.trunc(args[3], i32),
+                builder.trunc(args[4], i32),
+                args[5],
+                ir.Constant(dbl.as_pointer(), None),
+            ],
+        )
 
     return sig, codegen
 

@@ -35,14 +35,36 @@ def observer_params(observer, n: int) -> tuple[int, np.ndarray]:
     kind = OBS_KIND[OBSERVERS[type(observer)]]
     if kind == steps.OBS_PAPER:
         p = observer.gains
-        return kind, _cols(n, p.gamma1, p.gamma3 * p.gamma2, p.lambda1, p.lambda2, p.p1 / p.q1, p.m1 / (2.0 * p.n1),
-                           p.a1, 1.0 - p.a1, -p.b1, p.c1)
+        return kind, _cols(
+            n,
+            p.gamma1,
+            p.gamma3 * p.gamma2,
+            p.lambda1,
+            p.lambda2,
+            p.p1 / p.q1,
+            p.m1 / (2.0 * p.n1),
+            p.a1,
+            1.0 - p.a1,
+            -p.b1,
+            p.c1,
+        )
     if kind == steps.OBS_ACCEL_FREE:
         p = observer.gains
         # A scalar exponent takes NumPy's shortcuts (alpha = 0.75 gives sqrt, beta = 1.5 a square); a
         # per-vehicle one goes to pow, as in the reference.
-        return kind, _cols(n, p.alpha, p.beta, p.k1, p.k1b, p.k2, p.k2b, 2.0 * p.alpha - 1.0, 2.0 * p.beta - 1.0,
-                           float(np.ndim(p.alpha) == 0), float(np.ndim(p.beta) == 0))
+        return kind, _cols(
+            n,
+            p.alpha,
+            p.beta,
+            p.k1,
+            p.k1b,
+            p.k2,
+            p.k2b,
+            2.0 * p.alpha - 1.0,
+            2.0 * p.beta - 1.0,
+            float(np.ndim(p.alpha) == 0),
+            float(np.ndim(p.beta) == 0),
+        )
     return kind, np.zeros((n, 1))
 
 
@@ -53,9 +75,30 @@ def controller_params(controller, n: int) -> tuple[int, np.ndarray]:
     if kind == steps.CTL_NFFTSM:
         k4 = p.p2 / p.q2
         s1, s2 = terminal_coefficients(k4, p.phi)
-        return kind, _cols(n, p.lambda3, p.lambda4, p.lambda5, p.lambda6, p.phi, k4, k4 - 1.0, s1, s2,
-                           p.m2 / (2.0 * p.n2), p.a2, 1.0 - p.a2, -p.b2, -(1.0 - p.a2) * p.b2, p.c2,
-                           p.m3 / (2.0 * p.n3), p.p3 / p.q3, p.a3, 1.0 - p.a3, -p.b3, p.c3)
+        return kind, _cols(
+            n,
+            p.lambda3,
+            p.lambda4,
+            p.lambda5,
+            p.lambda6,
+            p.phi,
+            k4,
+            k4 - 1.0,
+            s1,
+            s2,
+            p.m2 / (2.0 * p.n2),
+            p.a2,
+            1.0 - p.a2,
+            -p.b2,
+            -(1.0 - p.a2) * p.b2,
+            p.c2,
+            p.m3 / (2.0 * p.n3),
+            p.p3 / p.q3,
+            p.a3,
+            1.0 - p.a3,
+            -p.b3,
+            p.c3,
+        )
     if kind == steps.CTL_PD:
         return kind, _cols(n, p.kp, p.kd, p.kp / p.kd)
     if kind == steps.CTL_SMC:
@@ -78,5 +121,10 @@ def harmonic_arrays(batch: HarmonicBatch):
         target = batch.target
     f64 = lambda a: np.ascontiguousarray(a, dtype=np.float64)  # noqa: E731
     arrays = (f64(c0).reshape(U, 3), f64(c1).reshape(U, 3), tuple(f64(a).reshape(-1) for a in terms))
-    return (0 if U == 1 else 1, arrays, np.ascontiguousarray(target, dtype=np.int64).reshape(-1),
-            np.asarray(batch.index, dtype=np.int64), U)
+    return (
+        0 if U == 1 else 1,
+        arrays,
+        np.ascontiguousarray(target, dtype=np.int64).reshape(-1),
+        np.asarray(batch.index, dtype=np.int64),
+        U,
+    )

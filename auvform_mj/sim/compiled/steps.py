@@ -62,12 +62,42 @@ FRESH, AT_PHYSICS, AFTER_PHYSICS = 0, 1, 2
 HUGE = 1e10  # mjMAXVAL, as auvform_mj.sim.stages.guard
 
 #: Recorded series in the order of :data:`auvform_mj.sim.recording.SERIES` (rows of ``cur``).
-SERIES_ORDER = ("eta", "eta_dot", "nu", "eta_d", "eta_d_dot", "eta_d_ddot", "x1", "x2", "s", "d_hat", "d_true",
-                "u", "tau_cmd", "tau_applied", "eta_sensed", "eta_dot_sensed")
+SERIES_ORDER = (
+    "eta",
+    "eta_dot",
+    "nu",
+    "eta_d",
+    "eta_d_dot",
+    "eta_d_ddot",
+    "x1",
+    "x2",
+    "s",
+    "d_hat",
+    "d_true",
+    "u",
+    "tau_cmd",
+    "tau_applied",
+    "eta_sensed",
+    "eta_dot_sensed",
+)
 
 # Flags (int64 vector ``fl``).
-F_NSTEPS, F_CE, F_LE, F_VEL_EVERY, F_SENS, F_POSE, F_VEL, F_OBS, F_CTL, F_LP_MODE, F_DS_MODE, F_DS_ON, F_REP, \
-    F_CURRENT = range(14)
+(
+    F_NSTEPS,
+    F_CE,
+    F_LE,
+    F_VEL_EVERY,
+    F_SENS,
+    F_POSE,
+    F_VEL,
+    F_OBS,
+    F_CTL,
+    F_LP_MODE,
+    F_DS_MODE,
+    F_DS_ON,
+    F_REP,
+    F_CURRENT,
+) = range(14)
 # Integer state (int64 vector ``ist``).
 I_ENTRY, I_NOISE, I_COUNT, I_OBS_STARTED, I_HELD, I_ANY_ENDED, I_HULL_OPEN = range(7)
 # Rows of ``ctl``: the latest control step's values, held in between.
@@ -191,8 +221,35 @@ def apf_flow(delta, fa, fb, fc, rep, d1, d2, H, rex):
 
 
 @jit
-def control_step(k, t, period, fl, ist, eta, eta_dot, nu, trig, noise, sens, lp, lp_tgt, lp_u, lead, delta, fol, apf,
-                 apf_d1, apf_d2, apf_H, apf_rex, nom, obs_p, ctl_p, obs, ctl):
+def control_step(
+    k,
+    t,
+    period,
+    fl,
+    ist,
+    eta,
+    eta_dot,
+    nu,
+    trig,
+    noise,
+    sens,
+    lp,
+    lp_tgt,
+    lp_u,
+    lead,
+    delta,
+    fol,
+    apf,
+    apf_d1,
+    apf_d2,
+    apf_H,
+    apf_rex,
+    nom,
+    obs_p,
+    ctl_p,
+    obs,
+    ctl,
+):
     """Sense, reference, errors, drift, observe and control at physics step ``k`` (:meth:`Loop.control_step`)."""
     n = eta.shape[0]
     # sense: the noise blocks of this step, in the order Sensors.read draws them
@@ -247,8 +304,21 @@ def control_step(k, t, period, fl, ist, eta, eta_dot, nu, trig, noise, sens, lp,
         else:
             nu0, nu1, nu2 = nu[i, 0], nu[i, 1], nu[i, 2]
         ctl[C_F, i, 0], ctl[C_F, i, 1], ctl[C_F, i, 2] = drift(
-            cs, sn, nom[0, i, 0], nom[0, i, 1], nom[0, i, 2], nom[1, i, 0], nom[1, i, 1], nom[1, i, 2],
-            nom[2, i, 0], nom[2, i, 1], nom[2, i, 2], nu0, nu1, nu2)
+            cs,
+            sn,
+            nom[0, i, 0],
+            nom[0, i, 1],
+            nom[0, i, 2],
+            nom[1, i, 0],
+            nom[1, i, 1],
+            nom[1, i, 2],
+            nom[2, i, 0],
+            nom[2, i, 1],
+            nom[2, i, 2],
+            nu0,
+            nu1,
+            nu2,
+        )
         for c in range(3):
             x1, x2 = ctl[C_X1, i, c], ctl[C_X2, i, c]
             # observe
@@ -259,12 +329,14 @@ def control_step(k, t, period, fl, ist, eta, eta_dot, nu, trig, noise, sens, lp,
                     obs[0, i, c], obs[1, i, c], obs[2, i, c] = x2, 0.0, 0.0
                 dh = 0.0
             elif ok == OBS_PAPER:
-                dh, obs[0, i, c], obs[1, i, c] = paper_observer(obs_p, i, obs[0, i, c], obs[1, i, c], obs[2, i, c], x2,
-                                                                ctl[C_GPREV, i, c], period)
+                dh, obs[0, i, c], obs[1, i, c] = paper_observer(
+                    obs_p, i, obs[0, i, c], obs[1, i, c], obs[2, i, c], x2, ctl[C_GPREV, i, c], period
+                )
                 obs[2, i, c] = x2
             elif ok == OBS_ACCEL_FREE:
-                dh, obs[0, i, c], obs[2, i, c] = accel_free_observer(obs_p, i, obs[0, i, c], obs[1, i, c],
-                                                                     obs[2, i, c], x2, ctl[C_GPREV, i, c], period)
+                dh, obs[0, i, c], obs[2, i, c] = accel_free_observer(
+                    obs_p, i, obs[0, i, c], obs[1, i, c], obs[2, i, c], x2, ctl[C_GPREV, i, c], period
+                )
                 obs[1, i, c] = dh
             else:
                 dh = 0.0
@@ -301,8 +373,21 @@ def record(j, t, fl, ist, eta, eta_dot, nu, trig, tau, nom, ctl, mj, veh, alive_
                 cur[7, i, c] = eta_dot[i, c] - ctl[C_ETA_D_DOT, i, c]
             cur[6, i, 2] = wrap_angle(cur[6, i, 2])
             cur[16, i, 0], cur[16, i, 1], cur[16, i, 2] = drift(
-                trig[i, 0], trig[i, 1], nom[0, i, 0], nom[0, i, 1], nom[0, i, 2], nom[1, i, 0], nom[1, i, 1],
-                nom[1, i, 2], nom[2, i, 0], nom[2, i, 1], nom[2, i, 2], nu[i, 0], nu[i, 1], nu[i, 2])
+                trig[i, 0],
+                trig[i, 1],
+                nom[0, i, 0],
+                nom[0, i, 1],
+                nom[0, i, 2],
+                nom[1, i, 0],
+                nom[1, i, 1],
+                nom[1, i, 2],
+                nom[2, i, 0],
+                nom[2, i, 1],
+                nom[2, i, 2],
+                nu[i, 0],
+                nu[i, 1],
+                nu[i, 2],
+            )
         for c in range(3):
             cur[0, i, c] = eta[i, c]
             cur[1, i, c] = eta_dot[i, c]
@@ -369,11 +454,71 @@ def clearance(j, mj, fn, cl_plant, cl_lo, cl_hi, cl_g1, cl_g2, cl_rsum, lower, o
 
 
 @entry
-def run_steps(k0, k1, resume, h, period, step_fn, fl, ist, mj, veh, badw, alive, alive_f, counts,
-              stp, trig, noise, sens, lp, lp_tgt, lp_u, lead, ds, ds_tgt, ds_u, dist, delta, fol, apf, apf_d1, apf_d2,
-              apf_H, apf_rex, nom, tru, current, lim, f_steps, f_eff, f_bias, obs_p, ctl_p, obs, ctl, rec_t, rec, slot,
-              cur, hull_R, hull_c, hull_vp, peak, peak_t, dist_fn, cl_plant, cl_lo, cl_hi, cl_g1, cl_g2, cl_rsum,
-              cl_lower, cl_order, clear):
+def run_steps(
+    k0,
+    k1,
+    resume,
+    h,
+    period,
+    step_fn,
+    fl,
+    ist,
+    mj,
+    veh,
+    badw,
+    alive,
+    alive_f,
+    counts,
+    stp,
+    trig,
+    noise,
+    sens,
+    lp,
+    lp_tgt,
+    lp_u,
+    lead,
+    ds,
+    ds_tgt,
+    ds_u,
+    dist,
+    delta,
+    fol,
+    apf,
+    apf_d1,
+    apf_d2,
+    apf_H,
+    apf_rex,
+    nom,
+    tru,
+    current,
+    lim,
+    f_steps,
+    f_eff,
+    f_bias,
+    obs_p,
+    ctl_p,
+    obs,
+    ctl,
+    rec_t,
+    rec,
+    slot,
+    cur,
+    hull_R,
+    hull_c,
+    hull_vp,
+    peak,
+    peak_t,
+    dist_fn,
+    cl_plant,
+    cl_lo,
+    cl_hi,
+    cl_g1,
+    cl_g2,
+    cl_rsum,
+    cl_lower,
+    cl_order,
+    clear,
+):
     """Physics steps ``k0 <= k < k1``; returns ``(status, k)`` (module docstring).
 
     ``resume``: where step ``k0`` starts (:data:`FRESH`, :data:`AT_PHYSICS`, :data:`AFTER_PHYSICS`).
@@ -394,8 +539,35 @@ def run_steps(k0, k1, resume, h, period, step_fn, fl, ist, mj, veh, badw, alive,
                 trig[i, 0], trig[i, 1] = cs, sn
                 nu[i, 0], nu[i, 1], nu[i, 2] = rotate_t(cs, sn, eta_dot[i, 0], eta_dot[i, 1], eta_dot[i, 2])
             if k % ce == 0:
-                control_step(k, t, period, fl, ist, eta, eta_dot, nu, trig, noise, sens, lp, lp_tgt, lp_u, lead,
-                             delta, fol, apf, apf_d1, apf_d2, apf_H, apf_rex, nom, obs_p, ctl_p, obs, ctl)
+                control_step(
+                    k,
+                    t,
+                    period,
+                    fl,
+                    ist,
+                    eta,
+                    eta_dot,
+                    nu,
+                    trig,
+                    noise,
+                    sens,
+                    lp,
+                    lp_tgt,
+                    lp_u,
+                    lead,
+                    delta,
+                    fol,
+                    apf,
+                    apf_d1,
+                    apf_d2,
+                    apf_H,
+                    apf_rex,
+                    nom,
+                    obs_p,
+                    ctl_p,
+                    obs,
+                    ctl,
+                )
             # actuate (eq. 12 and the limits), disturb, hydrodynamic forces, guard
             while ist[I_ENTRY] < f_steps.shape[0] and f_steps[ist[I_ENTRY]] <= k:
                 ist[I_ENTRY] += 1
@@ -406,8 +578,9 @@ def run_steps(k0, k1, resume, h, period, step_fn, fl, ist, mj, veh, badw, alive,
             for i in range(n):
                 cs, sn = trig[i, 0], trig[i, 1]
                 for c in range(3):
-                    tau[i, c] = clip(f_eff[e, i, c] * ctl[C_TAU_CMD, i, c] + f_bias[e, i, c], lim[0, i, c],
-                                     lim[1, i, c])
+                    tau[i, c] = clip(
+                        f_eff[e, i, c] * ctl[C_TAU_CMD, i, c] + f_bias[e, i, c], lim[0, i, c], lim[1, i, c]
+                    )
                 if fl[F_DS_ON]:
                     w0, w1, w2 = rotate_t(cs, sn, dist[ds_u[i], 0, 0], dist[ds_u[i], 0, 1], dist[ds_u[i], 0, 2])
                     d0, d1, d2 = nom[3, i, 0] * w0, nom[3, i, 1] * w1, nom[3, i, 2] * w2
@@ -419,16 +592,36 @@ def run_steps(k0, k1, resume, h, period, step_fn, fl, ist, mj, veh, badw, alive,
                 q0, q1, q2 = tru[3, i, 0], tru[3, i, 1], tru[3, i, 2]
                 if fl[F_CURRENT]:
                     c0, c1, c2 = rotate_t(cs, sn, current[i, 0], current[i, 1], current[i, 2])
-                    a0, a1, a2 = body_acceleration(m0, m1, m2, l0, l1, l2, q0, q1, q2, u - c0, v - c1, r - c2,
-                                                   tau[i, 0] + d0, tau[i, 1] + d1, tau[i, 2] + d2)
+                    a0, a1, a2 = body_acceleration(
+                        m0,
+                        m1,
+                        m2,
+                        l0,
+                        l1,
+                        l2,
+                        q0,
+                        q1,
+                        q2,
+                        u - c0,
+                        v - c1,
+                        r - c2,
+                        tau[i, 0] + d0,
+                        tau[i, 1] + d1,
+                        tau[i, 2] + d2,
+                    )
                     a0, a1, a2 = a0 - -r * c1, a1 - r * c0, a2 - 0.0
                 else:
-                    a0, a1, a2 = body_acceleration(m0, m1, m2, l0, l1, l2, q0, q1, q2, u, v, r,
-                                                   tau[i, 0] + d0, tau[i, 1] + d1, tau[i, 2] + d2)
+                    a0, a1, a2 = body_acceleration(
+                        m0, m1, m2, l0, l1, l2, q0, q1, q2, u, v, r, tau[i, 0] + d0, tau[i, 1] + d1, tau[i, 2] + d2
+                    )
                 g0, g1, g2 = tru[0, i, 0], tru[0, i, 1], tru[0, i, 2]
                 force[i, 0], force[i, 1], force[i, 2] = rotate(
-                    cs, sn, g0 * a0 + g0 * (-r * v) - tau[i, 0], g1 * a1 + g1 * (r * u) - tau[i, 1],
-                    g2 * a2 + g2 * 0.0 - tau[i, 2])
+                    cs,
+                    sn,
+                    g0 * a0 + g0 * (-r * v) - tau[i, 0],
+                    g1 * a1 + g1 * (r * u) - tau[i, 1],
+                    g2 * a2 + g2 * 0.0 - tau[i, 2],
+                )
                 if alive[i]:
                     for c in range(3):
                         if not (abs(tau[i, c]) <= HUGE and abs(force[i, c]) <= HUGE):
@@ -477,8 +670,9 @@ def run_steps(k0, k1, resume, h, period, step_fn, fl, ist, mj, veh, badw, alive,
                         return REJECTED, k
         if recording:
             j = ist[I_COUNT]
-            record(j, t, fl, ist, eta, eta_dot, nu, trig, tau, nom, ctl, mj, veh, alive_f, counts, rec_t, rec, slot,
-                   cur)
+            record(
+                j, t, fl, ist, eta, eta_dot, nu, trig, tau, nom, ctl, mj, veh, alive_f, counts, rec_t, rec, slot, cur
+            )
             if cl_plant.shape[0]:
                 clearance(j, mj, dist_fn, cl_plant, cl_lo, cl_hi, cl_g1, cl_g2, cl_rsum, cl_lower, cl_order, clear)
     return DONE, k1

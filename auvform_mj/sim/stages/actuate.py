@@ -55,8 +55,17 @@ class ThrusterStage:
     State: the held targets, the true actuator states and the controller's model of them.
     """
 
-    def __init__(self, bank: ActuatorBank, ideal: np.ndarray, lo: np.ndarray, hi: np.ndarray, current: np.ndarray,
-                 h: float, period: float, underactuated_law: bool):
+    def __init__(
+        self,
+        bank: ActuatorBank,
+        ideal: np.ndarray,
+        lo: np.ndarray,
+        hi: np.ndarray,
+        current: np.ndarray,
+        h: float,
+        period: float,
+        underactuated_law: bool,
+    ):
         self.bank, self.ideal, self.lo3, self.hi3, self.h, self.period = bank, ideal, lo, hi, h, period
         self.current = current  # earth frame (n, 3)
         self.priority = bank.priority.copy()
@@ -87,8 +96,9 @@ class ThrusterStage:
             w = weights(B, bank.lo, bank.hi, self.priority)
         else:
             B, w = bank.geometry, self.w
-        al = allocate(B, np.where(self.ideal[:, None], 0.0, tau_cmd), bank.lo, bank.hi, w, self.pinv, self.held,
-                      self.gram)
+        al = allocate(
+            B, np.where(self.ideal[:, None], 0.0, tau_cmd), bank.lo, bank.hi, w, self.pinv, self.held, self.gram
+        )
         self.cmd, self.saturated, self.held = al.state, al.saturated, al.held
         self.model_state = lag_step(self.model_state, self.cmd, *self.model_lag, self.dead_zone)
         tau_ach = np.einsum("nik,nk->ni", B, self.model_state)
@@ -107,5 +117,8 @@ class ThrusterStage:
 
     def sample(self) -> dict[str, np.ndarray]:
         """The actuator series of this step (NaN where a vehicle has no such actuator)."""
-        return {"thrust_cmd": self.cmd + self.pad, "thrust": self.state + self.pad,
-                "actuator_force": self.force + self.pad}
+        return {
+            "thrust_cmd": self.cmd + self.pad,
+            "thrust": self.state + self.pad,
+            "actuator_force": self.force + self.pad,
+        }

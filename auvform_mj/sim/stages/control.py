@@ -23,13 +23,15 @@ class ControlStage:
         self.m_hat = context.nominal.mass
         actuation = getattr(controller, "actuation", "full")
         if actuation not in ("full", "underactuated"):
-            raise ValueError(f"controller {controller!r}: actuation = {actuation!r}, "
-                             "expected 'full' or 'underactuated'")
+            raise ValueError(
+                f"controller {controller!r}: actuation = {actuation!r}, expected 'full' or 'underactuated'"
+            )
         self.underactuated = actuation == "underactuated"
         controller.reset(context)
 
-    def command(self, t: float, x1, x2, d_hat, F, eta_d_ddot, psi_sensed,
-                state: LawInput | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def command(
+        self, t: float, x1, x2, d_hat, F, eta_d_ddot, psi_sensed, state: LawInput | None = None
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         if self.underactuated:  # the law gives the body wrench (X, 0, N) itself
             assert state is not None, "an underactuated law needs the LawInput"
             tau, s = split_output(self.controller.compute_wrench(t, state))  # type: ignore[attr-defined]

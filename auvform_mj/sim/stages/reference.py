@@ -24,8 +24,17 @@ from auvform_mj.core.reference import ApfParams, CourseHeading, HarmonicBatch, a
 class FormationReference:
     """Desired pose, velocity and acceleration of every vehicle, each ``(n, 3)``, earth frame."""
 
-    def __init__(self, path: HarmonicBatch, apf: ApfParams, delta0: np.ndarray, form: np.ndarray,
-                 followers: np.ndarray, period: float, frame: str = "earth", heading: str = "given"):
+    def __init__(
+        self,
+        path: HarmonicBatch,
+        apf: ApfParams,
+        delta0: np.ndarray,
+        form: np.ndarray,
+        followers: np.ndarray,
+        period: float,
+        frame: str = "earth",
+        heading: str = "given",
+    ):
         self.path, self.apf, self.form, self.followers, self.period = path, apf, form, followers, period
         self.delta = np.asarray(delta0, dtype=float).reshape(-1, 2)
         self.frame = frame  # formation.frame
