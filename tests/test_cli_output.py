@@ -143,9 +143,13 @@ def _read_until(fd: int, pattern: bytes, buf: bytearray, timeout: float) -> bool
 def test_progress_bar_has_an_eta_and_interrupted_gets_its_own_line(tmp_path):
     # On a terminal (a pty), 100 s of paper case 1 shows the tqdm bar; Ctrl-C (SIGINT) then ends it.
     pid, fd = pty.fork()
-    if pid == 0:  # the child: the real command on the pty
-        os.execv(
-            sys.executable, [sys.executable, "-m", "auvform_mj", "run", "paper_case1", "--out", str(tmp_path / "out")]
+    if pid == 0:  # the child: the real command on the pty, with SIGINT's default disposition
+        signal.signal(signal.SIGINT, signal.SIG_DFL)
+        # The NumPy loop: the compiled one can finish 100 s of paper case 1 before the signal lands.
+        os.execve(
+            sys.executable,
+            [sys.executable, "-m", "auvform_mj", "run", "paper_case1", "--out", str(tmp_path / "out")],
+            {**os.environ, "AUVFORM_ENGINE": "python"},
         )
     buf = bytearray()
     try:

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import SCENARIOS, short
+from conftest import SCENARIOS, default_sigint, short
 
 from auvform_mj import cli
 from auvform_mj.config import scenario
@@ -211,6 +211,10 @@ def start_held(tmp_path, *args):
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
+        # These tests are about the writer, not the engine: the NumPy loop keeps numba's
+        # import and cache out of the timing.
+        env={**os.environ, "AUVFORM_ENGINE": "python"},
+        preexec_fn=default_sigint,
     )
     t0 = time.monotonic()
     while not marker.exists():

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import pyarrow.parquet as pq
 import pytest
-from conftest import short
+from conftest import default_sigint, short
 
 from auvform_mj import cli
 from auvform_mj.config import scenario
@@ -86,7 +86,7 @@ def _journal_rows(out: Path) -> int:
 
 def _start(base_file, out):
     cmd = [sys.executable, "-m", "auvform_mj.cli", "sweep", str(base_file), *OPTS, "--workers", "2", "--out", str(out)]
-    return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=default_sigint)
 
 
 @pytest.mark.slow
