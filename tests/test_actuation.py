@@ -371,6 +371,7 @@ def remus_folder(tmp_path_factory):
     return run.save(tmp_path_factory.mktemp("remus") / "run"), run
 
 
+@pytest.mark.slow
 def test_thruster_use_figure_is_written_for_thruster_runs_only(remus_folder, tmp_path):
     from auvform_mj.outputs import plots
 

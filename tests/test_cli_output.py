@@ -82,6 +82,7 @@ def test_readme_exit_status_table_matches_the_cli():
 
 
 # ------------------------------------------------------------------ --rerun
+@pytest.mark.slow
 @pytest.mark.parametrize("order", ["mode first", "scenario first"])
 def test_rerun_save_works_before_or_after_the_scenario(tmp_path, order):
     scn, out = str(short_scenario(tmp_path)), str(tmp_path / "out")

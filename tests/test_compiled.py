@@ -348,6 +348,7 @@ BIT_EXACT = textwrap.dedent("""
 """)
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(platform.machine().lower() not in ("x86_64", "amd64"), reason="NumPy's x86 dispatch names")
 def test_bit_identical_without_numpy_simd(tmp_path):
     """With NumPy's SIMD loops off, NumPy's exp and pow are the C library's, which the compiled

@@ -90,6 +90,7 @@ def test_accel_free_observer_under_noise_stays_within_its_documented_error():
     assert np.sqrt(np.mean((c["d_hat"][late] - c["d_true"][late]) ** 2)) < 2e-3
 
 
+@pytest.mark.slow
 def test_held_dvl_diverges_the_paper_observer_but_not_the_accel_free_one(tmp_path):
     for kind in ("paper", "accel_free"):
         scn = with_("paper_case2", 3.0, **{"sensors.velocity_rate": 10.0, "observer.kind": kind})

@@ -154,6 +154,7 @@ def test_iid_loss_rate_matches_the_probability():
     assert abs(link.loss_fraction() - p) < 4 * math.sqrt(p * (1 - p) / n)
 
 
+@pytest.mark.slow
 def test_bursts_have_the_requested_mean_length_and_gap():
     B, G, steps = 4.0, 12.0, 40000
     link, _, P = link_of({"bursts": {"mean_burst": B, "mean_gap": G}})
@@ -233,6 +234,7 @@ def test_state_content_carries_the_leaders_actual_pose():
     assert np.abs(state.series["eta"][:, 2] - lead).max() > 1e-7  # the leader does not sit on its path
 
 
+@pytest.mark.slow
 def test_batched_links_equal_single_runs():
     base = load("paper_case1", {"scenario.duration": 1.5})
     scns = [

@@ -65,6 +65,7 @@ def _assert_pngs(folder: Path, names: list[str]) -> None:
         assert data[:8] == PNG_MAGIC and len(data) > 10_000  # a real figure, not an empty canvas
 
 
+@pytest.mark.slow
 def test_plot_one_run_writes_every_figure(runs, capsys, tmp_path):
     assert cli.main(["plot", str(runs[0])]) == 0
     _assert_pngs(runs[0] / plots.FIGURES, PER_RUN)

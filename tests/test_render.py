@@ -60,6 +60,7 @@ def test_video_decodes_to_the_expected_frames(video, run_dir):
     assert [p.name for p in run_dir.iterdir() if "video" in p.name] == [NAMED]
 
 
+@pytest.mark.slow
 def test_frames_are_not_blank(video):
     _, frames = video
     for f in frames:

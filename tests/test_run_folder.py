@@ -39,6 +39,7 @@ def write_short(tmp_path, name="paper_case2", duration=2.0, **edits):
     return p
 
 
+@pytest.mark.slow
 def test_run_writes_the_contract(tmp_path):
     scn_file = write_short(tmp_path)
     proc = run_cli("run", str(scn_file), cwd=tmp_path)

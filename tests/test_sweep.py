@@ -111,12 +111,14 @@ def test_serial_sweep_rows_and_summary(serial_dir):
     assert sorted(p.name for p in (serial_dir / "samples").iterdir()) == [f"{r['name']}.toml" for r in rows]
 
 
+@pytest.mark.slow
 def test_process_pool_gives_the_same_rows(serial_dir, base_file, tmp_path):
     assert cli.main(_args(base_file, tmp_path, "--backend", "process", "--workers", "2")) == 1
     assert_same_rows(sweep.read_rows(tmp_path), sweep.read_rows(serial_dir))
     assert json.loads((tmp_path / sweep.SUMMARY).read_text())["throughput"]["workers"] == 2
 
 
+@pytest.mark.slow
 def test_dask_local_cluster_gives_the_same_rows(serial_dir, base_file, tmp_path):
     distributed = pytest.importorskip("distributed")
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
@@ -163,6 +165,7 @@ def test_saved_sample_reruns_to_its_row(serial_dir, tmp_path):
     assert scn["vehicles"][0]["eta0"][0] == row["vehicles[0].eta0[0]"]
 
 
+@pytest.mark.slow
 def test_report_writes_pngs(serial_dir):
     paths, notes = report.report(serial_dir)
     names = sorted(p.name for p in paths)
@@ -181,6 +184,7 @@ def test_report_writes_pngs(serial_dir):
     assert rc == 0 and (serial_dir / "figures" / "settling_vs_uncertainty_nominal_scale.png").stat().st_size > 5000
 
 
+@pytest.mark.slow
 def test_report_observer_figure_and_group(tmp_path):
     """Observer RMS against a numeric varied key, grouped by a choice key (synthetic rows: no simulation)."""
     rows = []
@@ -385,6 +389,7 @@ def test_linked_keys_share_one_value(base):
         sweep.parse_grid("vehicles[0].eta0[0]+vehicles[7].eta0[0]=1", base)
 
 
+@pytest.mark.slow
 def test_a_study_runs_its_sweeps_and_figures(tmp_path, base_file):
     from auvform_mj.sweeps import study
 
