@@ -56,15 +56,16 @@ def run_batched(scns: list[dict]) -> list[dict]:
     from auvform_mj.sim.simulate import simulate_many
 
     rows: list[dict | None] = [None] * len(scns)
+    typed = [as_scenario(scn) for scn in scns]  # validated once: simulate_many takes them as they are
     groups: dict[tuple, list[int]] = {}
-    for i, scn in enumerate(scns):
-        key = batch_key(as_scenario(scn))
-        groups.setdefault(key + ((i,) if scn["formation"]["follower_repulsion"] else ()), []).append(i)
+    for i, scn in enumerate(typed):
+        key = batch_key(scn)
+        groups.setdefault(key + ((i,) if scn.formation.follower_repulsion else ()), []).append(i)
     for members in groups.values():
         for a in range(0, len(members), MAX_BATCH):
             part = members[a : a + MAX_BATCH]
             t0 = time.perf_counter()
-            runs = simulate_many([scns[i] for i in part], series=ROW_SERIES)
+            runs = simulate_many([typed[i] for i in part], series=ROW_SERIES)
             share = (time.perf_counter() - t0) / len(part)
             for i, run in zip(part, runs):
                 rows[i] = {**result_row(run.arrays(), scns[i], run.bounds, run.diverged), "wall_s": share}
