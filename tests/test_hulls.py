@@ -249,3 +249,52 @@ def test_rerun_recording_carries_contacts_warnings_and_clearance(crash, tmp_path
     assert len(ns("log/warnings")) == len(crash.metrics["warnings"])
     got = [x[0] for rb in rows["plots/clearance/lead-f"] for x in rb.column("Scalars:scalars").to_pylist()]
     np.testing.assert_array_equal(np.sort(got), np.sort(crash.series["hull_clearance"][:, 0]))
+
+
+CRASH = {
+    "scenario": {"name": "crash", "duration": 3.0},
+    "vehicles": [
+        {"name": "lead", "role": "leader"},
+        {"name": "f", "role": "follower", "offset": [-4.0, 0.0], "eta0": [3.0, 0.0, 2.5]},
+    ],
+}
+
+
+def test_compiled_loop_switching_contact_search_off_where_hulls_cannot_touch_changes_nothing(monkeypatch):
+    """The compiled loop turns MuJoCo's contact search off for a step where no two hulls' reach overlaps
+    (auvform_mj.sim.compiled.steps); on the crash, searching at every step gives the very same bits."""
+    pytest.importorskip("numba")
+    from auvform_mj.sim.compiled import mjcall
+
+    switched = simulate(load(CRASH), engine="compiled")
+    monkeypatch.setattr(mjcall, "disableflags_address", lambda m: 0)  # 0: contacts searched at every step
+    always = simulate(load(CRASH), engine="compiled")
+    assert len(switched.metrics["contacts"]) >= 1
+    a, b = switched.arrays(), always.arrays()
+    for key in a:
+        assert a[key].tobytes() == b[key].tobytes(), key
+
+
+def test_compiled_and_numpy_loops_see_the_same_contacts_and_clearance():
+    pytest.importorskip("numba")
+    c, p = simulate(load(CRASH), engine="compiled"), simulate(load(CRASH), engine="python")
+    # The engines differ by ulps (NumPy's SIMD exp/pow, tests/test_compiled.py); a crash at a peak force of
+    # 1.7 MN amplifies that to ~1.4e-8 m in position and 3e-7 m in clearance, 2.4e-6 relative in the
+    # contacts' impulse and depth (measured). Events still start and end at the same steps.
+    assert c.arrays()["contacts"][:, :4].tolist() == p.arrays()["contacts"][:, :4].tolist()
+    np.testing.assert_allclose(c.arrays()["contacts"][:, 4:], p.arrays()["contacts"][:, 4:], rtol=2e-5)
+    np.testing.assert_allclose(c.arrays()["hull_clearance"], p.arrays()["hull_clearance"], rtol=0, atol=3e-6)
+
+
+def test_disableflags_address_is_the_models_own_option_flags():
+    pytest.importorskip("numba")
+    import ctypes
+
+    from auvform_mj.sim.compiled import mjcall
+
+    plant = FormationPlant([VehicleSpec("a", load_vehicle_model(resolve_model_path("default_auv")))])
+    m = plant.model
+    addr = mjcall.disableflags_address(m)
+    assert addr != 0 and ctypes.c_int.from_address(addr).value == m.opt.disableflags
+    ctypes.c_int.from_address(addr).value = m.opt.disableflags | int(mujoco.mjtDisableBit.mjDSBL_CONTACT)
+    assert m.opt.disableflags & int(mujoco.mjtDisableBit.mjDSBL_CONTACT)  # the bindings read what was written

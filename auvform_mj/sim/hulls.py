@@ -12,8 +12,10 @@ record:
   integrated over the steps), its peak normal force and deepest penetration;
 - **clearance**, at the recording rate only (``output.log_every``): the
   surface-to-surface distance of every vehicle pair that can touch
-  (:meth:`~auvform_mj.sim.plant.HullGeometry.clearance`), a few geometry
-  queries per pair and sample;
+  (:meth:`~auvform_mj.sim.plant.HullGeometry.clearance`), an exact minimum
+  over the pair's geoms that queries about two geom pairs per vehicle pair and
+  sample (last time's nearest first; the others only where capsule bounds
+  allow them to be nearer);
 - **peak acceleration**, every physics step: the largest planar earth-frame
   acceleration ``|(x'', y'')|`` of each vehicle (MuJoCo's ``qacc``) and when.
 

@@ -33,6 +33,7 @@ import numpy as np
 
 from auvform_mj.config.resources import ModelError, VehicleModel, models_dir
 from auvform_mj.core.actuation import ActuatorBank
+from auvform_mj.core.geometry import local_capsule, segment_distance
 from auvform_mj.core.hydrodynamics import Hydrodynamics, body_acceleration, rigid_coriolis
 from auvform_mj.core.primitives import rotate, rotate_t, skew_times
 
@@ -274,6 +275,11 @@ def enable_hull_contacts(spec: mujoco.MjSpec, roots: Sequence[mujoco.MjsBody], g
         spec.add_exclude(bodyname1=a.name, bodyname2=b.name)
 
 
+#: A geom pair is queried unless a lower bound on its distance exceeds the best distance so far by this
+#: much, m: far above the bounds' rounding (~1e-15 m at hull sizes), far below any clearance that matters.
+CLEARANCE_SLACK = 1e-9
+
+
 class HullGeometry:
     """The hull geoms of a compiled formation model: contacts and surface distances between vehicles.
 
@@ -305,8 +311,13 @@ class HullGeometry:
         self._rsum = m.geom_rbound[self._g1] + m.geom_rbound[self._g2]
         self._bounds = list(zip(bounds[:-1], bounds[1:]))  # each pair's range of geom pairs
         self._starts = np.array(bounds[:-1], dtype=np.intp)
-        self._pair = np.repeat(np.arange(len(pairs)), np.diff(bounds))  # pair of each geom pair
         self._force = np.zeros(6)
+        # Each geom's capsule in its own frame (auvform_mj.core.geometry), for the clearance's bounds.
+        caps = [local_capsule(int(m.geom_type[g]), m.geom_size[g], m.geom_aabb[g]) for g in range(m.ngeom)]
+        self.cap_centre = np.array([c[0] for c in caps]).reshape(-1, 3)
+        self.cap_axis = np.array([c[1] for c in caps]).reshape(-1, 3)
+        self.cap_radius = np.array([c[2] for c in caps])
+        self._warm = np.full(len(pairs), -1, dtype=np.intp)  # per pair, the geom pair nearest last time
 
     def in_contact(self) -> bool:
         return self.data.ncon > 0
@@ -329,30 +340,49 @@ class HullGeometry:
         """Surface-to-surface distance of each vehicle pair of :attr:`pairs`, ``(P,)``, m (negative: overlap).
 
         The exact minimum over the pairs' hull geoms of ``mj_geomDistance``
-        at the current kinematics, without querying them all: geom pairs are
-        visited in order of the lower bound ``|c1 - c2| - r1 - r2`` (centres
-        and bounding radii) until it exceeds the best distance found; the
-        first bound ``distmax`` is the smallest centre distance, which the
-        surface distance cannot exceed (a geom's centre lies inside it).
+        at the current kinematics, without querying them all. The smallest
+        centre distance is a first bound ``distmax`` (the surface distance
+        cannot exceed it: a geom's centre lies inside it); the geom pair that
+        was nearest at the last call is queried first, which usually gives
+        the answer; every other geom pair is queried only where two lower
+        bounds on its distance are both below the best distance so far: the
+        centre distance less the bounding radii, and the distance of the two
+        geoms' capsules (:mod:`auvform_mj.core.geometry`), each with a slack
+        of :data:`CLEARANCE_SLACK`. Where geoms do not overlap,
+        ``mj_geomDistance`` returns the same distance for any larger
+        ``distmax``, so the result does not depend on the order of queries.
         Read-only: the simulation is unchanged.
         """
         m, d = self.model, self.data
         if not self._bounds:
             return np.zeros(0)
-        xpos = d.geom_xpos
+        xpos, xmat = d.geom_xpos, d.geom_xmat.reshape(-1, 3, 3)
         centre = np.linalg.norm(xpos[self._g1] - xpos[self._g2], axis=1)
-        lower = centre - self._rsum
-        order = np.lexsort((lower, self._pair))  # by pair, then by lower bound
-        lo, g1, g2 = lower[order].tolist(), self._g1[order].tolist(), self._g2[order].tolist()
+        lower = np.maximum(centre - self._rsum, self._capsule_bound(xpos, xmat)).tolist()
         out = np.minimum.reduceat(centre, self._starts)
+        g1, g2 = self._g1.tolist(), self._g2.tolist()
         for p, (a, b) in enumerate(self._bounds):
-            best = float(out[p])
+            best, w = float(out[p]), int(self._warm[p])
+            if w >= 0:
+                best = min(best, mujoco.mj_geomDistance(m, d, g1[w], g2[w], best, None))
             for q in range(a, b):
-                if lo[q] >= best:
-                    break
-                best = min(best, mujoco.mj_geomDistance(m, d, g1[q], g2[q], best, None))
+                if q == w or lower[q] >= best + CLEARANCE_SLACK:
+                    continue
+                v = mujoco.mj_geomDistance(m, d, g1[q], g2[q], best, None)
+                if v < best:
+                    best, w = v, q
+            self._warm[p] = max(w, a)
             out[p] = best
         return out
+
+    def _capsule_bound(self, xpos: np.ndarray, xmat: np.ndarray) -> np.ndarray:
+        """Per geom pair, the distance of the two geoms' capsules less their radii: a lower bound, m."""
+        g1, g2 = self._g1, self._g2
+        c1 = xpos[g1] + np.einsum("gij,gj->gi", xmat[g1], self.cap_centre[g1])
+        c2 = xpos[g2] + np.einsum("gij,gj->gi", xmat[g2], self.cap_centre[g2])
+        u1 = np.einsum("gij,gj->gi", xmat[g1], self.cap_axis[g1])
+        u2 = np.einsum("gij,gj->gi", xmat[g2], self.cap_axis[g2])
+        return segment_distance(c1 - u1, c1 + u1, c2 - u2, c2 + u2) - self.cap_radius[g1] - self.cap_radius[g2]
 
 
 def hydro_force(

@@ -18,6 +18,10 @@ sample-and-hold; the fault timeline and thrust limits; the disturbance and the
 current; the exact hydrodynamic forcing and the divergence guard; the
 recorded samples; the hull monitor's peak acceleration and clearance (its
 contact events stay in Python, called only where two hulls' reach overlaps).
+One thing the NumPy loop does not do: for a step in which no two hulls of a
+MuJoCo model can touch (their reach circles apart, no state MuJoCo would
+reset), the kernel switches that model's contact search off, which saves a
+quarter of ``mj_step`` and changes no bit (``tests/test_hulls.py``).
 Sinks, progress and divergence messages are the NumPy loop's own (:mod:`.loop`).
 
 Agreement with the NumPy loop: every operation is the reference's, in its

@@ -25,6 +25,7 @@ from numba import types
 from numba.core import cgutils
 from numba.extending import intrinsic
 
+from auvform_mj.core.geometry import TINY
 from auvform_mj.sim.compiled._numba import jit
 
 PI = math.pi
@@ -282,3 +283,38 @@ def accel_free_observer(P, i, x2h, dh, e, x2, gp, h):
     ae, se = abs(e), sgn(e)
     dh = dh + h * (P[i, 4] * (xpow(ae, P[i, 6], sa) * se) + P[i, 5] * (xpow(ae, P[i, 7], sb) * se))
     return dh, x2h, e
+
+
+@jit
+def unit_clip(x):
+    """``x`` clamped to ``[0, 1]`` as ``np.clip(x, 0.0, 1.0)``."""
+    return 0.0 if x < 0.0 else (1.0 if x > 1.0 else x)
+
+
+@jit
+def segment_distance(p, q, u, v):
+    """:func:`auvform_mj.core.geometry.segment_distance` of the segments ``p[0:3] q[0:3]`` and ``u v``."""
+    d10, d11, d12 = q[0] - p[0], q[1] - p[1], q[2] - p[2]
+    d20, d21, d22 = v[0] - u[0], v[1] - u[1], v[2] - u[2]
+    r0, r1, r2 = p[0] - u[0], p[1] - u[1], p[2] - u[2]
+    a = d10 * d10 + d11 * d11 + d12 * d12
+    e = d20 * d20 + d21 * d21 + d22 * d22
+    f = d20 * r0 + d21 * r1 + d22 * r2
+    b = d10 * d20 + d11 * d21 + d12 * d22
+    c = d10 * r0 + d11 * r1 + d12 * r2
+    den = a * e - b * b
+    s_lo = unit_clip(-c / a) if a > TINY else 0.0
+    s_hi = unit_clip((b - c) / a) if a > TINY else 0.0
+    s = unit_clip((b * f - c * e) / den) if den > TINY else 0.0
+    t = (b * s + f) / e if e > TINY else 0.0
+    if t < 0.0:
+        s = s_lo
+    elif t > 1.0:
+        s = s_hi
+    t = unit_clip(t)
+    if e <= TINY:
+        s, t = s_lo, 0.0
+    g0 = r0 + s * d10 - t * d20
+    g1 = r1 + s * d11 - t * d21
+    g2 = r2 + s * d12 - t * d22
+    return math.sqrt(g0 * g0 + g1 * g1 + g2 * g2)

@@ -117,8 +117,9 @@ class CompiledLoop(reference.Loop):
         # are written here; its contact record is its own, read where two hulls may touch.
         self.hull_R, self.hull_c = mjcall.hull_reach(plant.plants)
         self.hull_vp = np.ascontiguousarray(plant.hull_pairs, dtype=np.int64).reshape(-1, 2)
+        self.touch = np.zeros(len(plant.plants), dtype=np.uint8)  # per model: may a hull contact be found
         self.dist_fn = mjcall.function_address("mj_geomDistance")
-        lo, hi, where, g1, g2, rsum, base = [], [], [], [], [], [], 0
+        lo, hi, where, g1, g2, rsum, caps, caprow, base, cbase = [], [], [], [], [], [], [], [], 0, 0
         for p, fp in enumerate(plant.plants):
             hg = fp.hulls
             for a, b in hg._bounds:  # each pair's geom pairs, in clearance() order
@@ -128,13 +129,19 @@ class CompiledLoop(reference.Loop):
             g1.append(hg._g1)
             g2.append(hg._g2)
             rsum.append(hg._rsum)
+            caps.append(np.column_stack([hg.cap_centre, hg.cap_axis, hg.cap_radius]))
+            caprow.append(np.column_stack([hg._g1, hg._g2]) + cbase)
             base += len(hg._g1)
+            cbase += len(hg.cap_radius)
         i64 = lambda x: np.ascontiguousarray(np.concatenate(x) if x else [], dtype=np.int64)  # noqa: E731
         self.cl_plant = np.array(where, dtype=np.int64)
         self.cl_lo, self.cl_hi = np.array(lo, dtype=np.int64), np.array(hi, dtype=np.int64)
         self.cl_g1, self.cl_g2 = i64(g1), i64(g2)
         self.cl_rsum = np.ascontiguousarray(np.concatenate(rsum) if rsum else [], dtype=np.float64)
-        self.cl_lower, self.cl_order = np.zeros(base), np.zeros(base, dtype=np.int64)
+        self.cl_cap = np.ascontiguousarray(np.concatenate(caps) if caps else np.zeros((0, 7)), dtype=np.float64)
+        self.cl_caprow = np.ascontiguousarray(np.concatenate(caprow) if caprow else np.zeros((0, 2)), dtype=np.int64)
+        self.cl_warm = np.full(len(where), -1, dtype=np.int64)  # per pair, the nearest geom pair last time
+        self.cl_seg = np.zeros((4, 3))
 
     # ------------------------------------------------------------------ noise
     def _blocks(self, k0: int, k1: int) -> int:
@@ -207,6 +214,7 @@ class CompiledLoop(reference.Loop):
             self.hull_R,
             self.hull_c,
             self.hull_vp,
+            self.touch,
             self.hulls.peak,
             self.hulls.peak_t,
             self.dist_fn,
@@ -216,8 +224,10 @@ class CompiledLoop(reference.Loop):
             self.cl_g1,
             self.cl_g2,
             self.cl_rsum,
-            self.cl_lower,
-            self.cl_order,
+            self.cl_cap,
+            self.cl_caprow,
+            self.cl_warm,
+            self.cl_seg,
             self.hulls.clearance,
         )
 

@@ -11,8 +11,14 @@ valid as long as the ``MjModel``/``MjData`` objects live: the caller keeps
 them alive for as long as the compiled loop runs.
 
 A ``mju_error`` raised inside ``mj_step`` cannot unwind through compiled code
-(the process would abort); the planar models here have no contacts or
-constraints, where MuJoCo could run out of arena memory, so none is expected.
+(the process would abort). The planar models have no constraints but hull
+contacts, whose overflow MuJoCo reports as a warning (``mjWARN_CONTACTFULL``),
+not an error, so none is expected.
+
+The option flags (``mjModel.opt.disableflags``) have no array view: their
+address is found at run time (:func:`disableflags_address`), so that the step
+kernel can switch MuJoCo's contact search off for a step in which no two
+hulls can touch.
 """
 
 from __future__ import annotations
@@ -68,7 +74,22 @@ def mj_step_address() -> int:
 
 
 #: Columns of the per-model address table (:func:`model_table`).
-M_MODEL, M_DATA, M_QPOS, M_QVEL, M_QACC, M_CTRL, M_QFRC, M_WARN, M_WARN_STRIDE, M_GEOM_XPOS = range(10)
+(
+    M_MODEL,
+    M_DATA,
+    M_QPOS,
+    M_QVEL,
+    M_QACC,
+    M_CTRL,
+    M_QFRC,
+    M_WARN,
+    M_WARN_STRIDE,
+    M_GEOM_XPOS,
+    M_GEOM_XMAT,
+    M_DISABLE,
+    M_DISABLE_ON,
+    M_DISABLE_OFF,
+) = range(14)
 
 #: MuJoCo's warnings that void a state (it zeroes the control or resets the data).
 BAD_WARNINGS = (
@@ -79,13 +100,22 @@ BAD_WARNINGS = (
 )
 
 
+#: Bytes of ``mjModel`` searched for its option flags: its sizes and ``opt`` come first (offset ~1 KB in
+#: MuJoCo 4.0), and the struct is several times longer, so the search stays inside it.
+OPTION_SPAN = 4096
+
+
 def model_table(plants) -> np.ndarray:
-    """``(P, 10)`` int64 addresses of each plant's model, data and arrays (columns ``M_*``)."""
+    """``(P, 14)`` int64 addresses of each plant's model, data and arrays (columns ``M_*``).
+
+    ``M_DISABLE``: the address of the model's ``opt.disableflags`` (:func:`disableflags_address`);
+    ``M_DISABLE_ON`` / ``M_DISABLE_OFF``: its value with hull contacts on (the model's own) and off.
+    """
     rows = []
     for p in plants:
         m, d = p.model, p.data
         warn = d.warning.number  # a live int32 view of mjData.warning[i].number
-        assert warn.strides[0] % 4 == 0 and d.geom_xpos.flags.c_contiguous
+        assert warn.strides[0] % 4 == 0 and d.geom_xpos.flags.c_contiguous and d.geom_xmat.flags.c_contiguous
         rows.append(
             [
                 m._address,
@@ -98,9 +128,46 @@ def model_table(plants) -> np.ndarray:
                 warn.ctypes.data,
                 warn.strides[0] // 4,
                 d.geom_xpos.ctypes.data,
+                d.geom_xmat.ctypes.data,
+                disableflags_address(m) if _only_hulls_collide(p) else 0,
+                m.opt.disableflags,
+                m.opt.disableflags | int(mujoco.mjtDisableBit.mjDSBL_CONTACT),
             ]
         )
-    return np.array(rows, dtype=np.int64).reshape(-1, 10)
+    return np.array(rows, dtype=np.int64).reshape(-1, 14)
+
+
+def _only_hulls_collide(plant) -> bool:
+    """True when every geom of the plant's model that can collide is a vehicle's hull geom, so that
+    the hull reach test (:func:`hull_reach`) covers every contact MuJoCo could find."""
+    m = plant.model
+    colliding = (m.geom_contype | m.geom_conaffinity) != 0
+    return bool(np.all(plant.hulls.geom_row[colliding] >= 0))
+
+
+def disableflags_address(m: mujoco.MjModel) -> int:
+    """Address of ``m.opt.disableflags`` (an ``int``), found at run time, never from a hard-coded offset;
+    0 where it cannot be found (the compiled loop then leaves contacts on at every step).
+
+    The bindings give the model's address but not its option struct's, so the
+    int is found by changing the flags through the bindings and seeing which
+    aligned ``int`` of the model's first :data:`OPTION_SPAN` bytes changes with
+    them, to the value set (with two patterns); the flags are restored.
+    """
+    old, seen = m.opt.disableflags, -1
+    try:
+        for pattern in (0x2A5A5, 0x15A5A):
+            m.opt.disableflags = old
+            before = np.frombuffer(ctypes.string_at(m._address, OPTION_SPAN), dtype=np.int32)
+            m.opt.disableflags = pattern
+            after = np.frombuffer(ctypes.string_at(m._address, OPTION_SPAN), dtype=np.int32)
+            changed = np.nonzero(before != after)[0]
+            if len(changed) != 1 or after[changed[0]] != pattern or seen not in (-1, changed[0]):
+                return 0
+            seen = int(changed[0])
+    finally:
+        m.opt.disableflags = old
+    return int(m._address) + 4 * seen
 
 
 def hull_reach(plants) -> tuple[np.ndarray, np.ndarray]:
@@ -196,6 +263,21 @@ def store_f64(typingctx, addr, index, value):
     def codegen(context, builder, signature, args):
         p = builder.inttoptr(args[0], ir.DoubleType().as_pointer())
         builder.store(args[2], builder.gep(p, [args[1]]))
+        return context.get_dummy_value()
+
+    return sig, codegen
+
+
+@intrinsic
+def store_i32(typingctx, addr, index, value):
+    """``((int*) addr)[index] = value`` (``value`` truncated to 32 bits)."""
+    if not all(isinstance(a, types.Integer) for a in (addr, index, value)):
+        return None
+    sig = types.void(addr, index, value)
+
+    def codegen(context, builder, signature, args):
+        p = builder.inttoptr(args[0], ir.IntType(32).as_pointer())
+        builder.store(builder.trunc(args[2], ir.IntType(32)), builder.gep(p, [args[1]]))
         return context.get_dummy_value()
 
     return sig, codegen

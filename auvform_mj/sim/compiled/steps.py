@@ -33,6 +33,7 @@ from auvform_mj.sim.compiled.kernels import (
     pd,
     rotate,
     rotate_t,
+    segment_distance,
     sincos,
     smc,
     wrap_angle,
@@ -40,6 +41,10 @@ from auvform_mj.sim.compiled.kernels import (
 from auvform_mj.sim.compiled.mjcall import (
     M_CTRL,
     M_DATA,
+    M_DISABLE,
+    M_DISABLE_OFF,
+    M_DISABLE_ON,
+    M_GEOM_XMAT,
     M_GEOM_XPOS,
     M_MODEL,
     M_QACC,
@@ -53,7 +58,9 @@ from auvform_mj.sim.compiled.mjcall import (
     load_f64,
     load_i32,
     store_f64,
+    store_i32,
 )
+from auvform_mj.sim.plant import CLEARANCE_SLACK
 
 DONE, GUARD, REJECTED, HULLS = 0, 1, 2, 3
 # How a call resumes at its first step: from the start, at the physics (a guard trip was
@@ -420,13 +427,26 @@ def record(j, t, fl, ist, eta, eta_dot, nu, trig, tau, nom, ctl, mj, veh, alive_
 
 
 @jit
-def clearance(j, mj, fn, cl_plant, cl_lo, cl_hi, cl_g1, cl_g2, cl_rsum, lower, order, out):
-    """Row ``j`` of the hull clearance (:meth:`auvform_mj.sim.plant.HullGeometry.clearance`): per vehicle
-    pair, the minimum of ``mj_geomDistance`` over its geom pairs, visited by increasing lower bound
-    ``|c1 - c2| - r1 - r2`` (a stable sort, as ``lexsort``) until the bound reaches the best distance."""
+def capsule_ends(xpos, xmat, g, cap, row, out, o):
+    """Rows ``o, o + 1`` of ``out``: the ends of geom ``g``'s capsule (``cap[row]``: centre, half axis, radius) in
+    the world, from MuJoCo's ``geom_xpos``/``geom_xmat`` (addresses)."""
+    for i in range(3):
+        c, u = load_f64(xpos, 3 * g + i), 0.0
+        for k in range(3):
+            m = load_f64(xmat, 9 * g + 3 * i + k)
+            c += m * cap[row, k]
+            u += m * cap[row, 3 + k]
+        out[o, i], out[o + 1, i] = c - u, c + u
+
+
+@jit
+def clearance(j, mj, fn, cl_plant, cl_lo, cl_hi, cl_g1, cl_g2, cl_rsum, cap, caprow, warm, seg, out):
+    """Row ``j`` of the hull clearance, as :meth:`auvform_mj.sim.plant.HullGeometry.clearance`: per vehicle
+    pair, the smallest centre distance, then ``mj_geomDistance`` of last time's nearest geom pair, then of
+    each other geom pair whose two lower bounds (bounding spheres, capsules) are below the best so far."""
     for p in range(cl_plant.shape[0]):
         P = cl_plant[p]
-        xpos, model, data = mj[P, M_GEOM_XPOS], mj[P, M_MODEL], mj[P, M_DATA]
+        xpos, xmat, model, data = mj[P, M_GEOM_XPOS], mj[P, M_GEOM_XMAT], mj[P, M_MODEL], mj[P, M_DATA]
         a, b = cl_lo[p], cl_hi[p]
         best = math.inf
         for q in range(a, b):
@@ -435,21 +455,31 @@ def clearance(j, mj, fn, cl_plant, cl_lo, cl_hi, cl_g1, cl_g2, cl_rsum, lower, o
             dy = load_f64(xpos, g1 + 1) - load_f64(xpos, g2 + 1)
             dz = load_f64(xpos, g1 + 2) - load_f64(xpos, g2 + 2)
             centre = math.sqrt(dx * dx + dy * dy + dz * dz)
-            lower[q] = centre - cl_rsum[q]
             if centre < best:
                 best = centre
-            r = q  # insertion into order[a:q+1], stable
-            while r > a and lower[order[r - 1]] > lower[q]:
-                order[r] = order[r - 1]
-                r -= 1
-            order[r] = q
-        for q in range(a, b):
-            o = order[q]
-            if lower[o] >= best:
-                break
-            v = call_geom_distance(fn, model, data, cl_g1[o], cl_g2[o], best)
+        w = warm[p]
+        if w >= 0:
+            v = call_geom_distance(fn, model, data, cl_g1[w], cl_g2[w], best)
             if v < best:
                 best = v
+        for q in range(a, b):
+            if q == w:
+                continue
+            g1, g2 = 3 * cl_g1[q], 3 * cl_g2[q]
+            dx = load_f64(xpos, g1) - load_f64(xpos, g2)
+            dy = load_f64(xpos, g1 + 1) - load_f64(xpos, g2 + 1)
+            dz = load_f64(xpos, g1 + 2) - load_f64(xpos, g2 + 2)
+            if math.sqrt(dx * dx + dy * dy + dz * dz) - cl_rsum[q] >= best + CLEARANCE_SLACK:
+                continue
+            r1, r2 = caprow[q, 0], caprow[q, 1]
+            capsule_ends(xpos, xmat, cl_g1[q], cap, r1, seg, 0)
+            capsule_ends(xpos, xmat, cl_g2[q], cap, r2, seg, 2)
+            if segment_distance(seg[0], seg[1], seg[2], seg[3]) - cap[r1, 6] - cap[r2, 6] >= best + CLEARANCE_SLACK:
+                continue
+            v = call_geom_distance(fn, model, data, cl_g1[q], cl_g2[q], best)
+            if v < best:
+                best, w = v, q
+        warm[p] = max(w, a)
         out[j, p] = best
 
 
@@ -506,6 +536,7 @@ def run_steps(
     hull_R,
     hull_c,
     hull_vp,
+    touch,
     peak,
     peak_t,
     dist_fn,
@@ -515,8 +546,10 @@ def run_steps(
     cl_g1,
     cl_g2,
     cl_rsum,
-    cl_lower,
-    cl_order,
+    cl_cap,
+    cl_caprow,
+    cl_warm,
+    cl_seg,
     clear,
 ):
     """Physics steps ``k0 <= k < k1``; returns ``(status, k)`` (module docstring).
@@ -639,27 +672,37 @@ def run_steps(
                         tau[i, c], force[i, c] = 0.0, 0.0
                     store_f64(ctrl, veh[i, 7 + c], tau[i, c])
                     store_f64(qfrc, veh[i, 4 + c], force[i, c])
+            # ... hull contacts: MuJoCo can only find one where two hulls' reach overlaps (in the state this
+            # step starts from, which its collision reads): elsewhere its contact search is switched off for the
+            # step (no contact is lost, the step is bit-identical and cheaper); then (or while an event is
+            # open) the monitor itself reads the step's contacts.
+            near = ist[I_HULL_OPEN] != 0
+            touch[:] = 0
+            for q in range(hull_vp.shape[0]):
+                i, j = hull_vp[q, 0], hull_vp[q, 1]
+                dx = eta[i, 0] + hull_c[i, 0] - eta[j, 0] - hull_c[j, 0]
+                dy = eta[i, 1] + hull_c[i, 1] - eta[j, 1] - hull_c[j, 1]
+                # frozen formations sit at the origin: let MuJoCo and the monitor look
+                if not (alive[i] and alive[j]) or math.sqrt(dx * dx + dy * dy) <= hull_R[i] + hull_R[j] + 1e-6:
+                    near = True
+                    touch[veh[i, 0]] = 1
+            for i in range(n):  # a state MuJoCo resets (mj_checkPos, mj_checkVel) puts every hull at the origin
+                for c in range(3):
+                    if not (abs(eta[i, c]) <= HUGE and abs(eta_dot[i, c]) <= HUGE):
+                        touch[veh[i, 0]] = 1
             for p in range(mj.shape[0]):
+                flags = mj[p, M_DISABLE]
+                if flags != 0:
+                    store_i32(flags, 0, mj[p, M_DISABLE_ON] if touch[p] else mj[p, M_DISABLE_OFF])
                 call_step(step_fn, mj[p, M_MODEL], mj[p, M_DATA])
-            # the hull monitor (auvform_mj.sim.hulls): peak planar acceleration of each vehicle ...
+                if flags != 0:
+                    store_i32(flags, 0, mj[p, M_DISABLE_ON])
+            # the hull monitor (auvform_mj.sim.hulls): peak planar acceleration of each vehicle
             for i in range(n):
                 qacc = mj[veh[i, 0], M_QACC]
                 a = math.hypot(load_f64(qacc, veh[i, 4]), load_f64(qacc, veh[i, 5]))
                 if a > peak[i]:
                     peak[i], peak_t[i] = a, k * h
-            # ... and contacts: MuJoCo can only find one where two hulls' reach overlaps; then
-            # (or while an event is open) the monitor itself reads the step's contacts.
-            near = ist[I_HULL_OPEN] != 0
-            for q in range(hull_vp.shape[0]):
-                i, j = hull_vp[q, 0], hull_vp[q, 1]
-                if not (alive[i] and alive[j]):
-                    near = True  # frozen formations sit at the origin: let the monitor look
-                    break
-                dx = eta[i, 0] + hull_c[i, 0] - eta[j, 0] - hull_c[j, 0]
-                dy = eta[i, 1] + hull_c[i, 1] - eta[j, 1] - hull_c[j, 1]
-                if math.sqrt(dx * dx + dy * dy) <= hull_R[i] + hull_R[j] + 1e-6:
-                    near = True
-                    break
             if near:
                 return HULLS, k
         recording = k % le == 0
@@ -674,5 +717,20 @@ def run_steps(
                 j, t, fl, ist, eta, eta_dot, nu, trig, tau, nom, ctl, mj, veh, alive_f, counts, rec_t, rec, slot, cur
             )
             if cl_plant.shape[0]:
-                clearance(j, mj, dist_fn, cl_plant, cl_lo, cl_hi, cl_g1, cl_g2, cl_rsum, cl_lower, cl_order, clear)
+                clearance(
+                    j,
+                    mj,
+                    dist_fn,
+                    cl_plant,
+                    cl_lo,
+                    cl_hi,
+                    cl_g1,
+                    cl_g2,
+                    cl_rsum,
+                    cl_cap,
+                    cl_caprow,
+                    cl_warm,
+                    cl_seg,
+                    clear,
+                )
     return DONE, k1
