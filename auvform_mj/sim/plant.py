@@ -51,8 +51,15 @@ class VehicleSpec:
     collision_group: int = 0  # vehicles collide only within their group (a formation of a batch), 0..30
 
 
-def build_spec(vehicles: Sequence[VehicleSpec], timestep: float = 0.001, scene: Path | None = None) -> mujoco.MjSpec:
-    """Scene plus one attached copy of each vehicle's MJCF, prefixed ``<name>/``."""
+def build_spec(
+    vehicles: Sequence[VehicleSpec], timestep: float = 0.001, scene: Path | None = None, textures: bool = True
+) -> mujoco.MjSpec:
+    """Scene plus one attached copy of each vehicle's MJCF, prefixed ``<name>/``.
+
+    ``textures=False`` leaves out every texture (materials keep their colours): for a model that is
+    never drawn, such as a batch of a sweep, since MuJoCo spends ~18 ms per compile generating the
+    scene's sky and sand. Textures do not enter the physics.
+    """
     spec = mujoco.MjSpec.from_file(str(scene or models_dir() / "scene.xml"))
     spec.option.timestep = timestep
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_EULER
@@ -77,6 +84,11 @@ def build_spec(vehicles: Sequence[VehicleSpec], timestep: float = 0.001, scene: 
                 a = spec.actuator(f"{v.name}/{act}")
                 a.ctrllimited = mujoco.mjtLimited.mjLIMITED_TRUE
                 a.ctrlrange = [-lim, lim]
+    if not textures:
+        for tex in list(spec.textures):
+            spec.delete(tex)
+        for mat in spec.materials:
+            mat.textures = [""] * len(mat.textures)
     return spec
 
 
@@ -88,6 +100,7 @@ class FormationPlant:
         timestep: physics step, s.
         current: constant ocean current, earth frame, ``(2,)`` or one row per
             vehicle ``(n, 2)``, m/s.
+        textures: ``False`` for a model that is never drawn (:func:`build_spec`).
 
     Attributes:
         model, data: the MuJoCo model and data.
@@ -100,9 +113,11 @@ class FormationPlant:
             ideal rows padded), read from the compiled model; ``None`` if every vehicle is ideal.
     """
 
-    def __init__(self, vehicles: Sequence[VehicleSpec], timestep: float = 0.001, current=(0.0, 0.0)):
+    def __init__(
+        self, vehicles: Sequence[VehicleSpec], timestep: float = 0.001, current=(0.0, 0.0), textures: bool = True
+    ):
         self.names = [v.name for v in vehicles]
-        self.spec = build_spec(vehicles, timestep)
+        self.spec = build_spec(vehicles, timestep, textures=textures)
         self.model = self.spec.compile()
         self.data = mujoco.MjData(self.model)
         n = len(vehicles)

@@ -112,11 +112,15 @@ class Recording:
 
     def part(self, rows: np.ndarray, count: int, diverged: dict | None) -> Recording:
         """One formation's recording (vehicle ``rows``, first ``count`` samples) of a batch."""
+        idx = [int(i) for i in rows]
+        pick: slice | list[int] = idx
+        if idx and idx == list(range(idx[0], idx[0] + len(idx))):  # a formation's rows are consecutive:
+            pick = slice(idx[0], idx[0] + len(idx))  # views of the batch's arrays, no copy
         return Recording(
-            [self.names[i] for i in rows],
-            [self.roles[i] for i in rows],
+            [self.names[i] for i in idx],
+            [self.roles[i] for i in idx],
             self.t[:count].copy(),
-            {k: v[:count, rows] for k, v in self.series.items()},
+            {k: v[:count, pick] for k, v in self.series.items()},
             count,
             diverged,
         )

@@ -144,8 +144,14 @@ class Setup:
 
 
 def _plants(scns: Sequence[Scenario], chunk_bodies: int) -> tuple[PlantGroup, list[str], list[str], list[int]]:
-    """MuJoCo models of the formations, at most ``chunk_bodies`` vehicles each (formations are not split)."""
+    """MuJoCo models of the formations, at most ``chunk_bodies`` vehicles each (formations are not split).
+
+    A batch (several formations) is never drawn: its models leave out textures. Each vehicle
+    model file is read once per call.
+    """
     timestep = scns[0].scenario.timestep
+    drawn = len(scns) == 1  # the gym environment draws a single run's own model
+    files: dict[str, VehicleModel] = {}
     plants: list[FormationPlant] = []
     chunk: list[VehicleSpec] = []
     chunk_current: list[list[float]] = []
@@ -155,10 +161,10 @@ def _plants(scns: Sequence[Scenario], chunk_bodies: int) -> tuple[PlantGroup, li
     form: list[int] = []
     for f, s in enumerate(scns):
         if chunk and (len(chunk) + len(s.vehicles) > chunk_bodies or groups == MAX_COLLISION_GROUPS):
-            plants.append(FormationPlant(chunk, timestep, np.array(chunk_current)))
+            plants.append(FormationPlant(chunk, timestep, np.array(chunk_current), textures=drawn))
             chunk, chunk_current, groups = [], [], 0
         for v in s.vehicles:
-            model = vehicle_model(v.model, s)
+            model = vehicle_model(v.model, s, files)
             # Unique MuJoCo names across a batch; a single run keeps the plain names.
             chunk.append(
                 VehicleSpec(
@@ -170,7 +176,7 @@ def _plants(scns: Sequence[Scenario], chunk_bodies: int) -> tuple[PlantGroup, li
             roles.append(v.role)
             form.append(f)
         groups += 1
-    plants.append(FormationPlant(chunk, timestep, np.array(chunk_current)))
+    plants.append(FormationPlant(chunk, timestep, np.array(chunk_current), textures=drawn))
     return PlantGroup(plants), names, roles, form
 
 
@@ -221,9 +227,16 @@ def build(scns: Scenario | Sequence[Scenario], chunk_bodies: int = 30) -> Setup:
 
 
 # ------------------------------------------------------------------ actuation
-def vehicle_model(model: str, scn: Scenario) -> VehicleModel:
-    """A vehicle model with the scenario's ``[actuation]`` changes applied to its thrusters and fins."""
-    vm = load_vehicle_model(resolve_model_path(model))
+def vehicle_model(model: str, scn: Scenario, files: dict[str, VehicleModel] | None = None) -> VehicleModel:
+    """A vehicle model with the scenario's ``[actuation]`` changes applied to its thrusters and fins.
+
+    ``files``: model files already read, by name (filled here).
+    """
+    if files is None:
+        files = {}
+    if model not in files:
+        files[model] = load_vehicle_model(resolve_model_path(model))
+    vm = files[model]
     if vm.actuation is None:
         return vm
     a = scn.actuation

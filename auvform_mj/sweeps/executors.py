@@ -40,7 +40,7 @@ def run_scenario(scn: dict) -> dict:
     from auvform_mj.sim.simulate import simulate
 
     run = simulate(scn)
-    return result_row(run.arrays(), scn, run.bounds, run.diverged)
+    return result_row(run.arrays(), scn, run.bounds, run.diverged, run.metrics)
 
 
 def run_batched(scns: list[dict]) -> list[dict]:
@@ -68,7 +68,7 @@ def run_batched(scns: list[dict]) -> list[dict]:
             runs = simulate_many([typed[i] for i in part], series=ROW_SERIES)
             share = (time.perf_counter() - t0) / len(part)
             for i, run in zip(part, runs):
-                rows[i] = {**result_row(run.arrays(), scns[i], run.bounds, run.diverged), "wall_s": share}
+                rows[i] = {**result_row(run.arrays(), scns[i], run.bounds, run.diverged, run.metrics), "wall_s": share}
     return rows  # type: ignore[return-value]
 
 

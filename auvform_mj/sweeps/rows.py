@@ -86,7 +86,7 @@ def _series_stats(row: dict, prefix: str, arrays: dict, i: int) -> None:
             row[f"{prefix}{series}_peak_{ch}"] = None if peak is None else float(peak[c])
 
 
-def result_row(arrays: dict, scn: dict, bounds: dict, diverged: dict | None) -> dict:
+def result_row(arrays: dict, scn: dict, bounds: dict, diverged: dict | None, metrics: dict | None = None) -> dict:
     """The result columns of one run (everything but index, name, seed, varied values, wall time).
 
     Args:
@@ -97,6 +97,8 @@ def result_row(arrays: dict, scn: dict, bounds: dict, diverged: dict | None) -> 
         scn: the resolved scenario of the run.
         bounds: ``T0, T1, T2, T`` in s.
         diverged: ``None`` or the run's divergence record ``{t, vehicle, message}``.
+        metrics: the run's ``metrics.json`` content where it is already computed (a
+            :class:`~auvform_mj.sim.run.Run`'s), else computed here.
 
     Returns:
         ``<follower>.<column>`` for every :data:`FOLLOWER_COLUMNS` suffix (and
@@ -108,7 +110,7 @@ def result_row(arrays: dict, scn: dict, bounds: dict, diverged: dict | None) -> 
     """
     from auvform_mj.sim import metrics as metrics_mod
 
-    met = metrics_mod.compute(arrays, scn, bounds, diverged)
+    met = metrics if metrics is not None else metrics_mod.compute(arrays, scn, bounds, diverged)
     row: dict[str, Any] = {}
     for i, (name, role) in enumerate(zip([str(x) for x in arrays["names"]], [str(x) for x in arrays["roles"]])):
         if role != "follower":
