@@ -5,7 +5,9 @@ compare numbers taken seconds apart, not the absolute times):
 
 1. raw ``mj_step`` on the compiled paper-case model (3 vehicles), called from
    a Python loop (the baseline of issue 11) and as ``mj_step(nstep=N)`` (no
-   Python at all);
+   Python at all), and ``mj_step(nstep=N)`` with MuJoCo's contact search off
+   (the compiled loop switches it off for the steps in which no two hulls can
+   touch, so this is the physics floor under the loop);
 2. the compiled closed loop (``engine="compiled"``: reference, observer,
    controller, faults, disturbance, exact hydrodynamics, guard, recording);
 3. the NumPy closed loop (``engine="python"``) over a shorter run.
@@ -70,8 +72,20 @@ def main() -> None:
         setup.plant.set_state(*setup.initial_state())
         mujoco.mj_step(m, d, nstep=steps)
 
-    r, rc, c = (
-        x / steps for x in best_of(args.repeat, raw_python, raw_c, lambda: run_setup(setup, *laws, engine="compiled"))
+    contact = int(mujoco.mjtDisableBit.mjDSBL_CONTACT)
+
+    def raw_c_no_contacts():
+        m.opt.disableflags |= contact
+        try:
+            raw_c()
+        finally:
+            m.opt.disableflags &= ~contact
+
+    r, rc, rn, c = (
+        x / steps
+        for x in best_of(
+            args.repeat, raw_python, raw_c, raw_c_no_contacts, lambda: run_setup(setup, *laws, engine="compiled")
+        )
     )
     n = len(setup.names)
     print(
@@ -81,6 +95,7 @@ def main() -> None:
     print(f"first compiled call    {warm:9.3f} s    (loads the cached machine code, or compiles it)")
     print(f"raw mj_step (Python)   {r * 1e6:9.2f} us/step")
     print(f"raw mj_step (nstep)    {rc * 1e6:9.2f} us/step")
+    print(f"  ... contact search off {rn * 1e6:7.2f} us/step")
     print(f"compiled loop          {c * 1e6:9.2f} us/step  ({c / n * 1e6:.2f} us per vehicle-step)")
     if args.python_seconds > 0:
         pset = build(scenario.load(args.scenario, {"scenario.duration": args.python_seconds}))
@@ -89,6 +104,7 @@ def main() -> None:
         print(f"NumPy loop             {p * 1e6:9.2f} us/step  ({p / n * 1e6:.2f} us per vehicle-step)")
     print(f"ratio compiled / raw mj_step (Python loop)  {c / r:6.2f}   (issue 11: <= 2, stretch 1.5)")
     print(f"ratio compiled / mj_step(nstep)             {c / rc:6.2f}")
+    print(f"ratio compiled / mj_step(nstep), no contact search {c / rn:6.2f}   (against the physics it mostly steps)")
     if args.python_seconds > 0:
         print(f"ratio NumPy / raw mj_step (Python loop)     {p / r:6.1f}")
         print(f"speed-up compiled over NumPy                {p / c:6.1f}")
