@@ -138,6 +138,21 @@ def test_resume_refuses_another_sweep(base_file, tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == [sweep.JOURNAL]  # nothing written
 
 
+def test_a_second_sweep_into_a_folder_being_written_is_refused(base_file, tmp_path, capsys):
+    """Two sweeps never write one folder at once, --resume or not: the second exits 2 in one line naming the
+    first (here this process holds the folder's lock, as a running sweep does), and writes nothing."""
+    from auvform_mj.outputs import runfolder
+
+    out = tmp_path / "sweep"
+    with runfolder.claim_sweep(out):
+        for extra in ([], ["--resume"]):
+            assert cli.main(["sweep", str(base_file), *OPTS, "--out", str(out), *extra]) == 2
+            err = capsys.readouterr().err.strip()
+            assert "\n" not in err and "another auvform sweep is writing it (pid " in err, err
+        assert not out.exists() or list(out.iterdir()) == []
+    assert cli.main(["sweep", str(base_file), *OPTS, "--backend", "serial", "--out", str(out)]) == 0  # lock gone
+
+
 # ------------------------------------------------------------- dead workers
 def stand_in(scn):
     """A stand-in engine: a row from the sample's own values, no simulation."""

@@ -177,6 +177,29 @@ def claim(folder: Path, need_bytes: int = 0) -> Claim:
             held.depth += 1
             return held
     _check_target(folder, shown)
+    fd, lock = _lock(folder, shown, "run")
+    c = Claim(folder, fd, lock)
+    try:
+        _clean_leftovers(folder)
+        if need_bytes:
+            free = shutil.disk_usage(folder.parent).free
+            if free < need_bytes:
+                from auvform_mj.sim.budget import human
+
+                raise WriteFailed(
+                    errno.ENOSPC,
+                    f"{shown}: the run folder needs about {human(need_bytes)}, only {human(free)} is free there",
+                )
+    except BaseException:
+        c.release()
+        raise
+    with _held_guard:
+        _held[folder] = c
+    return c
+
+
+def _lock(folder: Path, shown: Path, what: str) -> tuple[int, Path]:
+    """Take the flock on ``folder``'s lock file and write who holds it; ``(fd, lock path)``."""
     lock = lock_path(folder)
     try:
         folder.parent.mkdir(parents=True, exist_ok=True)
@@ -200,7 +223,7 @@ def claim(folder: Path, need_bytes: int = 0) -> Claim:
             who = _holder(fd)
             os.close(fd)
             raise FolderBusy(
-                f"{shown}: another auvform run is writing it ({who}); wait for it, or choose another --out"
+                f"{shown}: another auvform {what} is writing it ({who}); wait for it, or choose another --out"
             ) from None
         try:  # the holder before us may have unlinked the file we opened: lock the one at the path
             same = os.path.samestat(os.fstat(fd), os.stat(lock))
@@ -216,24 +239,20 @@ def claim(folder: Path, need_bytes: int = 0) -> Claim:
     }
     os.ftruncate(fd, 0)
     os.pwrite(fd, json.dumps(info).encode(), 0)
-    c = Claim(folder, fd, lock)
-    try:
-        _clean_leftovers(folder)
-        if need_bytes:
-            free = shutil.disk_usage(folder.parent).free
-            if free < need_bytes:
-                from auvform_mj.sim.budget import human
+    return fd, lock
 
-                raise WriteFailed(
-                    errno.ENOSPC,
-                    f"{shown}: the run folder needs about {human(need_bytes)}, only {human(free)} is free there",
-                )
-    except BaseException:
-        c.release()
-        raise
-    with _held_guard:
-        _held[folder] = c
-    return c
+
+def claim_sweep(folder: Path) -> Claim:
+    """This process's exclusive claim on a sweep folder (the same ``.<name>.lock`` beside it as a run's):
+    two sweeps never write one folder at once, whatever ``--resume`` says.
+
+    Raises:
+        RunFolderError: its parent cannot be made or written (one line).
+        FolderBusy: another process holds the claim.
+    """
+    shown, folder = Path(folder), _key(folder)
+    fd, lock = _lock(folder, shown, "sweep")
+    return Claim(folder, fd, lock)
 
 
 def _check_target(folder: Path, shown: Path) -> None:

@@ -132,6 +132,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from auvform_mj.outputs.runfolder import RunFolderError, claim_sweep
 from auvform_mj.sweeps.executors import (
     BACKENDS,
     MAX_BATCH,
@@ -539,7 +540,7 @@ def sweep(
         ``(out, summary)``.
 
     Raises:
-        SweepSpecError: a bad request (nothing has been written).
+        SweepSpecError: a bad request, or another sweep is writing ``out`` (nothing has been written).
         SweepInterrupted: Ctrl-C or SIGTERM; the rows done are kept.
         SweepIOError: the sweep folder could not be written.
         WorkerPoolError: the worker processes die before taking any task.
@@ -555,11 +556,16 @@ def sweep(
     client = connect(cluster) if isinstance(cluster, str) else cluster
     try:
         check_out(job.out)
-        done = _finished(job.out, job.fp) if resume else None
-        if done is not None:
-            return job.out, done
-        run_kw = dict(backend=backend, workers=workers, run_one=run_one, run_many=run_many, chunk_size=chunk_size)
-        return job.out, _execute(job, client, resume, progress, run_kw)
+        try:
+            claim = claim_sweep(job.out)  # one sweep writes a folder at a time
+        except RunFolderError as exc:
+            raise SweepSpecError(str(exc)) from None
+        with claim:
+            done = _finished(job.out, job.fp) if resume else None
+            if done is not None:
+                return job.out, done
+            run_kw = dict(backend=backend, workers=workers, run_one=run_one, run_many=run_many, chunk_size=chunk_size)
+            return job.out, _execute(job, client, resume, progress, run_kw)
     finally:
         if client is not None and client is not cluster:
             client.close()
