@@ -1,42 +1,158 @@
-"""The encoder: frames streamed to ffmpeg (libx264), which encodes in its own process."""
+"""The encoder: frames streamed to ffmpeg (libx264), which encodes in its own process.
+
+A writer thread feeds ffmpeg's pipe, so the renderer draws the next frame
+while the last one is written (the GL calls stay on the thread that owns the
+context; the pipe write releases the GIL). Frames travel in a small pool of
+preallocated buffers, bottom row first as OpenGL reads them: ffmpeg flips
+them (``vflip``, a change of stride, not a copy), so no frame is copied in
+Python.
+"""
 
 from __future__ import annotations
 
-import contextlib
-from collections.abc import Iterator
+import queue
+import subprocess
+import tempfile
+import threading
+from fractions import Fraction
 from pathlib import Path
 
 import numpy as np
 
-#: ``veryfast`` keeps the encoder from competing with software GL for the CPUs.
-X264_PARAMS = ("-preset", "veryfast", "-crf", "23", "-movflags", "+faststart")
+#: ``superfast`` costs about 30 % less CPU a frame than ``veryfast`` (the
+#: encoder shares the two cores with software GL), and CRF 23 keeps the
+#: picture as good; renders/README.md gives the measurements and file sizes.
+X264_PARAMS = ("-preset", "superfast", "-crf", "23", "-movflags", "+faststart")
+#: Buffers in flight: one being drawn, one queued, one in the pipe.
+POOL = 3
 
 
-@contextlib.contextmanager
-def h264_writer(path: str | Path, width: int, height: int, fps: float) -> Iterator:
-    """A generator taking ``(height, width, 3)`` uint8 frames (``.send(frame)``) into an H.264 mp4.
+class EncoderError(OSError):
+    """ffmpeg failed (or exited early); the message has its exit status and last lines of output."""
 
-    Leaving the block waits for ffmpeg to finish the file.
+
+class H264Writer:
+    """An H.264 mp4 written by an ffmpeg child process fed from a thread.
+
+    Use :meth:`buffer` to get a free ``(height, width, 3)`` uint8 frame buffer
+    (bottom row first), fill it, and hand it over with :meth:`submit`.
+    :meth:`close` waits for ffmpeg to finish the file and raises
+    :class:`EncoderError` if it failed; leaving a ``with`` block on an
+    exception stops ffmpeg instead.
+
+    Args:
+        path: the mp4 file; width, height: frame size, px; fps: frames per second.
     """
-    import imageio_ffmpeg
 
-    writer = imageio_ffmpeg.write_frames(
-        str(path),
-        (width, height),
-        fps=float(fps),
-        codec="libx264",
-        quality=None,
-        macro_block_size=2,
-        ffmpeg_log_level="error",
-        output_params=list(X264_PARAMS),
-    )
-    writer.send(None)
-    try:
-        yield writer
-    finally:
-        writer.close()  # waits for ffmpeg to finish the file
+    def __init__(self, path: str | Path, width: int, height: int, fps: float):
+        import imageio_ffmpeg
 
+        self.shape = (height, width, 3)
+        rate = Fraction(float(fps)).limit_denominator()
+        cmd = [
+            imageio_ffmpeg.get_ffmpeg_exe(),
+            "-y",
+            "-v",
+            "error",
+            "-f",
+            "rawvideo",
+            "-pix_fmt",
+            "rgb24",
+            "-s",
+            f"{width}x{height}",
+            "-r",
+            str(rate),
+            "-i",
+            "-",
+            "-an",
+            "-vf",
+            "vflip",
+            "-c:v",
+            "libx264",
+            "-pix_fmt",
+            "yuv420p",
+            *X264_PARAMS,
+            str(path),
+        ]
+        self._log = tempfile.TemporaryFile()  # ffmpeg's messages, for the error (a file never fills up)
+        self._proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.DEVNULL, stderr=self._log)
+        self._free: queue.Queue = queue.Queue()
+        for _ in range(POOL):
+            self._free.put(np.empty(self.shape, dtype=np.uint8))
+        self._full: queue.Queue = queue.Queue()
+        self._error: BaseException | None = None
+        self._thread = threading.Thread(target=self._pump, name="ffmpeg-writer", daemon=True)
+        self._thread.start()
 
-def send(writer, frame: np.ndarray) -> None:
-    """One frame to the encoder (contiguous, as ffmpeg's pipe wants)."""
-    writer.send(np.ascontiguousarray(frame))
+    def _pump(self) -> None:
+        stdin = self._proc.stdin
+        assert stdin is not None
+        while True:
+            buf = self._full.get()
+            if buf is None:
+                break
+            try:
+                if self._error is None:
+                    stdin.write(memoryview(buf).cast("B"))
+            except BaseException as exc:  # a broken pipe: ffmpeg died; say why in close()
+                self._error = exc
+            self._free.put(buf)
+
+    def _check(self) -> None:
+        if self._error is not None:
+            self._finish()
+            raise self._failure()
+
+    def buffer(self) -> np.ndarray:
+        """A free frame buffer ``(height, width, 3)`` uint8, bottom row first (waits for one)."""
+        self._check()
+        return self._free.get()
+
+    def submit(self, buf: np.ndarray) -> None:
+        """Queue a filled buffer from :meth:`buffer` for the encoder."""
+        self._full.put(buf)
+
+    def _finish(self) -> int:
+        """Stop the writer thread, close the pipe and wait for ffmpeg; its exit status."""
+        if self._thread.is_alive():
+            self._full.put(None)
+            self._thread.join()
+        stdin = self._proc.stdin
+        if stdin is not None and not stdin.closed:
+            try:
+                stdin.close()
+            except BrokenPipeError as exc:  # the last bytes did not reach ffmpeg
+                self._error = self._error or exc
+        return self._proc.wait()
+
+    def _failure(self) -> EncoderError:
+        self._log.seek(0)
+        lines = self._log.read().decode(errors="replace").strip().splitlines()
+        said = "; ".join(lines[-3:]) if lines else "no message"
+        return EncoderError(f"ffmpeg (libx264) failed with exit status {self._proc.returncode}: {said}")
+
+    def close(self) -> None:
+        """Wait for every frame to be encoded and the file finished; raises :class:`EncoderError` on failure."""
+        try:
+            rc = self._finish()
+            if rc != 0 or self._error is not None:
+                raise self._failure()
+        finally:
+            self._log.close()
+
+    def abort(self) -> None:
+        """Stop ffmpeg without finishing the file (after an error in the renderer)."""
+        self._error = self._error or RuntimeError("aborted")
+        if self._proc.poll() is None:
+            self._proc.kill()
+        self._finish()
+        self._log.close()
+
+    def __enter__(self) -> H264Writer:
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is None:
+            self.close()
+        else:
+            self.abort()

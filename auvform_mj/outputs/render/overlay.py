@@ -22,18 +22,26 @@ from auvform_mj.core.faults import CHANNELS, FaultSchedule, fault_events
 
 class Sprite(NamedTuple):
     """An overlay element: premultiplied colour ``(h, w, 3)`` in 0..255 and opacity
-    ``(h, w, 1)`` in 0..1, float32, with its top-left pixel ``(x0, y0)`` (column, row);
-    ``keep`` is ``1 - alpha``, what of the frame shows through (kept to save the subtraction per frame)."""
+    ``(h, w, 1)`` in 0..1, float32, with its top-left pixel ``(x0, y0)`` (column, row).
+
+    ``keep`` and ``add`` are the same in 8.8 fixed point, uint16, for :func:`composite`:
+    ``keep`` is ``256 (1 - alpha)``, what of the frame shows through, and ``add`` the
+    colour times 256 plus 128 (the rounding), never more than ``255 (256 - keep) + 128``
+    so that ``255 keep + add`` fits in 16 bits.
+    """
 
     rgb: np.ndarray
     alpha: np.ndarray
     x0: int
     y0: int
     keep: np.ndarray
+    add: np.ndarray
 
     @classmethod
     def of(cls, rgb: np.ndarray, alpha: np.ndarray, x0: int, y0: int) -> Sprite:
-        return cls(rgb, alpha, x0, y0, (1.0 - alpha).astype(np.float32))
+        keep = np.rint(256.0 * (1.0 - alpha)).astype(np.uint16)
+        add = np.minimum(np.rint(256.0 * rgb), 255.0 * (256 - keep.astype(np.float32))) + 128.0
+        return cls(rgb, alpha, x0, y0, keep, add.astype(np.uint16))
 
     @property
     def size(self) -> tuple[int, int]:
@@ -42,7 +50,11 @@ class Sprite(NamedTuple):
 
 
 def composite(img: np.ndarray, sp: Sprite, x0: int, y0: int) -> None:
-    """Blend a sprite into ``img (H, W, 3)`` uint8 at top-left ``(x0, y0)``, clipped to the frame."""
+    """Blend a sprite into ``img (H, W, 3)`` uint8 at top-left ``(x0, y0)``, clipped to the frame.
+
+    In 8.8 fixed point over the sprite's rectangle only: ``(img keep + add) >> 8``,
+    within one level of the float blend ``img (1 - alpha) + rgb``.
+    """
     h, w = sp.alpha.shape[:2]
     H, W = img.shape[:2]
     a0, b0 = max(0, -y0), max(0, -x0)
@@ -50,10 +62,9 @@ def composite(img: np.ndarray, sp: Sprite, x0: int, y0: int) -> None:
     if a1 <= a0 or b1 <= b0:
         return
     region = img[y0 + a0 : y0 + a1, x0 + b0 : x0 + b1]
-    out = region * sp.keep[a0:a1, b0:b1]
-    out += sp.rgb[a0:a1, b0:b1]
-    out += 0.5
-    # No clip needed: rgb <= 255 alpha (premultiplied), so out <= 255 (1 - alpha) + 255 alpha + 0.5.
+    out = np.multiply(region, sp.keep[a0:a1, b0:b1], dtype=np.uint16)
+    out += sp.add[a0:a1, b0:b1]
+    out >>= 8
     region[...] = out
 
 

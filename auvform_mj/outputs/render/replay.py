@@ -357,11 +357,15 @@ class Replay:
         self.mj.mjr_render(self.viewport, self.scene, self.con)
         self._overlay(t, st)
 
-    def _read(self, state: tuple) -> np.ndarray:
-        """Read the drawn frame back and composite the sprites; ``(H, W, 3)`` uint8, top row first."""
+    def _read(self, buf: np.ndarray) -> np.ndarray:
+        """Read the drawn frame into ``buf (H, W, 3)`` uint8 (bottom row first, as GL gives it);
+        returns its top-row-first view."""
+        self.mj.mjr_readPixels(buf, None, self.viewport, self.con)
+        return buf[::-1]
+
+    def _composite(self, img: np.ndarray, state: tuple) -> None:
+        """The sprites, scale bar and hull labels over a frame read back (top row first)."""
         t, st, pose = state
-        self.mj.mjr_readPixels(self.rgb, None, self.viewport, self.con)
-        img = self.rgb[::-1]
         boxes = list(self._static_boxes)
         if not self.compact:
             # Fault sets are constant between the schedule's steps; _make_sprites drew each one.
@@ -373,17 +377,21 @@ class Replay:
         if self.top:
             boxes.append(self._scale_bar(img, pose))
         self._labels(img, st.eta, np.array(boxes).reshape(-1, 4))
-        return img
 
-    def frame(self, t: float) -> np.ndarray:
+    def frame(self, t: float, out: np.ndarray | None = None) -> np.ndarray:
         """Draw the frame at time ``t``, s; returns ``(height, width, 3)`` uint8, top row first.
 
-        The array is reused by the next call; copy it to keep it.
+        Args:
+            out: the buffer to draw into, ``(height, width, 3)`` uint8 C-contiguous, filled
+                bottom row first (the returned array is its flipped view). By default the
+                replay's own, reused by the next call: copy the frame to keep it.
         """
         self.make_current()
         state = self._prepare(t)
         self._draw(state)
-        return self._read(state)
+        img = self._read(self.rgb if out is None else out)
+        self._composite(img, state)
+        return img
 
     # ------------------------------------------------------------ hull labels
     def hull_screen(self, eta: np.ndarray) -> tuple[np.ndarray, list[np.ndarray]]:
@@ -648,6 +656,7 @@ def render_video(
 
     Raises:
         FileNotFoundError, RenderError, GLUnavailable: see :class:`Replay`.
+        EncoderError: ffmpeg failed; nothing is left at ``out``.
     """
     wall0 = time.perf_counter()
     options = options or RenderOptions()
@@ -656,10 +665,12 @@ def render_video(
     with Replay(folder, options) as rp:
         times = frame_times(options, rp.t_end)
         with runfolder.atomic_path(out, suffix=out.suffix or ".mp4") as tmp:
-            with encoder.h264_writer(tmp, options.width, options.height, options.fps) as writer:
+            with encoder.H264Writer(tmp, options.width, options.height, options.fps) as writer:
                 loop0 = time.perf_counter()
                 for k, t in enumerate(times):
-                    encoder.send(writer, rp.frame(float(t)))
+                    buf = writer.buffer()  # drawn here while ffmpeg's thread writes the last one
+                    rp.frame(float(t), out=buf)
+                    writer.submit(buf)
                     if progress is not None:
                         progress((k + 1) / len(times))
             loop_s = time.perf_counter() - loop0
