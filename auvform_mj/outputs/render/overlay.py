@@ -24,10 +24,11 @@ class Sprite(NamedTuple):
     """An overlay element: premultiplied colour ``(h, w, 3)`` in 0..255 and opacity
     ``(h, w, 1)`` in 0..1, float32, with its top-left pixel ``(x0, y0)`` (column, row).
 
-    ``keep`` and ``add`` are the same in 8.8 fixed point, uint16, for :func:`composite`:
-    ``keep`` is ``256 (1 - alpha)``, what of the frame shows through, and ``add`` the
-    colour times 256 plus 128 (the rounding), never more than ``255 (256 - keep) + 128``
-    so that ``255 keep + add`` fits in 16 bits.
+    ``keep`` and ``add`` are the same in 8.8 fixed point, uint16 ``(h, w, 3)``, for
+    :func:`composite`: ``keep`` is ``256 (1 - alpha)``, what of the frame shows through,
+    and ``add`` the colour times 256 plus 128 (the rounding), never more than
+    ``255 (256 - keep) + 128`` so that ``255 keep + add`` fits in 16 bits. ``keep`` is
+    repeated over the channels: NumPy broadcasting a last axis of 1 runs ten times slower.
     """
 
     rgb: np.ndarray
@@ -39,7 +40,7 @@ class Sprite(NamedTuple):
 
     @classmethod
     def of(cls, rgb: np.ndarray, alpha: np.ndarray, x0: int, y0: int) -> Sprite:
-        keep = np.rint(256.0 * (1.0 - alpha)).astype(np.uint16)
+        keep = np.repeat(np.rint(256.0 * (1.0 - alpha)).astype(np.uint16), 3, axis=2)
         add = np.minimum(np.rint(256.0 * rgb), 255.0 * (256 - keep.astype(np.float32))) + 128.0
         return cls(rgb, alpha, x0, y0, keep, add.astype(np.uint16))
 
