@@ -40,7 +40,8 @@ from auvform_mj.sim.simulate import simulate
 
 
 def load() -> str:
-    return "load %.2f %.2f %.2f" % os.getloadavg()
+    one, five, fifteen = os.getloadavg()
+    return f"load {one:.2f} {five:.2f} {fifteen:.2f}"
 
 
 def make_run(seconds: float, folder: Path) -> Path:
