@@ -23,7 +23,7 @@ import numpy as np
 #: needs 7.3 ms of CPU a frame where ``veryfast`` at CRF 23 (the earlier setting)
 #: needed 11.2 (the encoder shares the two cores with software GL), for a PSNR of
 #: 46.3 dB against 45.5 and files 1.34 times the size; renders/README.md has the table.
-X264_PARAMS = ("-preset", "superfast", "-crf", "27", "-movflags", "+faststart")
+X264_PARAMS: tuple[str, ...] = ("-preset", "superfast", "-crf", "27", "-movflags", "+faststart")
 #: Buffers in flight: one being drawn, one queued, one in the pipe.
 POOL = 3
 
