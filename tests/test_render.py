@@ -108,6 +108,42 @@ def test_render_replays_without_stepping(run_dir):
         np.testing.assert_allclose(rp.data.qpos[rp._qadr], eta, atol=1e-12)
 
 
+def _fails_to_encode(run_dir: Path) -> tuple[str, list[str]]:
+    """Render half a second to ``failed.mp4``; the EncoderError's message and what is left in the folder."""
+    from auvform_mj.outputs.render import encoder
+
+    out = run_dir / "failed.mp4"
+    with pytest.raises(encoder.EncoderError) as err:
+        render.render_video(run_dir, render.RenderOptions(fps=FPS, width=W, height=H, end=0.5), out=out)
+    return str(err.value), [p.name for p in run_dir.iterdir() if "failed" in p.name]
+
+
+def test_an_encoder_that_refuses_its_options_is_an_error_and_leaves_no_video(run_dir, monkeypatch):
+    """ffmpeg exits at once (an unknown x264 preset) while frames are being written:
+    the writer thread's broken pipe surfaces as EncoderError with ffmpeg's own message,
+    and the temporary file is removed, so nothing stands at the target."""
+    from auvform_mj.outputs.render import encoder
+
+    monkeypatch.setattr(encoder, "X264_PARAMS", ("-preset", "no-such-preset", "-crf", "27"))
+    message, left = _fails_to_encode(run_dir)
+    assert "exit status" in message and "no-such-preset" in message.lower()
+    assert left == []
+
+
+def test_an_encoder_failing_at_the_end_is_an_error_not_a_renamed_broken_file(run_dir, monkeypatch, tmp_path):
+    """An ffmpeg that reads every frame and then exits 1 (as on a full disk while it finishes
+    the file): its exit status is checked, so the render fails instead of renaming the file into place."""
+    import imageio_ffmpeg
+
+    fake = tmp_path / "ffmpeg"
+    fake.write_text("#!/bin/sh\ncat > /dev/null\necho 'No space left on device (fake)' >&2\nexit 1\n")
+    fake.chmod(0o755)
+    monkeypatch.setattr(imageio_ffmpeg, "get_ffmpeg_exe", lambda: str(fake))
+    message, left = _fails_to_encode(run_dir)
+    assert "exit status 1" in message and "No space left on device (fake)" in message
+    assert left == []
+
+
 @pytest.mark.parametrize(
     "opts, match",
     [

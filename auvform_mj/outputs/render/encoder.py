@@ -29,7 +29,7 @@ POOL = 3
 
 
 class EncoderError(OSError):
-    """ffmpeg failed (or exited early); the message has its exit status and last lines of output."""
+    """ffmpeg failed (or exited early); the message has its exit status and first lines of output."""
 
 
 class H264Writer:
@@ -129,7 +129,7 @@ class H264Writer:
     def _failure(self) -> EncoderError:
         self._log.seek(0)
         lines = self._log.read().decode(errors="replace").strip().splitlines()
-        said = "; ".join(lines[-3:]) if lines else "no message"
+        said = "; ".join(lines[:2]) if lines else "no message"  # the cause comes first
         return EncoderError(f"ffmpeg (libx264) failed with exit status {self._proc.returncode}: {said}")
 
     def close(self) -> None:
