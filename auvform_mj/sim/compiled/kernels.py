@@ -25,7 +25,7 @@ from numba import types
 from numba.core import cgutils
 from numba.extending import intrinsic
 
-from auvform_mj.core.geometry import TINY
+from auvform_mj.core import geometry
 from auvform_mj.sim.compiled._numba import jit
 
 PI = math.pi
@@ -50,6 +50,12 @@ def _libm_sincos(typingctx, x):
         return context.make_tuple(builder, signature.return_type, [builder.load(s), builder.load(c)])
 
     return sig, codegen
+
+
+# Copied, not imported into the kernels: the machine-code cache is keyed to this folder's sources only.
+TINY = 1e-30
+if geometry.TINY != TINY:
+    raise RuntimeError("update TINY in sim/compiled/kernels.py with core/geometry.py's")
 
 
 @jit

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import math
 
+from auvform_mj.sim import plant
 from auvform_mj.sim.compiled._numba import entry, jit
 from auvform_mj.sim.compiled.kernels import (
     accel_free_observer,
@@ -60,13 +61,17 @@ from auvform_mj.sim.compiled.mjcall import (
     store_f64,
     store_i32,
 )
-from auvform_mj.sim.plant import CLEARANCE_SLACK
 
 DONE, GUARD, REJECTED, HULLS = 0, 1, 2, 3
 # How a call resumes at its first step: from the start, at the physics (a guard trip was
 # handled), or after the physics (the hull monitor read the step).
 FRESH, AT_PHYSICS, AFTER_PHYSICS = 0, 1, 2
 HUGE = 1e10  # mjMAXVAL, as auvform_mj.sim.stages.guard
+# Constants of other modules are copied here: the machine-code cache is keyed to this folder's sources only
+# (_numba.source_hash), so a change elsewhere must fail here rather than run stale code.
+CLEARANCE_SLACK = 1e-9
+if plant.CLEARANCE_SLACK != CLEARANCE_SLACK:
+    raise RuntimeError("update CLEARANCE_SLACK in sim/compiled/steps.py with sim/plant.py's")
 
 #: Recorded series in the order of :data:`auvform_mj.sim.recording.SERIES` (rows of ``cur``).
 SERIES_ORDER = (
