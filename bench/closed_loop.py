@@ -15,7 +15,8 @@ compare numbers taken seconds apart, not the absolute times):
 Each is the best of ``--repeat`` rounds, interleaved; the compiled loop is warmed up once
 first (the first call loads the cached machine code, or compiles it).
 
-Usage: ``python bench/closed_loop.py [SCENARIO] [--seconds S] [--python-seconds S] [--repeat R]``.
+Usage: ``python bench/closed_loop.py [SCENARIO | --scenario NAME] [--seconds S] [--python-seconds S] [--repeat R]``
+(``--scenario paper_case1_thrusters``: the thruster allocation and dynamics).
 """
 
 from __future__ import annotations
@@ -47,10 +48,12 @@ def best_of(repeat: int, *fns) -> list[float]:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("scenario", nargs="?", default="paper_case1")
+    ap.add_argument("--scenario", dest="scenario_opt", metavar="NAME", help="the scenario (as the positional one)")
     ap.add_argument("--seconds", type=float, default=20.0, help="simulated seconds per compiled repeat")
     ap.add_argument("--python-seconds", type=float, default=2.0, help="simulated seconds per NumPy repeat (0: skip)")
     ap.add_argument("--repeat", type=int, default=5)
     args = ap.parse_args()
+    args.scenario = args.scenario_opt or args.scenario
     scn = scenario.load(args.scenario, {"scenario.duration": args.seconds})
     setup = build(scn)
     m, d = setup.plant.model, setup.plant.data

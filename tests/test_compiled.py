@@ -66,7 +66,8 @@ def assert_same_run(a, b, chatter: float = 0.0) -> None:
     mass = 300.0  # kg, above every shipped vehicle's largest m + m_A (the default AUV's m22 = 265 kg)
     for key in a.series:
         x, y = a.series[key], b.series[key]
-        tol = 1e-9 if key in LENGTHS else 1e-9 * (1.0 + np.abs(y).max(initial=0.0))
+        scale = np.abs(np.nan_to_num(y)).max(initial=0.0)  # NaN: a padded actuator column
+        tol = 1e-9 if key in LENGTHS else 1e-9 * (1.0 + scale)
         tol += chatter if key in ACCELERATIONS else (mass * chatter if key in WRENCHES else 0.0)
         np.testing.assert_allclose(x, y, rtol=0, atol=tol, err_msg=key)
 
@@ -129,6 +130,102 @@ def test_thrust_limits_match():
     a, b = both(scenario.resolve(s))
     assert_same_run(a, b)
     assert np.abs(b.series["tau_applied"][:, 0, 0]).max() == 60.0  # saturated
+
+
+# ------------------------------------------------------------------ thrusters (docs/actuation.md)
+# The allocation solves its small systems by LU in both loops, LAPACK's dgesv in NumPy and a
+# transcription of its pivoting in the compiled one, and NumPy sums its einsum contractions in SIMD
+# lanes: each can differ by an ulp, so the thruster runs are compared within the module docstring's
+# tolerances, never to the bit (measured: positions 4e-16 m, the wrench and thrust series 1e-11 N on
+# a 1.9e3 N scale over 2 s; 1e-9 of each series' scale leaves a 1e2 margin over 100 s).
+ACTUATION = ("thrust_cmd", "thrust", "actuator_force", "tau_achievable")
+
+
+def test_thrusters_match_the_numpy_loop():
+    """paper_case1_thrusters: allocation (saturated: the box least squares), lag, rate limit,
+    eq. (12) on the thrusters' wrench and observer.input = "achievable"."""
+    a, b = both(load("paper_case1_thrusters", 1.2))
+    assert_same_run(a, b)
+    assert set(ACTUATION) <= set(a.series)
+    cmd = b.series["thrust_cmd"]
+    assert np.isclose(np.abs(cmd).max(), 250.0)  # saturated: the box-constrained allocation ran
+    assert np.abs(np.diff(b.series["thrust"], axis=0)).max() > 0.5  # the actuators moved
+    assert np.abs(b.series["tau_achievable"] - b.series["tau_cmd"]).max() > 1.0  # the shortfall is there
+
+
+def test_mixed_actuation_dead_zone_and_commanded_input_match():
+    """One ideal vehicle among thruster ones (its rows padded), a dead zone, the commanded observer
+    input, a 2 ms control period with sensor noise (the controller's actuator model runs over a period)."""
+    from auvform_mj.sim.loop import run_setup
+    from auvform_mj.sim.simulate import build, default_laws
+
+    over = {"vehicles[2].model": "default_auv", "observer.input": "commanded", "scenario.control_every": 2, **NOISE}
+    scn = load("paper_case1_thrusters", 1.0, **over)
+    runs = []
+    for engine, zone in (("compiled", 30.0), ("python", 30.0), ("python", 0.0)):
+        setup = build(scn)
+        setup.actuators.dead_zone[:2] = zone  # N: targets below it give 0
+        runs.append(run_setup(setup, *default_laws(setup), engine=engine)[0])
+    a, b, without = runs
+    assert_same_run(a, b)
+    assert "tau_achievable" in a.series and np.isnan(a.series["thrust"][:, 2]).all()
+    cmd = b.series["thrust_cmd"][:, :2]
+    assert ((np.abs(cmd) < 30.0) & (cmd != 0.0)).any()  # targets inside the dead zone ...
+    assert np.abs(b.series["thrust"] - without.series["thrust"])[:, :2].max() > 0.1  # ... which it zeroed (0.7 N)
+
+
+def test_achievable_input_without_thrusters_matches():
+    """observer.input = "achievable" on ideal actuation: the command clipped to thrust_limit."""
+    s = short("paper_case1", 1.0)
+    s["faults"]["events"] = FAULTS
+    s["observer"]["input"] = "achievable"
+    for v in s["vehicles"]:
+        v["model"] = "remus100_virtual_sway"
+        v["thrust_limit"] = [60.0, 80.0, 20.0]
+    a, b = both(scenario.resolve(s))
+    assert_same_run(a, b)
+    assert np.abs(b.series["tau_achievable"][:, 0, 0]).max() == 60.0
+
+
+def thruster_variants(duration: float = 0.6) -> list:
+    """Thruster formations that differ in limits, lag, rate limit and gains; one with an ideal leader."""
+    out = []
+    for i, (scale, tc, rate) in enumerate(((1.0, "model", "model"), (0.6, 0.05, 400.0), (1.3, 0.0, "none"))):
+        over = {"actuation.limit_scale": scale, "actuation.time_constant": tc, "actuation.rate_limit": rate}
+        over["controller.lambda4"] = 2.0 + 0.25 * i
+        if i == 2:
+            over["vehicles[2].model"] = "default_auv"
+        out.append(load("paper_case1_thrusters", duration, **over))
+    return out
+
+
+def test_batched_thruster_runs_match_and_equal_single_compiled_runs():
+    scns = thruster_variants()
+    fast = simulate_many(scns, chunk_bodies=6, engine="compiled")  # 2 formations per MuJoCo model
+    ref = simulate_many(scns, chunk_bodies=6, engine="python")
+    for a, b in zip(fast, ref):
+        assert_same_run(a, b)
+    for scn, a in zip(scns, fast):
+        alone = simulate(scn, engine="compiled")
+        assert a.series.keys() == alone.series.keys()
+        for key in a.series:
+            np.testing.assert_array_equal(a.series[key], alone.series[key], err_msg=key)
+
+
+def test_thruster_sinks_see_the_actuation_series():
+    scn = load("paper_case1_thrusters", 0.05)
+    seen: dict = {}
+    for engine in ("compiled", "python"):
+        samples: list = []
+        simulate(
+            scn, engine=engine, sinks=[lambda j, t, s, out=samples: out.append({k: v.copy() for k, v in s.items()})]
+        )
+        seen[engine] = samples
+    assert len(seen["compiled"]) == len(seen["python"]) == 6
+    for x, y in zip(seen["compiled"], seen["python"]):
+        assert x.keys() == y.keys() and set(ACTUATION) <= set(x)
+        for key in x:
+            np.testing.assert_allclose(x[key], y[key], rtol=0, atol=1e-9 * (1 + np.abs(y[key]).max()), err_msg=key)
 
 
 def variants(duration: float = 1.0) -> list[dict]:
@@ -328,7 +425,7 @@ BIT_EXACT = textwrap.dedent("""
     import copy, json, sys
     import numpy as np
     sys.path.insert(0, sys.argv[1])
-    from test_compiled import CRASH, NOISE, load, variants
+    from test_compiled import CRASH, NOISE, load, thruster_variants, variants
     from auvform_mj.config import scenario
     from auvform_mj.sim.simulate import simulate, simulate_many
     out = {}
@@ -337,13 +434,18 @@ BIT_EXACT = textwrap.dedent("""
              "held": load("paper_case2", 0.6, **NOISE, **{"sensors.velocity_rate": 100.0,
                                                           "observer.kind": "accel_free"}),
              "ntsm_accel_free": load("paper_case3", 0.6, **{"controller.kind": "ntsm", "observer.kind": "accel_free"}),
-             "crash": scenario.load(CRASH)}
+             "crash": scenario.load(CRASH),
+             "thrusters": load("paper_case1_thrusters", 1.0),
+             "thrusters_full": scenario.load("paper_case1_thrusters")}
     for name, scn in cases.items():
         a, b = simulate(scn, engine="compiled"), simulate(scn, engine="python")
         out[name] = [k for k in a.series if not np.array_equal(a.series[k], b.series[k])]
     scns = variants(0.6)
     for i, (a, b) in enumerate(zip(simulate_many(scns, engine="compiled"), simulate_many(scns, engine="python"))):
         out[f"batch{i}"] = [k for k in a.series if not np.array_equal(a.series[k], b.series[k])]
+    scns = thruster_variants(0.6)
+    for i, (a, b) in enumerate(zip(simulate_many(scns, engine="compiled"), simulate_many(scns, engine="python"))):
+        out[f"thrusters{i}"] = [k for k in a.series if not np.array_equal(a.series[k], b.series[k], equal_nan=True)]
     print(json.dumps(out))
 """)
 
@@ -352,7 +454,11 @@ BIT_EXACT = textwrap.dedent("""
 @pytest.mark.skipif(platform.machine().lower() not in ("x86_64", "amd64"), reason="NumPy's x86 dispatch names")
 def test_bit_identical_without_numpy_simd(tmp_path):
     """With NumPy's SIMD loops off, NumPy's exp and pow are the C library's, which the compiled
-    code calls: then the two loops agree to the last bit, which pins every operation's order."""
+    code calls: then the two loops agree to the last bit, which pins every operation's order.
+
+    The full 100 s of paper_case1_thrusters is here: with SIMD on, NumPy's ulps in exp and pow
+    grow to ~2e-4 m over that run (the saturated allocation switches bounds, the law chatters),
+    so 1e-9 m holds only over the short runs above; with SIMD off the two loops agree to the bit."""
     from numpy._core import _multiarray_umath as mu
 
     off = [f for f in mu.__cpu_dispatch__ if mu.__cpu_features__.get(f)]

@@ -76,10 +76,8 @@ def unsupported(controller, observer, setup=None) -> str | None:
         return "the [communication] link stage is not compiled yet"
     if setup is not None and (setup.frame != "earth" or setup.heading != "given"):
         return "formation.frame = 'leader' and leader_path.heading = 'course' are not compiled yet"
-    if setup is not None and setup.actuators is not None:
-        return "thruster and fin actuation (allocation, actuator dynamics) is not compiled yet"
-    if setup is not None and any(s.observer.input == "achievable" for s in setup.scenarios):
-        return "observer.input = 'achievable' is not compiled yet"
+    if setup is not None and setup.actuators is not None and setup.actuators.has_fins:
+        return "fin actuation (the allocation matrix at the sensed flow) is not compiled yet"
     return None
 
 

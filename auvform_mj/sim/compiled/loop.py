@@ -19,8 +19,8 @@ from collections.abc import Sequence
 import numpy as np
 
 from auvform_mj.sim import loop as reference
-from auvform_mj.sim.compiled import mjcall, pack, steps
-from auvform_mj.sim.recording import SERIES, Recording, Sink
+from auvform_mj.sim.compiled import actuate, mjcall, pack, steps
+from auvform_mj.sim.recording import ACTUATION_SERIES, SERIES, Recording, Sink
 
 assert tuple(SERIES) == steps.SERIES_ORDER, "the compiled record must follow recording.SERIES"
 
@@ -37,10 +37,16 @@ class CompiledLoop(reference.Loop):
         n, F = len(setup.names), len(setup.scenarios)
         plant = setup.plant
         # One block for every recorded series: the kernel writes samples, the Recording views them.
-        keys = list(self.rec.series)  # what the NumPy loop records (no link series: no link here)
+        # The actuation series (tau_achievable; the thrusters' K-wide ones) have blocks of their own.
+        every = list(self.rec.series)  # what the NumPy loop records (no link series: no link here)
+        keys = [k for k in every if k not in ACTUATION_SERIES]
         T = self.rec.t.shape[0]
         self.rec_all = np.zeros((max(1, len(keys)), T, n, 3))
-        self.rec.series = {k: self.rec_all[i] for i, k in enumerate(keys)}
+        self.act = self._actuation(n, T)
+        blocks = {k: self.rec_all[i] for i, k in enumerate(keys)}
+        blocks["tau_achievable"] = self.act[steps.X_REC_ACH]
+        blocks.update({k: self.act[steps.X_REC][q] for q, k in enumerate(("thrust_cmd", "thrust", "actuator_force"))})
+        self.rec.series = {k: blocks[k] for k in every}
         self.slot = np.array([keys.index(k) if k in keys else -1 for k in SERIES], dtype=np.int64)
         self.cur = np.zeros((len(SERIES) + 1, n, 3))
         sens = self.sensors
@@ -103,13 +109,15 @@ class CompiledLoop(reference.Loop):
         self.f_steps = np.ascontiguousarray(fs.steps, dtype=np.int64)
         self.f_eff, self.f_bias = np.ascontiguousarray(fs.effectiveness), np.ascontiguousarray(fs.bias)
         self.obs = np.zeros((3, n, 3))
-        self.held = np.zeros((13, n, 3))  # the control step's values (rows C_*), held in between
+        self.held = np.zeros((15, n, 3))  # the control step's values (rows C_*), held in between
         # MuJoCo by address; self.plant keeps every model and data alive while the kernel holds their addresses.
         self.mj = mjcall.model_table(plant.plants)
         vt = []
         for p, fp in enumerate(plant.plants):
+            ideal = [int(q) for q in np.nonzero(fp.ideal)[0]]  # fp._act: the ideal vehicles' actuators, in order
             for q in range(len(fp.names)):
-                vt.append([p, *fp._qadr[q], *fp._dadr[q], *fp._act[q]])
+                act = fp._act[ideal.index(q)] if fp.ideal[q] else (-1, -1, -1)
+                vt.append([p, *fp._qadr[q], *fp._dadr[q], *act])
         self.veh = np.array(vt, dtype=np.int64).reshape(n, 10)
         self.badw = mjcall.bad_warning_indices()
         self.step_fn = mjcall.mj_step_address()
@@ -142,6 +150,63 @@ class CompiledLoop(reference.Loop):
         self.cl_caprow = np.ascontiguousarray(np.concatenate(caprow) if caprow else np.zeros((0, 2)), dtype=np.int64)
         self.cl_warm = np.full(len(where), -1, dtype=np.int64)  # per pair, the nearest geom pair last time
         self.cl_seg = np.zeros((4, 3))
+
+    def _actuation(self, n: int, T: int) -> tuple:
+        """The tuple ``act`` of :func:`~.steps.run_steps` (rows ``steps.X_*``): the thruster stage's
+        arrays (:mod:`.actuate`; ``K = 0`` without thrusters) and the actuation records."""
+        thr, plant = self.thrusters, self.setup.plant
+        K = 0 if thr is None else thr.bank.width
+        f64 = lambda a: np.ascontiguousarray(a, dtype=np.float64)  # noqa: E731
+        fl = np.array([thr is not None, self.achievable, 0, 0], dtype=np.int64)
+        ids = np.full((n, K), -1, dtype=np.int64)
+        if thr is None:
+            geo, lo, hi, lag, dz = np.zeros((n, 3, 0)), np.zeros((n, 0)), np.zeros((n, 0)), np.zeros((4, n, 0)), None
+            pinv, gram, w, pad, ideal = np.zeros((n, 0, 3)), np.zeros((n, 0, 0)), np.zeros((n, 3)), None, None
+        else:
+            bank = thr.bank
+            assert not bank.has_fins and thr.pinv is not None and thr.gram is not None  # compiled.unsupported
+            geo, lo, hi, dz, pinv, gram, w, pad = (
+                bank.geometry,
+                bank.lo,
+                bank.hi,
+                thr.dead_zone,
+                thr.pinv,
+                thr.gram,
+                thr.w,
+                thr.pad,
+            )
+            lag = np.stack([*thr.true_lag, *thr.model_lag])
+            fl[actuate.AF_DEAD_ZONE] = dz is not None
+            ideal = thr.ideal
+            base = 0
+            for fp in plant.plants:
+                if fp.bank is not None:
+                    ids[base + fp._thr_rows, fp._thr_cols] = fp._thr_ids
+                base += len(fp.names)
+        ws, v, li = actuate.scratch(K)
+        return (
+            fl,
+            f64(geo),
+            f64(lo),
+            f64(hi),
+            f64(np.broadcast_to(lag, (4, n, K))),
+            f64(np.zeros((n, K)) if dz is None else dz),
+            f64(pinv),
+            f64(gram),
+            f64(w),
+            np.zeros((4, n, K)),
+            np.zeros((2, n, K), dtype=np.bool_),
+            np.ascontiguousarray(np.zeros(n, dtype=np.bool_) if ideal is None else ideal, dtype=np.bool_),
+            ids,
+            f64(np.zeros((n, K)) if pad is None else pad),
+            ws,
+            v,
+            np.zeros((3, 3)),
+            np.zeros((3, T, n, K)),
+            np.zeros((T, n, 3)),
+            li,
+            actuate.gesv_address() if thr is not None else 0,
+        )
 
     # ------------------------------------------------------------------ noise
     def _blocks(self, k0: int, k1: int) -> int:
@@ -229,12 +294,23 @@ class CompiledLoop(reference.Loop):
             self.cl_warm,
             self.cl_seg,
             self.hulls.clearance,
+            self.act,
         )
 
     def _emit(self, t: float, sinks: Sequence[Sequence[Sink]]) -> None:
         """The sinks of the sample just recorded, as :meth:`Loop.record` calls them."""
         j = int(self.ist[steps.I_COUNT]) - 1
         sample = {key: self.cur[i].copy() for i, key in enumerate(SERIES)}
+        if "tau_achievable" in self.rec.series:
+            sample["tau_achievable"] = self.held[steps.C_TAU_ACH].copy()
+        if self.thrusters is not None:
+            st, pad = self.act[steps.X_ST], self.act[steps.X_PAD]
+            for q, key in (
+                (actuate.A_CMD, "thrust_cmd"),
+                (actuate.A_STATE, "thrust"),
+                (actuate.A_FORCE, "actuator_force"),
+            ):
+                sample[key] = st[q] + pad
         if len(sinks) == 1:
             for sink in sinks[0]:
                 sink(j, t, sample)

@@ -22,6 +22,7 @@ from __future__ import annotations
 import math
 
 from auvform_mj.sim.compiled._numba import entry, jit
+from auvform_mj.sim.compiled.actuate import A_CMD, A_FORCE, A_STATE, AF_ACHIEVABLE, AF_HINT, AF_ON, allocate, deliver
 from auvform_mj.sim.compiled.kernels import (
     accel_free_observer,
     body_acceleration,
@@ -108,7 +109,48 @@ SERIES_ORDER = (
 # Integer state (int64 vector ``ist``).
 I_ENTRY, I_NOISE, I_COUNT, I_OBS_STARTED, I_HELD, I_ANY_ENDED, I_HULL_OPEN = range(7)
 # Rows of ``ctl``: the latest control step's values, held in between.
-C_ETA_S, C_HELD, C_ETA_D, C_ETA_D_DOT, C_ETA_D_DDOT, C_X1, C_X2, C_F, C_DHAT, C_U, C_S, C_TAU_CMD, C_GPREV = range(13)
+# C_TAU_ACH: tau_achievable; C_U_KNOWN: the observer's known input (u, or the achievable wrench as an acceleration).
+(
+    C_ETA_S,
+    C_HELD,
+    C_ETA_D,
+    C_ETA_D_DOT,
+    C_ETA_D_DDOT,
+    C_X1,
+    C_X2,
+    C_F,
+    C_DHAT,
+    C_U,
+    C_S,
+    C_TAU_CMD,
+    C_GPREV,
+    C_TAU_ACH,
+    C_U_KNOWN,
+) = range(15)
+# The actuation tuple ``act`` (CompiledLoop.act): flags, then the arrays of .actuate, then scratch and records.
+(
+    X_FL,
+    X_GEO,
+    X_LO,
+    X_HI,
+    X_LAG,
+    X_DZ,
+    X_PINV,
+    X_GRAM,
+    X_W,
+    X_ST,
+    X_HELD,
+    X_IDEAL,
+    X_IDS,
+    X_PAD,
+    X_WS,
+    X_V,
+    X_VEC,
+    X_REC,
+    X_REC_ACH,
+    X_LI,
+    X_GESV,
+) = range(21)
 # Observer and controller kinds.
 OBS_PAPER, OBS_ACCEL_FREE, OBS_NONE = 0, 1, 2
 CTL_NFFTSM, CTL_PD, CTL_SMC, CTL_NTSM = 0, 1, 2, 3
@@ -256,8 +298,11 @@ def control_step(
     ctl_p,
     obs,
     ctl,
+    lim,
+    act,
 ):
-    """Sense, reference, errors, drift, observe and control at physics step ``k`` (:meth:`Loop.control_step`)."""
+    """Sense, reference, errors, drift, observe and control at physics step ``k`` (:meth:`Loop.control_step`),
+    then the thrusters' allocation and ``tau_achievable`` (:meth:`ThrusterStage.allocate`)."""
     n = eta.shape[0]
     # sense: the noise blocks of this step, in the order Sensors.read draws them
     bp, bv = -1, -1
@@ -364,11 +409,57 @@ def control_step(
         ctl[C_TAU_CMD, i, 0] = nom[3, i, 0] * t0  # tau_A = M_hat R^T u
         ctl[C_TAU_CMD, i, 1] = nom[3, i, 1] * t1
         ctl[C_TAU_CMD, i, 2] = nom[3, i, 2] * t2
+        # actuation: allocation and the achievable wrench; with observer.input = "achievable" the
+        # observer's known input is that wrench as an acceleration, R(psi) (tau_achievable / M_hat)
+        afl, ideal, vec = act[X_FL], act[X_IDEAL], act[X_VEC]
+        if afl[AF_ON]:
+            for c in range(3):
+                vec[0, c] = 0.0 if ideal[i] else ctl[C_TAU_CMD, i, c]
+            allocate(
+                i,
+                vec[0],
+                afl,
+                act[X_GEO],
+                act[X_LO],
+                act[X_HI],
+                act[X_LAG],
+                act[X_DZ],
+                act[X_PINV],
+                act[X_GRAM],
+                act[X_W],
+                act[X_ST],
+                act[X_HELD],
+                act[X_WS],
+                act[X_V],
+                act[X_LI],
+                act[X_GESV],
+                vec[1],
+            )
+        if afl[AF_ON] or afl[AF_ACHIEVABLE]:
+            for c in range(3):
+                if afl[AF_ON] and not ideal[i]:
+                    ctl[C_TAU_ACH, i, c] = vec[1, c]
+                else:
+                    ctl[C_TAU_ACH, i, c] = clip(ctl[C_TAU_CMD, i, c], lim[0, i, c], lim[1, i, c])
+        if afl[AF_ACHIEVABLE]:
+            ctl[C_U_KNOWN, i, 0], ctl[C_U_KNOWN, i, 1], ctl[C_U_KNOWN, i, 2] = rotate(
+                cs,
+                sn,
+                ctl[C_TAU_ACH, i, 0] / nom[0, i, 0],
+                ctl[C_TAU_ACH, i, 1] / nom[0, i, 1],
+                ctl[C_TAU_ACH, i, 2] / nom[0, i, 2],
+            )
+            for c in range(3):
+                ctl[C_GPREV, i, c] = ctl[C_U_KNOWN, i, c] - ctl[C_F, i, c] - ctl[C_ETA_D_DDOT, i, c]
+        else:
+            for c in range(3):
+                ctl[C_U_KNOWN, i, c] = ctl[C_U, i, c]
     ist[I_OBS_STARTED] = 1
+    act[X_FL][AF_HINT] = 1  # the allocation's held bounds are its next warm start
 
 
 @jit
-def record(j, t, fl, ist, eta, eta_dot, nu, trig, tau, nom, ctl, mj, veh, alive_f, counts, rec_t, rec, slot, cur):
+def record(j, t, fl, ist, eta, eta_dot, nu, trig, tau, nom, ctl, mj, veh, alive_f, counts, rec_t, rec, slot, cur, act):
     """Sample ``j``: the true state before the step, the held control values and ``d_true`` (:meth:`Loop.record`)."""
     n = eta.shape[0]
     rec_t[j] = t
@@ -408,7 +499,7 @@ def record(j, t, fl, ist, eta, eta_dot, nu, trig, tau, nom, ctl, mj, veh, alive_
                 cur[16, i, c] = ctl[C_F, i, c]
             cur[8, i, c] = ctl[C_S, i, c]
             cur[9, i, c] = ctl[C_DHAT, i, c]
-            cur[10, i, c] = load_f64(qacc, veh[i, 4 + c]) - ctl[C_U, i, c] + cur[16, i, c]
+            cur[10, i, c] = load_f64(qacc, veh[i, 4 + c]) - ctl[C_U_KNOWN, i, c] + cur[16, i, c]
             cur[11, i, c] = ctl[C_U, i, c]
             cur[12, i, c] = ctl[C_TAU_CMD, i, c]
             cur[13, i, c] = tau[i, c]
@@ -420,6 +511,17 @@ def record(j, t, fl, ist, eta, eta_dot, nu, trig, tau, nom, ctl, mj, veh, alive_
             for i in range(n):
                 for c in range(3):
                     rec[q, j, i, c] = cur[s, i, c]
+    afl = act[X_FL]
+    if afl[AF_ON] or afl[AF_ACHIEVABLE]:  # tau_achievable; the actuators' targets, states and forces
+        ra, st, pad, rq = act[X_REC_ACH], act[X_ST], act[X_PAD], act[X_REC]
+        for i in range(n):
+            for c in range(3):
+                ra[j, i, c] = ctl[C_TAU_ACH, i, c]
+            if afl[AF_ON]:
+                for k in range(pad.shape[1]):
+                    rq[0, j, i, k] = st[A_CMD, i, k] + pad[i, k]
+                    rq[1, j, i, k] = st[A_STATE, i, k] + pad[i, k]
+                    rq[2, j, i, k] = st[A_FORCE, i, k] + pad[i, k]
     ist[I_COUNT] = j + 1
     for f in range(counts.shape[0]):
         if alive_f[f]:
@@ -551,6 +653,7 @@ def run_steps(
     cl_warm,
     cl_seg,
     clear,
+    act,
 ):
     """Physics steps ``k0 <= k < k1``; returns ``(status, k)`` (module docstring).
 
@@ -600,6 +703,8 @@ def run_steps(
                     ctl_p,
                     obs,
                     ctl,
+                    lim,
+                    act,
                 )
             # actuate (eq. 12 and the limits), disturb, hydrodynamic forces, guard
             while ist[I_ENTRY] < f_steps.shape[0] and f_steps[ist[I_ENTRY]] <= k:
@@ -608,12 +713,22 @@ def run_steps(
             if fl[F_DS_ON]:
                 harmonic(fl[F_DS_MODE], 0, t, ds[0], ds[1], ds[2][0], ds[2][1], ds[2][2], ds[2][3], ds_tgt, dist)
             bad = False
+            afl, ideal, thr = act[X_FL], act[X_IDEAL], act[X_VEC][2]
             for i in range(n):
                 cs, sn = trig[i, 0], trig[i, 1]
+                # thrusters deliver their wrench (ThrusterStage.deliver); eq. (12) acts on it
+                on = afl[AF_ON] != 0 and not ideal[i]
+                if afl[AF_ON]:
+                    p6 = act[X_WS][2 * act[X_LO].shape[1] + 6]
+                    deliver(i, afl, act[X_GEO], act[X_LAG], act[X_DZ], act[X_ST], p6, thr)
                 for c in range(3):
                     tau[i, c] = clip(
-                        f_eff[e, i, c] * ctl[C_TAU_CMD, i, c] + f_bias[e, i, c], lim[0, i, c], lim[1, i, c]
+                        f_eff[e, i, c] * (thr[c] if on else ctl[C_TAU_CMD, i, c]) + f_bias[e, i, c],
+                        lim[0, i, c],
+                        lim[1, i, c],
                     )
+                # the wrench MuJoCo's actuators apply: the thrusters' own (their sites carry their forces)
+                ta0, ta1, ta2 = (thr[0], thr[1], thr[2]) if on else (tau[i, 0], tau[i, 1], tau[i, 2])
                 if fl[F_DS_ON]:
                     w0, w1, w2 = rotate_t(cs, sn, dist[ds_u[i], 0, 0], dist[ds_u[i], 0, 1], dist[ds_u[i], 0, 2])
                     d0, d1, d2 = nom[3, i, 0] * w0, nom[3, i, 1] * w1, nom[3, i, 2] * w2
@@ -651,9 +766,9 @@ def run_steps(
                 force[i, 0], force[i, 1], force[i, 2] = rotate(
                     cs,
                     sn,
-                    g0 * a0 + g0 * (-r * v) - tau[i, 0],
-                    g1 * a1 + g1 * (r * u) - tau[i, 1],
-                    g2 * a2 + g2 * 0.0 - tau[i, 2],
+                    g0 * a0 + g0 * (-r * v) - ta0,
+                    g1 * a1 + g1 * (r * u) - ta1,
+                    g2 * a2 + g2 * 0.0 - ta2,
                 )
                 if alive[i]:
                     for c in range(3):
@@ -664,14 +779,19 @@ def run_steps(
         if start != AFTER_PHYSICS:
             # physics: ended formations frozen (no forces), then mj_step of every model
             masked = ist[I_ANY_ENDED] != 0
+            ids, ast = act[X_IDS], act[X_ST]
             for i in range(n):
                 p = veh[i, 0]
                 ctrl, qfrc = mj[p, M_CTRL], mj[p, M_QFRC]
                 for c in range(3):
                     if masked and not alive[i]:
                         tau[i, c], force[i, c] = 0.0, 0.0
-                    store_f64(ctrl, veh[i, 7 + c], tau[i, c])
+                    if veh[i, 7 + c] >= 0:  # ideal actuation: the wrench itself
+                        store_f64(ctrl, veh[i, 7 + c], tau[i, c])
                     store_f64(qfrc, veh[i, 4 + c], force[i, c])
+                for q in range(ids.shape[1]):  # thrusters: the force along each axis
+                    if ids[i, q] >= 0:
+                        store_f64(ctrl, ids[i, q], 0.0 if masked and not alive[i] else ast[A_FORCE, i, q])
             # ... hull contacts: MuJoCo can only find one where two hulls' reach overlaps (in the state this
             # step starts from, which its collision reads): elsewhere its contact search is switched off for the
             # step (no contact is lost, the step is bit-identical and cheaper); then (or while an event is
@@ -714,7 +834,26 @@ def run_steps(
         if recording:
             j = ist[I_COUNT]
             record(
-                j, t, fl, ist, eta, eta_dot, nu, trig, tau, nom, ctl, mj, veh, alive_f, counts, rec_t, rec, slot, cur
+                j,
+                t,
+                fl,
+                ist,
+                eta,
+                eta_dot,
+                nu,
+                trig,
+                tau,
+                nom,
+                ctl,
+                mj,
+                veh,
+                alive_f,
+                counts,
+                rec_t,
+                rec,
+                slot,
+                cur,
+                act,
             )
             if cl_plant.shape[0]:
                 clearance(

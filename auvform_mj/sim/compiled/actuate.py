@@ -1,0 +1,372 @@
+"""Thrusters in the compiled loop: the allocation and the actuator dynamics, one vehicle at a time.
+
+Each function transcribes its NumPy reference in :mod:`auvform_mj.core.actuation` and
+:class:`auvform_mj.sim.stages.actuate.ThrusterStage` (named in its docstring), the same
+operations in the same order, for one vehicle's ``K`` actuators. The reference works on
+all vehicles at once; every row of it is independent (the active-set iterations of a row
+stop changing it once it has settled), so one vehicle at a time is the same computation.
+
+Two NumPy operations are matched by more than transcription. ``np.linalg.solve`` is
+LAPACK's ``dgesv`` from the OpenBLAS NumPy is built with: :func:`lu_solve` calls that very
+function by address (:func:`gesv_address`), so both loops get its bits; where NumPy uses
+another LAPACK it falls back to Gaussian elimination with partial pivoting, which differs
+by an ulp now and then. ``np.einsum`` sums a contraction over a contiguous axis in SIMD
+lanes, ``(p0 + p2) + (p1 + p3)`` for four terms and ``(p0 + p2) + p1`` for three
+(:func:`lanes`; measured on SSE2 and AVX-512, the same order for up to four terms), and
+over a strided axis in order. The closed loop amplifies an ulp (the sliding-mode law
+chatters, the allocation switches bounds): over paper_case1_thrusters' 100 s an ulp a
+step grows to 6e-5 m, so these are kept bit for bit.
+
+The state (``st``): rows :data:`A_CMD` (the held targets), :data:`A_STATE` (the true
+actuator states), :data:`A_MODEL` (the controller's model of them) and :data:`A_FORCE`
+(the force along each axis); ``held`` ``(2, n, K)``: the bounds the last allocation held,
+its warm start.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from llvmlite import ir
+from numba import types
+from numba.extending import intrinsic
+
+from auvform_mj.sim.compiled._numba import jit
+from auvform_mj.sim.compiled.kernels import clip
+from auvform_mj.sim.compiled.mjcall import store_f64
+
+A_CMD, A_STATE, A_MODEL, A_FORCE = range(4)
+# Rows of ``lag``: the true actuators' (gain, max step) over h, then the controller's over a period.
+L_TRUE_GAIN, L_TRUE_STEP, L_MODEL_GAIN, L_MODEL_STEP = range(4)
+# Flags (int64 vector ``afl``).
+AF_ON, AF_ACHIEVABLE, AF_DEAD_ZONE, AF_HINT = range(4)
+
+MAX_SWEEPS = 8  # auvform_mj.core.actuation._MAX_SWEEPS
+
+
+def gesv_address() -> int:
+    """Address of the LAPACK ``dgesv`` (64-bit integers) NumPy's ``linalg`` calls, or 0 where it
+    cannot be found (NumPy built with another LAPACK: :func:`lu_solve` then eliminates itself)."""
+    import ctypes
+    from pathlib import Path
+
+    try:
+        cfg = np.show_config(mode="dicts")["Build Dependencies"]["lapack"]  # type: ignore[index]
+    except Exception:  # noqa: BLE001 (an older NumPy: no such report)
+        return 0
+    if cfg.get("name") != "scipy-openblas" or "USE64BITINT" not in str(cfg.get("openblas configuration", "")):
+        return 0
+    libs = Path(np.__file__).resolve().parent.parent / "numpy.libs"
+    for path in sorted(libs.glob("libscipy_openblas64_*")):
+        try:
+            fn = ctypes.CDLL(str(path)).scipy_dgesv_64_
+        except (OSError, AttributeError):
+            continue
+        return int(ctypes.cast(fn, ctypes.c_void_p).value or 0)
+    return 0
+
+
+@intrinsic
+def _call8(typingctx, fn, a1, a2, a3, a4, a5, a6, a7, a8):
+    """``fn(a1, ..., a8)``: the C function at address ``fn`` as ``void fn(void*, ... void*)``."""
+    args = (fn, a1, a2, a3, a4, a5, a6, a7, a8)
+    if not all(isinstance(a, types.Integer) for a in args):
+        return None
+    sig = types.void(*args)
+
+    def codegen(context, builder, signature, values):
+        vp = ir.IntType(8).as_pointer()
+        f = builder.inttoptr(values[0], ir.FunctionType(ir.VoidType(), [vp] * 8).as_pointer())
+        builder.call(f, [builder.inttoptr(v, vp) for v in values[1:]])
+        return context.get_dummy_value()
+
+    return sig, codegen
+
+
+@jit
+def lanes(p, K):
+    """``sum(p[:K])`` in the order of NumPy's einsum over a contiguous axis (module docstring)."""
+    if K == 0:
+        return 0.0
+    if K == 1:
+        return p[0]
+    if K == 2:
+        return p[0] + p[1]
+    if K == 3:
+        return (p[0] + p[2]) + p[1]
+    if K == 4:
+        return (p[0] + p[2]) + (p[1] + p[3])
+    acc = np.zeros(8)  # AVX-512: eight lanes, then halves added
+    for k in range(K):
+        acc[k % 8] += p[k]
+    return ((acc[0] + acc[4]) + (acc[2] + acc[6])) + ((acc[1] + acc[5]) + (acc[3] + acc[7]))
+
+
+@jit
+def lu_solve(M, rhs, LU, x, li, gesv):
+    """``x = M^-1 rhs`` for a ``(K, K)`` ``M``: LAPACK's ``dgesv`` at address ``gesv`` (on a
+    column-major copy in ``LU``'s memory; ``li``: int64 scratch ``(K + 5,)``), else Gaussian
+    elimination with partial pivoting (``dgetf2`` then ``dgetrs``'s order)."""
+    K = M.shape[0]
+    if gesv != 0:
+        base = LU.ctypes.data
+        for a in range(K):
+            x[a] = rhs[a]
+            for b in range(K):
+                store_f64(base, b * K + a, M[a, b])
+        li[0], li[1], li[2], li[3], li[4] = K, 1, K, K, 0
+        q = li.ctypes.data  # n, nrhs, lda, ldb, info, then the pivots
+        _call8(gesv, q, q + 8, base, q + 16, q + 40, x.ctypes.data, q + 24, q + 32)
+        return
+    for a in range(K):
+        x[a] = rhs[a]
+        for b in range(K):
+            LU[a, b] = M[a, b]
+    for j in range(K):
+        p, big = j, abs(LU[j, j])
+        for a in range(j + 1, K):
+            if abs(LU[a, j]) > big:
+                p, big = a, abs(LU[a, j])
+        if p != j:
+            for b in range(K):
+                LU[j, b], LU[p, b] = LU[p, b], LU[j, b]
+            x[j], x[p] = x[p], x[j]
+        piv = LU[j, j]
+        if piv != 0.0:
+            inv = 1.0 / piv
+            for a in range(j + 1, K):
+                LU[a, j] *= inv
+        for a in range(j + 1, K):
+            la = LU[a, j]
+            for b in range(j + 1, K):
+                LU[a, b] -= la * LU[j, b]
+    for j in range(K):  # L (unit diagonal)
+        xj = x[j]
+        if xj != 0.0:
+            for a in range(j + 1, K):
+                x[a] -= xj * LU[a, j]
+    for j in range(K - 1, -1, -1):  # U
+        if x[j] != 0.0:
+            x[j] = x[j] / LU[j, j]
+            xj = x[j]
+            for a in range(j):
+                x[a] -= xj * LU[a, j]
+
+
+@jit
+def grad(H, z, c, g, p):
+    """``g = H z + c`` (``np.einsum("mkl,ml->mk", H, z) + c``)."""
+    K = z.shape[0]
+    for a in range(K):
+        for b in range(K):
+            p[b] = H[a, b] * z[b]
+        g[a] = lanes(p, K) + c[a]
+
+
+@jit
+def solve_held(H, c, lo, hi, at_lo, at_hi, z, ws, li, gesv):
+    """The minimiser of ``1/2 z^T H z + c^T z`` with the held states at their bounds, into ``z``
+    (:func:`auvform_mj.core.actuation._solve_held`). ``ws``: scratch ``(2K + 2, K)``."""
+    K = z.shape[0]
+    zh, rhs, Hm, LU, pr = ws[2 * K], ws[2 * K + 1], ws[:K], ws[K : 2 * K], ws[2 * K + 5]
+    for a in range(K):
+        zh[a] = lo[a] if at_lo[a] else (hi[a] if at_hi[a] else 0.0)
+    for a in range(K):
+        fa = not (at_lo[a] or at_hi[a])
+        for b in range(K):
+            fb = not (at_lo[b] or at_hi[b])
+            Hm[a, b] = H[a, b] if (fa and fb) else (1.0 if a == b else 0.0)
+        if fa:
+            for b in range(K):
+                pr[b] = H[a, b] * zh[b]
+            rhs[a] = -(c[a] + lanes(pr, K))
+        else:
+            rhs[a] = zh[a]
+    lu_solve(Hm, rhs, LU, z, li, gesv)
+
+
+@jit
+def primal_active_set(H, c, lo, hi, gtol, z, at_lo, at_hi, ws, v, li, gesv):
+    """One problem of :func:`auvform_mj.core.actuation._primal_active_set`; ``z``, ``at_lo``, ``at_hi`` out.
+    ``v``: scratch ``(4, K)``."""
+    K = z.shape[0]
+    target, p, g = v[0], v[1], v[2]
+    for a in range(K):
+        target[a] = -c[a]
+    lu_solve(H, target, ws[K : 2 * K], z, li, gesv)
+    for a in range(K):
+        z[a] = clip(z[a], lo[a], hi[a])
+        at_lo[a] = z[a] <= lo[a]
+        at_hi[a] = (z[a] >= hi[a]) and not at_lo[a]
+    it = 0
+    while it < MAX_SWEEPS * K + 3:
+        it += 1
+        solve_held(H, c, lo, hi, at_lo, at_hi, target, ws, li, gesv)
+        pmax, zmax = 0.0, 0.0
+        for a in range(K):
+            free = not (at_lo[a] or at_hi[a])
+            p[a] = target[a] - z[a] if free else 0.0
+            pmax = max(pmax, abs(p[a]))
+            zmax = max(zmax, abs(z[a]))
+        small = pmax <= 1e-13 * (1.0 + zmax)
+        grad(H, z, c, g, ws[2 * K + 6])
+        worst, wv = 0, -math.inf
+        for a in range(K):
+            va = (-g[a] if at_lo[a] else 0.0) + (g[a] if at_hi[a] else 0.0)
+            if va > wv:  # argmax: the first largest
+                worst, wv = a, va
+        release = small and wv > gtol
+        if small and not release:
+            return
+        if release:
+            at_lo[worst], at_hi[worst] = False, False
+            continue
+        block, best = 0, math.inf
+        for a in range(K):
+            free = not (at_lo[a] or at_hi[a])
+            if p[a] < 0:
+                tb = (lo[a] - z[a]) / p[a]
+            elif p[a] > 0:
+                tb = (hi[a] - z[a]) / p[a]
+            else:
+                tb = math.inf
+            tb = max(tb, 0.0) if free else math.inf
+            if tb < best:  # argmin: the first smallest
+                block, best = a, tb
+        alpha = min(1.0, best)
+        for a in range(K):
+            z[a] = clip(z[a] + alpha * p[a], lo[a], hi[a])
+        if alpha < 1.0:
+            if p[block] < 0:
+                z[block] = lo[block]
+                at_lo[block] = True
+            else:
+                z[block] = hi[block]
+                at_hi[block] = True
+
+
+@jit
+def box_least_squares(A, b, lo, hi, H, hint, at_lo, at_hi, z, ws, v, li, gesv):
+    """One problem of :func:`auvform_mj.core.actuation.box_least_squares` (the answer, clipped,
+    into ``z``; the held bounds into ``at_lo``, ``at_hi``, which hold the hint on entry when ``hint``).
+    Its KKT check only flags, so it is left out."""
+    K = z.shape[0]
+    c, g = v[3], v[2]
+    cmax = 0.0
+    for a in range(K):
+        acc = A[0, a] * b[0]
+        for r in range(1, A.shape[0]):
+            acc += A[r, a] * b[r]
+        c[a] = -acc
+        cmax = max(cmax, abs(c[a]))
+    gtol = 1e-13 * (1.0 + cmax)
+    if not hint:
+        z0 = v[1]
+        for a in range(K):
+            v[0, a] = -c[a]
+        lu_solve(H, v[0], ws[K : 2 * K], z0, li, gesv)
+        for a in range(K):
+            at_lo[a] = z0[a] <= lo[a]
+            at_hi[a] = z0[a] >= hi[a]
+    else:
+        for a in range(K):
+            at_hi[a] = at_hi[a] and not at_lo[a]
+    it = 0
+    settled = False
+    while it < 6:
+        it += 1
+        solve_held(H, c, lo, hi, at_lo, at_hi, z, ws, li, gesv)
+        grad(H, z, c, g, ws[2 * K + 6])
+        settled = True
+        for a in range(K):
+            free = not (at_lo[a] or at_hi[a])
+            nl = (free and z[a] < lo[a]) or (at_lo[a] and g[a] >= -gtol)
+            nh = (free and z[a] > hi[a]) or (at_hi[a] and g[a] <= gtol)
+            if nl != at_lo[a] or nh != at_hi[a]:
+                settled = False
+            v[0, a], v[1, a] = nl, nh
+        if settled:
+            break
+        for a in range(K):
+            at_lo[a] = v[0, a] != 0.0
+            at_hi[a] = v[1, a] != 0.0 and not at_lo[a]
+    if not settled:
+        primal_active_set(H, c, lo, hi, gtol, z, at_lo, at_hi, ws, v, li, gesv)
+    for a in range(K):
+        z[a] = clip(z[a], lo[a], hi[a])
+
+
+@jit
+def lag_step(state, target, gain, max_step, dead_zone, dz_on):
+    """:func:`auvform_mj.core.actuation.lag_step` of one actuator."""
+    if dz_on and abs(target) < dead_zone:
+        target = 0.0
+    return state + clip(gain * (target - state), -max_step, max_step)
+
+
+@jit
+def allocate(i, tau, afl, geo, lo, hi, lag, dz, pinv, gram, w, st, held, ws, v, li, gesv, out):
+    """:meth:`ThrusterStage.allocate` for vehicle ``i`` (no fins: ``B``, ``w``, ``A^+`` and ``H``
+    constant) of the body wrench ``tau`` (3,); ``tau_achievable`` of its actuator model into ``out``.
+
+    :func:`auvform_mj.core.actuation.allocate`: ``z = A^+ b`` in normalised states; where it
+    leaves the box, :func:`box_least_squares`; then the model's lag over one control period."""
+    K = lo.shape[1]
+    zlo, zhi, rs, A = v[4], v[5], v[6], ws[2 * K + 2 : 2 * K + 5]
+    b = out
+    for a in range(3):
+        b[a] = w[i, a] * tau[a]
+    sat = False
+    for k in range(K):
+        r = max(abs(lo[i, k]), abs(hi[i, k]))
+        rs[k] = r if r > 0 else 1.0
+        for a in range(3):
+            A[a, k] = w[i, a] * geo[i, a, k] * rs[k]
+        z = (pinv[i, k, 0] * b[0] + pinv[i, k, 2] * b[2]) + pinv[i, k, 1] * b[1]  # lanes(), three terms
+        zlo[k], zhi[k] = lo[i, k] / rs[k], hi[i, k] / rs[k]
+        st[A_CMD, i, k] = z * rs[k]
+        if z < zlo[k] or z > zhi[k]:
+            sat = True
+    if sat:
+        zb, hl, hh = v[7], held[0, i], held[1, i]
+        box_least_squares(A, b, zlo, zhi, gram[i], afl[AF_HINT] != 0, hl, hh, zb, ws, v, li, gesv)
+        for k in range(K):
+            st[A_CMD, i, k] = zb[k] * rs[k]
+    else:
+        for k in range(K):
+            held[0, i, k], held[1, i, k] = False, False
+    dz_on = afl[AF_DEAD_ZONE] != 0
+    for k in range(K):
+        st[A_MODEL, i, k] = lag_step(
+            st[A_MODEL, i, k], st[A_CMD, i, k], lag[L_MODEL_GAIN, i, k], lag[L_MODEL_STEP, i, k], dz[i, k], dz_on
+        )
+    p = ws[2 * K + 6]
+    for a in range(3):
+        for k in range(K):
+            p[k] = geo[i, a, k] * st[A_MODEL, i, k]
+        out[a] = lanes(p, K)
+
+
+@jit
+def deliver(i, afl, geo, lag, dz, st, p, out):
+    """:meth:`ThrusterStage.deliver` for vehicle ``i`` (no fins: the force is the state): the true
+    actuators one physics step on; their body wrench into ``out`` (3,)."""
+    K = st.shape[2]
+    dz_on = afl[AF_DEAD_ZONE] != 0
+    for k in range(K):
+        s = lag_step(
+            st[A_STATE, i, k], st[A_CMD, i, k], lag[L_TRUE_GAIN, i, k], lag[L_TRUE_STEP, i, k], dz[i, k], dz_on
+        )
+        st[A_STATE, i, k] = s
+        st[A_FORCE, i, k] = s
+    for a in range(3):
+        for k in range(K):
+            p[k] = geo[i, a, k] * st[A_FORCE, i, k]
+        out[a] = lanes(p, K)
+
+
+def scratch(K: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(ws, v, li)``: the matrices and rows ``(2K + 7, max(K, 3))``, vectors ``(8, K)`` and
+    integers ``(K + 5,)`` the kernels above share."""
+    return np.zeros((2 * K + 7, max(K, 3))), np.zeros((8, K)), np.zeros(K + 5, dtype=np.int64)
