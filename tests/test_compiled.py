@@ -381,14 +381,76 @@ def test_a_python_law_runs_in_numpy_and_says_so_once(caplog):
         simulate(scn, controller=Zero(), engine="compiled")
 
 
-def test_a_communication_link_runs_in_numpy_and_says_so_once(caplog):
+# ------------------------------------------------------------------ the [communication] link
+# The driver runs the NumPy link stage itself ahead of each kernel call (with content = "reference"
+# its messages depend on the path and its own draws only), so the link series agree to the bit and
+# every other series within the module docstring's tolerances.
+def link_case(duration: float, seed: int = 0, **comm):
+    over = {f"communication.{k}": v for k, v in comm.items()}
+    return load("paper_case1_link", duration, **over, **{"scenario.seed": seed})
+
+
+def test_a_communication_link_matches_the_numpy_loop():
+    a, b = both(link_case(3.0))  # 1 Hz, 0.5 s latency, 30 % loss, hold
+    assert_same_run(a, b)
+    for key in ("link_age", "link_lost", "formation_error"):
+        np.testing.assert_array_equal(a.series[key], b.series[key], err_msg=key)
+    assert b.series["link_age"].max() > 0.9 and b.series["link_lost"].sum() >= 1  # messages aged and were lost
+
+
+def test_a_fast_jittery_extrapolating_link_with_bursts_matches():
+    s = short("paper_case1_link", 1.0)
+    s["faults"]["events"] = FAULTS
+    comm = s["communication"]
+    comm.pop("loss", None)
+    comm.update(rate=20.0, latency=0.02, jitter=0.03, predict="constant_acceleration")
+    comm["bursts"] = {"mean_burst": 3, "mean_gap": 8}
+    scn = scenario.resolve(s)
+    a, b = both(scn)
+    assert_same_run(a, b)
+    np.testing.assert_array_equal(a.series["link_lost"], b.series["link_lost"])
+    assert b.series["link_lost"].sum() >= 2
+
+
+def test_batched_links_match_and_equal_single_compiled_runs():
+    cases = ((0.3, 1.0), (0.5, 10.0), (0.0, 0.0))
+    scns = [link_case(1.5, 3 + i, loss=x, rate=r) for i, (x, r) in enumerate(cases)]
+    fast = simulate_many(scns, engine="compiled")
+    ref = simulate_many(scns, engine="python")
+    for scn, a, b in zip(scns, fast, ref):
+        assert_same_run(a, b)
+        alone = simulate(scn, engine="compiled")
+        for key in a.series:
+            np.testing.assert_array_equal(a.series[key], alone.series[key], err_msg=key)
+
+
+def test_link_sinks_with_a_control_period_see_what_the_numpy_loop_shows():
+    """Sinks cut the run into one call per sample; with a 2 ms control period a call can start
+    between control steps (its samples then read the link's previous control step)."""
+    over = {"communication.rate": 1 / 0.03, "communication.latency": 0.05, "communication.jitter": 0.02}
+    scn = load("paper_case1_link", 1.2, **over, **{"scenario.control_every": 3, "output.log_every": 15})
+    seen = {}
+    for engine in ("compiled", "python"):
+        samples: list = []
+        run = simulate(scn, engine=engine, sinks=[lambda j, t, x, out=samples: out.append({**x})])
+        seen[engine] = (samples, run)
+    (sa, ra), (sb, rb) = seen["compiled"], seen["python"]
+    assert_same_run(ra, rb)
+    assert len(sa) == len(sb) == len(rb.t)
+    for x, y in zip(sa, sb):
+        assert x.keys() == y.keys()
+        for key in ("link_age", "link_lost", "formation_error"):
+            np.testing.assert_array_equal(x[key], y[key], err_msg=key)
+
+
+def test_a_state_link_runs_in_numpy_and_says_so_once(caplog):
     compiled._said.clear()
-    scn = scenario.load("paper_case1_link", {"scenario.duration": 0.1})
+    scn = scenario.load("paper_case1_link", {"scenario.duration": 0.1, "communication.content": "state"})
     with caplog.at_level(logging.WARNING, logger="auvform_mj"):
         a = simulate(scn)
         simulate(scn)
     said = [r.getMessage() for r in caplog.records if "[communication]" in r.getMessage()]
-    assert len(said) == 1
+    assert len(said) == 1 and "content = 'state'" in said[0]
     b = simulate(scn, engine="python")
     assert "link_age" in a.series
     for key in a.series:
@@ -436,6 +498,7 @@ BIT_EXACT = textwrap.dedent("""
              "ntsm_accel_free": load("paper_case3", 0.6, **{"controller.kind": "ntsm", "observer.kind": "accel_free"}),
              "crash": scenario.load(CRASH),
              "thrusters": load("paper_case1_thrusters", 1.0),
+             "link": load("paper_case1_link", 3.0),
              "thrusters_full": scenario.load("paper_case1_thrusters")}
     for name, scn in cases.items():
         a, b = simulate(scn, engine="compiled"), simulate(scn, engine="python")

@@ -72,8 +72,8 @@ def unsupported(controller, observer, setup=None) -> str | None:
         return f"controller {type(controller).__name__} is a Python law"
     if type(observer) not in OBSERVERS:
         return f"observer {type(observer).__name__} is a Python law"
-    if setup is not None and setup.scenario.communication is not None:
-        return "the [communication] link stage is not compiled yet"
+    if setup is not None and any(s.communication and s.communication.content == "state" for s in setup.scenarios):
+        return "a [communication] link with content = 'state' is not compiled yet"
     if setup is not None and (setup.frame != "earth" or setup.heading != "given"):
         return "formation.frame = 'leader' and leader_path.heading = 'course' are not compiled yet"
     if setup is not None and setup.actuators is not None and setup.actuators.has_fins:

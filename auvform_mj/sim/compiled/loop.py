@@ -20,13 +20,15 @@ import numpy as np
 
 from auvform_mj.sim import loop as reference
 from auvform_mj.sim.compiled import actuate, mjcall, pack, steps
-from auvform_mj.sim.recording import ACTUATION_SERIES, SERIES, Recording, Sink
+from auvform_mj.sim.recording import ACTUATION_SERIES, LINK_SERIES, SERIES, Recording, Sink
 
 assert tuple(SERIES) == steps.SERIES_ORDER, "the compiled record must follow recording.SERIES"
 
 #: Physics steps per call when sensor noise is drawn ahead: bounds the buffer to about
 #: ``NOISE_VALUES`` doubles whatever the batch size.
 NOISE_VALUES = 1 << 20
+#: Control steps of the link run ahead per call.
+LINK_STEPS = 1 << 14
 
 
 class CompiledLoop(reference.Loop):
@@ -38,13 +40,15 @@ class CompiledLoop(reference.Loop):
         plant = setup.plant
         # One block for every recorded series: the kernel writes samples, the Recording views them.
         # The actuation series (tau_achievable; the thrusters' K-wide ones) have blocks of their own.
-        every = list(self.rec.series)  # what the NumPy loop records (no link series: no link here)
-        keys = [k for k in every if k not in ACTUATION_SERIES]
+        every = list(self.rec.series)  # what the NumPy loop records
+        keys = [k for k in every if k not in ACTUATION_SERIES and k not in LINK_SERIES]
         T = self.rec.t.shape[0]
         self.rec_all = np.zeros((max(1, len(keys)), T, n, 3))
         self.act = self._actuation(n, T)
         blocks = {k: self.rec_all[i] for i, k in enumerate(keys)}
         blocks["tau_achievable"] = self.act[steps.X_REC_ACH]
+        self.lnk = self._link_arrays(n, T)
+        blocks.update({k: self.lnk[steps.K_REC][q] for q, k in enumerate(LINK_SERIES)})
         blocks.update({k: self.act[steps.X_REC][q] for q, k in enumerate(("thrust_cmd", "thrust", "actuator_force"))})
         self.rec.series = {k: blocks[k] for k in every}
         self.slot = np.array([keys.index(k) if k in keys else -1 for k in SERIES], dtype=np.int64)
@@ -208,6 +212,46 @@ class CompiledLoop(reference.Loop):
             actuate.gesv_address() if thr is not None else 0,
         )
 
+    def _link_arrays(self, n: int, T: int) -> tuple:
+        """The tuple ``lnk`` of :func:`~.steps.run_steps` (rows ``steps.K_*``); :meth:`_link_ahead` fills it."""
+        link = self.link
+        fol = np.zeros(0, dtype=np.int64) if link is None else np.ascontiguousarray(link.followers, dtype=np.int64)
+        leader = np.zeros(n, dtype=np.int64) if link is None else np.ascontiguousarray(link.leader_of, dtype=np.int64)
+        assert tuple(LINK_SERIES) == ("link_age", "link_lost", "formation_error")
+        return (
+            np.array([link is not None, 0, 0], dtype=np.int64),
+            np.zeros((1, 3, len(fol), 3)),
+            np.zeros((1, n)),
+            np.zeros((1, n)),
+            fol,
+            leader,
+            np.zeros((2, n)),  # the latest age, the lost messages since the last sample
+            np.zeros((3, T if link is not None else 0, n)),
+        )
+
+    def _link_ahead(self, k0: int, k1: int) -> None:
+        """The link's control steps in ``[k0, k1)``, run by the NumPy stage itself in order (its
+        messages with ``content = "reference"`` depend on the path and its own draws only): each
+        follower's estimate, each vehicle's age and lost messages, after row 0, the latest control
+        step before ``k0`` (a sample between ``k0`` and the first control step reads it)."""
+        link, ce = self.link, self.setup.control_every
+        assert link is not None and not link.state_content.any()  # compiled.unsupported
+        first = -(-k0 // ce)
+        js = range(first, -(-k1 // ce))
+        est, age = self.lnk[steps.K_EST], self.lnk[steps.K_AGE]
+        e, a = np.empty((len(js) + 1, *est.shape[1:])), np.empty((len(js) + 1, age.shape[1]))
+        q = int(self.lnk[steps.K_FL][steps.LK_Q])
+        e[0], a[0] = est[q], age[q]
+        lo = np.zeros_like(a)
+        h = self.setup.h
+        for r, j in enumerate(js, start=1):
+            e[r] = link.receive(j, j * ce * h, None, None, {})  # type: ignore[arg-type]
+            a[r], lo[r] = link.age, link.lost
+            link.lost[:] = 0
+        self.lnk = (self.lnk[0], e, a, lo, *self.lnk[4:])
+        self.lnk[steps.K_FL][steps.LK_J0] = first - 1
+        self.lnk[steps.K_FL][steps.LK_Q] = 0
+
     # ------------------------------------------------------------------ noise
     def _blocks(self, k0: int, k1: int) -> int:
         """Normal blocks ``(n, 3)`` that the control steps in ``[k0, k1)`` draw."""
@@ -295,12 +339,15 @@ class CompiledLoop(reference.Loop):
             self.cl_seg,
             self.hulls.clearance,
             self.act,
+            self.lnk,
         )
 
     def _emit(self, t: float, sinks: Sequence[Sequence[Sink]]) -> None:
         """The sinks of the sample just recorded, as :meth:`Loop.record` calls them."""
         j = int(self.ist[steps.I_COUNT]) - 1
         sample = {key: self.cur[i].copy() for i, key in enumerate(SERIES)}
+        if self.link is not None:
+            sample.update({key: self.lnk[steps.K_REC][q, j].copy() for q, key in enumerate(LINK_SERIES)})
         if "tau_achievable" in self.rec.series:
             sample["tau_achievable"] = self.held[steps.C_TAU_ACH].copy()
         if self.thrusters is not None:
@@ -340,6 +387,9 @@ class CompiledLoop(reference.Loop):
                 if noisy:
                     end = min(end, k + span)
                     self._draw(k, end)
+                if self.link is not None:
+                    end = min(end, k + LINK_STEPS * setup.control_every)
+                    self._link_ahead(k, end)
             status, kk = self._steps(k, end, resume)
             resume = steps.FRESH
             t = kk * h

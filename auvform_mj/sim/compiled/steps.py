@@ -151,6 +151,10 @@ I_ENTRY, I_NOISE, I_COUNT, I_OBS_STARTED, I_HELD, I_ANY_ENDED, I_HULL_OPEN = ran
     X_LI,
     X_GESV,
 ) = range(21)
+# The link tuple ``lnk`` (CompiledLoop.lnk): the [communication] stage run ahead by the driver, per control
+# step of the call: the followers' leader estimates, each vehicle's message age and its lost messages.
+K_FL, K_EST, K_AGE, K_LOST, K_FOL, K_LEADER, K_ACC, K_REC = range(8)
+LK_ON, LK_J0, LK_Q = range(3)  # flags: link on, first control step of the call's block, the latest one
 # Observer and controller kinds.
 OBS_PAPER, OBS_ACCEL_FREE, OBS_NONE = 0, 1, 2
 CTL_NFFTSM, CTL_PD, CTL_SMC, CTL_NTSM = 0, 1, 2, 3
@@ -300,6 +304,7 @@ def control_step(
     ctl,
     lim,
     act,
+    lnk,
 ):
     """Sense, reference, errors, drift, observe and control at physics step ``k`` (:meth:`Loop.control_step`),
     then the thrusters' allocation and ``tau_achievable`` (:meth:`ThrusterStage.allocate`)."""
@@ -333,6 +338,18 @@ def control_step(
         for j in range(3):
             for c in range(3):
                 ctl[C_ETA_D + j, i, c] = lead[lp_u[i], j, c]
+    lfl = lnk[K_FL]
+    if lfl[LK_ON]:  # over the link a follower's leader is its estimate (Link.receive, run ahead)
+        q = k // fl[F_CE] - lfl[LK_J0]
+        lfl[LK_Q] = q
+        est, lf, acc = lnk[K_EST], lnk[K_FOL], lnk[K_ACC]
+        for f in range(lf.shape[0]):
+            for j in range(3):
+                for c in range(3):
+                    ctl[C_ETA_D + j, lf[f], c] = est[q, j, f, c]
+        for i in range(n):
+            acc[0, i] = lnk[K_AGE][q, i]
+            acc[1, i] += lnk[K_LOST][q, i]
     for q in range(nf):
         i = fol[q]
         for c in range(2):
@@ -459,7 +476,9 @@ def control_step(
 
 
 @jit
-def record(j, t, fl, ist, eta, eta_dot, nu, trig, tau, nom, ctl, mj, veh, alive_f, counts, rec_t, rec, slot, cur, act):
+def record(
+    j, t, fl, ist, eta, eta_dot, nu, trig, tau, nom, ctl, mj, veh, alive_f, counts, rec_t, rec, slot, cur, act, lnk
+):
     """Sample ``j``: the true state before the step, the held control values and ``d_true`` (:meth:`Loop.record`)."""
     n = eta.shape[0]
     rec_t[j] = t
@@ -522,6 +541,17 @@ def record(j, t, fl, ist, eta, eta_dot, nu, trig, tau, nom, ctl, mj, veh, alive_
                     rq[0, j, i, k] = st[A_CMD, i, k] + pad[i, k]
                     rq[1, j, i, k] = st[A_STATE, i, k] + pad[i, k]
                     rq[2, j, i, k] = st[A_FORCE, i, k] + pad[i, k]
+    lfl = lnk[K_FL]
+    if lfl[LK_ON]:  # Link.sample: age, lost since the last sample, distance from the place around the true leader
+        acc, rl, est, lf, L, q = lnk[K_ACC], lnk[K_REC], lnk[K_EST], lnk[K_FOL], lnk[K_LEADER], lfl[LK_Q]
+        for i in range(n):
+            rl[0, j, i], rl[1, j, i], rl[2, j, i] = acc[0, i], acc[1, i], 0.0
+            acc[1, i] = 0.0
+        for f in range(lf.shape[0]):
+            i = lf[f]
+            dx = eta[i, 0] - eta[L[i], 0] - (ctl[C_ETA_D, i, 0] - est[q, 0, f, 0])
+            dy = eta[i, 1] - eta[L[i], 1] - (ctl[C_ETA_D, i, 1] - est[q, 0, f, 1])
+            rl[2, j, i] = math.sqrt(dx * dx + dy * dy)
     ist[I_COUNT] = j + 1
     for f in range(counts.shape[0]):
         if alive_f[f]:
@@ -654,6 +684,7 @@ def run_steps(
     cl_seg,
     clear,
     act,
+    lnk,
 ):
     """Physics steps ``k0 <= k < k1``; returns ``(status, k)`` (module docstring).
 
@@ -705,6 +736,7 @@ def run_steps(
                     ctl,
                     lim,
                     act,
+                    lnk,
                 )
             # actuate (eq. 12 and the limits), disturb, hydrodynamic forces, guard
             while ist[I_ENTRY] < f_steps.shape[0] and f_steps[ist[I_ENTRY]] <= k:
@@ -854,6 +886,7 @@ def run_steps(
                 slot,
                 cur,
                 act,
+                lnk,
             )
             if cl_plant.shape[0]:
                 clearance(
