@@ -60,7 +60,9 @@ def runs_of(flags):
 def test_every_step_zero_latency_lossless_link_equals_the_ideal_run_bit_for_bit(predict):
     ideal = load("paper_case1", {"scenario.duration": 1.0})
     linked = ideal.replace("communication", {"predict": predict})  # rate 0: every control step; no delay, no loss
-    a, b = simulate(ideal, engine="python"), simulate(linked)  # a link runs in NumPy: compare with the NumPy loop
+    # The link stage's ideal limit, in the reference loop (the compiled one takes the followers' estimates
+    # from the NumPy stage and the leader's path from its own kernel: equal to an ulp, tests/test_compiled.py).
+    a, b = simulate(ideal, engine="python"), simulate(linked, engine="python")
     hulls = set(HULL_ARRAYS)  # every run's hull record (sim/hulls.py)
     assert set(a.series) == set(SERIES) | hulls and set(b.series) == set(SERIES) | set(LINK_SERIES) | hulls
     for key in SERIES:
@@ -84,9 +86,9 @@ def test_hold_shifts_the_reference_by_the_latency_and_constant_velocity_removes_
     L = 137  # control steps of latency
     base = load("paper_case1", {"scenario.duration": 0.6, "leader_path": CV_PATH})
     P = base.scenario.timestep
-    ideal = simulate(base, engine="python")  # a link runs in NumPy: compare with the NumPy loop, bit for bit
-    hold = simulate(base.replace("communication", {"latency": L * P}))
-    cv = simulate(base.replace("communication", {"latency": L * P, "predict": "constant_velocity"}))
+    ideal = simulate(base, engine="python")  # bit for bit: all three in the NumPy loop
+    hold = simulate(base.replace("communication", {"latency": L * P}), engine="python")
+    cv = simulate(base.replace("communication", {"latency": L * P, "predict": "constant_velocity"}), engine="python")
     path = HarmonicSeries.from_terms(base.leader_path.axes())
     lead = np.array([path.evaluate(t, 2) for t in ideal.t])  # (T, 3, 3)
     lag = np.array([path.evaluate(max(t - L * P, 0.0), 2) for t in ideal.t])
