@@ -8,14 +8,20 @@ environment variable ``AUVFORM_ENGINE=python``) always takes the NumPy loop;
 ``engine="compiled"`` refuses to fall back.
 
 What is compiled (each a transcription of its NumPy reference, which stays
-the documented one; a scenario with a ``[communication]`` link, offsets in the
-leader's frame or a course heading runs in NumPy):
+the documented one; offsets in the leader's frame, a course heading, fins, a
+``[communication]`` link with ``content = "state"`` and the ``los`` law run in NumPy):
 the paper's observer, the acceleration-free one and ``none``; the paper's
 controller and the ``pd``, ``smc`` and ``ntsm`` baselines; the leader path and
 the APF offsets (with follower repulsion); sensor noise (drawn by NumPy from
 each formation's generator, in the same order) and the velocity
-sample-and-hold; the fault timeline and thrust limits; the disturbance and the
-current; the exact hydrodynamic forcing and the divergence guard; the
+sample-and-hold; the fault timeline and thrust limits; thrusters (:mod:`.actuate`: the
+allocation at each control step, exact or the box-constrained least squares,
+with LAPACK's own ``dgesv`` called by address; the actuators' lag, rate limit
+and dead zone; eq. (12) on their wrench) and ``observer.input = "achievable"``;
+a ``[communication]`` link with ``content = "reference"`` (its messages depend
+on the path and the link's own draws only, so the driver steps the NumPy link
+stage itself ahead of each kernel call, and the kernel applies its estimates
+and records its series); the disturbance and the current; the exact hydrodynamic forcing and the divergence guard; the
 recorded samples; the hull monitor's peak acceleration and clearance (its
 contact events stay in Python, called only where two hulls' reach overlaps).
 One thing the NumPy loop does not do: for a step in which no two hulls of a
@@ -32,7 +38,12 @@ percent of calls: over the shipped 100 s scenarios positions then agree to
 2e-15 m and the wrench to 4e-12 relative; a vehicle chattering on its
 reference can carry the ulps up to ~1e-7 m/s^2 in ``d_hat`` and ``u``.
 
-Modules: :mod:`.kernels` (scalar math), :mod:`.steps` (the step loop),
+Thruster runs amplify an ulp more than the ideal ones (a saturated
+allocation switches bounds): over paper_case1_thrusters' 100 s NumPy's SIMD
+ulps grow to ~2e-4 m, so there the two loops agree to 1e-9 m over short runs
+and to the bit, over the whole run, with SIMD off.
+
+Modules: :mod:`.kernels` (scalar math), :mod:`.steps` (the step loop), :mod:`.actuate` (thrusters),
 :mod:`.pack` (a setup as arrays), :mod:`.loop` (the Python driver),
 :mod:`.mjcall` (MuJoCo by address), :mod:`._numba` (the decorator and its cache).
 """
