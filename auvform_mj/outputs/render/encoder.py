@@ -22,8 +22,11 @@ import numpy as np
 #: ``superfast`` at CRF 27: on 150 frames of paper case 1 (1280x720, top view) it
 #: needs 7.3 ms of CPU a frame where ``veryfast`` at CRF 23 (the earlier setting)
 #: needed 11.2 (the encoder shares the two cores with software GL), for a PSNR of
-#: 46.3 dB against 45.5 and files 1.34 times the size; renders/README.md has the table.
-X264_PARAMS: tuple[str, ...] = ("-preset", "superfast", "-crf", "27", "-movflags", "+faststart")
+#: 46.3 dB against 45.5 and files 1.34 times the size. ``-tune zerolatency`` (no
+#: B-frames, no lookahead, sliced threads) takes another 16 % off (5.9 against
+#: 7.0 ms on another 150 frames) at the same size and PSNR (47.07 against 47.14 dB);
+#: renders/README.md has the tables.
+X264_PARAMS: tuple[str, ...] = ("-preset", "superfast", "-tune", "zerolatency", "-crf", "27", "-movflags", "+faststart")
 #: Buffers in flight: one being drawn, one queued, one in the pipe.
 POOL = 3
 
