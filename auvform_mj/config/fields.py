@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import functools
 import math
 import re
 import typing
@@ -137,8 +138,10 @@ def _wrap(check: Callable[[Any], Any]) -> Callable[[str, Any], None]:
     return run
 
 
+@functools.cache
 def gains_fields(cls: type) -> dict[str, Field]:
-    """The :class:`Field` table of a law's gains dataclass (see :mod:`auvform_mj.laws.gains`)."""
+    """The :class:`Field` table of a law's gains dataclass (see :mod:`auvform_mj.laws.gains`), made once
+    per class (``typing.get_type_hints`` is slow); callers must not change it."""
     hints = typing.get_type_hints(cls)
     out = {}
     for f in dataclasses.fields(cls):

@@ -8,6 +8,7 @@ are the top-level ``models/`` and ``scenarios/`` folders.
 from __future__ import annotations
 
 import math
+import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -102,13 +103,36 @@ def _regular_file(path: Path, what: str) -> None:
         raise ModelError(f"{what} {path} is not a regular file")
 
 
+#: Vehicle models read, by file and its ``(mtime_ns, size)``: a sweep resolves every sample's vehicles.
+_READ: dict[str, tuple[tuple[int, int], VehicleModel]] = {}
+
+
 def load_vehicle_model(path: Path) -> VehicleModel:
     """Read a vehicle model ``.toml`` (see ``models/default_auv.toml``).
 
     Every coefficient must be a finite number <= 0 and ``mjcf`` must name a
     file beside it; the MJCF itself is compiled by the plant
     (:func:`auvform_mj.sim.preflight.check_models` does it before a run).
+    A file read before and unchanged since (same modification time and
+    size) is not parsed again; its coefficient arrays are read-only.
     """
+    try:
+        st = os.stat(path)
+    except OSError:
+        return _read_vehicle_model(path)  # the reader says what is wrong
+    key, stamp = str(Path(path).resolve()), (st.st_mtime_ns, st.st_size)
+    hit = _READ.get(key)
+    if hit is not None and hit[0] == stamp and hit[1].mjcf.is_file():  # else read again: it says what is wrong
+        return hit[1]
+    vm = _read_vehicle_model(path)
+    for a in (vm.added, vm.d_lin, vm.d_quad, vm.max_thrust):
+        if a is not None:
+            a.setflags(write=False)
+    _READ[key] = (stamp, vm)
+    return vm
+
+
+def _read_vehicle_model(path: Path) -> VehicleModel:
     try:
         data = read_toml(path, "vehicle model")
     except TextError as exc:
