@@ -423,3 +423,28 @@ report = {{ x = "init_error_planar_m", group = "controller.kind" }}
             base_ = study.base_scenario(sw, shipped.parent)
             for g in sw.get("grid", []):
                 sweep.parse_grid(g, base_)
+
+
+def _step_timer(task):
+    """In a worker: step a model and return MuJoCo's step timer and whether mjcb_time is set."""
+    import mujoco
+
+    m = mujoco.MjModel.from_xml_string(
+        "<mujoco><worldbody><body><joint type='slide'/><geom size='.1'/></body></worldbody></mujoco>"
+    )
+    d = mujoco.MjData(m)
+    mujoco.mj_step(m, d, nstep=100)
+    return [(d.timer[int(mujoco.mjtTimer.mjTIMER_STEP)].duration, mujoco.get_mjcb_time() is not None)]
+
+
+def test_sweep_workers_switch_mujocos_profiling_timers_off_and_the_parent_keeps_them():
+    pytest.importorskip("numba")
+    import mujoco
+
+    from auvform_mj.sweeps import executors
+    from auvform_mj.sweeps.workers import WorkerPool
+
+    pool = WorkerPool(1, _step_timer, (), lambda items: items, lambda items, why: why, init=executors.worker_init)
+    ((_, [(duration, set_there)]),) = list(pool.run([[0]]))
+    assert set_there and duration == 0.0  # the worker's clock reads 0: no time spent reading it
+    assert mujoco.get_mjcb_time() is None  # this process is untouched

@@ -23,12 +23,14 @@ BACKENDS = ("serial", "process", "dask")
 #: The series :func:`result_row` reads; a batched sweep records only these (the link ones only over a link).
 ROW_SERIES = ("eta", "x1", "d_hat", "d_true", "tau_cmd", "tau_applied", "link_age", "link_lost", "formation_error")
 
-#: Most formations in one batched loop, and so the most samples per task. Its
-#: recording holds every sample of :data:`ROW_SERIES` for every vehicle (a 60 s
-#: run at 100 Hz is ~0.9 MB per vehicle), and the cost per vehicle-step has
-#: nearly flattened out by here (4.0 us at 128 formations against 4.7 us at 48,
-#: measured). Tasks no larger than this also keep the rows flowing to disk.
-MAX_BATCH = 128
+#: Most formations in one batched loop, and so the most samples per task. The
+#: compiled loop's cost per vehicle-step is lowest at 16-32 formations and grows
+#: beyond, as a batch's MuJoCo data outgrows the caches (paper case 1, 60 s,
+#: measured in one session: 1.25 us at 4, 1.19 at 16, 1.20 at 32, 1.23 at 64,
+#: 1.32 at 128). Smaller tasks also keep the rows flowing to disk and the
+#: workers evenly loaded; each holds every sample of :data:`ROW_SERIES` for
+#: each of its vehicles (a 60 s run at 100 Hz is ~0.9 MB per vehicle).
+MAX_BATCH = 32
 
 RunOne = Callable[[dict], dict]
 RunMany = Callable[[list[dict]], list[dict]]
@@ -161,8 +163,18 @@ def _serial(tasks: Iterable[list[Sample]], run_one: RunOne, run_many: RunMany | 
 def _process(tasks: Iterable[list[Sample]], n: int, run_one: RunOne, run_many: RunMany | None) -> Stream:
     from auvform_mj.sweeps.workers import WorkerPool
 
-    pool = WorkerPool(n, run_chunk, (run_one, run_many, True), _payload, _lost)
+    pool = WorkerPool(n, run_chunk, (run_one, run_many, True), _payload, _lost, init=worker_init)
     yield from pool.run(tasks)
+
+
+def worker_init() -> None:
+    """What a sweep worker process does once: switch MuJoCo's profiling timers off (a worker is this
+    package's own process, and no result reads them; :func:`~auvform_mj.sim.compiled.mjcall.timers_off`)."""
+    try:
+        from auvform_mj.sim.compiled import mjcall
+    except ImportError:  # no numba: the NumPy loop, whose cost is elsewhere
+        return
+    mjcall.timers_off()
 
 
 def _dask(tasks: Iterable[list[Sample]], client: Any, run_one: RunOne, run_many: RunMany | None) -> Stream:

@@ -82,10 +82,12 @@ def _test_crash(chunk: list) -> None:
     os._exit(EXIT_TEST_CRASH)
 
 
-def _worker_main(conn, parent_pid: int, fn: Callable, args: tuple) -> None:
-    """A worker: ``fn(task, *args)`` for each task received, until ``None`` or the pipe closes."""
+def _worker_main(conn, parent_pid: int, fn: Callable, args: tuple, init: Callable[[], None] | None = None) -> None:
+    """A worker: ``init()``, then ``fn(task, *args)`` for each task received, until ``None`` or the pipe closes."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     _die_with_parent(parent_pid)
+    if init is not None:
+        init()
     while True:
         try:
             task = conn.recv()
@@ -147,10 +149,20 @@ class WorkerPool:
         args: further arguments of ``fn``, sent once per worker.
         payload: what a task's items become on the wire.
         on_lost: ``on_lost(items, why) -> result`` for a task whose retry died too.
+        init: a module-level function each worker calls once, before its first task.
     """
 
-    def __init__(self, n: int, fn: Callable, args: tuple, payload: Callable[[list], Any], on_lost: Callable):
+    def __init__(
+        self,
+        n: int,
+        fn: Callable,
+        args: tuple,
+        payload: Callable[[list], Any],
+        on_lost: Callable,
+        init: Callable[[], None] | None = None,
+    ):
         self.n, self.fn, self.args, self.payload, self.on_lost = max(1, n), fn, args, payload, on_lost
+        self.init = init
         self.ctx = multiprocessing.get_context("spawn")
         self.workers: list[_Worker] = []
         self.todo: deque[_Task] = deque()
@@ -210,7 +222,10 @@ class WorkerPool:
     def _start(self) -> _Worker:
         parent, child = self.ctx.Pipe()
         proc = self.ctx.Process(
-            target=_worker_main, args=(child, os.getpid(), self.fn, self.args), daemon=True, name="auvform-sweep"
+            target=_worker_main,
+            args=(child, os.getpid(), self.fn, self.args, self.init),
+            daemon=True,
+            name="auvform-sweep",
         )
         with _sigint_ignored():
             proc.start()

@@ -153,7 +153,9 @@ class CompiledLoop(reference.Loop):
         self.cl_cap = np.ascontiguousarray(np.concatenate(caps) if caps else np.zeros((0, 7)), dtype=np.float64)
         self.cl_caprow = np.ascontiguousarray(np.concatenate(caprow) if caprow else np.zeros((0, 2)), dtype=np.int64)
         self.cl_warm = np.full(len(where), -1, dtype=np.int64)  # per pair, the nearest geom pair last time
-        self.cl_seg = np.zeros((4, 3))
+        self.cl_cen = np.zeros(len(self.cl_g1))  # scratch of clearance(): centre distances,
+        self.cl_capw = np.zeros((len(self.cl_cap), 6))  # capsule ends in the world,
+        self.cl_stamp = np.zeros(len(self.cl_cap), dtype=np.int64)  # and the sample they are of
 
     def _actuation(self, n: int, T: int) -> tuple:
         """The tuple ``act`` of :func:`~.steps.run_steps` (rows ``steps.X_*``): the thruster stage's
@@ -336,7 +338,9 @@ class CompiledLoop(reference.Loop):
             self.cl_cap,
             self.cl_caprow,
             self.cl_warm,
-            self.cl_seg,
+            self.cl_cen,
+            self.cl_capw,
+            self.cl_stamp,
             self.hulls.clearance,
             self.act,
             self.lnk,

@@ -192,6 +192,27 @@ def hull_reach(plants) -> tuple[np.ndarray, np.ndarray]:
     return np.array(R), np.array(c, dtype=float).reshape(-1, 2)
 
 
+_ZERO_CLOCK = None  # the compiled clock of timers_off(), kept alive while MuJoCo holds its address
+
+
+def timers_off() -> None:
+    """Stop MuJoCo's profiling timers (``mjData.timer``) in this process: ``mjcb_time`` becomes a compiled
+    function returning 0, so ``mj_step`` no longer reads the clock around each of its stages (7 % of a
+    planar formation's ``mj_step``, measured). The timers are instrumentation only: no result depends on
+    them. For processes of this package's own, such as sweep workers; the callback is process-wide.
+    """
+    global _ZERO_CLOCK
+    if _ZERO_CLOCK is None:
+        from numba import cfunc
+
+        @cfunc("float64()")
+        def zero_clock():
+            return 0.0
+
+        _ZERO_CLOCK = zero_clock
+    mujoco.set_mjcb_time(_ZERO_CLOCK.ctypes)
+
+
 def bad_warning_indices() -> np.ndarray:
     return np.array([int(w) for w in BAD_WARNINGS], dtype=np.int64)
 

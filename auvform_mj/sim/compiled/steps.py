@@ -564,23 +564,26 @@ def record(
 
 
 @jit
-def capsule_ends(xpos, xmat, g, cap, row, out, o):
-    """Rows ``o, o + 1`` of ``out``: the ends of geom ``g``'s capsule (``cap[row]``: centre, half axis, radius) in
-    the world, from MuJoCo's ``geom_xpos``/``geom_xmat`` (addresses)."""
+def capsule_ends(xpos, xmat, g, cap, row, out):
+    """``out[row]``: the ends of geom ``g``'s capsule (``cap[row]``: centre, half axis, radius) in the world,
+    ``(p0, p1, p2, q0, q1, q2)``, from MuJoCo's ``geom_xpos``/``geom_xmat`` (addresses)."""
     for i in range(3):
         c, u = load_f64(xpos, 3 * g + i), 0.0
         for k in range(3):
             m = load_f64(xmat, 9 * g + 3 * i + k)
             c += m * cap[row, k]
             u += m * cap[row, 3 + k]
-        out[o, i], out[o + 1, i] = c - u, c + u
+        out[row, i], out[row, 3 + i] = c - u, c + u
 
 
 @jit
-def clearance(j, mj, fn, cl_plant, cl_lo, cl_hi, cl_g1, cl_g2, cl_rsum, cap, caprow, warm, seg, out):
+def clearance(j, mj, fn, cl_plant, cl_lo, cl_hi, cl_g1, cl_g2, cl_rsum, cap, caprow, warm, cen, capw, stamp, out):
     """Row ``j`` of the hull clearance, as :meth:`auvform_mj.sim.plant.HullGeometry.clearance`: per vehicle
     pair, the smallest centre distance, then ``mj_geomDistance`` of last time's nearest geom pair, then of
-    each other geom pair whose two lower bounds (bounding spheres, capsules) are below the best so far."""
+    each other geom pair whose two lower bounds (bounding spheres, capsules) are below the best so far.
+
+    Scratch: ``cen`` the centre distance of each geom pair, ``capw`` each geom's capsule ends in the world,
+    made at most once per sample (``stamp`` the sample they were made for, plus one)."""
     for p in range(cl_plant.shape[0]):
         P = cl_plant[p]
         xpos, xmat, model, data = mj[P, M_GEOM_XPOS], mj[P, M_GEOM_XMAT], mj[P, M_MODEL], mj[P, M_DATA]
@@ -591,27 +594,24 @@ def clearance(j, mj, fn, cl_plant, cl_lo, cl_hi, cl_g1, cl_g2, cl_rsum, cap, cap
             dx = load_f64(xpos, g1) - load_f64(xpos, g2)
             dy = load_f64(xpos, g1 + 1) - load_f64(xpos, g2 + 1)
             dz = load_f64(xpos, g1 + 2) - load_f64(xpos, g2 + 2)
-            centre = math.sqrt(dx * dx + dy * dy + dz * dz)
-            if centre < best:
-                best = centre
+            cen[q] = math.sqrt(dx * dx + dy * dy + dz * dz)
+            if cen[q] < best:
+                best = cen[q]
         w = warm[p]
         if w >= 0:
             v = call_geom_distance(fn, model, data, cl_g1[w], cl_g2[w], best)
             if v < best:
                 best = v
         for q in range(a, b):
-            if q == w:
-                continue
-            g1, g2 = 3 * cl_g1[q], 3 * cl_g2[q]
-            dx = load_f64(xpos, g1) - load_f64(xpos, g2)
-            dy = load_f64(xpos, g1 + 1) - load_f64(xpos, g2 + 1)
-            dz = load_f64(xpos, g1 + 2) - load_f64(xpos, g2 + 2)
-            if math.sqrt(dx * dx + dy * dy + dz * dz) - cl_rsum[q] >= best + CLEARANCE_SLACK:
+            if q == w or cen[q] - cl_rsum[q] >= best + CLEARANCE_SLACK:
                 continue
             r1, r2 = caprow[q, 0], caprow[q, 1]
-            capsule_ends(xpos, xmat, cl_g1[q], cap, r1, seg, 0)
-            capsule_ends(xpos, xmat, cl_g2[q], cap, r2, seg, 2)
-            if segment_distance(seg[0], seg[1], seg[2], seg[3]) - cap[r1, 6] - cap[r2, 6] >= best + CLEARANCE_SLACK:
+            for r, g in ((r1, cl_g1[q]), (r2, cl_g2[q])):
+                if stamp[r] != j + 1:
+                    capsule_ends(xpos, xmat, g, cap, r, capw)
+                    stamp[r] = j + 1
+            gap = segment_distance(capw[r1, 0:3], capw[r1, 3:6], capw[r2, 0:3], capw[r2, 3:6])
+            if gap - cap[r1, 6] - cap[r2, 6] >= best + CLEARANCE_SLACK:
                 continue
             v = call_geom_distance(fn, model, data, cl_g1[q], cl_g2[q], best)
             if v < best:
@@ -686,7 +686,9 @@ def run_steps(
     cl_cap,
     cl_caprow,
     cl_warm,
-    cl_seg,
+    cl_cen,
+    cl_capw,
+    cl_stamp,
     clear,
     act,
     lnk,
@@ -907,7 +909,9 @@ def run_steps(
                     cl_cap,
                     cl_caprow,
                     cl_warm,
-                    cl_seg,
+                    cl_cen,
+                    cl_capw,
+                    cl_stamp,
                     clear,
                 )
     return DONE, k1
