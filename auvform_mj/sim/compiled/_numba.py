@@ -1,6 +1,6 @@
 """numba for the compiled loop: where its machine code is cached, and the decorators the kernels use.
 
-Compiling the loop costs several seconds; numba's cache keeps the machine code
+Compiling the loop costs several seconds (about 9 s, once per source version; a kernel with thrusters or a link, compiled where one is used, about 13 s more); numba's cache keeps the machine code
 on disk, so the next process (and every sweep worker) loads it in a fraction
 of a second. Only the entry point (:func:`~.steps.run_steps`) is cached, with
 every kernel it calls compiled into it. numba checks a cached function

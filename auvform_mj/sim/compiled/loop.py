@@ -342,8 +342,9 @@ class CompiledLoop(reference.Loop):
             self.cl_capw,
             self.cl_stamp,
             self.hulls.clearance,
-            self.act,
-            self.lnk,
+            # None where a stage is off: numba then compiles a kernel without it (half the compile time)
+            self.act if self.act[steps.X_FL][actuate.AF_ON] or self.act[steps.X_FL][actuate.AF_ACHIEVABLE] else None,
+            self.lnk if self.lnk[steps.K_FL][steps.LK_ON] else None,
         )
 
     def _emit(self, t: float, sinks: Sequence[Sequence[Sink]]) -> None:

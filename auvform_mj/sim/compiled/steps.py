@@ -343,18 +343,19 @@ def control_step(
         for j in range(3):
             for c in range(3):
                 ctl[C_ETA_D + j, i, c] = lead[lp_u[i], j, c]
-    lfl = lnk[K_FL]
-    if lfl[LK_ON]:  # over the link a follower's leader is its estimate (Link.receive, run ahead)
-        q = k // fl[F_CE] - lfl[LK_J0]
-        lfl[LK_Q] = q
-        est, lf, acc = lnk[K_EST], lnk[K_FOL], lnk[K_ACC]
-        for f in range(lf.shape[0]):
-            for j in range(3):
-                for c in range(3):
-                    ctl[C_ETA_D + j, lf[f], c] = est[q, j, f, c]
-        for i in range(n):
-            acc[0, i] = lnk[K_AGE][q, i]
-            acc[1, i] += lnk[K_LOST][q, i]
+    if lnk is not None:  # (None: no link; numba then compiles none of this)
+        lfl = lnk[K_FL]
+        if lfl[LK_ON]:  # over the link a follower's leader is its estimate (Link.receive, run ahead)
+            q = k // fl[F_CE] - lfl[LK_J0]
+            lfl[LK_Q] = q
+            est, lf, acc = lnk[K_EST], lnk[K_FOL], lnk[K_ACC]
+            for f in range(lf.shape[0]):
+                for j in range(3):
+                    for c in range(3):
+                        ctl[C_ETA_D + j, lf[f], c] = est[q, j, f, c]
+            for i in range(n):
+                acc[0, i] = lnk[K_AGE][q, i]
+                acc[1, i] += lnk[K_LOST][q, i]
     for q in range(nf):
         i = fol[q]
         for c in range(2):
@@ -433,6 +434,10 @@ def control_step(
         ctl[C_TAU_CMD, i, 2] = nom[3, i, 2] * t2
         # actuation: allocation and the achievable wrench; with observer.input = "achievable" the
         # observer's known input is that wrench as an acceleration, R(psi) (tau_achievable / M_hat)
+        if act is None:  # ideal actuation, the commanded input (numba then compiles none of the rest)
+            for c in range(3):
+                ctl[C_U_KNOWN, i, c] = ctl[C_U, i, c]
+            continue
         afl, ideal, vec = act[X_FL], act[X_IDEAL], act[X_VEC]
         if afl[AF_ON]:
             for c in range(3):
@@ -477,7 +482,8 @@ def control_step(
             for c in range(3):
                 ctl[C_U_KNOWN, i, c] = ctl[C_U, i, c]
     ist[I_OBS_STARTED] = 1
-    act[X_FL][AF_HINT] = 1  # the allocation's held bounds are its next warm start
+    if act is not None:
+        act[X_FL][AF_HINT] = 1  # the allocation's held bounds are its next warm start
 
 
 @jit
@@ -535,28 +541,30 @@ def record(
             for i in range(n):
                 for c in range(3):
                     rec[q, j, i, c] = cur[s, i, c]
-    afl = act[X_FL]
-    if afl[AF_ON] or afl[AF_ACHIEVABLE]:  # tau_achievable; the actuators' targets, states and forces
-        ra, st, pad, rq = act[X_REC_ACH], act[X_ST], act[X_PAD], act[X_REC]
-        for i in range(n):
-            for c in range(3):
-                ra[j, i, c] = ctl[C_TAU_ACH, i, c]
-            if afl[AF_ON]:
-                for k in range(pad.shape[1]):
-                    rq[0, j, i, k] = st[A_CMD, i, k] + pad[i, k]
-                    rq[1, j, i, k] = st[A_STATE, i, k] + pad[i, k]
-                    rq[2, j, i, k] = st[A_FORCE, i, k] + pad[i, k]
-    lfl = lnk[K_FL]
-    if lfl[LK_ON]:  # Link.sample: age, lost since the last sample, distance from the place around the true leader
-        acc, rl, est, lf, L, q = lnk[K_ACC], lnk[K_REC], lnk[K_EST], lnk[K_FOL], lnk[K_LEADER], lfl[LK_Q]
-        for i in range(n):
-            rl[0, j, i], rl[1, j, i], rl[2, j, i] = acc[0, i], acc[1, i], 0.0
-            acc[1, i] = 0.0
-        for f in range(lf.shape[0]):
-            i = lf[f]
-            dx = eta[i, 0] - eta[L[i], 0] - (ctl[C_ETA_D, i, 0] - est[q, 0, f, 0])
-            dy = eta[i, 1] - eta[L[i], 1] - (ctl[C_ETA_D, i, 1] - est[q, 0, f, 1])
-            rl[2, j, i] = math.sqrt(dx * dx + dy * dy)
+    if act is not None:
+        afl = act[X_FL]
+        if afl[AF_ON] or afl[AF_ACHIEVABLE]:  # tau_achievable; the actuators' targets, states and forces
+            ra, st, pad, rq = act[X_REC_ACH], act[X_ST], act[X_PAD], act[X_REC]
+            for i in range(n):
+                for c in range(3):
+                    ra[j, i, c] = ctl[C_TAU_ACH, i, c]
+                if afl[AF_ON]:
+                    for k in range(pad.shape[1]):
+                        rq[0, j, i, k] = st[A_CMD, i, k] + pad[i, k]
+                        rq[1, j, i, k] = st[A_STATE, i, k] + pad[i, k]
+                        rq[2, j, i, k] = st[A_FORCE, i, k] + pad[i, k]
+    if lnk is not None:
+        lfl = lnk[K_FL]
+        if lfl[LK_ON]:  # Link.sample: age, lost since the last sample, distance from the place around the true leader
+            acc, rl, est, lf, L, q = lnk[K_ACC], lnk[K_REC], lnk[K_EST], lnk[K_FOL], lnk[K_LEADER], lfl[LK_Q]
+            for i in range(n):
+                rl[0, j, i], rl[1, j, i], rl[2, j, i] = acc[0, i], acc[1, i], 0.0
+                acc[1, i] = 0.0
+            for f in range(lf.shape[0]):
+                i = lf[f]
+                dx = eta[i, 0] - eta[L[i], 0] - (ctl[C_ETA_D, i, 0] - est[q, 0, f, 0])
+                dy = eta[i, 1] - eta[L[i], 1] - (ctl[C_ETA_D, i, 1] - est[q, 0, f, 1])
+                rl[2, j, i] = math.sqrt(dx * dx + dy * dy)
     ist[I_COUNT] = j + 1
     for f in range(counts.shape[0]):
         if alive_f[f]:
@@ -752,14 +760,16 @@ def run_steps(
             if fl[F_DS_ON]:
                 harmonic(fl[F_DS_MODE], 0, t, ds[0], ds[1], ds[2][0], ds[2][1], ds[2][2], ds[2][3], ds_tgt, dist)
             bad = False
-            afl, ideal, thr = act[X_FL], act[X_IDEAL], act[X_VEC][2]
             for i in range(n):
                 cs, sn = trig[i, 0], trig[i, 1]
                 # thrusters deliver their wrench (ThrusterStage.deliver); eq. (12) acts on it
-                on = afl[AF_ON] != 0 and not ideal[i]
-                if afl[AF_ON]:
-                    p6 = act[X_WS][2 * act[X_LO].shape[1] + 6]
-                    deliver(i, afl, act[X_GEO], act[X_LAG], act[X_DZ], act[X_ST], p6, thr)
+                thr, on = force[i], False  # (force[i]: a stand-in, read only where on)
+                if act is not None:
+                    afl, ideal, thr = act[X_FL], act[X_IDEAL], act[X_VEC][2]
+                    on = afl[AF_ON] != 0 and not ideal[i]
+                    if afl[AF_ON]:
+                        p6 = act[X_WS][2 * act[X_LO].shape[1] + 6]
+                        deliver(i, afl, act[X_GEO], act[X_LAG], act[X_DZ], act[X_ST], p6, thr)
                 for c in range(3):
                     tau[i, c] = clip(
                         f_eff[e, i, c] * (thr[c] if on else ctl[C_TAU_CMD, i, c]) + f_bias[e, i, c],
@@ -818,7 +828,6 @@ def run_steps(
         if start != AFTER_PHYSICS:
             # physics: ended formations frozen (no forces), then mj_step of every model
             masked = ist[I_ANY_ENDED] != 0
-            ids, ast = act[X_IDS], act[X_ST]
             for i in range(n):
                 p = veh[i, 0]
                 ctrl, qfrc = mj[p, M_CTRL], mj[p, M_QFRC]
@@ -828,9 +837,11 @@ def run_steps(
                     if veh[i, 7 + c] >= 0:  # ideal actuation: the wrench itself
                         store_f64(ctrl, veh[i, 7 + c], tau[i, c])
                     store_f64(qfrc, veh[i, 4 + c], force[i, c])
-                for q in range(ids.shape[1]):  # thrusters: the force along each axis
-                    if ids[i, q] >= 0:
-                        store_f64(ctrl, ids[i, q], 0.0 if masked and not alive[i] else ast[A_FORCE, i, q])
+                if act is not None:
+                    ids, ast = act[X_IDS], act[X_ST]
+                    for q in range(ids.shape[1]):  # thrusters: the force along each axis
+                        if ids[i, q] >= 0:
+                            store_f64(ctrl, ids[i, q], 0.0 if masked and not alive[i] else ast[A_FORCE, i, q])
             # ... hull contacts: MuJoCo can only find one where two hulls' reach overlaps (in the state this
             # step starts from, which its collision reads): elsewhere its contact search is switched off for the
             # step (no contact is lost, the step is bit-identical and cheaper); then (or while an event is
