@@ -1,11 +1,13 @@
 """numba for the compiled loop: where its machine code is cached, and the decorators the kernels use.
 
-Compiling the loop costs several seconds (about 9 s, once per source version; a kernel with thrusters or a link, compiled where one is used, about 13 s more); numba's cache keeps the machine code
-on disk, so the next process (and every sweep worker) loads it in a fraction
-of a second. Only the entry point (:func:`~.steps.run_steps`) is cached, with
-every kernel it calls compiled into it. numba checks a cached function
-against its own source file only, so the cache folder is named after a hash
-of all this package's sources: editing any kernel starts a fresh cache.
+Compiling the loop costs several seconds (about 9 s once per source version;
+a variant with thrusters or a link, compiled where one is first used, about
+13 s more); numba's cache keeps the machine code on disk, so the next process
+(and every sweep worker) loads it in a fraction of a second. Only the entry
+point (:func:`~.steps.run_steps`) is cached, with every kernel it calls
+compiled into it. numba checks a cached function against its own source file
+only, so the cache folder is named after a hash of all this package's
+sources: editing any kernel starts a fresh cache.
 
 The folder is ``__pycache__/numba-<hash>`` beside these sources when that is
 writable, else ``$NUMBA_CACHE_DIR/auvform_mj-<hash>`` if that variable is set,
