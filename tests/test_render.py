@@ -8,6 +8,7 @@ machine has (Mesa's EGL; ``.ci/run`` installs it), so these tests do not skip.
 from __future__ import annotations
 
 import ctypes.util
+import json
 import os
 import subprocess
 import sys
@@ -389,3 +390,51 @@ def test_sea_floor_is_one_depth_in_video_scene_and_rerun(run_dir):
     scene = rerun_out.Scene.from_scenario(scn, scenario.dumps(scn))
     assert video_z == scene.floor_z == -style.SEAFLOOR_DEPTH == -4.0
     assert scene.floor_center[2] + scene.floor_half[2] == pytest.approx(-4.0, abs=1e-12)
+
+
+def test_a_render_split_over_two_processes_is_the_single_render(run_dir, video, tmp_path):
+    """Two halves drawn at once (the second by a child process) and joined without re-encoding: the first
+    half decodes to the single render's very frames; the second, whose encoder starts afresh at the join,
+    to those of a single render that starts there. Nothing but the video is left behind."""
+    _, single = video
+    out = tmp_path / "split.mp4"
+    opts = render.RenderOptions(fps=FPS, width=W, height=H, end=DURATION)
+    res = render.render_video(run_dir, opts, out=out, parts=2)
+    half = res.frames // 2
+    later = render.render_video(
+        run_dir,
+        render.RenderOptions(fps=FPS, width=W, height=H, start=half / FPS, end=DURATION),
+        out=tmp_path / "later.mp4",
+        parts=1,
+    )
+
+    def frames(path):
+        with imageio.get_reader(path) as reader:
+            return [np.asarray(f) for f in reader]
+
+    split, second = frames(out), frames(later.path)
+    assert res.frames == len(split) == len(single) == round(DURATION * FPS) and len(second) == len(split) - half
+    assert all(np.array_equal(a, b) for a, b in zip(split[:half], single[:half]))
+    assert all(np.array_equal(a, b) for a, b in zip(split[half:], second))
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["later.mp4", "split.mp4"]
+
+
+def test_joining_parts_that_are_not_videos_is_an_encoder_error(tmp_path):
+    bad = tmp_path / "1.mp4"
+    bad.write_bytes(b"not a video")
+    with pytest.raises(render.encoder.EncoderError, match="concat"):
+        render.encoder.concat([bad, bad], tmp_path / "out.mp4")
+
+
+def test_a_failing_second_half_is_the_same_error_in_the_parent(tmp_path, capsys):
+    from auvform_mj.outputs.render import part, replay
+
+    json_options = json.dumps(vars(render.RenderOptions()))
+    assert part.main([str(tmp_path / "missing"), json_options, "0", "1", str(tmp_path / "2.mp4")]) == part.USER_ERROR
+    line = capsys.readouterr().err.strip()
+    assert "\n" not in line and line.startswith("FileNotFoundError: ")
+    assert isinstance(replay._part_failure(part.USER_ERROR, "RenderError: size 1x1: bad"), render.RenderError)
+    err = replay._part_failure(part.USER_ERROR, "EncoderError: ffmpeg (libx264) failed")
+    assert isinstance(err, render.encoder.EncoderError) and str(err) == "ffmpeg (libx264) failed"
+    bug = replay._part_failure(1, "Traceback (most recent call last):\n  ...\nZeroDivisionError: division by zero")
+    assert isinstance(bug, RuntimeError) and "ZeroDivisionError" in str(bug) and "Traceback" in str(bug)

@@ -10,6 +10,7 @@ Python.
 
 from __future__ import annotations
 
+import os
 import queue
 import subprocess
 import tempfile
@@ -160,3 +161,25 @@ class H264Writer:
             self.close()
         else:
             self.abort()
+
+
+def concat(parts: list[Path], path: str | Path) -> None:
+    """Join mp4 files of the same encoding into ``path`` without re-encoding (ffmpeg's concat demuxer).
+
+    Raises :class:`EncoderError` with ffmpeg's first lines if it fails.
+    """
+    import imageio_ffmpeg
+
+    with tempfile.NamedTemporaryFile("w", suffix=".txt", dir=Path(parts[0]).parent, delete=False) as listing:
+        for part in parts:
+            listing.write(f"file '{Path(part).resolve()}'\n")
+    try:
+        cmd = [imageio_ffmpeg.get_ffmpeg_exe(), "-y", "-v", "error", "-f", "concat", "-safe", "0"]
+        cmd += ["-i", listing.name, "-c", "copy", "-movflags", "+faststart", "-f", "mp4", str(path)]
+        done = subprocess.run(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    finally:
+        os.unlink(listing.name)
+    if done.returncode != 0:
+        lines = done.stderr.decode(errors="replace").strip().splitlines()
+        said = "; ".join(lines[:2]) if lines else "no message"
+        raise EncoderError(f"ffmpeg (concat) failed with exit status {done.returncode}: {said}")

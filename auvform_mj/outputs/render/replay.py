@@ -9,6 +9,8 @@ Rendering rebuilds the *same* MuJoCo model with
 from __future__ import annotations
 
 import math
+import os
+import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -636,23 +638,36 @@ class RenderResult:
         return self.frames / self.frames_s if self.frames_s > 0 else float("inf")
 
 
+#: A render of at least this many frames is split in two, each half drawn and encoded by its own process
+#: (own GL context, own ffmpeg) and the halves joined without re-encoding: software GL and the encoder
+#: leave about a third of two cores idle in one process (measured: 1500 frames of 1280x720 in 23.3 s
+#: against 33.4 s). Shorter renders would not pay for the second process's start-up (about 1.5 s).
+SPLIT_FRAMES = 600
+
+
 def render_video(
     folder: Path,
     options: RenderOptions | None = None,
     out: Path | None = None,
     progress: Callable[[float], None] | None = None,
+    parts: int | None = None,
 ) -> RenderResult:
     """Render a run folder to an H.264 mp4 (default ``<folder>/video.mp4``).
 
     The video is written to a temporary name beside the target and renamed
     into place when complete, so the target is whole or absent. The target is
     replaced if it exists: ``auvform render`` checks before it calls this.
+    A frame depends only on its time, so a long render is drawn in two parts
+    at once (:data:`SPLIT_FRAMES`), the second by a child process, and the two
+    encoded parts are joined (ffmpeg's concat, no re-encoding).
 
     Args:
         folder: the run folder.
         options: frame rate, size, camera, time range.
         out: the video path.
         progress: called with the fraction of frames done.
+        parts: 1 or 2 processes; default 2 for a render of :data:`SPLIT_FRAMES`
+            frames or more on a machine with two cores or more.
 
     Raises:
         FileNotFoundError, RenderError, GLUnavailable: see :class:`Replay`.
@@ -663,19 +678,102 @@ def render_video(
     folder = Path(folder)
     out = Path(out) if out is not None else folder / VIDEO
     with Replay(folder, options) as rp:
-        times = frame_times(options, rp.t_end)
+        times = [float(t) for t in frame_times(options, rp.t_end)]
+        if parts is None:
+            parts = 2 if len(times) >= SPLIT_FRAMES and (os.cpu_count() or 1) >= 2 else 1
         with runfolder.atomic_path(out, suffix=out.suffix or ".mp4") as tmp:
-            with encoder.H264Writer(tmp, options.width, options.height, options.fps) as writer:
-                loop0 = time.perf_counter()
-                for k, t in enumerate(times):
-                    buf = writer.buffer()  # drawn here while ffmpeg's thread writes the last one
-                    rp.frame(float(t), out=buf)
-                    writer.submit(buf)
-                    if progress is not None:
-                        progress((k + 1) / len(times))
+            loop0 = time.perf_counter()
+            if parts == 1:
+                _render_frames(rp, options, times, tmp, progress)
+            else:
+                _render_split(rp, folder, options, times, Path(tmp), progress)
             loop_s = time.perf_counter() - loop0
         backend = rp.backend
     return RenderResult(out, len(times), time.perf_counter() - wall0, loop_s, backend)
+
+
+def _render_frames(
+    rp: Replay, options: RenderOptions, times: list[float], path: str | Path, progress=None, done=None
+) -> None:
+    """Frames at ``times`` into an mp4 at ``path``; ``progress(k)`` after each (``k`` frames done)."""
+    with encoder.H264Writer(path, options.width, options.height, options.fps) as writer:
+        for k, t in enumerate(times):
+            buf = writer.buffer()  # drawn here while ffmpeg's thread writes the last one
+            rp.frame(t, out=buf)
+            writer.submit(buf)
+            if progress is not None:
+                progress(k + 1)
+
+
+def _render_split(
+    rp: Replay, folder: Path, options: RenderOptions, times: list[float], path: Path, progress=None
+) -> None:
+    """The first half of the frames here, the second in a child process (:mod:`.part`, a fresh
+    interpreter: nothing of the caller's script is imported again); the halves joined into ``path``."""
+    import dataclasses
+    import json
+    import subprocess
+    import tempfile
+    import threading
+
+    half = len(times) // 2
+    with tempfile.TemporaryDirectory(prefix=f".{path.name}.", dir=path.parent) as parts_dir:
+        first, second = Path(parts_dir) / "1.mp4", Path(parts_dir) / "2.mp4"
+        cmd = [sys.executable, "-m", "auvform_mj.outputs.render.part", str(folder)]
+        cmd += [json.dumps(dataclasses.asdict(options)), str(half), str(len(times)), str(second)]
+        with tempfile.TemporaryFile() as errors:
+            child = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=errors, text=True, preexec_fn=_die_with_parent)
+            done = [0]  # frames the child has done (it prints each count)
+
+            def read() -> None:
+                assert child.stdout is not None
+                for line in child.stdout:
+                    done[0] = int(line)
+
+            reader = threading.Thread(target=read, name="render-part", daemon=True)
+            reader.start()
+
+            def report(k: int) -> None:
+                if progress is not None:
+                    progress((k + done[0]) / len(times))
+
+            try:
+                _render_frames(rp, options, times[:half], first, report)
+                rc = child.wait()
+            except BaseException:
+                child.kill()
+                child.wait()
+                raise
+            finally:
+                reader.join()
+            errors.seek(0)
+            said = errors.read().decode(errors="replace").strip()
+        if rc != 0:
+            raise _part_failure(rc, said)
+        if progress is not None:
+            progress(1.0)
+        encoder.concat([first, second], path)
+
+
+def _die_with_parent() -> None:
+    """In a child process before it runs (Linux): the kernel kills it when its parent dies."""
+    if sys.platform.startswith("linux"):
+        import ctypes
+        import signal
+
+        ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGKILL))  # PR_SET_PDEATHSIG
+
+
+def _part_failure(rc: int, said: str) -> Exception:
+    """The error of a split render's child: its one-line user error as the same class, else its traceback."""
+    from auvform_mj.outputs.render.part import USER_ERROR
+
+    last = said.splitlines()[-1] if said else ""
+    if rc == USER_ERROR and last.startswith("EncoderError: "):
+        return encoder.EncoderError(last.split(": ", 1)[1])
+    if rc == USER_ERROR and ": " in last:
+        return RenderError(last.split(": ", 1)[1])
+    return RuntimeError(f"the second half of the render failed (exit status {rc}):\n{said or 'no message'}")
 
 
 def _write(data: bytes, f: Any) -> None:
