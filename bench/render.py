@@ -35,6 +35,7 @@ import numpy as np
 from auvform_mj.config import scenario
 from auvform_mj.outputs import runfolder
 from auvform_mj.outputs.render import RenderOptions, Replay, encoder, frame_times, render_video
+from auvform_mj.outputs.render.replay import SPLIT_FRAMES
 from auvform_mj.sim import metrics
 from auvform_mj.sim.simulate import simulate
 
@@ -51,10 +52,11 @@ def make_run(seconds: float, folder: Path) -> Path:
     return runfolder.write_run(folder / "paper_case1", scn, arrays, metrics.compute(arrays, scn, run.bounds))
 
 
-def end_to_end(run: Path, opts: RenderOptions, out: Path) -> tuple[float, float, float]:
-    """Frames per second of ``render_video``, the file size in MB and ffmpeg's CPU ms a frame."""
+def end_to_end(run: Path, opts: RenderOptions, out: Path, parts: int) -> tuple[float, float, float]:
+    """Frames per second of ``render_video``, the file size in MB and the CPU ms a frame of its child
+    processes (ffmpeg alone when ``parts`` is 1; with 2, also the second half's renderer)."""
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
-    res = render_video(run, opts, out=out)
+    res = render_video(run, opts, out=out, parts=parts)
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
     cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
     return res.fps, out.stat().st_size / 1e6, 1e3 * cpu / res.frames
@@ -99,6 +101,13 @@ def main() -> None:
     ap.add_argument("--run", type=Path, help="a run folder to render instead of simulating paper case 1")
     ap.add_argument("--preset", help="x264 preset instead of the shipped one (e.g. veryfast)")
     ap.add_argument("--crf", help="x264 CRF instead of the shipped one")
+    ap.add_argument(
+        "--parts",
+        type=int,
+        choices=(1, 2),
+        help="processes drawing the video (default: render_video's choice, 2 from SPLIT_FRAMES frames; "
+        "--preset and --crf force 1, since a second process reads the shipped settings)",
+    )
     args = ap.parse_args()
     params = list(encoder.X264_PARAMS)
     for flag, value in (("-preset", args.preset), ("-crf", args.crf)):
@@ -111,13 +120,16 @@ def main() -> None:
         for size in args.sizes.split(","):
             w, h = (int(x) for x in size.lower().split("x"))
             opts = RenderOptions(width=w, height=h, camera=args.camera, end=args.seconds)
-            fps, mb, ff_ms = end_to_end(run, opts, Path(tmp) / f"video_{w}x{h}.mp4")
+            frames = round(args.seconds * opts.fps)
+            parts = 1 if (args.preset or args.crf) else args.parts or (2 if frames >= SPLIT_FRAMES else 1)
+            fps, mb, child_ms = end_to_end(run, opts, Path(tmp) / f"video_{w}x{h}.mp4", parts)
             at = load()
             floor, ms = stages(run, opts)
+            who = "ffmpeg" if parts == 1 else "the second half and both ffmpegs"
             print(
-                f"{w}x{h} {args.camera}, {round(args.seconds * opts.fps)} frames: video {fps:.1f} frames/s ({at}), "
-                f"{mb:.2f} MB, ffmpeg {ff_ms:.1f} ms CPU/frame; floor (render + readback) {floor:.1f} frames/s "
-                f"({load()}); video/floor {fps / floor:.2f}"
+                f"{w}x{h} {args.camera}, {frames} frames, {parts} process(es): video {fps:.1f} frames/s ({at}), "
+                f"{mb:.2f} MB, {who} {child_ms:.1f} ms CPU/frame; floor (one process, render + readback) "
+                f"{floor:.1f} frames/s ({load()}); video/floor {fps / floor:.2f}"
             )
             print("  stages, ms/frame: " + ", ".join(f"{k} {v:.2f}" for k, v in ms.items()))
 
