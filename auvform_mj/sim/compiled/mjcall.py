@@ -203,11 +203,7 @@ def timers_off() -> None:
     """
     global _ZERO_CLOCK
     if _ZERO_CLOCK is None:
-        from numba import cfunc
-
-        @cfunc("float64()")
-        def zero_clock():
-            return 0.0
+        from auvform_mj.sim.compiled.clock import zero_clock
 
         _ZERO_CLOCK = zero_clock
     mujoco.set_mjcb_time(_ZERO_CLOCK.ctypes)

@@ -1,0 +1,12 @@
+"""A clock that reads 0, for MuJoCo's ``mjcb_time`` (:func:`~.mjcall.timers_off`), compiled once and cached."""
+
+from __future__ import annotations
+
+from numba import cfunc
+
+from auvform_mj.sim.compiled._numba import CACHE
+
+
+@cfunc("float64()", cache=CACHE)
+def zero_clock():
+    return 0.0
