@@ -61,6 +61,27 @@ def test_a_diverging_formation_stops_alone():
         single = simulate(scns[i])
         assert runs[i].diverged is None
         np.testing.assert_allclose(runs[i].series["eta"], single.series["eta"], atol=1e-9)
+    # Frozen at the origin, the ended formation's vehicles overlap; their hulls collide no more, so its
+    # record has the contacts of its run alone (none) and no warning about them.
+    assert runs[1].metrics["contacts"] == alone.metrics["contacts"] == []
+    assert not {w["code"] for w in runs[1].metrics["warnings"]} & {"hull_contact"}
+
+
+def test_an_ended_formations_hulls_collide_again_in_the_next_run_of_the_same_setup():
+    from auvform_mj.sim.loop import run_setup
+    from auvform_mj.sim.setup import build
+    from auvform_mj.sim.simulate import default_laws
+
+    scns = variants(0.5)[:2]
+    bad = copy.deepcopy(scns[1])
+    bad["controller"]["lambda6"] = 1e9
+    setup = build([scenario.as_scenario(scns[0]), scenario.as_scenario(scenario.resolve(bad))])
+    contype = [p.model.geom_contype.copy() for p in setup.plant.plants]
+    run_setup(setup, *default_laws(setup))
+    assert any((p.model.geom_contype != c).any() for p, c in zip(setup.plant.plants, contype))  # retired
+    run_setup(setup, *default_laws(setup))  # restored at the start, retired again at the divergence
+    setup.plant.restore_hulls()
+    assert all((p.model.geom_contype == c).all() for p, c in zip(setup.plant.plants, contype))
 
 
 def test_one_loop_refuses_incompatible_scenarios_and_simulate_many_groups_them():

@@ -199,17 +199,22 @@ def thruster_variants(duration: float = 0.6) -> list:
     return out
 
 
-def test_batched_thruster_runs_match_and_equal_single_compiled_runs():
-    scns = thruster_variants()
-    fast = simulate_many(scns, chunk_bodies=6, engine="compiled")  # 2 formations per MuJoCo model
+def assert_batch_is_numpys_and_each_formation_alone(scns, chatter: float = 0.0) -> None:
+    """A compiled batch (2 formations per MuJoCo model) against the NumPy batch; and, since scalar code has
+    no SIMD lanes, each of its formations bit for bit the same formation run alone."""
+    fast = simulate_many(scns, chunk_bodies=6, engine="compiled")
     ref = simulate_many(scns, chunk_bodies=6, engine="python")
     for a, b in zip(fast, ref):
-        assert_same_run(a, b)
+        assert_same_run(a, b, chatter=chatter)
     for scn, a in zip(scns, fast):
         alone = simulate(scn, engine="compiled")
         assert a.series.keys() == alone.series.keys()
         for key in a.series:
             np.testing.assert_array_equal(a.series[key], alone.series[key], err_msg=key)
+
+
+def test_batched_thruster_runs_match_and_equal_single_compiled_runs():
+    assert_batch_is_numpys_and_each_formation_alone(thruster_variants())
 
 
 def test_thruster_sinks_see_the_actuation_series():
@@ -252,16 +257,8 @@ def variants(duration: float = 1.0) -> list[dict]:
 
 
 def test_batched_runs_match_and_equal_single_compiled_runs():
-    scns = variants()
-    fast = simulate_many(scns, chunk_bodies=6, engine="compiled")  # 2 formations per MuJoCo model
-    ref = simulate_many(scns, chunk_bodies=6, engine="python")
-    for a, b in zip(fast, ref):
-        assert_same_run(a, b, chatter=1e-6)  # the second formation's leader chatters from t = 0.2 s
-    # Scalar code has no SIMD lanes: a formation in a batch is bit for bit the formation alone.
-    for scn, a in zip(scns, fast):
-        alone = simulate(scn, engine="compiled")
-        for key in SERIES:
-            np.testing.assert_array_equal(a.series[key], alone.series[key], err_msg=key)
+    # the second formation's leader chatters from t = 0.2 s (module docstring)
+    assert_batch_is_numpys_and_each_formation_alone(variants(), chatter=1e-6)
 
 
 def test_sinks_and_progress_see_what_the_numpy_loop_shows():

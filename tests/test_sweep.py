@@ -448,3 +448,27 @@ def test_sweep_workers_switch_mujocos_profiling_timers_off_and_the_parent_keeps_
     ((_, [(duration, set_there)]),) = list(pool.run([[0]]))
     assert set_there and duration == 0.0  # the worker's clock reads 0: no time spent reading it
     assert mujoco.get_mjcb_time() is None  # this process is untouched
+
+
+def test_a_row_says_whether_its_run_is_plausible():
+    """The row carries the run's warning codes, hull contact count and least clearance from its metrics."""
+    from auvform_mj.sweeps.executors import run_batched, run_scenario
+
+    crash = scenario.resolve(
+        {
+            "scenario": {"name": "crash", "duration": 3.0},
+            "vehicles": [
+                {"name": "lead", "role": "leader"},
+                {"name": "f", "role": "follower", "offset": [-4.0, 0.0], "eta0": [3.0, 0.0, 2.5]},
+            ],
+        }
+    )
+    calm = scenario.resolve(short("paper_case2", 0.5))
+    rows = run_batched([crash, calm])
+    assert rows[0]["hull_contacts"] >= 1 and rows[0]["min_hull_clearance_m"] < 0
+    assert {"hull_contact", "hull_clearance"} <= set(rows[0]["warnings"].split(","))
+    assert rows[1]["hull_contacts"] == 0 and rows[1]["min_hull_clearance_m"] > 1.0
+    assert "hull_contact" not in rows[1]["warnings"].split(",")
+    single = run_scenario(crash)  # the single engine gives the same columns
+    for key in ("warnings", "hull_contacts"):
+        assert single[key] == rows[0][key], key

@@ -119,6 +119,7 @@ class Loop:
             keys += tuple(ACTUATION_SERIES) if bank is not None else ("tau_achievable",)
             widths = {k: bank.width for k in ("thrust_cmd", "thrust", "actuator_force")} if bank is not None else {}
         self.rec = Recording.allocate(setup.names, setup.roles, setup.n_steps // setup.log_every + 1, keys, widths)
+        setup.plant.restore_hulls()  # a setup run before may have retired an ended formation's hulls
         self.hulls = HullMonitor(setup.plant, setup.h, len(self.rec.t))  # contacts, clearance, peak acceleration
         self.counts = [0] * len(setup.scenarios)  # samples recorded per formation
         self.tau_cmd = np.zeros((len(setup.names), 3))
@@ -181,8 +182,9 @@ class Loop:
         if self.guard.check(t, tau, force):
             if self.guard.all_ended:
                 return None
-            # Freeze the ended formations: at rest at the origin, no forces.
+            # Freeze the ended formations: at rest at the origin, no forces, hulls that collide no more.
             self.plant.set_state(self.guard.mask(eta), self.guard.mask(eta_dot))
+            self.plant.retire_hulls(self.guard.alive)
         if self.guard.any_ended:
             tau, force = self.guard.mask(tau), self.guard.mask(force)
             if ctrl is not None:

@@ -514,6 +514,7 @@ class PlantGroup:
         bounds = np.cumsum([0] + [len(p.names) for p in self.plants])
         self._slices = [slice(a, b) for a, b in zip(bounds[:-1], bounds[1:])]
         self._single = len(self.plants) == 1
+        self._collide = [(p.model.geom_contype.copy(), p.model.geom_conaffinity.copy()) for p in self.plants]
 
     @property
     def model(self) -> mujoco.MjModel:
@@ -531,6 +532,23 @@ class PlantGroup:
     def set_state(self, eta: np.ndarray, eta_dot: np.ndarray) -> None:
         for p, sl in zip(self.plants, self._slices):
             p.set_state(eta[sl], eta_dot[sl])
+
+    def retire_hulls(self, alive: np.ndarray) -> None:
+        """Hulls of the vehicles not ``alive`` ``(n,)`` (their formation ended, frozen at the origin) collide
+        no more: their geoms' ``contype``/``conaffinity`` go to 0, so that MuJoCo finds no contact between
+        vehicles stacked at the origin and a batch's ended formation adds no events to its record."""
+        for p, sl in zip(self.plants, self._slices):
+            m, rows = p.model, p.hulls.geom_row
+            for q in np.nonzero(~np.asarray(alive[sl], dtype=bool))[0]:
+                g = rows == q
+                m.geom_contype[g] = 0
+                m.geom_conaffinity[g] = 0
+
+    def restore_hulls(self) -> None:
+        """Every hull collides again, as built (a run starts so: :meth:`retire_hulls` lasts one run)."""
+        for p, (contype, conaffinity) in zip(self.plants, self._collide):
+            p.model.geom_contype[:] = contype
+            p.model.geom_conaffinity[:] = conaffinity
 
     def state(self) -> tuple[np.ndarray, np.ndarray]:
         if self._single:

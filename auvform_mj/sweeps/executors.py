@@ -20,8 +20,22 @@ from auvform_mj.sweeps.samples import Sample
 
 BACKENDS = ("serial", "process", "dask")
 
-#: The series :func:`result_row` reads; a batched sweep records only these (the link ones only over a link).
-ROW_SERIES = ("eta", "x1", "d_hat", "d_true", "tau_cmd", "tau_applied", "link_age", "link_lost", "formation_error")
+#: The series :func:`result_row` and the run's plausibility warnings (``nu``: a leader swimming backwards,
+#: ``thrust_cmd``: thrusters at a limit) read; a batched sweep records only these (the link ones only over
+#: a link, ``thrust_cmd`` only with thrusters).
+ROW_SERIES = (
+    "eta",
+    "nu",
+    "x1",
+    "d_hat",
+    "d_true",
+    "tau_cmd",
+    "tau_applied",
+    "thrust_cmd",
+    "link_age",
+    "link_lost",
+    "formation_error",
+)
 
 #: Most formations in one batched loop, and so the most samples per task. The
 #: compiled loop's cost per vehicle-step is lowest at 16-32 formations and grows

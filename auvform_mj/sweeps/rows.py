@@ -66,6 +66,9 @@ ROW_COLUMNS = {
     "error": "the sample raised an exception, or its worker died twice (message holds which)",
     "message": "divergence or error message; null for a clean run",
     "wall_s": "wall time of the sample's run, s",
+    "warnings": "the run's plausibility warnings (metrics.json), their codes comma-separated; empty if none",
+    "hull_contacts": "hull contact events of the run (metrics.json contacts)",
+    "min_hull_clearance_m": "least hull surface-to-surface distance of the run, m (negative: overlap)",
 }
 
 
@@ -132,6 +135,10 @@ def result_row(arrays: dict, scn: dict, bounds: dict, diverged: dict | None, met
             row.update({p + k: v[k] for k in LINK_COLUMNS})
             if diverged:
                 row[p + "formation_settling_time_s"] = None
+    # Whether the run is physically plausible (sim/plausibility.py), as its metrics.json says.
+    row["warnings"] = ",".join(sorted({str(w["code"]) for w in met.get("warnings", [])}))
+    row["hull_contacts"] = len(met["contacts"]) if "contacts" in met else None
+    row["min_hull_clearance_m"] = met.get("min_hull_clearance_m")
     row["bound_T_s"] = float(bounds["T"])
     row["diverged"] = diverged is not None
     row["diverged_t"] = None if diverged is None else float(diverged["t"])

@@ -404,6 +404,7 @@ class CompiledLoop(reference.Loop):
                     break
                 eta, eta_dot = self.stp[0].copy(), self.stp[1].copy()
                 self.plant.set_state(self.guard.mask(eta), self.guard.mask(eta_dot))  # freeze the ended ones
+                self.plant.retire_hulls(self.guard.alive)  # ... whose hulls collide no more
                 self.alive[:] = self.guard.alive
                 self.alive_f[:] = [e is None for e in self.guard.ended]
                 self.ist[steps.I_ANY_ENDED] = 1

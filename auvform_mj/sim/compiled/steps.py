@@ -852,8 +852,9 @@ def run_steps(
                 i, j = hull_vp[q, 0], hull_vp[q, 1]
                 dx = eta[i, 0] + hull_c[i, 0] - eta[j, 0] - hull_c[j, 0]
                 dy = eta[i, 1] + hull_c[i, 1] - eta[j, 1] - hull_c[j, 1]
-                # frozen formations sit at the origin: let MuJoCo and the monitor look
-                if not (alive[i] and alive[j]) or math.sqrt(dx * dx + dy * dy) <= hull_R[i] + hull_R[j] + 1e-6:
+                if not (alive[i] and alive[j]):
+                    continue  # an ended formation's hulls collide no more (PlantGroup.retire_hulls)
+                if math.sqrt(dx * dx + dy * dy) <= hull_R[i] + hull_R[j] + 1e-6:
                     near = True
                     touch[veh[i, 0]] = 1
             for i in range(n):  # a state MuJoCo resets (mj_checkPos, mj_checkVel) puts every hull at the origin
