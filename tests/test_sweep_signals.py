@@ -278,3 +278,16 @@ def test_an_interrupted_batched_sweep_resumes_to_the_same_table(tmp_path, monkey
     assert pq.read_table(out / sweep.PARQUET).drop(["wall_s"]).equals(want)
     again, summary2 = sweep.sweep(*args, out=out, resume=True, **kw)  # complete: nothing runs
     assert summary2 == summary
+
+
+def test_a_refused_request_stops_the_workers_started_for_it_at_once(tmp_path):
+    """Workers start before the request is checked (they boot meanwhile); a refused request ends them
+    without waiting for them to finish booting, and leaves no process."""
+    import multiprocessing
+
+    t0 = time.perf_counter()
+    with pytest.raises(sweep.SweepSpecError):
+        sweep.sweep(short("paper_case1", 1.0), ["vehicles[0].eta0[0]=uniform(3,1)"], [], 4, 0, tmp_path, "process", 2)
+    assert time.perf_counter() - t0 < 3.0  # a worker's boot alone is ~1 s; waiting for two would show
+    assert multiprocessing.active_children() == []
+    assert list(tmp_path.iterdir()) == []  # nothing written

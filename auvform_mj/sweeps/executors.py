@@ -174,10 +174,18 @@ def _serial(tasks: Iterable[list[Sample]], run_one: RunOne, run_many: RunMany | 
         yield samples, run_chunk(_payload(samples), run_one, run_many, False)
 
 
-def _process(tasks: Iterable[list[Sample]], n: int, run_one: RunOne, run_many: RunMany | None) -> Stream:
+def process_pool(n: int, run_one: RunOne, run_many: RunMany | None):
+    """The local worker pool of a ``process`` sweep: ``n`` workers running :func:`run_chunk`."""
     from auvform_mj.sweeps.workers import WorkerPool
 
-    pool = WorkerPool(n, run_chunk, (run_one, run_many, True), _payload, _lost, init=worker_init)
+    return WorkerPool(n, run_chunk, (run_one, run_many, True), _payload, _lost, init=worker_init)
+
+
+def _process(tasks: Iterable[list[Sample]], n: int, run_one: RunOne, run_many: RunMany | None, pool=None) -> Stream:
+    if pool is None:
+        pool = process_pool(n, run_one, run_many)
+    else:
+        pool.shrink(n)
     yield from pool.run(tasks)
 
 
@@ -253,11 +261,11 @@ def _chunks(todo: list[int], size: int) -> list[list[int]]:
     return [todo[i : i + size] for i in range(0, len(todo), size)]
 
 
-def _stream(backend: str, tasks: Iterable[list[Sample]], n: int, client: Any, run_one, run_many) -> Stream:
+def _stream(backend: str, tasks: Iterable[list[Sample]], n: int, client: Any, run_one, run_many, pool=None) -> Stream:
     if backend == "serial":
         return _serial(tasks, run_one, run_many)
     if backend == "process":
-        return _process(tasks, n, run_one, run_many)
+        return _process(tasks, n, run_one, run_many, pool)
     return _dask(tasks, client, run_one, run_many)
 
 
@@ -272,6 +280,7 @@ def run_sweep(
     progress: Callable[[int, int], None] | None = None,
     done: dict[int, dict] | None = None,
     on_rows: Callable[[list[tuple[Sample, dict]]], None] | None = None,
+    pool: Any = None,
 ) -> SweepRun:
     """Run every sample not yet ``done``; rows come back in sample order whatever the backend.
 
@@ -295,6 +304,8 @@ def run_sweep(
         done: rows already run, by sample index (a resumed sweep); skipped.
         on_rows: called with ``(sample, row)`` pairs as each task finishes,
             before they count as done.
+        pool: for ``process``, a :func:`process_pool` already started (its workers
+            boot while the caller prepares); it is closed when the sweep ends.
 
     Returns:
         A :class:`SweepRun`; each row is ``index, name, seed``, the varied
@@ -319,7 +330,7 @@ def run_sweep(
         n_workers = max(1, min(n_workers, len(chunks)))  # no idle processes for a short sweep
     t0 = time.perf_counter()
     try:
-        for task, pairs in _stream(backend, tasks, n_workers, client, run_one, run_many):
+        for task, pairs in _stream(backend, tasks, n_workers, client, run_one, run_many, pool):
             by_index = dict(pairs)
             rows = [
                 (s, {"index": s.index, "name": s.name, "seed": s.seed, **s.values, **by_index[s.index]}) for s in task

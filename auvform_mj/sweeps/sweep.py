@@ -143,6 +143,7 @@ from auvform_mj.sweeps.executors import (
     check_backend,
     connect,
     default_workers,
+    process_pool,
     run_batched,
     run_chunk,
     run_scenario,
@@ -551,21 +552,33 @@ def sweep(
         raise SweepSpecError(f"--engine {engine}: expected batched or single")
     if run_many is None and engine == "batched":
         run_many = run_batched
-    job = _prepare(base, vary, grid, samples, seed, out, _engine_id(run_one, run_many), max_samples, base_dir)
-    # Connect before writing anything, so a wrong address leaves no half-made folder.
-    client = connect(cluster) if isinstance(cluster, str) else cluster
+    # Local workers start first: they boot (imports, the compiled loop's cache) while the request is checked.
+    pool = process_pool(workers or default_workers(), run_one, run_many) if backend == "process" else None
+    if pool is not None:
+        pool.prestart()
+    ran = False
     try:
-        check_out(job.out)
+        job = _prepare(base, vary, grid, samples, seed, out, _engine_id(run_one, run_many), max_samples, base_dir)
+        # Connect before writing anything, so a wrong address leaves no half-made folder.
+        client = connect(cluster) if isinstance(cluster, str) else cluster
         try:
-            claim = claim_sweep(job.out)  # one sweep writes a folder at a time
-        except RunFolderError as exc:
-            raise SweepSpecError(str(exc)) from None
-        with claim:
-            done = _finished(job.out, job.fp) if resume else None
-            if done is not None:
-                return job.out, done
-            run_kw = dict(backend=backend, workers=workers, run_one=run_one, run_many=run_many, chunk_size=chunk_size)
-            return job.out, _execute(job, client, resume, progress, run_kw)
+            check_out(job.out)
+            try:
+                claim = claim_sweep(job.out)  # one sweep writes a folder at a time
+            except RunFolderError as exc:
+                raise SweepSpecError(str(exc)) from None
+            with claim:
+                done = _finished(job.out, job.fp) if resume else None
+                if done is not None:
+                    return job.out, done
+                run_kw = dict(
+                    backend=backend, workers=workers, run_one=run_one, run_many=run_many, chunk_size=chunk_size
+                )
+                ran = True
+                return job.out, _execute(job, client, resume, progress, {**run_kw, "pool": pool})
+        finally:
+            if client is not None and client is not cluster:
+                client.close()
     finally:
-        if client is not None and client is not cluster:
-            client.close()
+        if pool is not None:
+            pool.close(now=not ran)

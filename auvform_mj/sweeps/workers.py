@@ -189,6 +189,19 @@ class WorkerPool:
         finally:
             self.close()
 
+    def prestart(self) -> None:
+        """Start every worker now, before any task exists: they boot (imports, the compiled loop's cache)
+        while the caller prepares the tasks; :meth:`run` gives them their tasks as it would to new ones."""
+        while len(self.workers) < self.n:
+            self.workers.append(self._start())
+
+    def shrink(self, n: int) -> None:
+        """At most ``n`` workers from now on (idle ones beyond are told to exit): no idle process for a
+        sweep with fewer tasks than workers."""
+        self.n = max(1, n)
+        for w in [w for w in self.workers if w.task is None][: max(0, len(self.workers) - self.n)]:
+            self._retire(w)
+
     def _available(self, k: int) -> bool:
         """At least ``k`` tasks are waiting (taking more from the source if needed)."""
         while len(self.todo) < k:
@@ -285,11 +298,12 @@ class WorkerPool:
             return
         yield task.items, self.on_lost(task.items, f"worker lost twice: {task.first_death}, then on the retry {why}")
 
-    def close(self) -> None:
-        """Stop every worker: idle ones are told to exit, busy ones terminated, stragglers killed."""
+    def close(self, now: bool = False) -> None:
+        """Stop every worker: idle ones are told to exit, busy ones terminated, stragglers killed;
+        ``now``: every one terminated at once (the sweep will not run)."""
         for w in self.workers:
             with contextlib.suppress(OSError):
-                if w.task is None:
+                if w.task is None and not now:
                     w.conn.send(None)
                 else:
                     w.proc.terminate()
