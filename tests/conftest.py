@@ -20,6 +20,33 @@ def short(name: str, duration: float) -> dict:
     return scn
 
 
+def batch_variants(duration: float, faults: list | None = None) -> list[dict]:
+    """Four resolved scenarios for batched runs, different in gains, model scale, disturbance, path (so the
+    paths' batch form), vehicle model, thrust limit, current and sensor noise; ``faults``: ``faults.events``
+    of every one (else each scenario's own)."""
+    from auvform_mj.config import scenario
+
+    out = []
+    for i, case in enumerate(("paper_case1", "paper_case2", "paper_case3", "paper_case2")):
+        s = short(case, duration)
+        if faults is not None:
+            s["faults"]["events"] = faults
+        s["controller"]["lambda4"] = 2.0 + 0.25 * i
+        s["observer"]["gamma1"] = 2.0 + 0.5 * i
+        s["uncertainty"]["nominal_scale"] = 0.8 + 0.05 * i
+        s["disturbance"]["x"][0]["sin"] = 2.0 - 0.3 * i
+        if i == 3:  # another vehicle model, another path, a current, noise and a thrust limit
+            for v in s["vehicles"]:
+                v["model"] = "remus100_virtual_sway"
+                v["thrust_limit"] = [300.0, 400.0, 80.0]
+            s["leader_path"]["x"] = [{"cos": 15.0, "omega": 0.05}]
+            s["disturbance"]["current"] = [0.2, -0.1]
+            s["sensors"]["velocity_noise"] = [1e-5, 1e-5, 1e-5]
+            s["scenario"]["seed"] = 7
+        out.append(scenario.resolve(s))
+    return out
+
+
 def default_sigint() -> None:
     """``preexec_fn`` for children that a test interrupts: SIGINT back to its default.
 

@@ -4,7 +4,7 @@ import copy
 
 import numpy as np
 import pytest
-from conftest import short
+from conftest import batch_variants, short
 
 from auvform_mj.config import scenario
 from auvform_mj.config.scenario import as_scenario
@@ -14,23 +14,7 @@ from auvform_mj.sim.simulate import simulate, simulate_many
 
 
 def variants(duration=2.0):
-    out = []
-    for i, case in enumerate(("paper_case1", "paper_case2", "paper_case3", "paper_case2")):
-        s = short(case, duration)
-        s["controller"]["lambda4"] = 2.0 + 0.25 * i
-        s["observer"]["gamma1"] = 2.0 + 0.5 * i
-        s["uncertainty"]["nominal_scale"] = 0.8 + 0.05 * i
-        s["disturbance"]["x"][0]["sin"] = 2.0 - 0.3 * i
-        if i == 3:  # another vehicle model, another path, a current, noise and a thrust limit
-            for v in s["vehicles"]:
-                v["model"] = "remus100_virtual_sway"
-                v["thrust_limit"] = [300.0, 400.0, 80.0]
-            s["leader_path"]["x"] = [{"cos": 15.0, "omega": 0.05}]
-            s["disturbance"]["current"] = [0.2, -0.1]
-            s["sensors"]["velocity_noise"] = [1e-5, 1e-5, 1e-5]
-            s["scenario"]["seed"] = 7
-        out.append(scenario.resolve(s))
-    return out
+    return batch_variants(duration)
 
 
 @pytest.mark.slow

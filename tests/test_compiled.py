@@ -33,7 +33,7 @@ import pytest
 
 pytest.importorskip("numba")
 
-from conftest import ROOT, short  # noqa: E402
+from conftest import ROOT, batch_variants, short  # noqa: E402
 
 from auvform_mj.config import scenario  # noqa: E402
 from auvform_mj.sim import compiled  # noqa: E402
@@ -234,26 +234,8 @@ def test_thruster_sinks_see_the_actuation_series():
 
 
 def variants(duration: float = 1.0) -> list[dict]:
-    """A batch that differs in gains, model scale, disturbance, path (so the paths' batch form), model,
-    thrust limit, current and noise."""
-    out = []
-    for i, case in enumerate(("paper_case1", "paper_case2", "paper_case3", "paper_case2")):
-        s = short(case, duration)
-        s["faults"]["events"] = FAULTS
-        s["controller"]["lambda4"] = 2.0 + 0.25 * i
-        s["observer"]["gamma1"] = 2.0 + 0.5 * i
-        s["uncertainty"]["nominal_scale"] = 0.8 + 0.05 * i
-        s["disturbance"]["x"][0]["sin"] = 2.0 - 0.3 * i
-        if i == 3:
-            for v in s["vehicles"]:
-                v["model"] = "remus100_virtual_sway"
-                v["thrust_limit"] = [300.0, 400.0, 80.0]
-            s["leader_path"]["x"] = [{"cos": 15.0, "omega": 0.05}]
-            s["disturbance"]["current"] = [0.2, -0.1]
-            s["sensors"]["velocity_noise"] = [1e-5, 1e-5, 1e-5]
-            s["scenario"]["seed"] = 7
-        out.append(scenario.resolve(s))
-    return out
+    """The batch of tests/test_batch.py (conftest.batch_variants), with fault onsets inside the short runs."""
+    return batch_variants(duration, FAULTS)
 
 
 def test_batched_runs_match_and_equal_single_compiled_runs():
