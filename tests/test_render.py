@@ -438,3 +438,12 @@ def test_a_failing_second_half_is_the_same_error_in_the_parent(tmp_path, capsys)
     assert isinstance(err, render.encoder.EncoderError) and str(err) == "ffmpeg (libx264) failed"
     bug = replay._part_failure(1, "Traceback (most recent call last):\n  ...\nZeroDivisionError: division by zero")
     assert isinstance(bug, RuntimeError) and "ZeroDivisionError" in str(bug) and "Traceback" in str(bug)
+
+
+@pytest.mark.parametrize("parts", [1, 2])
+def test_render_progress_is_the_fraction_of_frames_done(run_dir, tmp_path, parts):
+    seen: list[float] = []
+    opts = render.RenderOptions(fps=FPS, width=W, height=H, end=DURATION)
+    render.render_video(run_dir, opts, out=tmp_path / "v.mp4", progress=seen.append, parts=parts)
+    assert seen and all(0.0 < f <= 1.0 for f in seen) and seen[-1] == 1.0
+    assert seen == sorted(seen)  # it only goes forward

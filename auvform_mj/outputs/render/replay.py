@@ -684,7 +684,8 @@ def render_video(
         with runfolder.atomic_path(out, suffix=out.suffix or ".mp4") as tmp:
             loop0 = time.perf_counter()
             if parts == 1:
-                _render_frames(rp, options, times, tmp, progress)
+                share = None if progress is None else (lambda k: progress(k / len(times)))
+                _render_frames(rp, options, times, tmp, share)
             else:
                 _render_split(rp, folder, options, times, Path(tmp), progress)
             loop_s = time.perf_counter() - loop0
@@ -692,9 +693,7 @@ def render_video(
     return RenderResult(out, len(times), time.perf_counter() - wall0, loop_s, backend)
 
 
-def _render_frames(
-    rp: Replay, options: RenderOptions, times: list[float], path: str | Path, progress=None, done=None
-) -> None:
+def _render_frames(rp: Replay, options: RenderOptions, times: list[float], path: str | Path, progress=None) -> None:
     """Frames at ``times`` into an mp4 at ``path``; ``progress(k)`` after each (``k`` frames done)."""
     with encoder.H264Writer(path, options.width, options.height, options.fps) as writer:
         for k, t in enumerate(times):
