@@ -146,12 +146,10 @@ class Setup:
 def _plants(scns: Sequence[Scenario], chunk_bodies: int) -> tuple[PlantGroup, list[str], list[str], list[int]]:
     """MuJoCo models of the formations, at most ``chunk_bodies`` vehicles each (formations are not split).
 
-    A batch (several formations) is never drawn: its models leave out textures. Each vehicle
-    model file is read once per call.
+    A batch (several formations) is never drawn: its models leave out textures.
     """
     timestep = scns[0].scenario.timestep
     drawn = len(scns) == 1  # the gym environment draws a single run's own model
-    files: dict[str, VehicleModel] = {}
     plants: list[FormationPlant] = []
     chunk: list[VehicleSpec] = []
     chunk_current: list[list[float]] = []
@@ -164,7 +162,7 @@ def _plants(scns: Sequence[Scenario], chunk_bodies: int) -> tuple[PlantGroup, li
             plants.append(FormationPlant(chunk, timestep, np.array(chunk_current), textures=drawn))
             chunk, chunk_current, groups = [], [], 0
         for v in s.vehicles:
-            model = vehicle_model(v.model, s, files)
+            model = vehicle_model(v.model, s)
             # Unique MuJoCo names across a batch; a single run keeps the plain names.
             chunk.append(
                 VehicleSpec(
@@ -227,16 +225,10 @@ def build(scns: Scenario | Sequence[Scenario], chunk_bodies: int = 30) -> Setup:
 
 
 # ------------------------------------------------------------------ actuation
-def vehicle_model(model: str, scn: Scenario, files: dict[str, VehicleModel] | None = None) -> VehicleModel:
-    """A vehicle model with the scenario's ``[actuation]`` changes applied to its thrusters and fins.
-
-    ``files``: model files already read, by name (filled here).
-    """
-    if files is None:
-        files = {}
-    if model not in files:
-        files[model] = load_vehicle_model(resolve_model_path(model))
-    vm = files[model]
+def vehicle_model(model: str, scn: Scenario) -> VehicleModel:
+    """A vehicle model with the scenario's ``[actuation]`` changes applied to its thrusters and fins
+    (the file is read once per process while unchanged: :func:`~auvform_mj.config.resources.load_vehicle_model`)."""
+    vm = load_vehicle_model(resolve_model_path(model))
     if vm.actuation is None:
         return vm
     a = scn.actuation
