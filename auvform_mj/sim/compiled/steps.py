@@ -850,10 +850,10 @@ def run_steps(
             touch[:] = 0
             for q in range(hull_vp.shape[0]):
                 i, j = hull_vp[q, 0], hull_vp[q, 1]
-                dx = eta[i, 0] + hull_c[i, 0] - eta[j, 0] - hull_c[j, 0]
-                dy = eta[i, 1] + hull_c[i, 1] - eta[j, 1] - hull_c[j, 1]
                 if not (alive[i] and alive[j]):
                     continue  # an ended formation's hulls collide no more (PlantGroup.retire_hulls)
+                dx = eta[i, 0] + hull_c[i, 0] - eta[j, 0] - hull_c[j, 0]
+                dy = eta[i, 1] + hull_c[i, 1] - eta[j, 1] - hull_c[j, 1]
                 if math.sqrt(dx * dx + dy * dy) <= hull_R[i] + hull_R[j] + 1e-6:
                     near = True
                     touch[veh[i, 0]] = 1
