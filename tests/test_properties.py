@@ -91,9 +91,10 @@ def test_rotation_is_orthogonal_and_rotate_t_inverts_rotate(psi, v):
     w = rotate(psis, v)
     np.testing.assert_allclose(w, v @ R.T, rtol=0, atol=8 * EPS * np.abs(v).max())
     np.testing.assert_allclose(rotate_t(psis, w), v, rtol=0, atol=8 * EPS * np.abs(v).max())
-    # Lengths in the plane are preserved.
+    # Lengths in the plane are preserved (hypot: the squares of components near 1e-162, which hypothesis
+    # draws, would underflow to subnormals in a sum of squares and lose the length itself).
     np.testing.assert_allclose(
-        np.linalg.norm(w[:, :2], axis=1), np.linalg.norm(v[:, :2], axis=1), rtol=0, atol=8 * EPS * np.abs(v).max()
+        np.hypot(w[:, 0], w[:, 1]), np.hypot(v[:, 0], v[:, 1]), rtol=0, atol=8 * EPS * np.abs(v).max()
     )
 
 
