@@ -290,6 +290,47 @@ def test_two_concurrent_runs_never_mix_the_folder(tmp_path):
     assert which_set(folder) in (OLD_S, NEW_S) and leftovers(folder) == []
 
 
+def _hold_unnamed(folder):
+    """Take a folder's lock as a holder that has not yet written who it is; the fd."""
+    import fcntl
+
+    lock = runfolder.lock_path(folder)
+    lock.parent.mkdir(parents=True, exist_ok=True)
+    fd = os.open(lock, os.O_RDWR | os.O_CREAT)
+    fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)  # flock conflicts across open files, in one process too
+    return fd
+
+
+def test_a_claimer_between_the_holders_lock_and_its_pid_waits_for_the_pid(tmp_path):
+    # The race CI hit: the second of two runs took the first's lock file in the microseconds
+    # between the first's flock and its pid write, and said "has not yet said who it is".
+    import threading
+
+    folder = tmp_path / "out"
+    fd = _hold_unnamed(folder)
+    info = {"pid": 4242, "host": "elsewhere", "started": "2026-12-15T20:00:00+00:00"}
+    writer = threading.Timer(0.2, lambda: os.pwrite(fd, json.dumps(info).encode(), 0))
+    writer.start()
+    try:
+        with pytest.raises(runfolder.FolderBusy, match=r"\(pid 4242 on elsewhere, started 2026-12-15T20:00:00"):
+            runfolder.claim(folder)
+    finally:
+        writer.join()
+        os.close(fd)
+    runfolder.claim(folder).release()  # the lock went with the fd
+
+
+def test_a_holder_that_never_says_who_it_is_is_named_as_such(tmp_path, monkeypatch):
+    monkeypatch.setattr(runfolder, "HOLDER_WAIT_S", 0.05)
+    folder = tmp_path / "out"
+    fd = _hold_unnamed(folder)
+    try:
+        with pytest.raises(runfolder.FolderBusy, match="a process that has not yet said who it is"):
+            runfolder.claim_sweep(folder)
+    finally:
+        os.close(fd)
+
+
 def test_a_full_disk_in_the_write_keeps_the_old_set_and_exits_4(old_run, monkeypatch, capsys):
     folder, new_scn = old_run
 

@@ -37,6 +37,7 @@ import signal
 import socket
 import tempfile
 import threading
+import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
@@ -145,12 +146,25 @@ def _key(folder: Path) -> Path:
     return folder.resolve() if folder.is_symlink() and folder.is_dir() else folder
 
 
+HOLDER_WAIT_S = 1.0
+"""How long a refused claimer waits for the holder to write who it is: the holder writes
+its pid just after taking the lock, so a claimer that comes in between finds the file
+empty (or, between truncate and write, partly written) for a few microseconds, longer
+on a loaded machine."""
+
+
 def _holder(fd: int) -> str:
-    try:
-        info = json.loads(os.pread(fd, 4096, 0).decode() or "{}")
-        return f"pid {info['pid']} on {info['host']}, started {info['started']}"
-    except (OSError, ValueError, KeyError, UnicodeDecodeError):
-        return "a process that has not yet said who it is"
+    """Who holds the lock on ``fd``'s file, as written by :func:`_lock`; waits up to
+    :data:`HOLDER_WAIT_S` for a holder that has just taken it."""
+    deadline = time.monotonic() + HOLDER_WAIT_S
+    while True:
+        try:
+            info = json.loads(os.pread(fd, 4096, 0).decode() or "{}")
+            return f"pid {info['pid']} on {info['host']}, started {info['started']}"
+        except (OSError, ValueError, KeyError, UnicodeDecodeError):
+            if time.monotonic() >= deadline:
+                return "a process that has not yet said who it is"
+            time.sleep(0.01)
 
 
 def claim(folder: Path, need_bytes: int = 0) -> Claim:
