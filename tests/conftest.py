@@ -56,3 +56,25 @@ def default_sigint() -> None:
     import signal
 
     signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
+@pytest.fixture
+def no_simulation(monkeypatch) -> list:
+    """Refusals that must come before any simulating: a run or a sweep that simulates anyway raises
+    (and the calls it made are in the returned list). Structural, where a wall-clock bound would
+    neither tell a 1 s compiled run from a refusal nor hold on a loaded machine."""
+    from auvform_mj.sim import simulate as simulate_mod
+    from auvform_mj.sweeps import sweep as sweep_mod
+
+    calls: list = []
+
+    def refuse(what):
+        def called(*args, **kwargs):
+            calls.append(what)
+            raise AssertionError(f"{what} was called: the refusal did not come first")
+
+        return called
+
+    monkeypatch.setattr(simulate_mod, "simulate", refuse("simulate"))
+    monkeypatch.setattr(sweep_mod, "_execute", refuse("the sweep's execution"))
+    return calls

@@ -250,18 +250,16 @@ def test_a_signal_in_the_final_write_leaves_the_old_set(old_run, tmp_path, sig, 
     assert which_set(folder) == NEW_S and leftovers(folder) == []
 
 
-def test_a_second_run_into_a_held_folder_exits_2_naming_the_holder(old_run, tmp_path, capsys):
+def test_a_second_run_into_a_held_folder_exits_2_naming_the_holder(old_run, tmp_path, capsys, no_simulation):
     folder, new_scn = old_run
     proc, release = start_held(tmp_path, "run", str(new_scn), "--out", str(folder))
     try:
-        t0 = time.monotonic()
-        rc = cli.main(["run", "paper_case1", "--out", str(folder)])  # 100 s: 25 s, were it not refused first
-        took = time.monotonic() - t0
+        rc = cli.main(["run", "paper_case1", "--out", str(folder)])
         err = capsys.readouterr().err
     finally:
         release.write_text("go")
     assert proc.wait(timeout=30) == 0
-    assert rc == 2 and took < 5.0  # refused before simulating 100 s (about 25 s)
+    assert rc == 2 and no_simulation == []  # refused before simulating
     line = err.strip()
     assert "\n" not in line and f"pid {proc.pid} on {socket.gethostname()}, started " in line, err
     assert which_set(folder) == NEW_S  # the holder's set, whole
@@ -380,7 +378,7 @@ def test_a_really_full_disk_keeps_the_old_set(tiny_disk, tmp_path, monkeypatch, 
     assert which_set(folder) == OLD_S and leftovers(folder) == []
 
 
-def test_out_is_checked_before_simulating(tmp_path, capsys):
+def test_out_is_checked_before_simulating(tmp_path, capsys, no_simulation):
     a_file = tmp_path / "a_file"
     a_file.write_text("not a folder")
     mine = tmp_path / "mine"
@@ -391,28 +389,24 @@ def test_out_is_checked_before_simulating(tmp_path, capsys):
         (a_file / "sub", "is a file, not a folder"),
         (mine, "is not a run folder (no scenario.toml)"),
     ):
-        t0 = time.monotonic()
         assert cli.main(["run", "paper_case1", "--out", str(out)]) == 2
-        assert time.monotonic() - t0 < 5.0  # before 100 s of simulation (about 25 s)
         err = capsys.readouterr().err.strip()
         assert "\n" not in err and needle in err, err
     assert (mine / "notes.txt").read_text() == "keep me"
 
 
-def test_out_with_no_room_exits_4_before_simulating(tmp_path, monkeypatch, capsys):
+def test_out_with_no_room_exits_4_before_simulating(tmp_path, monkeypatch, capsys, no_simulation):
     # paper case 1 records 10001 samples x (3 vehicles x 16 series x 3 + 1 for t + 3 hull pairs) x 8 bytes
     # = 11.29 MiB, plus 1 MiB for the other files: 12.29 MiB
     free = 5 << 20
     monkeypatch.setattr(runfolder.shutil, "disk_usage", lambda p: shutil._ntuple_diskusage(1 << 30, 0, free))
-    t0 = time.monotonic()
     assert cli.main(["run", "paper_case1", "--out", str(tmp_path / "out")]) == 4
-    assert time.monotonic() - t0 < 5.0
     err = capsys.readouterr().err.strip()
     assert "needs about 12.3 MiB, only 5.0 MiB is free there" in err, err
     assert not (tmp_path / "out").exists() and leftovers(tmp_path / "out") == []
 
 
-def test_a_read_only_out_exits_2_before_simulating(tmp_path, capsys):
+def test_a_read_only_out_exits_2_before_simulating(tmp_path, capsys, no_simulation):
     ro = tmp_path / "ro"
     ro.mkdir()
     mount = ["mount", "-t", "tmpfs", "-o", "ro,size=1m", "tmpfs", str(ro)]

@@ -178,7 +178,7 @@ def test_a_choice_valid_only_with_a_grid_value_is_accepted(base):
     assert {s.values["controller.m2"] for s in plan} <= {31, 35}
 
 
-def test_bad_options_are_refused_before_anything_is_written(tmp_path, capsys):
+def test_bad_options_are_refused_before_anything_is_written(tmp_path, capsys, no_simulation):
     scn = str(SCENARIOS / "paper_case1.toml")
     out = tmp_path / "sweep"
     cases = [
@@ -194,11 +194,10 @@ def test_bad_options_are_refused_before_anything_is_written(tmp_path, capsys):
         (["--samples", "2", "--max-samples", "0"], "--max-samples 0"),
     ]
     for extra, words in cases:
-        t0 = time.perf_counter()
         assert cli.main(["sweep", scn, *extra, "--out", str(out)]) == 2, extra
         err = capsys.readouterr().err.strip()
         assert err.count("\n") == 0 and words in err, (extra, err)
-        assert time.perf_counter() - t0 < 5  # refused up front: nothing was made or simulated
+        assert no_simulation == []  # refused up front: nothing was made or simulated
         assert not out.exists(), extra
     out.write_text("a file")
     assert cli.main(["sweep", scn, "--samples", "1", "--out", str(out)]) == 2

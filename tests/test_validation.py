@@ -4,7 +4,6 @@ import copy
 import os
 import subprocess
 import sys
-import time
 import tomllib
 from pathlib import Path
 
@@ -294,11 +293,10 @@ def test_a_run_too_long_or_too_big_is_refused_with_the_remedy(tmp_path, capsys, 
     assert "--max-memory 'lots': expected a size such as 8G" in capsys.readouterr().err
 
 
-def test_run_refuses_before_allocating(tmp_path, capsys):
+def test_run_refuses_before_allocating(tmp_path, capsys, no_simulation):
     p = scenario_with(tmp_path, "timestep = 0.001", "timestep = 1e-9")
-    t0 = time.monotonic()
     assert cli.main(["run", str(p), "--out", str(tmp_path / "out")]) == 2
-    assert time.monotonic() - t0 < 5.0 and not (tmp_path / "out").exists()
+    assert not (tmp_path / "out").exists()
 
 
 def test_the_budget_is_the_loops_allocation():
