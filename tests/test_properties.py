@@ -25,6 +25,7 @@ FAST = settings(max_examples=100, deadline=None)
 SLOWER = settings(max_examples=60, deadline=None)  # each example loads a scenario (~5 ms)
 SHIPPED = sorted(shipped_scenarios())
 EPS = np.finfo(float).eps
+TINY = np.finfo(float).tiny  # the smallest normal float
 
 
 def real(lo, hi):
@@ -36,11 +37,13 @@ def real(lo, hi):
 @given(x=real(-20, 20), y=real(-20, 20), k=real(0.05, 3.0))
 def test_sig_is_hoelder_below_one_and_lipschitz_above(x, y, k):
     # |sig^k(x) - sig^k(y)| <= 2^(1-k) |x - y|^k for k <= 1 (Hoelder; the 2^(1-k) covers a sign change),
-    # and <= k max(|x|, |y|)^(k-1) |x - y| for k >= 1 (mean value theorem). Slack: a few roundings.
+    # and <= k max(|x|, |y|)^(k-1) |x - y| for k >= 1 (mean value theorem). Slack: a few roundings,
+    # relative, and a few smallest normals absolute: a value or bound below the normal range (tiny x, y
+    # with k > 1) is subnormal, where a rounding is absolute (2^-1074), not relative.
     got = abs(float(sig(np.array(x), k) - sig(np.array(y), k)))
     big = max(abs(x), abs(y))
     bound = 2 ** (1 - k) * abs(x - y) ** k if k <= 1 else k * big ** (k - 1) * abs(x - y)
-    assert got <= bound * (1 + 1e-12) + 8 * EPS * big**k
+    assert got <= bound * (1 + 1e-12) + 8 * EPS * big**k + 4 * TINY
 
 
 @FAST
