@@ -41,6 +41,10 @@ EXIT_ORPHAN = 75
 CRASH_ENV = "AUVFORM_SWEEP_TEST_CRASH"
 EXIT_TEST_CRASH = 86
 _WATCH_PERIOD_S = 0.5
+#: Environment a worker starts with, where the caller has not set these: one single-threaded process
+#: per core, so that a BLAS or OpenMP thread pool in a worker only competes with the other workers
+#: (OpenBLAS's idle threads spin after each call: about 2 % of a sweep's CPU time, measured).
+WORKER_ENV = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 
 
 class WorkerPoolError(RuntimeError):
@@ -94,9 +98,30 @@ def _worker_main(conn, parent_pid: int, fn: Callable, args: tuple, init: Callabl
         except (EOFError, OSError):
             return
         if task is None:
-            return
+            _exit_now()
         _test_crash(task)
         conn.send(fn(task, *args))
+
+
+def _exit_now() -> None:
+    """End a worker that was told to: its results are all sent and it holds nothing to write, so it
+    skips the interpreter's teardown (about 0.25 s with numba and MuJoCo loaded, at the end of every sweep)."""
+    for stream in (sys.stdout, sys.stderr):
+        with contextlib.suppress(Exception):
+            stream.flush()
+    os._exit(0)
+
+
+@contextlib.contextmanager
+def _worker_env():
+    """:data:`WORKER_ENV` in ``os.environ`` while a worker is spawned (it copies the environment)."""
+    added = {k: v for k, v in WORKER_ENV.items() if k not in os.environ}
+    os.environ.update(added)
+    try:
+        yield
+    finally:
+        for k in added:
+            os.environ.pop(k, None)
 
 
 @contextlib.contextmanager
@@ -240,7 +265,7 @@ class WorkerPool:
             daemon=True,
             name="auvform-sweep",
         )
-        with _sigint_ignored():
+        with _sigint_ignored(), _worker_env():
             proc.start()
         child.close()
         return _Worker(proc, parent, self.generation)
