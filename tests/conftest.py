@@ -78,3 +78,19 @@ def no_simulation(monkeypatch) -> list:
     monkeypatch.setattr(simulate_mod, "simulate", refuse("simulate"))
     monkeypatch.setattr(sweep_mod, "_execute", refuse("the sweep's execution"))
     return calls
+
+
+@pytest.fixture
+def closed_workers(monkeypatch) -> list:
+    """The processes of every sweep WorkerPool closed during the test, in order (their exit codes set)."""
+    from auvform_mj.sweeps.workers import WorkerPool
+
+    procs: list = []
+    close = WorkerPool.close
+
+    def spy(self, now=False):
+        procs.extend(w.proc for w in self.workers)
+        close(self, now)
+
+    monkeypatch.setattr(WorkerPool, "close", spy)
+    return procs

@@ -456,24 +456,17 @@ def _thread_env(task):
     return [{k: os.environ.get(k) for k in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")}]
 
 
-def test_workers_start_single_threaded_unless_told_otherwise_and_exit_0_when_done(monkeypatch):
+def test_workers_start_single_threaded_unless_told_otherwise_and_exit_0_when_done(monkeypatch, closed_workers):
     from auvform_mj.sweeps.workers import WorkerPool
 
     for k in ("OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
         monkeypatch.delenv(k, raising=False)
     monkeypatch.setenv("OMP_NUM_THREADS", "3")  # the caller's own choice stands
-    procs, close = [], WorkerPool.close
-
-    def spy(self, now=False):
-        procs.extend(w.proc for w in self.workers)
-        close(self, now)
-
-    monkeypatch.setattr(WorkerPool, "close", spy)
     pool = WorkerPool(1, _thread_env, (), lambda items: items, lambda items, why: why)
     ((_, [env]),) = list(pool.run([[0]]))  # run() closes the pool when its tasks are done
     assert env == {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "3", "MKL_NUM_THREADS": "1"}
     assert "OPENBLAS_NUM_THREADS" not in os.environ and "MKL_NUM_THREADS" not in os.environ  # only the worker's
-    assert [p.exitcode for p in procs] == [0]  # told to exit, it skips the teardown, with status 0
+    assert [p.exitcode for p in closed_workers] == [0]  # told to exit, it skips the teardown, with status 0
 
 
 def test_a_row_says_whether_its_run_is_plausible():

@@ -280,24 +280,15 @@ def test_an_interrupted_batched_sweep_resumes_to_the_same_table(tmp_path, monkey
     assert summary2 == summary
 
 
-def test_a_refused_request_stops_the_workers_started_for_it_at_once(tmp_path, monkeypatch):
+def test_a_refused_request_stops_the_workers_started_for_it_at_once(tmp_path, closed_workers):
     """Workers start before the request is checked (they boot meanwhile); a refused request ends them
     without waiting for them to finish booting, and leaves no process."""
     import multiprocessing
 
-    from auvform_mj.sweeps import workers
-
-    procs, close = [], workers.WorkerPool.close
-
-    def spy(self, now=False):
-        procs.extend(w.proc for w in self.workers)
-        close(self, now)
-
-    monkeypatch.setattr(workers.WorkerPool, "close", spy)
     with pytest.raises(sweep.SweepSpecError):
         sweep.sweep(short("paper_case1", 1.0), ["vehicles[0].eta0[0]=uniform(3,1)"], [], 4, 0, tmp_path, "process", 2)
     # Terminated, booted or not (a worker told to exit after its boot would end with 0): this, not a
     # wall-clock bound, which a loaded machine could break, shows that nothing waited for a boot.
-    assert len(procs) == 2 and [p.exitcode for p in procs] == [-signal.SIGTERM] * 2
+    assert [p.exitcode for p in closed_workers] == [-signal.SIGTERM] * 2
     assert multiprocessing.active_children() == []
     assert list(tmp_path.iterdir()) == []  # nothing written
