@@ -53,6 +53,7 @@ from __future__ import annotations
 import logging
 import os
 
+from auvform_mj.laws.controllers.los import LOS
 from auvform_mj.laws.controllers.nfftsm import NFFTSM
 from auvform_mj.laws.controllers.ntsm import NTSM
 from auvform_mj.laws.controllers.pd import PD
@@ -63,7 +64,7 @@ from auvform_mj.laws.observers.paper import PaperObserver
 
 #: Built-in laws the compiled loop runs, by exact type (a subclass may change anything: NumPy loop).
 OBSERVERS = {PaperObserver: "paper", AccelFreeObserver: "accel_free", NoObserver: "none"}
-CONTROLLERS = {NFFTSM: "nfftsm", PD: "pd", SMC: "smc", NTSM: "ntsm"}
+CONTROLLERS = {NFFTSM: "nfftsm", PD: "pd", SMC: "smc", NTSM: "ntsm", LOS: "los"}
 ENGINES = ("auto", "compiled", "python")
 
 log = logging.getLogger("auvform_mj")

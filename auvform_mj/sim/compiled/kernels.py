@@ -256,6 +256,56 @@ def ntsm(P, i, x1, x2, dh, F, edd):
     return F + edd - dh - P[i, 2] * sig(x2, P[i, 3]) - P[i, 4] * clip1(s / P[i, 5]), s
 
 
+@jit
+def np_min(a, b):
+    """``np.minimum(a, b)``: ``nan`` if either is."""
+    if a != a or b != b:
+        return a + b
+    return a if a <= b else b
+
+
+@jit
+def np_max(a, b):
+    """``np.maximum(a, b)``: ``nan`` if either is."""
+    if a != a or b != b:
+        return a + b
+    return a if a >= b else b
+
+
+@jit
+def los(P, i, c, s, psi, x, y, xd, yd, vxd, vyd, u, v, r, m0, m2, F0, F1, F2, D0, D1, D2):
+    """One vehicle of :func:`auvform_mj.laws.controllers.los.los_control`: ``(X, N, u_d - u, |p_e|, e_psi)``.
+
+    ``c, s``: cos and sin of the sensed heading ``psi``; ``(x, y)`` the sensed position, ``(xd, yd)`` and
+    ``(vxd, vyd)`` the desired point and its velocity; ``(u, v, r)`` the sensed body velocity; ``m0, m2``
+    the nominal surge and yaw mass; ``F`` the earth-frame drift and ``D`` the observer's estimate.
+    ``P[i]``: the row of :func:`auvform_mj.sim.compiled.pack.controller_params` (kappa, Delta**2, max_speed,
+    k_u, omega, zeta, crab, crab_speed, observer).
+    """
+    pe0, pe1 = x - xd, y - yd
+    dist = math.hypot(pe0, pe1)
+    root = math.sqrt(dist * dist + P[i, 1])  # dist**2: NumPy's square
+    vd0 = vxd - P[i, 0] * pe0 / root
+    vd1 = vyd - P[i, 0] * pe1 / root
+    speed = math.hypot(vd0, vd1)
+    scale = np_min(speed, P[i, 2]) / (speed if speed > 0 else 1.0)
+    vd0, vd1 = vd0 * scale, vd1 * scale
+    chi_d = math.atan2(vd1, vd0)
+    beta = 0.0
+    if P[i, 6] != 0.0 and math.hypot(u, v) > P[i, 7]:
+        beta = math.atan2(v, u)
+    e_psi = wrap_angle(psi - (chi_d - beta))
+    u_d = np_max(0.0, vd0 * c + vd1 * s)
+    fb0, _, fb2 = rotate_t(c, s, F0, F1, F2)
+    tf0 = m0 * (fb0 + -r * v)
+    tf2 = m2 * (fb2 + 0.0)
+    db0, _, db2 = rotate_t(c, s, D0, D1, D2)
+    X = m0 * (P[i, 3] * (u_d - u) - P[i, 8] * db0) + tf0
+    w = P[i, 4]
+    yaw = -w * w * e_psi - 2.0 * P[i, 5] * w * r - P[i, 8] * db2
+    return X, m2 * yaw + tf2, u_d - u, dist, e_psi
+
+
 # ------------------------------------------------------------ observers (one component)
 @jit
 def paper_observer(P, i, z, xh, x2p, x2, gp, h):

@@ -18,7 +18,13 @@ from auvform_mj.core.reference import HarmonicBatch
 from auvform_mj.sim.compiled import CONTROLLERS, OBSERVERS, steps
 
 OBS_KIND = {"paper": steps.OBS_PAPER, "accel_free": steps.OBS_ACCEL_FREE, "none": steps.OBS_NONE}
-CTL_KIND = {"nfftsm": steps.CTL_NFFTSM, "pd": steps.CTL_PD, "smc": steps.CTL_SMC, "ntsm": steps.CTL_NTSM}
+CTL_KIND = {
+    "nfftsm": steps.CTL_NFFTSM,
+    "pd": steps.CTL_PD,
+    "smc": steps.CTL_SMC,
+    "ntsm": steps.CTL_NTSM,
+    "los": steps.CTL_LOS,
+}
 
 
 def _cols(n: int, *values) -> np.ndarray:
@@ -101,6 +107,19 @@ def controller_params(controller, n: int) -> tuple[int, np.ndarray]:
         )
     if kind == steps.CTL_PD:
         return kind, _cols(n, p.kp, p.kd, p.kp / p.kd)
+    if kind == steps.CTL_LOS:
+        return kind, _cols(
+            n,
+            p.approach_speed,
+            p.lookahead**2,  # the reference's own expression: Python's pow, or NumPy's square per vehicle
+            p.max_speed,
+            p.surge_rate,
+            p.heading_rate,
+            p.heading_damping,
+            p.crab,
+            p.crab_speed,
+            p.observer,
+        )
     if kind == steps.CTL_SMC:
         return kind, _cols(n, p.c, p.k, p.eps)
     g = p.p / p.q

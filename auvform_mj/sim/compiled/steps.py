@@ -29,6 +29,7 @@ from auvform_mj.sim.compiled.kernels import (
     body_acceleration,
     clip,
     drift,
+    los,
     nfftsm,
     ntsm,
     paper_observer,
@@ -162,7 +163,7 @@ K_FL, K_EST, K_AGE, K_LOST, K_FOL, K_LEADER, K_ACC, K_REC = range(8)
 LK_ON, LK_J0, LK_Q = range(3)  # flags: link on, first control step of the call's block, the latest one
 # Observer and controller kinds.
 OBS_PAPER, OBS_ACCEL_FREE, OBS_NONE = 0, 1, 2
-CTL_NFFTSM, CTL_PD, CTL_SMC, CTL_NTSM = 0, 1, 2, 3
+CTL_NFFTSM, CTL_PD, CTL_SMC, CTL_NTSM, CTL_LOS = 0, 1, 2, 3, 4
 
 
 @jit
@@ -417,6 +418,8 @@ def control_step(
                 dh = 0.0
             ctl[C_DHAT, i, c] = dh
             # control
+            if ck == CTL_LOS:
+                continue  # the wrench law reads all three estimates: below
             F, edd = ctl[C_F, i, c], ctl[C_ETA_D_DDOT, i, c]
             if ck == CTL_NFFTSM:
                 u, s = nfftsm(ctl_p, i, x1, x2, dh, F, edd)
@@ -428,10 +431,43 @@ def control_step(
                 u, s = ntsm(ctl_p, i, x1, x2, dh, F, edd)
             ctl[C_U, i, c], ctl[C_S, i, c] = u, s
             ctl[C_GPREV, i, c] = u - F - edd  # the known input g of the next observer update
-        t0, t1, t2 = rotate_t(cs, sn, ctl[C_U, i, 0], ctl[C_U, i, 1], ctl[C_U, i, 2])
-        ctl[C_TAU_CMD, i, 0] = nom[3, i, 0] * t0  # tau_A = M_hat R^T u
-        ctl[C_TAU_CMD, i, 1] = nom[3, i, 1] * t1
-        ctl[C_TAU_CMD, i, 2] = nom[3, i, 2] * t2
+        if ck == CTL_LOS:  # an underactuated law gives tau_A = (X, 0, N) itself; u = R(psi) M_hat^-1 tau_A
+            X, N, s0, s1, s2 = los(
+                ctl_p,
+                i,
+                cs,
+                sn,
+                ctl[C_ETA_S, i, 2],
+                ctl[C_ETA_S, i, 0],
+                ctl[C_ETA_S, i, 1],
+                ctl[C_ETA_D, i, 0],
+                ctl[C_ETA_D, i, 1],
+                ctl[C_ETA_D_DOT, i, 0],
+                ctl[C_ETA_D_DOT, i, 1],
+                nu0,
+                nu1,
+                nu2,
+                nom[3, i, 0],
+                nom[3, i, 2],
+                ctl[C_F, i, 0],
+                ctl[C_F, i, 1],
+                ctl[C_F, i, 2],
+                ctl[C_DHAT, i, 0],
+                ctl[C_DHAT, i, 1],
+                ctl[C_DHAT, i, 2],
+            )
+            ctl[C_TAU_CMD, i, 0], ctl[C_TAU_CMD, i, 1], ctl[C_TAU_CMD, i, 2] = X, 0.0, N
+            ctl[C_S, i, 0], ctl[C_S, i, 1], ctl[C_S, i, 2] = s0, s1, s2
+            ctl[C_U, i, 0], ctl[C_U, i, 1], ctl[C_U, i, 2] = rotate(
+                cs, sn, X / nom[3, i, 0], 0.0 / nom[3, i, 1], N / nom[3, i, 2]
+            )
+            for c in range(3):
+                ctl[C_GPREV, i, c] = ctl[C_U, i, c] - ctl[C_F, i, c] - ctl[C_ETA_D_DDOT, i, c]
+        else:
+            t0, t1, t2 = rotate_t(cs, sn, ctl[C_U, i, 0], ctl[C_U, i, 1], ctl[C_U, i, 2])
+            ctl[C_TAU_CMD, i, 0] = nom[3, i, 0] * t0  # tau_A = M_hat R^T u
+            ctl[C_TAU_CMD, i, 1] = nom[3, i, 1] * t1
+            ctl[C_TAU_CMD, i, 2] = nom[3, i, 2] * t2
         # actuation: allocation and the achievable wrench; with observer.input = "achievable" the
         # observer's known input is that wrench as an acceleration, R(psi) (tau_achievable / M_hat)
         if act is None:  # ideal actuation, the commanded input (numba then compiles none of the rest)
