@@ -233,6 +233,46 @@ def test_thruster_sinks_see_the_actuation_series():
             np.testing.assert_allclose(x[key], y[key], rtol=0, atol=1e-9 * (1 + np.abs(y[key]).max()), err_msg=key)
 
 
+# ------------------------------------------------------------------ fins and the line-of-sight law
+# remus_current: a propeller and a rudder (B at the sensed flow: NumPy's pinv, its SVD and products called
+# by address in the compiled loop) flown by the built-in "los" law through a current. With SIMD on, NumPy's
+# own atan2, sin and cos differ from the C library's by an ulp now and then, and the saturating rudder and
+# propeller carry it: measured over 1 s, positions agree to ~1e-15 m, so the module's 1e-9 m holds with a
+# margin; with SIMD off the two agree to the bit over 20 s (test_bit_identical_without_numpy_simd).
+def remus_variants(duration: float = 0.6) -> list:
+    """remus_current formations that differ in an observer gain, the current and the actuators' lag (not in
+    a los gain: the NumPy law takes its gains as scalars, a per-vehicle column broadcasts wrongly there)."""
+    return [
+        load(
+            "remus_current",
+            duration,
+            **{"observer.gamma1": 2.0 + 0.5 * i, "disturbance.current": [0.1 * i, 0.5], **tc},
+        )
+        for i, tc in enumerate(({}, {"actuation.time_constant": 0.05}))
+    ]
+
+
+def test_fins_and_the_los_law_match_the_numpy_loop():
+    a, b = both(load("remus_current", 1.0))
+    assert_same_run(a, b)
+    rudder, cmd = b.series["thrust_cmd"][:, :, 1], b.series["thrust_cmd"]
+    assert np.abs(rudder).max() == 0.23736  # models/remus100.toml's max_angle: the box least squares ran
+    assert np.abs(cmd[:, :, 0]).max() > 1.0 and np.abs(b.series["actuator_force"][:, :, 1]).max() > 0.1
+    assert np.all(b.series["tau_cmd"][:, :, 1] == 0.0)  # the law asks for no sway force
+
+
+def test_batched_fin_runs_match_and_equal_single_compiled_runs():
+    assert_batch_is_numpys_and_each_formation_alone(remus_variants())
+
+
+@pytest.mark.parametrize("case", ["paper_case1", "paper_case1_thrusters"])
+def test_the_los_law_on_fully_actuated_vehicles_matches(case):
+    """los on the default AUV: ideal actuation, and its four vectored thrusters (the sway weight 0)."""
+    a, b = both(load(case, 0.6, **{"controller.kind": "los"}))
+    assert_same_run(a, b)
+    assert np.abs(b.series["tau_cmd"][:, :, 0]).max() > 1.0
+
+
 def variants(duration: float = 1.0) -> list[dict]:
     """The batch of tests/test_batch.py (conftest.batch_variants), with fault onsets inside the short runs."""
     return batch_variants(duration, FAULTS)
@@ -466,7 +506,7 @@ BIT_EXACT = textwrap.dedent("""
     import copy, json, sys
     import numpy as np
     sys.path.insert(0, sys.argv[1])
-    from test_compiled import CRASH, NOISE, load, thruster_variants, variants
+    from test_compiled import CRASH, NOISE, load, remus_variants, thruster_variants, variants
     from auvform_mj.config import scenario
     from auvform_mj.sim.simulate import simulate, simulate_many
     out = {}
@@ -478,16 +518,20 @@ BIT_EXACT = textwrap.dedent("""
              "crash": scenario.load(CRASH),
              "thrusters": load("paper_case1_thrusters", 1.0),
              "link": load("paper_case1_link", 3.0),
-             "thrusters_full": scenario.load("paper_case1_thrusters")}
+             "thrusters_full": scenario.load("paper_case1_thrusters"),
+             "los": load("paper_case1", 1.0, **{"controller.kind": "los"}),
+             "los_thrusters": load("paper_case1_thrusters", 1.0, **{"controller.kind": "los"}),
+             "remus_current": scenario.load("remus_current", {"scenario.duration": 20.0})}
     for name, scn in cases.items():
         a, b = simulate(scn, engine="compiled"), simulate(scn, engine="python")
         out[name] = [k for k in a.series if not np.array_equal(a.series[k], b.series[k])]
     scns = variants(0.6)
     for i, (a, b) in enumerate(zip(simulate_many(scns, engine="compiled"), simulate_many(scns, engine="python"))):
         out[f"batch{i}"] = [k for k in a.series if not np.array_equal(a.series[k], b.series[k])]
-    scns = thruster_variants(0.6)
-    for i, (a, b) in enumerate(zip(simulate_many(scns, engine="compiled"), simulate_many(scns, engine="python"))):
-        out[f"thrusters{i}"] = [k for k in a.series if not np.array_equal(a.series[k], b.series[k], equal_nan=True)]
+    for name, scns in (("thrusters", thruster_variants(0.6)), ("remus", remus_variants(1.0))):
+        pairs = zip(simulate_many(scns, engine="compiled"), simulate_many(scns, engine="python"))
+        for i, (a, b) in enumerate(pairs):
+            out[f"{name}{i}"] = [k for k in a.series if not np.array_equal(a.series[k], b.series[k], equal_nan=True)]
     print(json.dumps(out))
 """)
 
@@ -500,7 +544,9 @@ def test_bit_identical_without_numpy_simd(tmp_path):
 
     The full 100 s of paper_case1_thrusters is here: with SIMD on, NumPy's ulps in exp and pow
     grow to ~2e-4 m over that run (the saturated allocation switches bounds, the law chatters),
-    so 1e-9 m holds only over the short runs above; with SIMD off the two loops agree to the bit."""
+    so 1e-9 m holds only over the short runs above; with SIMD off the two loops agree to the bit.
+    remus_current runs its first 20 s here (the fins' matrix, the rudder and propeller saturating, the
+    formation closing; the full 60 s agree to the bit too, measured, at 4x the NumPy loop's time)."""
     from numpy._core import _multiarray_umath as mu
 
     off = [f for f in mu.__cpu_dispatch__ if mu.__cpu_features__.get(f)]
@@ -522,10 +568,12 @@ def test_bit_identical_without_numpy_simd(tmp_path):
 
 def test_the_shipped_scenarios_default_to_the_compiled_loop():
     from auvform_mj.laws import registry
+    from auvform_mj.sim.simulate import build
 
-    for name in ("paper_case1", "five_circle"):
+    for name in ("paper_case1", "five_circle", "remus_current"):
         scn = scenario.load(name)
         ctl = registry.get("controller", scn.controller.kind).build(scn.controller.params)
         obs = registry.get("observer", scn.observer.kind).build(scn.observer.params)
-        assert compiled.select(ctl, obs, "auto") is not None, name
+        assert compiled.unsupported(ctl, obs, build(scn)) is None, name
+        assert compiled.select(ctl, obs, "auto", build(scn)) is not None, name
     assert copy.deepcopy(FAULTS) == FAULTS  # the shared fault list stays as written

@@ -88,8 +88,18 @@ def unsupported(controller, observer, setup=None) -> str | None:
         return "a [communication] link with content = 'state' is not compiled yet"
     if setup is not None and (setup.frame != "earth" or setup.heading != "given"):
         return "formation.frame = 'leader' and leader_path.heading = 'course' are not compiled yet"
-    if setup is not None and setup.actuators is not None and setup.actuators.has_fins:
-        return "fin actuation (the allocation matrix at the sensed flow) is not compiled yet"
+    return None
+
+
+def _fin_blas(setup) -> str | None:
+    """``None`` unless ``setup`` has fins and NumPy's OpenBLAS (whose SVD and products the fins'
+    allocation calls by address, :mod:`.actuate`) cannot be found."""
+    if setup is None or setup.actuators is None or not setup.actuators.has_fins:
+        return None
+    from auvform_mj.sim.compiled import actuate
+
+    if actuate.blas_addresses()[0] == 0:
+        return "fin actuation calls NumPy's scipy-openblas (64-bit) LAPACK, which this NumPy is not built with"
     return None
 
 
@@ -122,7 +132,7 @@ def select(controller, observer, engine: str | None = "auto", setup=None):
         raise ValueError(f"engine {engine!r}: expected one of {', '.join(ENGINES)}")
     if engine == "python":
         return None
-    why = unsupported(controller, observer, setup) or _toolchain()
+    why = unsupported(controller, observer, setup) or _toolchain() or _fin_blas(setup)
     if why is not None:
         if engine == "compiled":
             raise ValueError(f"engine 'compiled': {why}")

@@ -370,3 +370,250 @@ def scratch(K: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``(ws, v, li)``: the matrices and rows ``(2K + 7, max(K, 3))``, vectors ``(8, K)`` and
     integers ``(K + 5,)`` the kernels above share."""
     return np.zeros((2 * K + 7, max(K, 3))), np.zeros((8, K)), np.zeros(K + 5, dtype=np.int64)
+
+
+# ------------------------------------------------------------------ fins: the allocation matrix at the flow
+# A fin's column of B is c U |U| times its axis, U the chord inflow at the sensed velocity, so B, the axis
+# weights, A^+ and the Gram matrix are computed again at every control step, as the reference does. Three of
+# its NumPy operations end in OpenBLAS: np.linalg.pinv's SVD (LAPACK's dgesdd, jobz = "S"), its product
+# vt^T (s^-1 u^T) (cblas_dgemm, the call NumPy's matmul makes) and the weights' |B| @ r (cblas_dgemv, the
+# call NumPy's matmul makes for a matrix times a vector). OpenBLAS's kernels fuse multiply-adds in their
+# own order (measured on AVX-512: the 2-term dot products of both are fma chains, one of them backwards),
+# so these are called by address, with the arguments NumPy passes, and give NumPy's bits. Where NumPy's
+# LAPACK is not the scipy-openblas 64-bit one, fins stay in the NumPy loop (compiled.unsupported).
+CBLAS_ROW, CBLAS_COL, CBLAS_NOTRANS, CBLAS_TRANS = 101, 102, 111, 112
+
+
+def blas_addresses() -> tuple[int, int, int]:
+    """Addresses of ``dgesdd``, ``cblas_dgemm`` and ``cblas_dgemv`` in the OpenBLAS (64-bit integers)
+    NumPy's ``linalg`` and ``matmul`` call; ``(0, 0, 0)`` where they cannot be found."""
+    import ctypes
+    from pathlib import Path
+
+    if gesv_address() == 0:  # not the scipy-openblas 64-bit build
+        return 0, 0, 0
+    libs = Path(np.__file__).resolve().parent.parent / "numpy.libs"
+    for path in sorted(libs.glob("libscipy_openblas64_*")):
+        try:
+            lib = ctypes.CDLL(str(path))
+            fns = (lib.scipy_dgesdd_64_, lib.scipy_cblas_dgemm64_, lib.scipy_cblas_dgemv64_)
+        except (OSError, AttributeError):
+            continue
+        return tuple(int(ctypes.cast(f, ctypes.c_void_p).value or 0) for f in fns)  # type: ignore[return-value]
+    return 0, 0, 0
+
+
+def gesdd_lwork(gesdd: int, K: int) -> int:
+    """The optimal workspace of ``dgesdd`` (jobz = "S") for a ``3 x K`` matrix, by its own query,
+    as NumPy's ``svd`` asks for it before each call."""
+    import ctypes
+
+    fn = ctypes.CFUNCTYPE(None, *([ctypes.c_void_p] * 14))(gesdd)
+    m, n, J = 3, K, min(3, K)
+    i64 = ctypes.c_int64
+    jobz = ctypes.c_char(b"S")
+    a, s = (ctypes.c_double * (m * n))(), (ctypes.c_double * J)()
+    u, vt = (ctypes.c_double * (m * J))(), (ctypes.c_double * (J * n))()
+    work, iwork = ctypes.c_double(0.0), (i64 * (8 * J))()
+    ms, ns, lda, ldu, ldvt, lwork, info = i64(m), i64(n), i64(m), i64(m), i64(J), i64(-1), i64(0)
+    r = ctypes.byref
+    fn(r(jobz), r(ms), r(ns), a, r(lda), s, u, r(ldu), vt, r(ldvt), r(work), r(lwork), iwork, r(info))
+    return max(1, int(work.value))
+
+
+@intrinsic
+def _ccall(typingctx, fn, args):
+    """``fn(*args)``: the C function at address ``fn`` returning nothing; integers as they are typed
+    (pointers as int64), floats as doubles."""
+    if not isinstance(fn, types.Integer) or not isinstance(args, types.BaseTuple):
+        return None
+    for a in args:
+        if not isinstance(a, (types.Integer, types.Float)):
+            return None
+    sig = types.void(fn, args)
+
+    def codegen(context, builder, signature, values):
+        tys = [context.get_value_type(a) for a in args]
+        f = builder.inttoptr(values[0], ir.FunctionType(ir.VoidType(), tys).as_pointer())
+        builder.call(f, [builder.extract_value(values[1], q) for q in range(len(args))])
+        return context.get_dummy_value()
+
+    return sig, codegen
+
+
+@jit
+def pinv(A, out, sv, li, gesdd, gemm):
+    """``np.linalg.pinv(A, rcond=1e-12)`` of one ``(3, K)`` matrix into ``out`` ``(K, 3)``: the SVD by
+    ``dgesdd`` (on a column-major copy, as NumPy's ``svd`` makes), the small singular values dropped,
+    then ``vt^T @ (s^-1 u^T)`` by ``cblas_dgemm``. ``sv``: :func:`fin_scratch`'s float rows; ``li``: its
+    int64 ``(8 + 8 J,)``."""
+    K = A.shape[1]
+    J = min(3, K)
+    a, s, u, vt, su, work = sv[0], sv[1], sv[2], sv[3], sv[4], sv[5]
+    for k in range(K):
+        for r in range(3):
+            a[k * 3 + r] = A[r, k]
+    li[0], li[1], li[2], li[3], li[4], li[5], li[6] = 3, K, 3, 3, J, work.shape[0], 0
+    li[7] = 83  # "S"
+    q = li.ctypes.data
+    args = (q + 56, q, q + 8, a.ctypes.data, q + 16, s.ctypes.data, u.ctypes.data, q + 24, vt.ctypes.data)
+    _ccall(gesdd, args + (q + 32, work.ctypes.data, q + 40, q + 64, q + 48))
+    if li[6] != 0:  # did not converge: NumPy raises (LinAlgError); NaN here ends the run at the guard
+        for k in range(K):
+            for r in range(3):
+                out[k, r] = math.nan
+        return
+    smax = s[0]  # np.amax: nan if any is
+    for j in range(1, J):
+        if s[j] != s[j] or s[j] > smax:
+            smax = s[j]
+    cutoff = 1e-12 * smax
+    for j in range(J):
+        s[j] = 1.0 / s[j] if s[j] > cutoff else 0.0
+        for r in range(3):
+            su[j * 3 + r] = s[j] * u[j * 3 + r]  # u is column-major: u[r, j] at j * 3 + r
+    # vt (J, K) column-major is vt^T (K, J) row-major: NumPy's matmul of transpose(vt) passes it Trans, lda K
+    # (a C-ordered vt), so here vt^T row-major is vt C-ordered transposed; vt C-ordered = this array as (K, J)
+    # row-major transposed, hence: rows of vt^T are the columns of the Fortran vt.
+    for j in range(J):
+        for k in range(K):
+            sv[6][j * K + k] = vt[k * J + j]  # the C-ordered vt (J, K) NumPy holds
+    _ccall(
+        gemm,
+        (
+            np.int32(CBLAS_ROW),
+            np.int32(CBLAS_TRANS),
+            np.int32(CBLAS_NOTRANS),
+            np.int64(K),
+            np.int64(3),
+            np.int64(J),
+            1.0,
+            sv[6].ctypes.data,
+            np.int64(K),
+            su.ctypes.data,
+            np.int64(3),
+            0.0,
+            out.ctypes.data,
+            np.int64(3),
+        ),
+    )
+
+
+def fin_scratch(K: int, lwork: int) -> tuple[np.ndarray, np.ndarray]:
+    """``(sv, li)`` of :func:`pinv`: float rows ``(7, max(3K, lwork))`` and int64 ``(8 + 8 min(3, K),)``."""
+    return np.zeros((7, max(3 * K, lwork, 9))), np.zeros(8 + 8 * min(3, K), dtype=np.int64)
+
+
+@jit
+def fin_weights(B, lo, hi, prio, w, sv, gemv):
+    """:func:`auvform_mj.core.actuation.weights` of one vehicle's ``B`` ``(3, K)`` into ``w`` (3,): the reach
+    ``|B| @ max(|lo|, |hi|)`` by ``cblas_dgemv`` (NumPy's matmul of a matrix and a column: column-major,
+    transposed, ``lda = K``), then ``priority / reach`` (0 where the axis reaches nothing)."""
+    K = B.shape[1]
+    absb, rmax, reach = sv[0], sv[1], sv[2]
+    for k in range(K):
+        rmax[k] = max(abs(lo[k]), abs(hi[k]))
+        for a in range(3):
+            absb[a * K + k] = abs(B[a, k])
+    _ccall(
+        gemv,
+        (
+            np.int32(CBLAS_COL),
+            np.int32(CBLAS_TRANS),
+            np.int64(K),
+            np.int64(3),
+            1.0,
+            absb.ctypes.data,
+            np.int64(K),
+            rmax.ctypes.data,
+            np.int64(1),
+            0.0,
+            reach.ctypes.data,
+            np.int64(1),
+        ),
+    )
+    for a in range(3):
+        w[a] = prio[a] / reach[a] if reach[a] > 0 else 0.0
+
+
+@jit
+def gram_matrix(A, H, eps):
+    """:func:`auvform_mj.core.actuation.gram_matrix` of one ``(3, K)`` ``A`` into ``H`` ``(K, K)``: the
+    einsum summed over the strided axis in order; the trace as NumPy's sum reduces it (the first term,
+    plus the rest summed from zero)."""
+    K = A.shape[1]
+    for k in range(K):
+        for m in range(K):
+            if K == 1:  # then the summed axis is contiguous: SIMD lanes (lanes(), three terms)
+                acc = (A[0, k] * A[0, m] + A[2, k] * A[2, m]) + A[1, k] * A[1, m]
+            else:
+                acc = A[0, k] * A[0, m]
+                for r in range(1, 3):
+                    acc += A[r, k] * A[r, m]
+            H[k, m] = acc
+    rest = 0.0
+    for k in range(1, K):
+        rest += H[k, k]
+    scale = (H[0, 0] + rest if K > 1 else H[0, 0]) / K
+    e = eps * (scale if scale > 0 else 1.0)
+    for k in range(K):
+        for m in range(K):
+            H[k, m] = H[k, m] + e * (1.0 if k == m else 0.0)
+
+
+# Rows of the fin tuple ``fins`` (CompiledLoop.fins): the bank's fin arrays, the matrix at the flow, scratch.
+FN_POS, FN_FIN, FN_LIFT, FN_PRIO, FN_B, FN_A, FN_SV, FN_LI, FN_ADDR = range(9)
+REGULARISATION = 1e-9  # auvform_mj.core.actuation.REGULARISATION
+
+
+@jit
+def fin_allocation_matrix(i, nu0, nu1, nu2, geo, lo, hi, fins, pinv_out, gram_out, w_out):
+    """The fins' part of :meth:`ThrusterStage.allocate` for vehicle ``i`` at the sensed body velocity
+    ``nu``: ``B`` at the chord inflow (:meth:`ActuatorBank.flow`, :meth:`ActuatorBank.matrix`) into
+    ``fins[FN_B][i]``, its weights, and ``A^+`` and ``H`` of ``A = diag(w) B diag(r)``
+    (:func:`auvform_mj.core.actuation.allocate` with neither given), into ``pinv_out``, ``gram_out``, ``w_out``."""
+    K = lo.shape[1]
+    pos, fin, lift, B, A = fins[FN_POS], fins[FN_FIN], fins[FN_LIFT], fins[FN_B][i], fins[FN_A]
+    addr = fins[FN_ADDR]
+    for k in range(K):
+        vx = nu0 - pos[i, k, 1] * nu2
+        vy = nu1 + pos[i, k, 0] * nu2
+        U = geo[i, 1, k] * vx - geo[i, 0, k] * vy
+        g = lift[i, k] * U * abs(U) if fin[i, k] != 0.0 else 1.0
+        for a in range(3):
+            B[a, k] = geo[i, a, k] * g
+    fin_weights(B, lo[i], hi[i], fins[FN_PRIO][i], w_out, fins[FN_SV], addr[2])
+    for k in range(K):
+        r = max(abs(lo[i, k]), abs(hi[i, k]))
+        rs = r if r > 0 else 1.0
+        for a in range(3):
+            A[a, k] = w_out[a] * B[a, k] * rs
+    pinv(A, pinv_out, fins[FN_SV], fins[FN_LI], addr[0], addr[1])
+    gram_matrix(A, gram_out, REGULARISATION)
+
+
+@jit
+def deliver_fins(i, afl, geo, lag, dz, st, p, out, fins, nr0, nr1, nr2):
+    """:meth:`ThrusterStage.deliver` for vehicle ``i`` with fins: the true actuators one physics step on;
+    a fin's force is its lift at the flow relative to the water ``nu_r`` (:meth:`ActuatorBank.force`),
+    ``c (U |U| delta - |U| w)``; their body wrench into ``out`` (3,)."""
+    K = st.shape[2]
+    pos, fin, lift = fins[FN_POS], fins[FN_FIN], fins[FN_LIFT]
+    dz_on = afl[AF_DEAD_ZONE] != 0
+    for k in range(K):
+        s = lag_step(
+            st[A_STATE, i, k], st[A_CMD, i, k], lag[L_TRUE_GAIN, i, k], lag[L_TRUE_STEP, i, k], dz[i, k], dz_on
+        )
+        st[A_STATE, i, k] = s
+        if fin[i, k] != 0.0:
+            vx = nr0 - pos[i, k, 1] * nr2
+            vy = nr1 + pos[i, k, 0] * nr2
+            dx, dy = geo[i, 0, k], geo[i, 1, k]
+            U, w = dy * vx - dx * vy, dx * vx + dy * vy
+            st[A_FORCE, i, k] = lift[i, k] * (U * abs(U) * s - abs(U) * w)
+        else:
+            st[A_FORCE, i, k] = s
+    for a in range(3):
+        for k in range(K):
+            p[k] = geo[i, a, k] * st[A_FORCE, i, k]
+        out[a] = lanes(p, K)

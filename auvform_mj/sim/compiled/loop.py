@@ -45,6 +45,7 @@ class CompiledLoop(reference.Loop):
         T = self.rec.t.shape[0]
         self.rec_all = np.zeros((max(1, len(keys)), T, n, 3))
         self.act = self._actuation(n, T)
+        self.fins = self._fins(n)
         blocks = {k: self.rec_all[i] for i, k in enumerate(keys)}
         blocks["tau_achievable"] = self.act[steps.X_REC_ACH]
         self.lnk = self._link_arrays(n, T)
@@ -170,17 +171,12 @@ class CompiledLoop(reference.Loop):
             pinv, gram, w, pad, ideal = np.zeros((n, 0, 3)), np.zeros((n, 0, 0)), np.zeros((n, 3)), None, None
         else:
             bank = thr.bank
-            assert not bank.has_fins and thr.pinv is not None and thr.gram is not None  # compiled.unsupported
-            geo, lo, hi, dz, pinv, gram, w, pad = (
-                bank.geometry,
-                bank.lo,
-                bank.hi,
-                thr.dead_zone,
-                thr.pinv,
-                thr.gram,
-                thr.w,
-                thr.pad,
-            )
+            if bank.has_fins:  # B at the flow: w, A^+ and H written at each control step (.actuate, fins)
+                pinv, gram, w = np.zeros((n, K, 3)), np.zeros((n, K, K)), np.zeros((n, 3))
+            else:
+                assert thr.pinv is not None and thr.gram is not None
+                pinv, gram, w = thr.pinv, thr.gram, thr.w
+            geo, lo, hi, dz, pad = bank.geometry, bank.lo, bank.hi, thr.dead_zone, thr.pad
             lag = np.stack([*thr.true_lag, *thr.model_lag])
             fl[actuate.AF_DEAD_ZONE] = dz is not None
             ideal = thr.ideal
@@ -212,6 +208,28 @@ class CompiledLoop(reference.Loop):
             np.zeros((T, n, 3)),
             li,
             actuate.gesv_address() if thr is not None else 0,
+        )
+
+    def _fins(self, n: int) -> tuple | None:
+        """The tuple ``fins`` of :func:`~.steps.run_steps` (rows ``actuate.FN_*``), ``None`` without fins."""
+        thr = self.thrusters
+        if thr is None or not thr.bank.has_fins:
+            return None
+        bank, K = thr.bank, thr.bank.width
+        addr = actuate.blas_addresses()
+        assert addr[0] != 0, "compiled.unsupported sends fins without NumPy's OpenBLAS to the NumPy loop"
+        sv, li = actuate.fin_scratch(K, actuate.gesdd_lwork(addr[0], K))
+        f64 = lambda a: np.ascontiguousarray(a, dtype=np.float64)  # noqa: E731
+        return (
+            f64(bank.position),
+            f64(bank.fin),
+            f64(bank.lift),
+            f64(thr.priority),  # the sway weight 0 under an underactuated law
+            np.zeros((n, 3, K)),
+            np.zeros((3, K)),
+            sv,
+            li,
+            np.array(addr, dtype=np.int64),
         )
 
     def _link_arrays(self, n: int, T: int) -> tuple:
@@ -345,6 +363,7 @@ class CompiledLoop(reference.Loop):
             # None where a stage is off: numba then compiles a kernel without it (half the compile time)
             self.act if self.act[steps.X_FL][actuate.AF_ON] or self.act[steps.X_FL][actuate.AF_ACHIEVABLE] else None,
             self.lnk if self.lnk[steps.K_FL][steps.LK_ON] else None,
+            self.fins,
         )
 
     def _emit(self, t: float, sinks: Sequence[Sequence[Sink]]) -> None:

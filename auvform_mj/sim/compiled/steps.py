@@ -23,7 +23,19 @@ import math
 
 from auvform_mj.sim import plant
 from auvform_mj.sim.compiled._numba import entry, jit
-from auvform_mj.sim.compiled.actuate import A_CMD, A_FORCE, A_STATE, AF_ACHIEVABLE, AF_HINT, AF_ON, allocate, deliver
+from auvform_mj.sim.compiled.actuate import (
+    A_CMD,
+    A_FORCE,
+    A_STATE,
+    AF_ACHIEVABLE,
+    AF_HINT,
+    AF_ON,
+    FN_B,
+    allocate,
+    deliver,
+    deliver_fins,
+    fin_allocation_matrix,
+)
 from auvform_mj.sim.compiled.kernels import (
     accel_free_observer,
     body_acceleration,
@@ -311,6 +323,7 @@ def control_step(
     lim,
     act,
     lnk,
+    fins,
 ):
     """Sense, reference, errors, drift, observe and control at physics step ``k`` (:meth:`Loop.control_step`),
     then the thrusters' allocation and ``tau_achievable`` (:meth:`ThrusterStage.allocate`)."""
@@ -478,11 +491,18 @@ def control_step(
         if afl[AF_ON]:
             for c in range(3):
                 vec[0, c] = 0.0 if ideal[i] else ctl[C_TAU_CMD, i, c]
+            B = act[X_GEO]
+            if fins is not None:  # (None: no fins; numba then compiles none of this)
+                # the controller does not know the current: the flow is the sensed body velocity
+                fin_allocation_matrix(
+                    i, nu0, nu1, nu2, B, act[X_LO], act[X_HI], fins, act[X_PINV][i], act[X_GRAM][i], act[X_W][i]
+                )
+                B = fins[FN_B]
             allocate(
                 i,
                 vec[0],
                 afl,
-                act[X_GEO],
+                B,
                 act[X_LO],
                 act[X_HI],
                 act[X_LAG],
@@ -736,6 +756,7 @@ def run_steps(
     clear,
     act,
     lnk,
+    fins,
 ):
     """Physics steps ``k0 <= k < k1``; returns ``(status, k)`` (module docstring).
 
@@ -788,6 +809,7 @@ def run_steps(
                     lim,
                     act,
                     lnk,
+                    fins,
                 )
             # actuate (eq. 12 and the limits), disturb, hydrodynamic forces, guard
             while ist[I_ENTRY] < f_steps.shape[0] and f_steps[ist[I_ENTRY]] <= k:
@@ -805,7 +827,14 @@ def run_steps(
                     on = afl[AF_ON] != 0 and not ideal[i]
                     if afl[AF_ON]:
                         p6 = act[X_WS][2 * act[X_LO].shape[1] + 6]
-                        deliver(i, afl, act[X_GEO], act[X_LAG], act[X_DZ], act[X_ST], p6, thr)
+                        if fins is None:
+                            deliver(i, afl, act[X_GEO], act[X_LAG], act[X_DZ], act[X_ST], p6, thr)
+                        else:  # the fins see the flow relative to the water: nu - R^T current
+                            w0, w1, w2 = rotate_t(cs, sn, current[i, 0], current[i, 1], current[i, 2])
+                            nr0, nr1, nr2 = nu[i, 0] - w0, nu[i, 1] - w1, nu[i, 2] - w2
+                            deliver_fins(
+                                i, afl, act[X_GEO], act[X_LAG], act[X_DZ], act[X_ST], p6, thr, fins, nr0, nr1, nr2
+                            )
                 for c in range(3):
                     tau[i, c] = clip(
                         f_eff[e, i, c] * (thr[c] if on else ctl[C_TAU_CMD, i, c]) + f_bias[e, i, c],
