@@ -8,16 +8,21 @@ environment variable ``AUVFORM_ENGINE=python``) always takes the NumPy loop;
 ``engine="compiled"`` refuses to fall back.
 
 What is compiled (each a transcription of its NumPy reference, which stays
-the documented one; offsets in the leader's frame, a course heading, fins, a
-``[communication]`` link with ``content = "state"`` and the ``los`` law run in NumPy):
+the documented one; offsets in the leader's frame, a course heading and a
+``[communication]`` link with ``content = "state"`` run in NumPy):
 the paper's observer, the acceleration-free one and ``none``; the paper's
-controller and the ``pd``, ``smc`` and ``ntsm`` baselines; the leader path and
+controller, the ``pd``, ``smc`` and ``ntsm`` baselines and the line-of-sight
+law ``los`` (its wrench ``(X, 0, N)`` itself); the leader path and
 the APF offsets (with follower repulsion); sensor noise (drawn by NumPy from
 each formation's generator, in the same order) and the velocity
 sample-and-hold; the fault timeline and thrust limits; thrusters (:mod:`.actuate`: the
 allocation at each control step, exact or the box-constrained least squares,
 with LAPACK's own ``dgesv`` called by address; the actuators' lag, rate limit
-and dead zone; eq. (12) on their wrench) and ``observer.input = "achievable"``;
+and dead zone; eq. (12) on their wrench), fins (the allocation matrix at the
+sensed flow at each control step, its weights, ``A^+`` and Gram matrix, with
+NumPy's ``pinv`` through OpenBLAS's own ``dgesdd`` and ``cblas_dgemm`` and the
+weights' product through its ``cblas_dgemv``, all by address; the fins' lift in
+the flow relative to the water) and ``observer.input = "achievable"``;
 a ``[communication]`` link with ``content = "reference"`` (its messages depend
 on the path and the link's own draws only, so the driver steps the NumPy link
 stage itself ahead of each kernel call, and the kernel applies its estimates
@@ -41,7 +46,8 @@ reference can carry the ulps up to ~1e-7 m/s^2 in ``d_hat`` and ``u``.
 Thruster runs amplify an ulp more than the ideal ones (a saturated
 allocation switches bounds): over paper_case1_thrusters' 100 s NumPy's SIMD
 ulps grow to ~2e-4 m, so there the two loops agree to 1e-9 m over short runs
-and to the bit, over the whole run, with SIMD off.
+and to the bit, over the whole run, with SIMD off. remus_current (fins, ``los``)
+agrees to the bit over its 60 s with SIMD off and to 9e-16 m with it on.
 
 Modules: :mod:`.kernels` (scalar math), :mod:`.steps` (the step loop), :mod:`.actuate` (thrusters),
 :mod:`.pack` (a setup as arrays), :mod:`.loop` (the Python driver),

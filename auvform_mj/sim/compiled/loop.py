@@ -45,7 +45,6 @@ class CompiledLoop(reference.Loop):
         T = self.rec.t.shape[0]
         self.rec_all = np.zeros((max(1, len(keys)), T, n, 3))
         self.act = self._actuation(n, T)
-        self.fins = self._fins(n)
         blocks = {k: self.rec_all[i] for i, k in enumerate(keys)}
         blocks["tau_achievable"] = self.act[steps.X_REC_ACH]
         self.lnk = self._link_arrays(n, T)
@@ -208,10 +207,11 @@ class CompiledLoop(reference.Loop):
             np.zeros((T, n, 3)),
             li,
             actuate.gesv_address() if thr is not None else 0,
+            self._fins(n),
         )
 
     def _fins(self, n: int) -> tuple | None:
-        """The tuple ``fins`` of :func:`~.steps.run_steps` (rows ``actuate.FN_*``), ``None`` without fins."""
+        """The fins' tuple, ``act[steps.X_FINS]`` (rows ``actuate.FN_*``), ``None`` without fins."""
         thr = self.thrusters
         if thr is None or not thr.bank.has_fins:
             return None
@@ -363,7 +363,6 @@ class CompiledLoop(reference.Loop):
             # None where a stage is off: numba then compiles a kernel without it (half the compile time)
             self.act if self.act[steps.X_FL][actuate.AF_ON] or self.act[steps.X_FL][actuate.AF_ACHIEVABLE] else None,
             self.lnk if self.lnk[steps.K_FL][steps.LK_ON] else None,
-            self.fins,
         )
 
     def _emit(self, t: float, sinks: Sequence[Sequence[Sink]]) -> None:

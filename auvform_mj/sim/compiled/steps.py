@@ -168,7 +168,8 @@ I_ENTRY, I_NOISE, I_COUNT, I_OBS_STARTED, I_HELD, I_ANY_ENDED, I_HULL_OPEN = ran
     X_REC_ACH,
     X_LI,
     X_GESV,
-) = range(21)
+    X_FINS,
+) = range(22)
 # The link tuple ``lnk`` (CompiledLoop.lnk): the [communication] stage run ahead by the driver, per control
 # step of the call: the followers' leader estimates, each vehicle's message age and its lost messages.
 K_FL, K_EST, K_AGE, K_LOST, K_FOL, K_LEADER, K_ACC, K_REC = range(8)
@@ -292,6 +293,32 @@ def apf_flow(delta, fa, fb, fc, rep, d1, d2, H, rex):
 
 
 @jit
+def allocation_matrix(i, nu0, nu1, nu2, act, fins):
+    """The allocation matrix of vehicle ``i``'s thrusters: their constant geometry, or with fins ``B`` at the
+    sensed body velocity ``nu`` (the controller does not know the current), its weights, ``A^+`` and ``H``
+    written for :func:`~.actuate.allocate` (:func:`~.actuate.fin_allocation_matrix`). ``fins`` ``None``:
+    numba compiles none of the fin code."""
+    if fins is None:
+        return act[X_GEO]
+    fin_allocation_matrix(
+        i, nu0, nu1, nu2, act[X_GEO], act[X_LO], act[X_HI], fins, act[X_PINV][i], act[X_GRAM][i], act[X_W][i]
+    )
+    return fins[FN_B]
+
+
+@jit
+def deliver_any(i, cs, sn, nu, current, act, fins, p, out):
+    """:func:`~.actuate.deliver`, or with fins :func:`~.actuate.deliver_fins` at the flow relative to the
+    water, ``nu - R(psi)^T current`` (``cs``, ``sn``: the true heading's cos and sin)."""
+    afl, geo, lag, dz, st = act[X_FL], act[X_GEO], act[X_LAG], act[X_DZ], act[X_ST]
+    if fins is None:
+        deliver(i, afl, geo, lag, dz, st, p, out)
+        return
+    w0, w1, w2 = rotate_t(cs, sn, current[i, 0], current[i, 1], current[i, 2])
+    deliver_fins(i, afl, geo, lag, dz, st, p, out, fins, nu[i, 0] - w0, nu[i, 1] - w1, nu[i, 2] - w2)
+
+
+@jit
 def control_step(
     k,
     t,
@@ -323,7 +350,6 @@ def control_step(
     lim,
     act,
     lnk,
-    fins,
 ):
     """Sense, reference, errors, drift, observe and control at physics step ``k`` (:meth:`Loop.control_step`),
     then the thrusters' allocation and ``tau_achievable`` (:meth:`ThrusterStage.allocate`)."""
@@ -491,18 +517,11 @@ def control_step(
         if afl[AF_ON]:
             for c in range(3):
                 vec[0, c] = 0.0 if ideal[i] else ctl[C_TAU_CMD, i, c]
-            B = act[X_GEO]
-            if fins is not None:  # (None: no fins; numba then compiles none of this)
-                # the controller does not know the current: the flow is the sensed body velocity
-                fin_allocation_matrix(
-                    i, nu0, nu1, nu2, B, act[X_LO], act[X_HI], fins, act[X_PINV][i], act[X_GRAM][i], act[X_W][i]
-                )
-                B = fins[FN_B]
             allocate(
                 i,
                 vec[0],
                 afl,
-                B,
+                allocation_matrix(i, nu0, nu1, nu2, act, act[X_FINS]),
                 act[X_LO],
                 act[X_HI],
                 act[X_LAG],
@@ -756,7 +775,6 @@ def run_steps(
     clear,
     act,
     lnk,
-    fins,
 ):
     """Physics steps ``k0 <= k < k1``; returns ``(status, k)`` (module docstring).
 
@@ -809,7 +827,6 @@ def run_steps(
                     lim,
                     act,
                     lnk,
-                    fins,
                 )
             # actuate (eq. 12 and the limits), disturb, hydrodynamic forces, guard
             while ist[I_ENTRY] < f_steps.shape[0] and f_steps[ist[I_ENTRY]] <= k:
@@ -827,14 +844,7 @@ def run_steps(
                     on = afl[AF_ON] != 0 and not ideal[i]
                     if afl[AF_ON]:
                         p6 = act[X_WS][2 * act[X_LO].shape[1] + 6]
-                        if fins is None:
-                            deliver(i, afl, act[X_GEO], act[X_LAG], act[X_DZ], act[X_ST], p6, thr)
-                        else:  # the fins see the flow relative to the water: nu - R^T current
-                            w0, w1, w2 = rotate_t(cs, sn, current[i, 0], current[i, 1], current[i, 2])
-                            nr0, nr1, nr2 = nu[i, 0] - w0, nu[i, 1] - w1, nu[i, 2] - w2
-                            deliver_fins(
-                                i, afl, act[X_GEO], act[X_LAG], act[X_DZ], act[X_ST], p6, thr, fins, nr0, nr1, nr2
-                            )
+                        deliver_any(i, cs, sn, nu, current, act, act[X_FINS], p6, thr)
                 for c in range(3):
                     tau[i, c] = clip(
                         f_eff[e, i, c] * (thr[c] if on else ctl[C_TAU_CMD, i, c]) + f_bias[e, i, c],
