@@ -237,8 +237,9 @@ def test_thruster_sinks_see_the_actuation_series():
 # remus_current: a propeller and a rudder (B at the sensed flow: NumPy's pinv, its SVD and products called
 # by address in the compiled loop) flown by the built-in "los" law through a current. With SIMD on, NumPy's
 # own atan2, sin and cos differ from the C library's by an ulp now and then, and the saturating rudder and
-# propeller carry it: measured over 1 s, positions agree to ~1e-15 m, so the module's 1e-9 m holds with a
-# margin; with SIMD off the two agree to the bit over 20 s (test_bit_identical_without_numpy_simd).
+# propeller carry it: measured over the full 60 s, positions agree to 9e-16 m and the wrench to 5e-12 N, so
+# the module's tolerances hold with a margin of 1e3 or more; with SIMD off the two agree to the bit
+# (test_bit_identical_without_numpy_simd: 20 s of it).
 def remus_variants(duration: float = 0.6) -> list:
     """remus_current formations that differ in an observer gain, the current and the actuators' lag (not in
     a los gain: the NumPy law takes its gains as scalars, a per-vehicle column broadcasts wrongly there)."""
@@ -263,6 +264,20 @@ def test_fins_and_the_los_law_match_the_numpy_loop():
 
 def test_batched_fin_runs_match_and_equal_single_compiled_runs():
     assert_batch_is_numpys_and_each_formation_alone(remus_variants())
+
+
+def test_fins_without_numpys_openblas_run_in_numpy(monkeypatch):
+    """The fins' allocation calls NumPy's own OpenBLAS by address; where it is not there, the NumPy loop."""
+    from auvform_mj.sim.compiled import actuate
+    from auvform_mj.sim.simulate import build, default_laws
+
+    setup = build(load("remus_current", 0.01))
+    laws = default_laws(setup)
+    assert compiled.select(*laws, "compiled", setup) is not None
+    monkeypatch.setattr(actuate, "blas_addresses", lambda: (0, 0, 0))
+    assert compiled.select(*laws, "auto", setup) is None
+    with pytest.raises(ValueError, match="engine 'compiled': fin actuation calls NumPy's scipy-openblas"):
+        compiled.select(*laws, "compiled", setup)
 
 
 @pytest.mark.parametrize("case", ["paper_case1", "paper_case1_thrusters"])
@@ -546,7 +561,7 @@ def test_bit_identical_without_numpy_simd(tmp_path):
     grow to ~2e-4 m over that run (the saturated allocation switches bounds, the law chatters),
     so 1e-9 m holds only over the short runs above; with SIMD off the two loops agree to the bit.
     remus_current runs its first 20 s here (the fins' matrix, the rudder and propeller saturating, the
-    formation closing; the full 60 s agree to the bit too, measured, at 4x the NumPy loop's time)."""
+    formation closing); its full 60 s agree to the bit too (measured), at ~25 s more of the NumPy loop."""
     from numpy._core import _multiarray_umath as mu
 
     off = [f for f in mu.__cpu_dispatch__ if mu.__cpu_features__.get(f)]

@@ -25,6 +25,7 @@ its warm start.
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -380,13 +381,14 @@ def scratch(K: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 # call NumPy's matmul makes for a matrix times a vector). OpenBLAS's kernels fuse multiply-adds in their
 # own order (measured on AVX-512: the 2-term dot products of both are fma chains, one of them backwards),
 # so these are called by address, with the arguments NumPy passes, and give NumPy's bits. Where NumPy's
-# LAPACK is not the scipy-openblas 64-bit one, fins stay in the NumPy loop (compiled.unsupported).
+# LAPACK is not the scipy-openblas 64-bit one, fins stay in the NumPy loop (compiled.select).
 CBLAS_ROW, CBLAS_COL, CBLAS_NOTRANS, CBLAS_TRANS = 101, 102, 111, 112
 
 
+@functools.cache
 def blas_addresses() -> tuple[int, int, int]:
     """Addresses of ``dgesdd``, ``cblas_dgemm`` and ``cblas_dgemv`` in the OpenBLAS (64-bit integers)
-    NumPy's ``linalg`` and ``matmul`` call; ``(0, 0, 0)`` where they cannot be found."""
+    NumPy's ``linalg`` and ``matmul`` call; ``(0, 0, 0)`` where they cannot be found (looked up once)."""
     import ctypes
     from pathlib import Path
 
@@ -472,9 +474,8 @@ def pinv(A, out, sv, li, gesdd, gemm):
         s[j] = 1.0 / s[j] if s[j] > cutoff else 0.0
         for r in range(3):
             su[j * 3 + r] = s[j] * u[j * 3 + r]  # u is column-major: u[r, j] at j * 3 + r
-    # vt (J, K) column-major is vt^T (K, J) row-major: NumPy's matmul of transpose(vt) passes it Trans, lda K
-    # (a C-ordered vt), so here vt^T row-major is vt C-ordered transposed; vt C-ordered = this array as (K, J)
-    # row-major transposed, hence: rows of vt^T are the columns of the Fortran vt.
+    # NumPy holds vt C-ordered (J, K); its matmul of transpose(vt) by su (J, 3) is
+    # cblas_dgemm(RowMajor, Trans, NoTrans, K, 3, J, 1, vt, K, su, 3, 0, out, 3): the same call here.
     for j in range(J):
         for k in range(K):
             sv[6][j * K + k] = vt[k * J + j]  # the C-ordered vt (J, K) NumPy holds
