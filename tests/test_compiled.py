@@ -241,15 +241,16 @@ def test_thruster_sinks_see_the_actuation_series():
 # the module's tolerances hold with a margin of 1e3 or more; with SIMD off the two agree to the bit
 # (test_bit_identical_without_numpy_simd: 20 s of it).
 def remus_variants(duration: float = 0.6) -> list:
-    """remus_current formations that differ in an observer gain, the current and the actuators' lag (not in
-    a los gain: the NumPy law takes its gains as scalars, a per-vehicle column broadcasts wrongly there)."""
+    """remus_current formations that differ in an observer gain, the current, the actuators' lag and los
+    gains (a batch's differing gains reach the law as per-vehicle columns; the crab switch among them)."""
+    los = {"controller.los.approach_speed": 0.9, "controller.los.lookahead": 3.0, "controller.los.crab": False}
     return [
         load(
             "remus_current",
             duration,
             **{"observer.gamma1": 2.0 + 0.5 * i, "disturbance.current": [0.1 * i, 0.5], **tc},
         )
-        for i, tc in enumerate(({}, {"actuation.time_constant": 0.05}))
+        for i, tc in enumerate(({}, {"actuation.time_constant": 0.05, **los}))
     ]
 
 

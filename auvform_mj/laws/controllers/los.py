@@ -64,15 +64,30 @@ def los_control(p: LOSParams, m_hat: np.ndarray, st: LawInput) -> tuple[np.ndarr
         m_hat: nominal mass ``(m11, m22, m33)`` ``(n, 3)``.
         st: the sensed state and reference (:class:`LawInput`).
     """
+    # A batch's gains that differ between formations come as per-vehicle (n, 1) columns (sim/setup.py
+    # stack_gains, shaped for the (n, 3) laws); this law works on (n,) vectors, so they are flattened.
+    delta, vmax, ku, w, zeta, crab, crab_speed, c_obs = (
+        g[:, 0] if isinstance(g, np.ndarray) else g
+        for g in (
+            p.lookahead,
+            p.max_speed,
+            p.surge_rate,
+            p.heading_rate,
+            p.heading_damping,
+            p.crab,
+            p.crab_speed,
+            p.observer,
+        )
+    )
     psi, nu = st.eta[:, 2], st.nu
     u, v, r = nu[:, 0], nu[:, 1], nu[:, 2]
     p_e = st.eta[:, :2] - st.eta_d[:, :2]
     dist = np.hypot(p_e[:, 0], p_e[:, 1])
-    v_d = st.eta_d_dot[:, :2] - p.approach_speed * p_e / np.sqrt(dist**2 + p.lookahead**2)[:, None]
+    v_d = st.eta_d_dot[:, :2] - p.approach_speed * p_e / np.sqrt(dist**2 + delta**2)[:, None]  # kappa: as given
     speed = np.hypot(v_d[:, 0], v_d[:, 1])
-    v_d = v_d * (np.minimum(speed, p.max_speed) / np.where(speed > 0, speed, 1.0))[:, None]
+    v_d = v_d * (np.minimum(speed, vmax) / np.where(speed > 0, speed, 1.0))[:, None]
     chi_d = np.arctan2(v_d[:, 1], v_d[:, 0])
-    beta = np.where(np.hypot(u, v) > p.crab_speed, np.arctan2(v, u), 0.0) if p.crab else np.zeros_like(u)
+    beta = np.where((np.hypot(u, v) > crab_speed) & (crab != 0), np.arctan2(v, u), 0.0)
     e_psi = wrap_angle(psi - (chi_d - beta))
     u_d = np.maximum(0.0, v_d[:, 0] * np.cos(psi) + v_d[:, 1] * np.sin(psi))
     # The nominal model's known body-frame forces (eq. 13): M_hat (R^T F + S(r) nu) = C nu + D nu.
@@ -80,9 +95,8 @@ def los_control(p: LOSParams, m_hat: np.ndarray, st: LawInput) -> tuple[np.ndarr
     tau_f = m_hat * (f_body + np.stack([-r * v, r * u, np.zeros_like(r)], axis=1))
     d_body = rotate_t(psi, st.d_hat)
     tau = np.zeros_like(nu)
-    tau[:, 0] = m_hat[:, 0] * (p.surge_rate * (u_d - u) - p.observer * d_body[:, 0]) + tau_f[:, 0]
-    w = p.heading_rate
-    yaw = -w * w * e_psi - 2.0 * p.heading_damping * w * r - p.observer * d_body[:, 2]
+    tau[:, 0] = m_hat[:, 0] * (ku * (u_d - u) - c_obs * d_body[:, 0]) + tau_f[:, 0]
+    yaw = -w * w * e_psi - 2.0 * zeta * w * r - c_obs * d_body[:, 2]
     tau[:, 2] = m_hat[:, 2] * yaw + tau_f[:, 2]
     return tau, np.stack([u_d - u, dist, e_psi], axis=1)
 
