@@ -419,6 +419,31 @@ def test_a_render_split_over_two_processes_is_the_single_render(run_dir, video, 
     assert sorted(p.name for p in tmp_path.iterdir()) == ["later.mp4", "split.mp4"]
 
 
+def test_the_second_half_starts_first_and_goes_when_this_process_cannot_render(run_dir, tmp_path, monkeypatch):
+    """The child is started from the frame count alone, before this process sets up its own Replay; when
+    that setup fails, the child is killed and nothing of the render is left."""
+    from auvform_mj.outputs.render import replay
+
+    started = []
+    enter = replay._Part.__enter__
+
+    def spy(self):
+        started.append(enter(self))
+        return started[-1]
+
+    def broken(self, folder, options=None):
+        assert started and started[0].child.poll() is None  # the child already runs
+        raise render.RenderError("this process's GL context failed")
+
+    monkeypatch.setattr(replay._Part, "__enter__", spy)
+    monkeypatch.setattr(replay.Replay, "__init__", broken)
+    out = tmp_path / "videos" / "v.mp4"
+    with pytest.raises(render.RenderError, match="GL context failed"):
+        render.render_video(run_dir, render.RenderOptions(fps=FPS, width=W, height=H, end=DURATION), out=out, parts=2)
+    assert started[0].child.returncode is not None  # ended (killed), not left running
+    assert list((tmp_path / "videos").iterdir()) == []
+
+
 def test_joining_parts_that_are_not_videos_is_an_encoder_error(tmp_path):
     bad = tmp_path / "1.mp4"
     bad.write_bytes(b"not a video")

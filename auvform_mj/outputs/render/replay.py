@@ -659,7 +659,9 @@ def render_video(
     replaced if it exists: ``auvform render`` checks before it calls this.
     A frame depends only on its time, so a long render is drawn in two parts
     at once (:data:`SPLIT_FRAMES`), the second by a child process, and the two
-    encoded parts are joined (ffmpeg's concat, no re-encoding).
+    encoded parts are joined (ffmpeg's concat, no re-encoding). The child is
+    started first, from the run's frame count alone, so that it sets up its
+    model and GL context while this process sets up its own.
 
     Args:
         folder: the run folder.
@@ -673,24 +675,45 @@ def render_video(
         FileNotFoundError, RenderError, GLUnavailable: see :class:`Replay`.
         EncoderError: ffmpeg failed; nothing is left at ``out``.
     """
+    import contextlib
+    import tempfile
+
     wall0 = time.perf_counter()
     options = options or RenderOptions()
     folder = Path(folder)
     out = Path(out) if out is not None else folder / VIDEO
-    with Replay(folder, options) as rp:
-        times = [float(t) for t in frame_times(options, rp.t_end)]
-        if parts is None:
-            parts = 2 if len(times) >= SPLIT_FRAMES and (os.cpu_count() or 1) >= 2 else 1
-        with runfolder.atomic_path(out, suffix=out.suffix or ".mp4") as tmp:
-            loop0 = time.perf_counter()
-            if parts == 1:
-                share = None if progress is None else (lambda k: progress(k / len(times)))
-                _render_frames(rp, options, times, tmp, share)
-            else:
-                _render_split(rp, folder, options, times, Path(tmp), progress)
-            loop_s = time.perf_counter() - loop0
-        backend = rp.backend
+    with contextlib.ExitStack() as stack:
+        part = None
+        split = parts == 2 or (parts is None and (os.cpu_count() or 1) >= 2)
+        count = _frame_count(folder, options) if split else None
+        if count is not None and (parts == 2 or count >= SPLIT_FRAMES):
+            out.parent.mkdir(parents=True, exist_ok=True)
+            parts_dir = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix=f".{out.name}.", dir=out.parent)))
+            part = stack.enter_context(_Part(folder, options, count // 2, count, parts_dir / "2.mp4"))
+        with Replay(folder, options) as rp:
+            times = [float(t) for t in frame_times(options, rp.t_end)]
+            assert part is None or part.count == len(times), "the frame count read ahead is the render's"
+            with runfolder.atomic_path(out, suffix=out.suffix or ".mp4") as tmp:
+                loop0 = time.perf_counter()
+                if part is None:
+                    share = None if progress is None else (lambda k: progress(k / len(times)))
+                    _render_frames(rp, options, times, tmp, share)
+                else:
+                    _render_split(rp, part, options, times, Path(tmp), progress)
+                loop_s = time.perf_counter() - loop0
+            backend = rp.backend
     return RenderResult(out, len(times), time.perf_counter() - wall0, loop_s, backend)
+
+
+def _frame_count(folder: Path, options: RenderOptions) -> int | None:
+    """The render's number of frames from the run's time axis alone (``t`` of ``timeseries.npz``);
+    ``None`` where it cannot be read: :class:`Replay` then says what is wrong."""
+    try:
+        with np.load(folder / runfolder.TIMESERIES, allow_pickle=False) as z:
+            t = z["t"]
+        return len(frame_times(options, float(t[-1]))) if len(t) >= 2 else None
+    except Exception:  # any unreadable folder: the one-process path reports it
+        return None
 
 
 def _render_frames(rp: Replay, options: RenderOptions, times: list[float], path: str | Path, progress=None) -> None:
@@ -704,54 +727,70 @@ def _render_frames(rp: Replay, options: RenderOptions, times: list[float], path:
                 progress(k + 1)
 
 
+class _Part:
+    """The child process drawing frames ``first .. count - 1`` into ``path`` (:mod:`.part`, a fresh
+    interpreter: nothing of the caller's script is imported again). Started on entry; on an error in
+    the ``with`` block it is killed; :meth:`wait` is its exit status."""
+
+    def __init__(self, folder: Path, options: RenderOptions, first: int, count: int, path: Path):
+        import dataclasses
+        import json
+
+        self.first, self.count, self.path = first, count, path
+        self.cmd = [sys.executable, "-m", "auvform_mj.outputs.render.part", str(folder)]
+        self.cmd += [json.dumps(dataclasses.asdict(options)), str(first), str(count), str(path)]
+        self.done = 0  # frames the child has done (it prints each count)
+
+    def __enter__(self) -> _Part:
+        import subprocess
+        import tempfile
+        import threading
+
+        self.errors = tempfile.TemporaryFile()
+        self.child = subprocess.Popen(
+            self.cmd, stdout=subprocess.PIPE, stderr=self.errors, text=True, preexec_fn=_die_with_parent
+        )
+        self.reader = threading.Thread(target=self._read, name="render-part", daemon=True)
+        self.reader.start()
+        return self
+
+    def _read(self) -> None:
+        assert self.child.stdout is not None
+        for line in self.child.stdout:
+            self.done = int(line)
+
+    def wait(self) -> tuple[int, str]:
+        """``(exit status, what it wrote on stderr)``, once it has ended."""
+        rc = self.child.wait()
+        self.reader.join()
+        self.errors.seek(0)
+        return rc, self.errors.read().decode(errors="replace").strip()
+
+    def __exit__(self, *exc) -> None:
+        if self.child.poll() is None:  # an error here before it was waited for
+            self.child.kill()
+        self.child.wait()
+        self.reader.join()
+        self.errors.close()
+
+
 def _render_split(
-    rp: Replay, folder: Path, options: RenderOptions, times: list[float], path: Path, progress=None
+    rp: Replay, part: _Part, options: RenderOptions, times: list[float], path: Path, progress=None
 ) -> None:
-    """The first half of the frames here, the second in a child process (:mod:`.part`, a fresh
-    interpreter: nothing of the caller's script is imported again); the halves joined into ``path``."""
-    import dataclasses
-    import json
-    import subprocess
-    import tempfile
-    import threading
+    """The first half of the frames here while ``part`` draws the second; the halves joined into ``path``."""
 
-    half = len(times) // 2
-    with tempfile.TemporaryDirectory(prefix=f".{path.name}.", dir=path.parent) as parts_dir:
-        first, second = Path(parts_dir) / "1.mp4", Path(parts_dir) / "2.mp4"
-        cmd = [sys.executable, "-m", "auvform_mj.outputs.render.part", str(folder)]
-        cmd += [json.dumps(dataclasses.asdict(options)), str(half), str(len(times)), str(second)]
-        with tempfile.TemporaryFile() as errors:
-            child = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=errors, text=True, preexec_fn=_die_with_parent)
-            done = [0]  # frames the child has done (it prints each count)
-
-            def read() -> None:
-                assert child.stdout is not None
-                for line in child.stdout:
-                    done[0] = int(line)
-
-            reader = threading.Thread(target=read, name="render-part", daemon=True)
-            reader.start()
-
-            def report(k: int) -> None:
-                if progress is not None:
-                    progress((k + done[0]) / len(times))
-
-            try:
-                _render_frames(rp, options, times[:half], first, report)
-                rc = child.wait()
-            except BaseException:
-                child.kill()
-                child.wait()
-                raise
-            finally:
-                reader.join()
-            errors.seek(0)
-            said = errors.read().decode(errors="replace").strip()
-        if rc != 0:
-            raise _part_failure(rc, said)
+    def report(k: int) -> None:
         if progress is not None:
-            progress(1.0)
-        encoder.concat([first, second], path)
+            progress((k + part.done) / len(times))
+
+    first = part.path.with_name("1.mp4")
+    _render_frames(rp, options, times[: part.first], first, report)
+    rc, said = part.wait()
+    if rc != 0:
+        raise _part_failure(rc, said)
+    if progress is not None:
+        progress(1.0)
+    encoder.concat([first, part.path], path)
 
 
 def _die_with_parent() -> None:
