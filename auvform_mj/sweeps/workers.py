@@ -43,7 +43,7 @@ EXIT_TEST_CRASH = 86
 _WATCH_PERIOD_S = 0.5
 #: Environment a worker starts with, where the caller has not set these: one single-threaded process
 #: per core, so that a BLAS or OpenMP thread pool in a worker only competes with the other workers
-#: (OpenBLAS's idle threads spin after each call: about 2 % of a sweep's CPU time, measured).
+#: (OpenBLAS's idle threads spin after each call: 2.3 % of perf's CPU samples of a batched run).
 WORKER_ENV = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 
 
