@@ -350,9 +350,12 @@ def allocate(i, tau, afl, geo, lo, hi, lag, dz, pinv, gram, w, st, held, ws, v, 
 
 
 @jit
-def deliver(i, afl, geo, lag, dz, st, p, out):
-    """:meth:`ThrusterStage.deliver` for vehicle ``i`` (no fins: the force is the state): the true
-    actuators one physics step on; their body wrench into ``out`` (3,)."""
+def deliver(i, afl, geo, lag, dz, st, p, out, fins, nr0, nr1, nr2):
+    """:meth:`ThrusterStage.deliver` for vehicle ``i``: the true actuators one physics step on; their body
+    wrench into ``out`` (3,). A thruster's force is its state. ``fins`` (the fin tuple, rows ``FN_*``):
+    a fin's force is its lift at the flow relative to the water ``nu_r = (nr0, nr1, nr2)``
+    (:meth:`ActuatorBank.force`), ``c (U |U| delta - |U| w)``; ``None``: no fins, and numba compiles
+    none of their code."""
     K = st.shape[2]
     dz_on = afl[AF_DEAD_ZONE] != 0
     for k in range(K):
@@ -360,7 +363,10 @@ def deliver(i, afl, geo, lag, dz, st, p, out):
             st[A_STATE, i, k], st[A_CMD, i, k], lag[L_TRUE_GAIN, i, k], lag[L_TRUE_STEP, i, k], dz[i, k], dz_on
         )
         st[A_STATE, i, k] = s
-        st[A_FORCE, i, k] = s
+        if fins is None:
+            st[A_FORCE, i, k] = s
+        else:
+            st[A_FORCE, i, k] = fin_force(i, k, s, geo, fins, nr0, nr1, nr2)
     for a in range(3):
         for k in range(K):
             p[k] = geo[i, a, k] * st[A_FORCE, i, k]
@@ -594,27 +600,14 @@ def fin_allocation_matrix(i, nu0, nu1, nu2, geo, lo, hi, fins, pinv_out, gram_ou
 
 
 @jit
-def deliver_fins(i, afl, geo, lag, dz, st, p, out, fins, nr0, nr1, nr2):
-    """:meth:`ThrusterStage.deliver` for vehicle ``i`` with fins: the true actuators one physics step on;
-    a fin's force is its lift at the flow relative to the water ``nu_r`` (:meth:`ActuatorBank.force`),
-    ``c (U |U| delta - |U| w)``; their body wrench into ``out`` (3,)."""
-    K = st.shape[2]
-    pos, fin, lift = fins[FN_POS], fins[FN_FIN], fins[FN_LIFT]
-    dz_on = afl[AF_DEAD_ZONE] != 0
-    for k in range(K):
-        s = lag_step(
-            st[A_STATE, i, k], st[A_CMD, i, k], lag[L_TRUE_GAIN, i, k], lag[L_TRUE_STEP, i, k], dz[i, k], dz_on
-        )
-        st[A_STATE, i, k] = s
-        if fin[i, k] != 0.0:
-            vx = nr0 - pos[i, k, 1] * nr2
-            vy = nr1 + pos[i, k, 0] * nr2
-            dx, dy = geo[i, 0, k], geo[i, 1, k]
-            U, w = dy * vx - dx * vy, dx * vx + dy * vy
-            st[A_FORCE, i, k] = lift[i, k] * (U * abs(U) * s - abs(U) * w)
-        else:
-            st[A_FORCE, i, k] = s
-    for a in range(3):
-        for k in range(K):
-            p[k] = geo[i, a, k] * st[A_FORCE, i, k]
-        out[a] = lanes(p, K)
+def fin_force(i, k, s, geo, fins, nr0, nr1, nr2):
+    """Actuator ``k`` of vehicle ``i``'s force at state ``s``: a fin's lift at the flow relative to the water
+    ``nu_r`` (:meth:`ActuatorBank.force`), ``c (U |U| delta - |U| w)``; a thruster's state itself."""
+    if fins[FN_FIN][i, k] == 0.0:
+        return s
+    pos = fins[FN_POS]
+    vx = nr0 - pos[i, k, 1] * nr2
+    vy = nr1 + pos[i, k, 0] * nr2
+    dx, dy = geo[i, 0, k], geo[i, 1, k]
+    U, w = dy * vx - dx * vy, dx * vx + dy * vy
+    return fins[FN_LIFT][i, k] * (U * abs(U) * s - abs(U) * w)

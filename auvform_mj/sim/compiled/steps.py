@@ -33,7 +33,6 @@ from auvform_mj.sim.compiled.actuate import (
     FN_B,
     allocate,
     deliver,
-    deliver_fins,
     fin_allocation_matrix,
 )
 from auvform_mj.sim.compiled.kernels import (
@@ -308,14 +307,14 @@ def allocation_matrix(i, nu0, nu1, nu2, act, fins):
 
 @jit
 def deliver_any(i, cs, sn, nu, current, act, fins, p, out):
-    """:func:`~.actuate.deliver`, or with fins :func:`~.actuate.deliver_fins` at the flow relative to the
-    water, ``nu - R(psi)^T current`` (``cs``, ``sn``: the true heading's cos and sin)."""
+    """:func:`~.actuate.deliver`; with fins at the flow relative to the water, ``nu - R(psi)^T current``
+    (``cs``, ``sn``: the true heading's cos and sin)."""
     afl, geo, lag, dz, st = act[X_FL], act[X_GEO], act[X_LAG], act[X_DZ], act[X_ST]
     if fins is None:
-        deliver(i, afl, geo, lag, dz, st, p, out)
+        deliver(i, afl, geo, lag, dz, st, p, out, fins, 0.0, 0.0, 0.0)
         return
     w0, w1, w2 = rotate_t(cs, sn, current[i, 0], current[i, 1], current[i, 2])
-    deliver_fins(i, afl, geo, lag, dz, st, p, out, fins, nu[i, 0] - w0, nu[i, 1] - w1, nu[i, 2] - w2)
+    deliver(i, afl, geo, lag, dz, st, p, out, fins, nu[i, 0] - w0, nu[i, 1] - w1, nu[i, 2] - w2)
 
 
 @jit
