@@ -19,7 +19,6 @@ deadlock, and spawn behaves the same on every platform.
 from __future__ import annotations
 
 import contextlib
-import ctypes
 import multiprocessing
 import os
 import signal
@@ -32,7 +31,8 @@ from dataclasses import dataclass, field
 from multiprocessing.connection import wait
 from typing import Any
 
-PR_SET_PDEATHSIG = 1
+from auvform_mj.procs import die_with_parent
+
 #: Exit status of a worker whose parent has gone.
 EXIT_ORPHAN = 75
 #: Tests only: ``"<sample name>"`` makes the worker that is given that sample
@@ -53,12 +53,7 @@ class WorkerPoolError(RuntimeError):
 
 # ---------------------------------------------------------------- the worker
 def _die_with_parent(parent_pid: int) -> None:
-    if sys.platform.startswith("linux"):
-        try:
-            libc = ctypes.CDLL(None, use_errno=True)
-            libc.prctl(PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0)
-        except (OSError, AttributeError):  # no prctl here: the watchdog below still works
-            pass
+    die_with_parent()  # where it cannot be asked, the watchdog below still works
     if os.getppid() != parent_pid:  # the parent died before prctl took effect
         os._exit(EXIT_ORPHAN)
     threading.Thread(target=_watch_parent, args=(parent_pid,), daemon=True, name="parent-watchdog").start()

@@ -51,6 +51,7 @@ from auvform_mj.outputs.render.overlay import (
     scale_label,
     sprite_box,
 )
+from auvform_mj.procs import die_with_parent
 
 _CAMERA_NAMES = {"top": "top view", "top_fixed": "fixed top view", "chase": "chase view"}
 
@@ -748,7 +749,7 @@ class _Part:
 
         self.errors = tempfile.TemporaryFile()
         self.child = subprocess.Popen(
-            self.cmd, stdout=subprocess.PIPE, stderr=self.errors, text=True, preexec_fn=_die_with_parent
+            self.cmd, stdout=subprocess.PIPE, stderr=self.errors, text=True, preexec_fn=die_with_parent
         )
         self.reader = threading.Thread(target=self._read, name="render-part", daemon=True)
         self.reader.start()
@@ -791,18 +792,6 @@ def _render_split(
     if progress is not None:
         progress(1.0)
     encoder.concat([first, part.path], path)
-
-
-def _die_with_parent() -> None:
-    """In a child process before it runs (Linux): the kernel kills it when its parent dies."""
-    if sys.platform.startswith("linux"):
-        import ctypes
-        import signal
-
-        try:
-            ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGKILL))  # PR_SET_PDEATHSIG
-        except (OSError, AttributeError):  # no prctl in this C library: the child merely outlives a killed parent
-            pass
 
 
 def _part_failure(rc: int, said: str) -> Exception:
