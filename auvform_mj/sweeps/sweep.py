@@ -572,10 +572,15 @@ def sweep(
                 if done is not None:
                     return job.out, done
                 run_kw = dict(
-                    backend=backend, workers=workers, run_one=run_one, run_many=run_many, chunk_size=chunk_size
+                    backend=backend,
+                    workers=workers,
+                    run_one=run_one,
+                    run_many=run_many,
+                    chunk_size=chunk_size,
+                    pool=pool,
                 )
                 ran = True
-                return job.out, _execute(job, client, resume, progress, {**run_kw, "pool": pool})
+                return job.out, _execute(job, client, resume, progress, run_kw)
         finally:
             if client is not None and client is not cluster:
                 client.close()

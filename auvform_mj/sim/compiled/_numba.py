@@ -1,8 +1,8 @@
 """numba for the compiled loop: where its machine code is cached, and the decorators the kernels use.
 
 Compiling the loop costs several seconds (about 9 s once per source version;
-a variant with thrusters or a link, compiled where one is first used, about
-13 s more); numba's cache keeps the machine code on disk, so the next process
+a variant with thrusters, fins or a link, compiled where one is first used,
+10-25 s more); numba's cache keeps the machine code on disk, so the next process
 (and every sweep worker) loads it in a fraction of a second. Only the entry
 point (:func:`~.steps.run_steps`) is cached, with every kernel it calls
 compiled into it. numba checks a cached function against its own source file
