@@ -14,6 +14,8 @@ Exit status (documented in README.md, "Exit status"):
 70    internal error, a bug: the traceback is printed (``EX_SOFTWARE``), so that
       it is not taken for "diverged"
 130   interrupted (Ctrl-C) or terminated (SIGTERM)
+141   standard output was closed by its reader (``auvform list | head -1``): nothing more is
+      printed, as for a program that a shell's pipe ends with SIGPIPE
 ====  ==========================================================================
 
 Heavy modules (MuJoCo, Rerun, matplotlib, tqdm) are imported by the commands
@@ -46,6 +48,7 @@ EXIT_WARNINGS = 3  # run --strict: the run raised plausibility warnings
 EXIT_IO = 4
 EXIT_SOFTWARE = 70
 EXIT_INTERRUPTED = 130  # Ctrl-C or SIGTERM, as for sweeps
+EXIT_BROKEN_PIPE = 141  # 128 + SIGPIPE: the reader of standard output closed it (`auvform list | head -1`)
 
 #: OSError numbers that mean the machine, not the program, failed a write: one line, exit 4.
 _IO_ERRNOS = {errno.ENOSPC, errno.EDQUOT, errno.EIO, errno.EROFS, errno.EFBIG}
@@ -64,9 +67,25 @@ class Terminated(KeyboardInterrupt):
 
 
 class _ArgParser(argparse.ArgumentParser):
-    def error(self, message: str):  # one line, exit 2 (argparse prints usage too)
-        self.print_usage(sys.stderr)
-        self.exit(EXIT_BAD_INPUT, f"auvform: error: {message}\n")
+    """argparse with one-line usage errors: ``auvform run: error: ... (see 'auvform run --help')``, exit 2."""
+
+    commands: dict[str, argparse.ArgumentParser] = {}
+
+    def error(self, message: str):
+        self.exit(EXIT_BAD_INPUT, f"{self.prog}: error: {message} (see '{self.prog} --help')\n")
+
+    def unrecognized(self, extra: Sequence[str]):
+        """Refuse ``extra`` (arguments no option took), with the closest option of this command for each."""
+        import difflib
+
+        known = [s for action in self._actions for s in action.option_strings]
+        hints = []
+        for arg in extra:
+            close = difflib.get_close_matches(arg.split("=", 1)[0], known, n=1) if arg.startswith("-") else []
+            if close:
+                hints.append(f"{arg}: did you mean {close[0]}?")
+        hint = f"; {'; '.join(hints)}" if hints else ""
+        self.error(f"unrecognized arguments: {' '.join(extra)}{hint}")
 
 
 class ProgressBar:
@@ -122,17 +141,67 @@ class ProgressBar:
             bar.close()
 
 
-def _load(spec: str) -> scenario_mod.Scenario:
-    """The scenario of a file or shipped name; every problem is one :class:`UsageError` line naming the input once."""
+def _load(spec: str, overrides: Sequence[tuple[str, Any]] = ()) -> scenario_mod.Scenario:
+    """The scenario of a file or shipped name, with ``--set`` overrides applied; every problem is one
+    :class:`UsageError` line naming the input once."""
     try:
         path = scenario_mod.locate(spec)
     except scenario_mod.ScenarioError as exc:
         raise UsageError(str(exc)) from None  # names the input itself
     try:
-        return scenario_mod.load(path)
+        return scenario_mod.load(path, dict(overrides) or None)
     except (scenario_mod.ScenarioError, ModelError) as exc:
         msg = str(exc)  # a file that cannot be read names itself; a bad key gets the input in front
         raise UsageError(msg if msg.startswith(f"{path}:") else f"{spec}: {msg}") from None
+
+
+def _path_arg(text: str) -> str:
+    """An argparse type: a path, refused when empty (``--out ""`` would otherwise mean the default)."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError(f"expected a path, got {text!r}")
+    return text
+
+
+def _positive_seconds(text: str) -> float:
+    """An argparse type: a finite duration in seconds, > 0."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected a duration in seconds") from None
+    if not 0.0 < value < float("inf"):
+        raise argparse.ArgumentTypeError(f"{text}: expected a finite duration > 0 s")
+    return value
+
+
+def _set_arg(text: str) -> tuple[str, Any]:
+    """An argparse type for ``--set KEY=VALUE``: the key path (the API's, e.g. ``vehicles[0].eta0[0]``) and the
+    value read as TOML (``20``, ``1e-3``, ``[1, 2]``, ``true``, ``"pd"``), or as a string where it is not TOML
+    (``controller.kind=pd``). The scenario's own validation then checks both."""
+    import tomllib
+
+    key, sep, value = text.partition("=")
+    if not sep or not key.strip() or not value.strip():
+        raise argparse.ArgumentTypeError(f"{text!r}: expected KEY=VALUE, e.g. scenario.duration=20")
+    try:
+        parsed: Any = tomllib.loads(f"v = {value}")["v"]
+    except tomllib.TOMLDecodeError:
+        parsed = value.strip()  # a bare word
+    except RecursionError:
+        raise argparse.ArgumentTypeError(f"{key.strip()}: the value is nested too deeply") from None
+    return key.strip(), parsed
+
+
+def _add_set_option(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        type=_set_arg,
+        metavar="KEY=VALUE",
+        help="override one key of the scenario by its path, as af.load does (repeatable), "
+        "e.g. --set scenario.duration=20 --set vehicles[0].eta0[0]=-6",
+    )
 
 
 def _rerun_target(args) -> tuple[str, str | None] | None:
@@ -237,7 +306,7 @@ def cmd_run(args) -> int:
     from auvform_mj.sim import plausibility
     from auvform_mj.sim.simulate import simulate
 
-    scn = _load(args.scenario)
+    scn = _load(args.scenario, args.overrides)
     budget = _preflight(scn, args)
     out = Path(args.out) if args.out else Path("renders") / scn.name
     claim = _claim(out, budget.folder_bytes)
@@ -316,7 +385,7 @@ def cmd_check(args) -> int:
     from auvform_mj.sim.budget import human
 
     _need_mujoco()
-    scn = _load(args.scenario)
+    scn = _load(args.scenario, args.overrides)
     budget = _preflight(scn, args)
     print(
         f"{args.scenario}: ok ({scn.name}, {len(scn.vehicles)} vehicles); "
@@ -600,7 +669,7 @@ def _add_sweep_parsers(sub) -> None:
         metavar="KEY=VALUES",
         help="e.g. controller.kind=nfftsm,pd or vehicles[0].eta0[0]=logspace(0.1,100,7) (real units)",
     )
-    sw.add_argument("--out", help="sweep folder (default: renders/sweeps/<scenario name>/)")
+    sw.add_argument("--out", type=_path_arg, help="sweep folder (default: renders/sweeps/<scenario name>/)")
     sw.add_argument("--workers", type=int, help="worker processes for --backend process (default: all cores)")
     sw.add_argument(
         "--backend", choices=("serial", "process", "dask"), help="default: process, or dask when --cluster is given"
@@ -631,7 +700,7 @@ def _add_sweep_parsers(sub) -> None:
         epilog=_SWEEP_EXITS.replace("some sample", "some sample of a sweep"),
     )
     st.add_argument("study", nargs="+", help="study files or shipped study names (actuation, fixed_time, sensor_noise)")
-    st.add_argument("--out", help="parent folder of the study folders (default: renders/studies/)")
+    st.add_argument("--out", type=_path_arg, help="parent folder of the study folders (default: renders/studies/)")
     st.add_argument("--workers", type=int, help="worker processes (default: all cores)")
     st.add_argument("--only", action="append", metavar="SWEEP", help="run only this sweep (repeatable)")
     st.add_argument("--resume", action="store_true", help="finish the sweeps an interrupted study left")
@@ -652,6 +721,7 @@ def _add_limit_options(p: argparse.ArgumentParser) -> None:
 def build_parser() -> argparse.ArgumentParser:
     p = _ArgParser(prog="auvform", description="Fixed-time AUV formation control in MuJoCo.")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_ArgParser)
+    p.commands = sub.choices  # name -> its parser, for errors found after parsing (unrecognized arguments)
     r = sub.add_parser(
         "run",
         help="run a scenario headless and write its run folder",
@@ -659,7 +729,10 @@ def build_parser() -> argparse.ArgumentParser:
         "(scenario.toml, timeseries.npz, metrics.json) as one set.",
     )
     r.add_argument("scenario", help="scenario file, or the name of a shipped scenario")
-    r.add_argument("--out", help="run folder (default: renders/<scenario name>/); a new run replaces it whole")
+    r.add_argument(
+        "--out", type=_path_arg, help="run folder (default: renders/<scenario name>/); a new run replaces it whole"
+    )
+    _add_set_option(r)
     r.add_argument("--video", action="store_true", help="then render the run to video.mp4 in the run folder")
     r.add_argument("--plots", action="store_true", help="then write the paper's figures into the run folder's figures/")
     r.add_argument(
@@ -690,6 +763,7 @@ def build_parser() -> argparse.ArgumentParser:
     b.set_defaults(func=cmd_bounds)
     c = sub.add_parser("check", help="check a scenario as run would before its first step, without running it")
     c.add_argument("scenario")
+    _add_set_option(c)
     _add_limit_options(c)
     c.set_defaults(func=cmd_check)
     rd = sub.add_parser(
@@ -699,7 +773,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     rd.add_argument("run", help="run folder (scenario.toml + timeseries.npz)")
     _add_render_options(rd)
-    rd.add_argument("--out", metavar="FILE", help="video file (default: RUN/video_<camera>_<W>x<H>_<start>-<end>s.mp4)")
+    rd.add_argument(
+        "--out",
+        type=_path_arg,
+        metavar="FILE",
+        help="video file (default: RUN/video_<camera>_<W>x<H>_<start>-<end>s.mp4)",
+    )
     rd.add_argument("--force", action="store_true", help="replace the video file if it exists")
     rd.set_defaults(func=cmd_render)
     pl = sub.add_parser("plot", help="the paper's figures (Figs. 2-12 and the sliding variable) of run folders, as PNG")
@@ -708,6 +787,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     pl.add_argument(
         "--out",
+        type=_path_arg,
         help="folder for the comparison figures (Figs. 4-7) of several runs "
         "(default: paper_figures/ beside the runs for paper_case1..3, comparison_figures/ otherwise)",
     )
@@ -716,7 +796,7 @@ def build_parser() -> argparse.ArgumentParser:
         "tune-baselines", help="fair protocol: tune each baseline to the paper controller's settling time"
     )
     tb.add_argument("scenario", nargs="?", default="paper_case1")
-    tb.add_argument("--duration", type=float, default=10.0, help="simulated seconds per trial (default 10)")
+    tb.add_argument("--duration", type=_positive_seconds, default=10.0, help="simulated seconds per trial (default 10)")
     tb.set_defaults(func=cmd_tune_baselines)
     v = sub.add_parser("view", help="open a run (folder or .rrd) in the Rerun viewer")
     v.add_argument("run", help="run folder (run.rrd is built from timeseries.npz if missing or older) or .rrd file")
@@ -754,11 +834,19 @@ def _raise_terminated(signum, frame):
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run ``auvform ARGS``; returns the exit status (see the module docstring)."""
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args, extra = parser.parse_known_args(argv)
+    if extra:  # refused by the command's own parser, with its name and closest options
+        parser.commands[args.command].unrecognized(extra)
     in_main = threading.current_thread() is threading.main_thread()
     previous = signal.signal(signal.SIGTERM, _raise_terminated) if in_main else None
     try:
-        return args.func(args)
+        status = args.func(args)
+        sys.stdout.flush()  # here, so that a closed pipe is met inside this handler, not at exit
+        return status
+    except BrokenPipeError:  # `auvform list | head -1`: the reader has gone; say nothing more
+        _silence_stdout()
+        return EXIT_BROKEN_PIPE
     except UsageError as exc:
         print(f"auvform: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
@@ -782,6 +870,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     finally:
         if previous is not None:
             signal.signal(signal.SIGTERM, previous)
+
+
+def _silence_stdout() -> None:
+    """Point standard output at /dev/null, so that the interpreter's last flush meets no closed pipe."""
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(devnull, sys.stdout.fileno())
+    except (OSError, ValueError):  # no file descriptor behind sys.stdout (a test's capture): nothing to flush
+        pass
+    finally:
+        os.close(devnull)
 
 
 def _internal_error() -> int:

@@ -280,7 +280,11 @@ def locate(spec: str) -> Path:
     key = spec[:-5] if spec.endswith(".toml") else spec
     if key in shipped:
         return shipped[key]
-    raise ScenarioError(f"{spec}: no such scenario file or shipped scenario (see 'auvform list')")
+    import difflib
+
+    close = difflib.get_close_matches(key, shipped, n=1)
+    hint = f"did you mean {close[0]}? " if close else ""
+    raise ScenarioError(f"{spec}: no such scenario file or shipped scenario ({hint}see 'auvform list')")
 
 
 def read(spec: str | Path) -> tuple[dict, Path]:
