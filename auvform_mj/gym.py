@@ -19,8 +19,9 @@ takes its body-frame wrench from the agent; every other vehicle runs the
 scenario's own controller and observer, through the very stages of
 :class:`auvform_mj.sim.loop.Loop` (the loop is subclassed, not rewritten), so
 their trajectories are bit-identical to :func:`auvform_mj.simulate` of the
-same scenario (the formation's reference depends on the APF offsets, never on
-the followers' actual poses, and MuJoCo has contacts off).
+same scenario as long as the controlled follower touches no other hull (the
+formation's reference depends on the APF offsets, never on the followers'
+actual poses; a contact pushes the vehicle touched).
 
 Action: ``Box(-1, 1, (3,), float32)``, the normalised body-frame wrench
 ``a = (X, Y, N) / scale`` of the controlled follower, held for
@@ -30,40 +31,61 @@ model file's ``[limits] max_thrust`` (default AUV: 1000 N, 1000 N, 400 N m;
 REMUS 100: 20 N, 20 N, 5 N m), or the ``action_scale`` argument, which
 overrides both. The command ``tau_A = scale * a`` is the actuator command of
 eq. (12): the plant delivers ``E(t) tau_A + tau_bar(t)`` (the scenario's
-faults), clipped to the thrust limits.
+faults), clipped to the thrust limits. A non-finite action is not applied: the
+step terminates the episode as diverged (below).
 
-Observation: ``Box(-inf, inf, (9,), float64)``, from the true state at the
-end of the step (the scenario laws see the sensed state, docs/model.md §11):
+Observation: ``Box(-OBS_HIGH, OBS_HIGH, (9,), float64)``, from the true state
+at the end of the step (the scenario laws see the sensed state, docs/model.md §11):
 
-=====  ===========  ==============================================  =====
-index  name         meaning, frame                                  unit
-=====  ===========  ==============================================  =====
-0      x1_x         x - x_d, earth frame (eq. 19)                   m
-1      x1_y         y - y_d, earth frame                            m
-2      x1_psi       psi - psi_d, wrapped to (-pi, pi]               rad
-3      x2_x         x' - x_d', earth frame                          m/s
-4      x2_y         y' - y_d', earth frame                          m/s
-5      x2_psi       psi' - psi_d'                                   rad/s
-6      rel_forward  follower - leader position, leader body frame   m
+=====  ===========  ==============================================  =====  ========
+index  name         meaning, frame                                  unit   bound
+=====  ===========  ==============================================  =====  ========
+0      x1_x         x - x_d, earth frame (eq. 19)                   m      1000
+1      x1_y         y - y_d, earth frame                            m      1000
+2      x1_psi       psi - psi_d, wrapped to (-pi, pi]               rad    pi
+3      x2_x         x' - x_d', earth frame                          m/s    100
+4      x2_y         y' - y_d', earth frame                          m/s    100
+5      x2_psi       psi' - psi_d'                                   rad/s  100
+6      rel_forward  follower - leader position, leader body frame   m      1000
                     (along the leader's heading)
-7      rel_port     same, to the leader's left (port)               m
-8      rel_psi      psi - psi_leader, wrapped to (-pi, pi]          rad
-=====  ===========  ==============================================  =====
+7      rel_port     same, to the leader's left (port)               m      1000
+8      rel_psi      psi - psi_leader, wrapped to (-pi, pi]          rad    pi
+=====  ===========  ==============================================  =====  ========
 
 ``eta_d`` is the follower's desired pose, the leader's path plus its APF
 offset (docs/model.md §5), exactly as the recorded series ``x1``, ``x2``.
+The bounds (:data:`OBS_HIGH`) lie far beyond what a follower in formation
+reaches (full thrust drives the default AUV to 2.9 m/s and 1.8 rad/s); an
+observation beyond them, or not finite, is clipped into the box (a non-finite
+entry reads 0), named in ``info["observation_clipped"]``, and ends the
+episode as diverged: the follower has left the formation.
 
-Reward: ``r = -(|x1|^2 + w |a|^2)`` after each step, ``x1`` as in
-observation 0-2 (m^2 and rad^2 summed as numbers) and ``a`` the clipped
-normalised action; ``w = 0.01`` by default, so full thrust on all three axes
-costs as much as 0.17 m of position error.
+Reward: ``r = -(|x1|^2 + w |a|^2 + contact_penalty * contact)`` after each
+step, ``x1`` as in observation 0-2 (m^2 and rad^2 summed as numbers), ``a``
+the clipped normalised action (a non-finite entry counts as full thrust) and
+``contact`` 1 when the controlled follower's hull touched another hull during
+the step; ``w = 0.01`` by default, so full thrust on all three axes costs as
+much as 0.17 m of position error, and ``contact_penalty = 100`` as much as
+10 m (far more than the position term of any state in which a follower of the
+shipped formations can touch a neighbour: 1.7 m or more from its place).
+
+Hulls collide: the plant gives MuJoCo frictionless hull-on-hull contacts
+(:func:`auvform_mj.sim.plant.enable_hull_contacts`). ``info`` carries
+``contact`` (the follower touched another hull in some physics step of this
+step), ``contact_with`` (those vehicles' names) and ``min_hull_clearance_m``
+(the follower's least surface-to-surface distance to any other hull at the
+observed state; negative: overlap). ``terminate_on_contact=True`` ends the
+episode at the first contact (default ``False``: the rewards are never
+positive, so ending an episode early pays unless the penalty outweighs the
+rest of the episode).
 
 Episode: starts at the scenario's initial state; ``truncated`` when the
 scenario's ``duration`` is reached (``max_episode_steps = ceil(duration /
 (timestep * control_every))``; the last step may be shorter);
 ``terminated`` when the loop's divergence guard stops the run (a non-finite or
-huge wrench or force, or MuJoCo rejecting the state) or the observation is
-not finite; ``info["diverged"]`` then says where and why.
+huge wrench or force, or MuJoCo rejecting the state), the action is not
+finite, the observation leaves its bounds, or (with ``terminate_on_contact``)
+on contact; ``info["diverged"]`` then says where and why (not for a contact).
 
 Seeding: ``reset(seed=s)`` runs the episode with ``scenario.seed = s`` (the
 seed of the sensor noise, the scenario's only randomness), so the other
@@ -82,6 +104,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import numbers
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -94,7 +117,7 @@ from auvform_mj.config.resources import load_vehicle_model, resolve_model_path
 from auvform_mj.config.scenario import Scenario, load
 from auvform_mj.core.primitives import rotate, rotate_t, wrap_angle
 from auvform_mj.sim.loop import Loop, errors
-from auvform_mj.sim.plant import JOINTS
+from auvform_mj.sim.plant import JOINTS, HullGeometry
 from auvform_mj.sim.recording import SERIES
 from auvform_mj.sim.run import Run
 from auvform_mj.sim.setup import Setup, build
@@ -102,8 +125,77 @@ from auvform_mj.sim.simulate import default_laws
 
 ENV_ID = "auvform_mj/FormationFollower-v0"
 DEFAULT_W = 0.01
+#: Reward lost per step in which the controlled follower's hull touches another (see the module docstring).
+DEFAULT_CONTACT_PENALTY = 100.0
 #: Names of the observation's entries, in order (see the module's table).
 OBSERVATION = ("x1_x", "x1_y", "x1_psi", "x2_x", "x2_y", "x2_psi", "rel_forward", "rel_port", "rel_psi")
+#: Bounds of the observation, ``|obs[i]| <= OBS_HIGH[i]``: m, rad, m/s, rad/s as in the module's table.
+OBS_HIGH = np.array([1e3, 1e3, np.pi, 1e2, 1e2, 1e2, 1e3, 1e3, np.pi])
+#: Frame sizes of ``rgb_array`` renders, pixels (the video renderer's range; the offscreen buffer grows to fit).
+FRAME_PIXELS = (16, 8192)
+
+
+def whole_number(name: str, value: Any, low: int, high: int | None = None) -> int:
+    """``value`` as an ``int`` in ``[low, high]``; ``ValueError`` naming ``name`` otherwise.
+
+    A float with a whole value (``100.0``) is accepted; ``1.5``, ``True``, NaN and strings are not.
+    """
+    whole = not isinstance(value, bool) and (
+        isinstance(value, numbers.Integral)
+        or (isinstance(value, numbers.Real) and math.isfinite(value) and float(value).is_integer())
+    )
+    if not whole or int(value) < low or (high is not None and int(value) > high):
+        span = f"{low} to {high}" if high is not None else f">= {low}"
+        raise ValueError(f"{name} = {value!r}: expected a whole number, {span}")
+    return int(value)
+
+
+def weight(name: str, value: Any) -> float:
+    """A reward weight: a finite number ``>= 0`` (a negative one would reward what it penalises)."""
+    try:
+        x = math.nan if isinstance(value, bool) else float(value)
+    except (TypeError, ValueError, OverflowError):
+        x = math.nan
+    if not (math.isfinite(x) and x >= 0):
+        raise ValueError(f"{name} = {value!r}: expected a finite number >= 0 (a penalty weight)")
+    return x
+
+
+def flag(name: str, value: Any) -> bool:
+    if not isinstance(value, (bool, np.bool_)):
+        raise ValueError(f"{name} = {value!r}: expected True or False")
+    return bool(value)
+
+
+def pose_addresses(model: Any, names: Sequence[str]) -> np.ndarray:
+    """``qpos`` addresses of each vehicle's planar joints, ``(n, 3)``: ``qpos[adr] = eta`` poses them."""
+    return np.array([[model.jnt_qposadr[model.joint(f"{v}/{j}").id] for j in JOINTS] for v in names], dtype=np.intp)
+
+
+class Clearance:
+    """The controlled follower's least hull clearance at a given state, from a scratch ``MjData``.
+
+    The plant's own data holds the kinematics of the *start* of its last step;
+    this poses the vehicles at the observed ``eta`` in a separate ``MjData``
+    (``mj_kinematics`` only; the physics is never touched) and takes
+    :meth:`~auvform_mj.sim.plant.HullGeometry.clearance` of the pairs with ``row``.
+    """
+
+    def __init__(self, setup: Setup, row: int):
+        import mujoco
+
+        self.mj, m = mujoco, setup.plant.model
+        self.model, self.data, self.qadr = m, mujoco.MjData(m), pose_addresses(m, setup.names)
+        self.hulls = HullGeometry(m, self.data, setup.names)
+        self.cols = [c for c, pair in enumerate(self.hulls.pairs) if row in pair]
+
+    def __call__(self, eta: np.ndarray) -> float:
+        """Least surface-to-surface distance, m (negative: overlap; ``inf``: no hull can touch it)."""
+        if not self.cols or not np.all(np.isfinite(eta)):
+            return math.inf if not self.cols else math.nan
+        self.data.qpos[self.qadr] = eta
+        self.mj.mj_kinematics(self.model, self.data)
+        return float(self.hulls.clearance()[self.cols].min())
 
 
 class AgentLoop(Loop):
@@ -191,6 +283,8 @@ class FormationFollowerEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         action_scale: Sequence[float] | None = None,
         width: int = 480,
         height: int = 480,
+        contact_penalty: float = DEFAULT_CONTACT_PENALTY,
+        terminate_on_contact: bool = False,
     ):
         self.scenario = load(scenario, overrides)
         self._setup = build(self.scenario)
@@ -202,29 +296,36 @@ class FormationFollowerEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         if self.follower not in followers:
             raise ValueError(f"follower = {self.follower!r}: expected one of {', '.join(followers)}")
         self.row, self.leader = names.index(self.follower), self._setup.leader
+        # Every other argument, each checked once here: a bad one is one ValueError naming it.
         law_every = self.scenario.scenario.control_every
-        self.control_every = law_every if control_every is None else int(control_every)
-        if self.control_every < 1 or self.control_every % law_every:
+        self.control_every = law_every if control_every is None else whole_number("control_every", control_every, 1)
+        if self.control_every % law_every:
             raise ValueError(
                 f"control_every = {control_every!r}: expected a positive multiple of the scenario's "
                 f"scenario.control_every = {law_every}"
             )
+        self.w = weight("w", w)
+        self.contact_penalty = weight("contact_penalty", contact_penalty)
+        self.terminate_on_contact = flag("terminate_on_contact", terminate_on_contact)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode = {render_mode!r}: expected None or 'rgb_array'")
-        self.render_mode, self.w = render_mode, float(w)
-        self.scale = (
-            full_action_scale(self.scenario, self._setup, self.row)
-            if action_scale is None
-            else np.asarray(action_scale, dtype=float).reshape(3)
-        )
-        if not (np.all(np.isfinite(self.scale)) and np.all(self.scale > 0)):
-            raise ValueError(f"action_scale = {self.scale.tolist()}: expected three positive numbers")
+        self.render_mode = render_mode
+        self.size = (whole_number("width", width, *FRAME_PIXELS), whole_number("height", height, *FRAME_PIXELS))
+        if action_scale is None:
+            self.scale = full_action_scale(self.scenario, self._setup, self.row)
+        else:
+            try:
+                self.scale = np.asarray(action_scale, dtype=float).reshape(3)
+            except (TypeError, ValueError, OverflowError):
+                self.scale = np.full(3, np.nan)
+            if not (np.all(np.isfinite(self.scale)) and np.all(self.scale > 0)):
+                raise ValueError(f"action_scale = {action_scale!r}: expected three finite numbers > 0 (N, N, N m)")
         self.n_steps, self.h = self._setup.n_steps, self._setup.h
         self.max_episode_steps = math.ceil(self.n_steps / self.control_every)
         self.metadata = {**self.metadata, "render_fps": round(1.0 / (self.h * self.control_every), 9)}
         self.action_space = spaces.Box(-1.0, 1.0, (3,), dtype=np.float32)
-        self.observation_space = spaces.Box(-np.inf, np.inf, (len(OBSERVATION),), dtype=np.float64)
-        self.size = (int(width), int(height))
+        self.observation_space = spaces.Box(-OBS_HIGH, OBS_HIGH, dtype=np.float64)
+        self._clearance = Clearance(self._setup, self.row)
         self._renderer: FrameRenderer | None = None
         self.loop: AgentLoop | None = None
 
@@ -239,38 +340,46 @@ class FormationFollowerEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         self.loop = AgentLoop(setup, controller, observer, self.row)
         setup.plant.set_state(*setup.initial_state())
         self.k, self._done, self._tau_applied = 0, False, np.zeros(3)
+        self._touched: set[int] = set()
         self._sense()
-        return self._observation(), self._info()
+        obs, clipped = self._observation()
+        return obs, self._info(clipped)
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict]:
         loop = self.loop
         if loop is None or self._done:
             raise RuntimeError("the episode has ended (or never started): call reset()")
-        a = np.clip(np.asarray(action, dtype=float).reshape(3), -1.0, 1.0)
-        loop.tau_agent = self.scale * a
-        end = min(self.k + self.control_every, self.n_steps)
-        ok = True
-        while ok and self.k < end:
-            ok = self._physics()
-            if ok:
-                self.k += 1
-                self._sense()
+        raw = np.asarray(action, dtype=float).reshape(3)
+        a = np.clip(np.nan_to_num(raw, nan=1.0), -1.0, 1.0)  # the penalty counts a non-finite entry as full thrust
+        self._touched = set()
+        ok = bool(np.all(np.isfinite(raw)))
+        if ok:
+            loop.tau_agent = self.scale * a
+            end = min(self.k + self.control_every, self.n_steps)
+            while ok and self.k < end:
+                ok = self._physics()
+                if ok:
+                    self.k += 1
+                    self._sense()
+        else:  # not applied: MuJoCo would zero it, and a clip would turn it into full thrust
+            loop.guard.end_all(self.k * self.h, f"the agent's action {raw.tolist()} is non-finite", [self.follower])
         truncated = ok and self.k == self.n_steps
         if truncated:  # the loop's last step, at t = duration: records the final sample as Loop.run does
             ok = self._physics()
         if ok and loop.rejected(self.k * self.h, *self._state[:2]):
             ok = False
-        obs = self._observation()
-        terminated = not ok or not bool(np.all(np.isfinite(obs)))
+        obs, clipped = self._observation()
+        if ok and clipped:
+            what = ", ".join(f"{n} = {v:.4g}" for n, v in clipped.items())
+            loop.guard.end_all(self.k * self.h, f"observation beyond its bounds ({what})", [self.follower])
+            ok = False
+        contact = bool(self._touched)
+        terminated = not ok or (contact and self.terminate_on_contact)
         self._done = terminated or truncated
-        reward = -(float(obs[:3] @ obs[:3]) + self.w * float(a @ a))
-        info = self._info()
-        if terminated:
-            info["diverged"] = loop.guard.ended[0] or {
-                "t": self.k * self.h,
-                "vehicle": self.follower,
-                "message": "observation became non-finite",
-            }
+        reward = -(float(obs[:3] @ obs[:3]) + self.w * float(a @ a) + self.contact_penalty * contact)
+        info = self._info(clipped)
+        if not ok:
+            info["diverged"] = loop.guard.ended[0]
         return obs, reward, terminated, truncated and not terminated, info
 
     def _sense(self) -> None:
@@ -297,9 +406,11 @@ class FormationFollowerEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         if recording:
             loop.record(t, eta, eta_dot, nu, tau, [[]])
         self._tau_applied = tau[self.row].copy()
+        self._touched.update(j for pair in loop.hulls.open if self.row in pair for j in pair if j != self.row)
         return True
 
-    def _observation(self) -> np.ndarray:
+    def _observation(self) -> tuple[np.ndarray, dict[str, float]]:
+        """The observation, within its bounds, and the entries that were not (name -> value)."""
         assert self.loop is not None
         eta, eta_dot, _ = self._state
         c, r, lead = self.loop.ctl, self.row, self.leader
@@ -308,11 +419,23 @@ class FormationFollowerEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         rel = eta[rows] - eta[[lead]]
         rel = rotate_t(eta[[lead], 2], rel)  # position into the leader's body frame; third entry stays psi - psi_l
         rel[:, 2] = wrap_angle(rel[:, 2])
-        return np.concatenate([x1[0], x2[0], rel[0]]).astype(np.float64)
+        obs = np.concatenate([x1[0], x2[0], rel[0]]).astype(np.float64)
+        out = ~(np.abs(obs) <= OBS_HIGH)  # NaN too
+        clipped = {OBSERVATION[i]: float(obs[i]) for i in np.nonzero(out)[0]}
+        return np.clip(np.nan_to_num(obs, nan=0.0), -OBS_HIGH, OBS_HIGH), clipped
 
-    def _info(self) -> dict:
+    def _info(self, clipped: Mapping[str, float]) -> dict:
         assert self.loop is not None
-        return {"t": self.k * self.h, "tau_cmd": self.loop.tau_agent.copy(), "tau_applied": self._tau_applied.copy()}
+        names = self._setup.names
+        return {
+            "t": self.k * self.h,
+            "tau_cmd": self.loop.tau_agent.copy(),
+            "tau_applied": self._tau_applied.copy(),
+            "contact": bool(self._touched),
+            "contact_with": tuple(names[j] for j in sorted(self._touched)),
+            "min_hull_clearance_m": self._clearance(self._state[0]),
+            "observation_clipped": tuple(clipped),
+        }
 
     def episode(self) -> Run:
         """The episode so far as a :class:`~auvform_mj.sim.run.Run` (series, metrics; ``.save(folder)``)."""
@@ -362,9 +485,7 @@ class FrameRenderer:
 
         self.mj = mj = mujoco
         m = self.model = setup.plant.model
-        self.qadr = np.array(
-            [[m.jnt_qposadr[m.joint(f"{v}/{j}").id] for j in JOINTS] for v in setup.names], dtype=np.intp
-        )
+        self.qadr = pose_addresses(m, setup.names)
         m.vis.global_.offwidth = max(width, m.vis.global_.offwidth)  # visual settings only; physics unchanged
         m.vis.global_.offheight = max(height, m.vis.global_.offheight)
         self.data = mj.MjData(m)

@@ -9,7 +9,9 @@
   Root: slide x, slide y, hinge yaw (planar, centre of mass on the hinge axis).
   Actuators: body-frame surge force, sway force and yaw moment through the
   site "thrust" (ctrl = [tau_u, tau_v, tau_r] in N, N, N m).
-  The hull geoms carry no mass (the inertial element is explicit) and no contacts.
+  The hull geoms carry no mass (the inertial element is explicit) and no contacts in
+  this file; the plant makes them collide with the other vehicles' hulls
+  (auvform_mj.sim.plant.enable_hull_contacts, docs/model.md §10).
 -->
 <mujoco model="default_auv">
   <asset>

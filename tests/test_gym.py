@@ -15,7 +15,7 @@ gymnasium = pytest.importorskip("gymnasium")
 
 import auvform_mj as af  # noqa: E402
 from auvform_mj.core.primitives import wrap_angle  # noqa: E402
-from auvform_mj.gym import DEFAULT_W, ENV_ID, FormationFollowerEnv  # noqa: E402
+from auvform_mj.gym import DEFAULT_CONTACT_PENALTY, DEFAULT_W, ENV_ID, OBS_HIGH, FormationFollowerEnv  # noqa: E402
 
 SHORT = {"scenario.duration": 2.0}
 
@@ -42,9 +42,7 @@ def test_registered_and_passes_check_env():
 
     env = gymnasium.make(ENV_ID, overrides={"scenario.duration": 0.2}, control_every=10, width=64, height=48)
     with warnings.catch_warnings():
-        warnings.simplefilter("error")
-        # The only expected warnings: the observation Box is unbounded (errors have no natural bound).
-        warnings.filterwarnings("ignore", message=".*Box observation space (minimum|maximum) value is.*infinity")
+        warnings.simplefilter("error")  # no warning at all: the observation Box is bounded (OBS_HIGH)
         check_env(env.unwrapped)  # the raw env (check_env's advice); it has the spec, so rgb_array is checked too
     env.close()
     assert isinstance(env.unwrapped, FormationFollowerEnv)
@@ -165,13 +163,108 @@ def test_same_seed_same_episode_and_the_seed_reaches_the_sensors():
     np.testing.assert_array_equal(a, rollout(env, 11, actions))  # the same env again, same episode
 
 
-def test_divergence_terminates():
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
+def test_non_finite_action_terminates_without_being_applied(bad):
     env = make()
-    env.reset(seed=0)
-    _, _, terminated, truncated, info = env.step(np.array([np.nan, 0.0, 0.0]))
+    obs0, _ = env.reset(seed=0)
+    obs, reward, terminated, truncated, info = env.step(np.array([bad, 0.0, 0.0]))
     assert terminated and not truncated
     assert info["diverged"]["vehicle"] == "auv1" and "non-finite" in info["diverged"]["message"]
+    assert info["t"] == 0.0  # not applied: no physics step was taken (a clip would have given full thrust)
+    np.testing.assert_array_equal(obs, obs0)
+    # The documented reward: the non-finite entry counts as full thrust.
+    assert reward == -(float(obs[:3] @ obs[:3]) + DEFAULT_W * 1.0)
     assert env.episode().diverged == info["diverged"]
+
+
+def test_observation_is_bounded_and_leaving_the_bounds_terminates():
+    env = make()
+    assert env.observation_space.is_bounded() and np.all(np.isfinite(env.observation_space.high))
+    np.testing.assert_array_equal(env.observation_space.high, OBS_HIGH)
+    # A follower starting 1.5 km from its slot: clipped into the box, flagged, and the first step ends it.
+    far = make(overrides={**SHORT, "vehicles[0].eta0": [1500.0, 3.0, 2.0]})
+    obs, info = far.reset(seed=0)
+    assert far.observation_space.contains(obs) and obs[0] == OBS_HIGH[0]
+    assert "x1_x" in info["observation_clipped"] and "x1_y" not in info["observation_clipped"]
+    obs, reward, terminated, truncated, info = far.step(np.zeros(3))
+    assert terminated and not truncated and far.observation_space.contains(obs)
+    assert "x1_x" in info["observation_clipped"] and "beyond its bounds" in info["diverged"]["message"]
+    assert np.isfinite(reward) and reward <= -(OBS_HIGH[0] ** 2)
+
+
+@pytest.mark.parametrize(
+    ("kw", "name"),
+    [
+        ({"control_every": 1.5}, "control_every"),
+        ({"control_every": 0}, "control_every"),
+        ({"control_every": -10}, "control_every"),
+        ({"control_every": True}, "control_every"),
+        ({"control_every": "10"}, "control_every"),
+        ({"w": np.nan}, "w"),
+        ({"w": -0.1}, "w"),
+        ({"w": np.inf}, "w"),
+        ({"w": "a"}, "w"),
+        ({"contact_penalty": np.nan}, "contact_penalty"),
+        ({"contact_penalty": -1.0}, "contact_penalty"),
+        ({"terminate_on_contact": "yes"}, "terminate_on_contact"),
+        ({"width": 0}, "width"),
+        ({"width": 100.5}, "width"),
+        ({"height": -48}, "height"),
+        ({"height": 10**6}, "height"),
+        ({"action_scale": [1.0, np.nan, 1.0]}, "action_scale"),
+        ({"action_scale": [1.0, 2.0]}, "action_scale"),
+        ({"action_scale": [1.0, 0.0, 1.0]}, "action_scale"),
+        ({"render_mode": "human"}, "render_mode"),
+        ({"follower": "auv3"}, "follower"),
+    ],
+)
+def test_bad_constructor_arguments_are_one_line_value_errors(kw, name):
+    with pytest.raises(ValueError, match=rf"^{name} = ") as e:
+        make(**kw)
+    assert "\n" not in str(e.value)
+
+
+def test_whole_float_control_every_is_accepted():
+    assert make(control_every=10.0).control_every == 10
+
+
+def test_driving_into_the_leader_gives_the_collision_signal():
+    # auv1 starts 1 m to the leader's port (hull clearance 0.34 m) and pushes to starboard at full thrust.
+    psi = 2.0
+    start = [-np.sin(psi), np.cos(psi), psi]
+    over = {**SHORT, "scenario.duration": 0.6, "vehicles[0].eta0": start, "vehicles[2].eta0": [0.0, 0.0, psi]}
+    env = make(overrides=over)
+    _, info = env.reset(seed=0)
+    assert not info["contact"] and info["min_hull_clearance_m"] == pytest.approx(0.34, abs=0.01)
+    push = np.array([0.0, -1.0, 0.0])
+    hits = []
+    for _ in range(env.max_episode_steps):
+        obs, reward, terminated, truncated, info = env.step(push)
+        hits.append(info["contact"])
+        if info["contact"]:
+            assert info["contact_with"] == ("auv3",) and info["min_hull_clearance_m"] < 0.005
+            # The documented penalty, on top of the error and action terms.
+            assert reward == pytest.approx(-(float(obs[:3] @ obs[:3]) + DEFAULT_W + DEFAULT_CONTACT_PENALTY), rel=1e-12)
+        else:
+            assert info["min_hull_clearance_m"] > -0.005
+        if terminated or truncated:
+            break
+    assert truncated and not terminated and any(hits) and not hits[0]
+    run = env.episode()
+    # The loop's own record agrees: contact events between auv1 and the leader, from the first contact step on.
+    first = env.control_every * env.h * hits.index(True)
+    assert [c["pair"] for c in run.metrics["contacts"]] == [["auv1", "auv3"]] * len(run.metrics["contacts"])
+    assert run.metrics["contacts"] and first <= run.metrics["contacts"][0]["t"] < first + env.control_every * env.h
+    # The contact pushes the leader off the path simulate() gives it alone.
+    ref = af.simulate(env.scenario, engine="python")
+    assert np.abs(run.series["eta"][:, 2] - ref.series["eta"][:, 2]).max() > 1e-6
+    # terminate_on_contact ends the episode at the first contact.
+    env = make(overrides=over, terminate_on_contact=True)
+    env.reset(seed=0)
+    steps = [env.step(push) for _ in range(hits.index(True) + 1)]
+    *_, terminated, truncated, info = steps[-1]
+    assert terminated and info["contact"] and "diverged" not in info
+    assert not any(s[2] for s in steps[:-1])  # not before the first contact
 
 
 def test_rgb_array_frames_show_the_motion():
