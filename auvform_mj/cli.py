@@ -301,6 +301,7 @@ def cmd_run(args) -> int:
     if getattr(args, "video", False):
         _video_preflight(args)  # before mujoco is imported, and before minutes of simulation
     _need_mujoco()
+    from auvform_mj.laws.protocols import LawOutputError
     from auvform_mj.outputs import runfolder
     from auvform_mj.sim import metrics as metrics_mod
     from auvform_mj.sim import plausibility
@@ -315,7 +316,11 @@ def cmd_run(args) -> int:
         bar = ProgressBar(scn.name)
         t0 = time.perf_counter()
         with _quiet_numerics():
-            run = simulate(scn, progress=bar, sinks=rr_out.sinks if rr_out else ())
+            try:
+                run = simulate(scn, progress=bar, sinks=rr_out.sinks if rr_out else ())
+            except LawOutputError as exc:  # a (plug-in) law that breaks its protocol: one line naming it
+                bar.close()
+                raise UsageError(f"{args.scenario}: {exc}") from None
         wall = time.perf_counter() - t0
         bar.close()
         arrays, met = run.arrays(), run.metrics

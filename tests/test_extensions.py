@@ -4,6 +4,9 @@ baseline controllers under the fair protocol, a slower control rate."""
 import json
 import subprocess
 import sys
+from importlib import metadata
+from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -172,3 +175,161 @@ def test_slower_control_rate_still_tracks_and_log_every_must_fit():
     msg = "output.log_every = 10: must be a multiple of scenario.control_every = 3"
     with pytest.raises(af.ScenarioError, match=msg):
         with_("paper_case2", 1.0, **{"scenario.control_every": 3})
+
+
+# ------------------------------------------------------------------ plug-in laws (entry points)
+PLUGIN_PKG = Path(__file__).resolve().parent / "plugin_law"  # the package auvform_testlaw
+
+
+@pytest.fixture
+def entry_points(monkeypatch):
+    """``install(role, name=value, ...)``: these entry points, and only these, are installed for one test
+    (tests/plugin_law importable; the registry's once-per-process cache emptied and restored)."""
+    monkeypatch.syspath_prepend(str(PLUGIN_PKG))
+    monkeypatch.setattr(registry, "_PLUGINS", {})
+    monkeypatch.setattr(registry, "_BROKEN", {})
+    installed: list[metadata.EntryPoint] = []
+    monkeypatch.setattr(
+        registry, "metadata", SimpleNamespace(entry_points=lambda group: [e for e in installed if e.group == group])
+    )
+
+    def install(role="controller", **eps):
+        installed.extend(metadata.EntryPoint(n, v, registry.GROUPS[role]) for n, v in eps.items())
+
+    return install
+
+
+def test_a_plugin_that_fails_to_load_breaks_only_a_scenario_that_selects_it(entry_points, tmp_path, capsys):
+    from auvform_mj import cli
+
+    entry_points(damped="auvform_testlaw:SPEC", broken="auvform_testlaw.broken:SPEC", absent="auvform_testlaw:NOPE")
+    entry_points("observer", gone="no_such_package_xyz:SPEC")
+    # Built-ins and the plug-in that loads are unaffected ...
+    assert af.load("paper_case1").controller.kind == "nfftsm"
+    assert af.load("paper_case1", {"controller.kind": "damped"}).controller.params.omega == 3.0
+    assert cli.main(["check", "paper_case1"]) == 0
+    # ... and selecting a broken one is one line: its name, its entry point, the error's first line.
+    where = "controller plug-in 'broken' (entry point 'auvform_testlaw.broken:SPEC' in auvform_mj.controllers)"
+    msg = f"controller.kind = 'broken': {where} failed to load: RuntimeError: this plug-in is broken on purpose"
+    with pytest.raises(af.ScenarioError) as exc:
+        af.load("paper_case1", {"controller.kind": "broken"})
+    assert str(exc.value) == msg
+    with pytest.raises(
+        af.ScenarioError,
+        match=r"^controller.absent = \{\.\.\.\}: controller plug-in 'absent' .* "
+        r"failed to load: AttributeError: module 'auvform_testlaw' has no attribute 'NOPE'$",
+    ):
+        af.load("paper_case1", {"controller.absent": {"k": 1.0}})  # its gains table selects it too
+    with pytest.raises(
+        af.ScenarioError,
+        match=r"^observer.kind = 'gone': observer plug-in 'gone' .* "
+        r"ModuleNotFoundError: No module named 'no_such_package_xyz'$",
+    ):
+        af.load("paper_case1", {"observer.kind": "gone"})
+    assert set(registry.broken("controller")) == {"broken", "absent"} and set(registry.plugins("controller")) == {
+        "damped"
+    }
+    capsys.readouterr()
+    path = tmp_path / "broken.toml"
+    path.write_text(af.load("paper_case1").to_toml().replace('kind = "nfftsm"', 'kind = "broken"'))
+    assert cli.main(["check", str(path)]) == cli.EXIT_BAD_INPUT
+    assert capsys.readouterr().err.splitlines() == [f"auvform: error: {path}: {msg}"]
+
+
+class Gives:
+    """A controller (or, with ``observer=True``, an observer) that returns ``make(n)`` for ``n`` vehicles."""
+
+    def __init__(self, make, observer=False):
+        self.make = make
+        if observer:
+            self.update = lambda x2, g_prev, dt: self.make(self.n)
+        else:
+            self.compute = lambda t, x1, x2, d_hat, F, eta_d_ddot: self.make(self.n)
+
+    def reset(self, context, x2=None):
+        self.n = len(context.names)
+
+
+@pytest.mark.parametrize(
+    "make, what",
+    [
+        (lambda n: 0.0, "a float"),
+        (lambda n: None, "None"),
+        (lambda n: [[0.0] * 3] * n, "a list"),
+        (lambda n: np.zeros((n, 2)), r"an array of shape \(3, 2\) \(float64\) for u"),
+        (lambda n: np.zeros(3 * n), r"an array of shape \(9,\) \(float64\) for u"),
+        (lambda n: np.full((n, 3), "a"), r"an array of shape \(3, 3\) \(<U1\) for u"),
+        (lambda n: (np.zeros((n, 3)), np.zeros(2)), r"an array of shape \(2,\) \(float64\) for s"),
+        (lambda n: (np.zeros((n, 3)), np.zeros((n, 3)), None), "a tuple"),
+        (lambda n: np.full((n, 3), np.nan), "a non-finite u at its first call"),
+    ],
+)
+def test_a_controller_that_breaks_its_protocol_is_named_at_its_first_call(make, what):
+    from auvform_mj.laws.protocols import LawOutputError
+
+    scn = with_("paper_case1", 0.05)
+    name = r"^controller test_extensions\.Gives: compute\(\) returned "
+    with pytest.raises(LawOutputError, match=name + what):
+        af.simulate(scn, controller=Gives(make))
+
+
+def test_an_observer_that_breaks_its_protocol_is_named_and_a_good_law_is_checked_once():
+    from auvform_mj.laws.protocols import LawOutputError
+
+    scn = with_("paper_case1", 0.05)
+    with pytest.raises(
+        LawOutputError,
+        match=r"^observer test_extensions\.Gives: update\(\) returned an array of "
+        r"shape \(3, 2\) \(float64\) for d_hat; expected d_hat as a float array of shape \(3, 3\)$",
+    ):
+        af.simulate(scn, observer=Gives(lambda n: np.zeros((n, 2)), observer=True))
+    with pytest.raises(LawOutputError, match=r"^observer .*: update\(\) returned a tuple; expected d_hat"):
+        af.simulate(scn, observer=Gives(lambda n: (np.zeros((n, 3)), None), observer=True))
+    # Checked once: a law that goes non-finite later is the loop's divergence report, as before.
+    calls = []
+
+    def later_nan(n):
+        calls.append(n)
+        return np.zeros((n, 3)) if len(calls) < 3 else np.full((n, 3), np.inf)
+
+    with np.errstate(all="ignore"):
+        run = af.simulate(scn, controller=Gives(later_nan))
+    assert run.diverged is not None and run.diverged["t"] == pytest.approx(0.002, abs=1e-9), run.diverged
+
+
+def test_a_plugin_law_with_a_bad_output_is_one_line_from_run(entry_points, tmp_path, capsys):
+    from auvform_mj import cli
+
+    entry_points(shape="auvform_testlaw.faulty:SHAPE")
+    path = tmp_path / "shape.toml"
+    path.write_text(with_("paper_case1", 0.05, **{"controller.kind": "shape"}).to_toml())
+    assert cli.main(["run", str(path), "--out", str(tmp_path / "out")]) == cli.EXIT_BAD_INPUT
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1] == (
+        f"auvform: error: {path}: controller auvform_testlaw.faulty.Returns: compute() returned an array of shape "
+        "(3, 2) (float64) for u; expected u as a float array of shape (3, 3), or a pair (u, s) of them"
+    ), err
+    assert not any("Traceback" in line for line in err)
+
+
+def test_a_plugins_default_gains_are_validated_and_its_run_folder_reloads(entry_points, tmp_path):
+    entry_points(damped="auvform_testlaw:SPEC", bad_default="auvform_testlaw.faulty:BAD_DEFAULT")
+    # A default its own check refuses is refused when the law is selected (or its table given), named as
+    # the dataclass's default; a scenario that does not select it is unaffected.
+    msg = (
+        r"^controller.bad_default.omega = -1.0: must be > 0 "
+        r"\(the default of auvform_testlaw.faulty.BadDefaultGains.omega\)$"
+    )
+    with pytest.raises(af.ScenarioError, match=msg):
+        af.load("paper_case1", {"controller.kind": "bad_default"})
+    with pytest.raises(af.ScenarioError, match=msg):
+        af.load("paper_case1", {"controller.bad_default": {}})
+    fixed = af.load(
+        "paper_case1",
+        {"scenario.duration": 0.05, "controller.kind": "bad_default", "controller.bad_default.omega": 2.0},
+    )
+    assert fixed.controller.params.omega == 2.0
+    # The run folder's scenario.toml of a plug-in law loads again, to the same scenario.
+    scn = with_("paper_case1", 0.05, **{"controller.kind": "damped"})
+    folder = af.simulate(scn).save(tmp_path / "damped")
+    assert af.load(folder / "scenario.toml") == scn

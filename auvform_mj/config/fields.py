@@ -155,8 +155,20 @@ def gains_fields(cls: type) -> dict[str, Field]:
 
 
 def resolve_gains(path: str, data: Any, cls: type) -> dict:
-    """Validate a gains table against its dataclass: fields, then the class's own ``check()``."""
-    out = table(path, data, gains_fields(cls))
+    """Validate a gains table against its dataclass: fields, then the class's own ``check()``.
+
+    A default the table leaves out passes the same checks as a given value: the
+    run folder's ``scenario.toml`` writes it out, and must load again. A bad one
+    (a plug-in's) is named as the dataclass's default.
+    """
+    fields = gains_fields(cls)
+    out = table(path, data, fields)
+    for k, f in fields.items():
+        if k not in data:
+            try:
+                out[k] = f.resolve(f"{path}.{k}", out[k])
+            except ScenarioError as exc:
+                raise ScenarioError(f"{exc} (the default of {cls.__module__}.{cls.__qualname__}.{k})") from None
     check = getattr(cls, "check", None)
     if check is not None:
         for key, why in check(cls(**out)):

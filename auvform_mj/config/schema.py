@@ -349,13 +349,16 @@ def law_table(role: str, data: Any) -> dict:
     builtin = registry.builtin_names(role)
     try:
         chosen = registry.get(role, kind)
-    except registry.LawError:
-        fail(f"{role}.kind", kind, "must be one of " + ", ".join(repr(n) for n in registry.names(role)))
+    except registry.LawError as exc:  # unknown, or an installed plug-in that did not load (named by the registry)
+        known = "must be one of " + ", ".join(repr(n) for n in registry.names(role))
+        fail(f"{role}.kind", kind, str(exc) if kind in registry.broken(role) else known)
     inline = [registry.get(role, n) for n in builtin if registry.get(role, n).inline]
     inline_keys = [f for spec in inline for f in gains_keys(spec.gains)]
     subs = [n for n in builtin if not registry.get(role, n).inline and registry.get(role, n).gains is not None]
     plugin_subs = [k for k in data if k not in inline_keys and k != "kind" and k not in builtin]
     for k in plugin_subs:
+        if k in registry.broken(role):
+            fail(f"{role}.{k}", data[k], registry.broken(role)[k])
         if k not in registry.plugins(role):
             fail(
                 f"{role}.{k}",

@@ -166,3 +166,58 @@ def split_output(result: ControlResult) -> tuple[np.ndarray, np.ndarray | None]:
         return result, None
     u, s = result
     return np.asarray(u, dtype=float), (None if s is None else np.asarray(s, dtype=float))
+
+
+class LawOutputError(ValueError):
+    """A law returned something other than its protocol's ``(n, 3)`` arrays of finite numbers
+    (:func:`checked_output`); ``str()`` is one line naming the law."""
+
+
+def law_name(law: object) -> str:
+    """A law object by its class's import path (``pkg.module.Class``), to name it in a message."""
+    cls = type(law)
+    return f"{cls.__module__}.{cls.__qualname__}"
+
+
+def _describe(x: object) -> str:
+    if isinstance(x, np.ndarray):
+        return f"an array of shape {x.shape} ({x.dtype})"
+    return "None" if x is None else f"a {type(x).__name__}"
+
+
+def checked_output(
+    role: str, law: object, method: str, result: object, shape: tuple[int, ...], label: str, pair: bool = True
+) -> tuple[np.ndarray, np.ndarray | None]:
+    """``(value, s)`` from a law's first output, checked once per run (the loop's later steps trust it).
+
+    Args:
+        role: ``"controller"`` or ``"observer"``, for the message.
+        law: the law object.
+        method: the method that returned ``result`` (``"compute"``, ...).
+        result: what it returned: an array of ``shape``, or (``pair``: a controller) ``(value, s)``
+            with ``s`` ``None`` or of ``shape``.
+        shape: ``(n, 3)``, the run's vehicles by the three axes.
+        label: the value's name in the message (``"u"``, ``"tau"``, ``"d_hat"``).
+
+    Raises:
+        LawOutputError: anything else (a scalar, ``None``, a list, another shape, a
+            non-numeric or non-finite value), naming the law, the method and what it gave.
+    """
+    where = f"{role} {law_name(law)}: {method}() returned"
+    expected = f"expected {label} as a float array of shape {shape}"
+    if pair:
+        expected += f", or a pair ({label}, s) of them"
+    if isinstance(result, np.ndarray):
+        value, s = result, None
+    elif pair and isinstance(result, tuple) and len(result) == 2:
+        value, s = result
+    else:
+        raise LawOutputError(f"{where} {_describe(result)}; {expected}")
+    for name, a in ((label, value), ("s", s)):
+        if a is None and name == "s":
+            continue
+        if not isinstance(a, np.ndarray) or a.shape != shape or not np.issubdtype(a.dtype, np.number):
+            raise LawOutputError(f"{where} {_describe(a)} for {name}; {expected}")
+        if not np.all(np.isfinite(a)):
+            raise LawOutputError(f"{where} a non-finite {name} at its first call: {a.tolist()}")
+    return split_output((value, s))

@@ -97,23 +97,47 @@ def builtin_names(role: str) -> tuple[str, ...]:
 
 
 _PLUGINS: dict[str, dict[str, LawSpec]] = {}
+#: Entry points that did not load, by role and name: the one line that says why (:func:`broken`).
+_BROKEN: dict[str, dict[str, str]] = {}
+
+
+def summary(exc: BaseException) -> str:
+    """An exception in one line: its type and the first line of its message."""
+    first = str(exc).strip().splitlines()
+    return f"{type(exc).__name__}: {first[0]}" if first else type(exc).__name__
+
+
+def _load_plugins(role: str) -> None:
+    """Load every entry point of a role once per process; one that fails is kept aside, not raised,
+    so that it breaks only a scenario that selects it (:func:`get`)."""
+    if role in _PLUGINS:
+        return
+    found: dict[str, LawSpec] = {}
+    broken: dict[str, str] = {}
+    builtin = _builtins(role)
+    for ep in metadata.entry_points(group=GROUPS[role]):
+        where = f"{role} plug-in {ep.name!r} (entry point {ep.value!r} in {GROUPS[role]})"
+        if ep.name in builtin:  # never selectable: the name means the built-in
+            broken[ep.name] = f"{where} clashes with the built-in {role} of that name"
+            continue
+        try:
+            found[ep.name] = as_spec(ep.name, ep.load(), role)
+        except Exception as exc:  # noqa: BLE001 - whatever a third-party import raises, named in one line
+            broken[ep.name] = f"{where} failed to load: {summary(exc)}"
+    _PLUGINS[role], _BROKEN[role] = found, broken
 
 
 def plugins(role: str) -> dict[str, LawSpec]:
-    """Installed third-party laws of a role (loaded once per process)."""
-    if role not in _PLUGINS:
-        found: dict[str, LawSpec] = {}
-        builtin = _builtins(role)
-        for ep in metadata.entry_points(group=GROUPS[role]):
-            if ep.name in builtin:
-                raise LawError(f"{GROUPS[role]} entry point {ep.name!r} clashes with the built-in {role} of that name")
-            try:
-                obj = ep.load()
-            except Exception as exc:  # a broken plug-in is named, not fatal to other laws
-                raise LawError(f"{GROUPS[role]} entry point {ep.name!r} ({ep.value}) failed to load: {exc}") from exc
-            found[ep.name] = as_spec(ep.name, obj, role)
-        _PLUGINS[role] = found
+    """Installed third-party laws of a role that loaded (loaded once per process)."""
+    _load_plugins(role)
     return _PLUGINS[role]
+
+
+def broken(role: str) -> dict[str, str]:
+    """Installed entry points of a role that did not load (or clash with a built-in), each with
+    the one line that says why; selecting one raises :class:`LawError` with that line."""
+    _load_plugins(role)
+    return _BROKEN[role]
 
 
 def names(role: str) -> tuple[str, ...]:
@@ -125,7 +149,9 @@ def get(role: str, name: str) -> LawSpec:
     """The law registered as ``name``.
 
     Raises:
-        LawError: no such law (the message lists the known ones).
+        LawError: no such law (the message lists the known ones), or an
+            installed plug-in of that name that did not load (the message names
+            its entry point and the error).
     """
     builtin = _builtins(role)
     if name in builtin:
@@ -133,4 +159,6 @@ def get(role: str, name: str) -> LawSpec:
     found = plugins(role)
     if name in found:
         return found[name]
+    if name in broken(role):
+        raise LawError(broken(role)[name])
     raise LawError(f"no {role} named {name!r}; known: " + ", ".join(names(role)))

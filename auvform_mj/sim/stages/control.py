@@ -3,7 +3,10 @@
 Wraps any :class:`~auvform_mj.laws.protocols.Controller`; then
 ``tau_A = M_hat R(psi)^T u`` with the nominal mass and the sensed heading. An
 underactuated law (:class:`~auvform_mj.laws.protocols.WrenchController`) gives
-the body wrench itself, and ``u = R(psi) M_hat^-1 tau_A`` is recorded.
+the body wrench itself, and ``u = R(psi) M_hat^-1 tau_A`` is recorded. The
+law's first output is checked (shape ``(n, 3)``, finite numbers:
+:func:`~auvform_mj.laws.protocols.checked_output`); later ones are trusted, and
+a non-finite one is the loop's divergence report.
 """
 
 from __future__ import annotations
@@ -12,7 +15,7 @@ import numpy as np
 
 from auvform_mj.core.hydrodynamics import earth_to_body_force
 from auvform_mj.core.primitives import rotate
-from auvform_mj.laws.protocols import Controller, LawContext, LawInput, split_output
+from auvform_mj.laws.protocols import Controller, LawContext, LawInput, checked_output, split_output
 
 
 class ControlStage:
@@ -27,16 +30,23 @@ class ControlStage:
                 f"controller {controller!r}: actuation = {actuation!r}, expected 'full' or 'underactuated'"
             )
         self.underactuated = actuation == "underactuated"
+        self.checked = False  # the first output is checked, once per run
         controller.reset(context)
+
+    def _output(self, method: str, result, label: str) -> tuple[np.ndarray, np.ndarray | None]:
+        if self.checked:
+            return split_output(result)
+        self.checked = True
+        return checked_output("controller", self.controller, method, result, self.m_hat.shape, label)
 
     def command(
         self, t: float, x1, x2, d_hat, F, eta_d_ddot, psi_sensed, state: LawInput | None = None
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         if self.underactuated:  # the law gives the body wrench (X, 0, N) itself
             assert state is not None, "an underactuated law needs the LawInput"
-            tau, s = split_output(self.controller.compute_wrench(t, state))  # type: ignore[attr-defined]
+            tau, s = self._output("compute_wrench", self.controller.compute_wrench(t, state), "tau")  # type: ignore[attr-defined]
             return rotate(psi_sensed, tau / self.m_hat), (np.zeros_like(tau) if s is None else s), tau
-        u, s = split_output(self.controller.compute(t, x1, x2, d_hat, F, eta_d_ddot))
+        u, s = self._output("compute", self.controller.compute(t, x1, x2, d_hat, F, eta_d_ddot), "u")
         if s is None:
             s = np.zeros_like(u)
         return u, s, earth_to_body_force(self.m_hat, psi_sensed, u)  # tau_A = M_hat R^T u

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from auvform_mj.laws.protocols import LawContext, Observer
+from auvform_mj.laws.protocols import LawContext, Observer, checked_output
 
 
 class ObserveStage:
@@ -23,6 +23,7 @@ class ObserveStage:
         self.observer, self.context = observer, context
         self.g_prev: np.ndarray | None = None
         self.started = False
+        self.checked = False  # its first estimate is checked (shape, finite), once per run
 
     def estimate(self, x2: np.ndarray, dt: float) -> np.ndarray:
         if not self.started:
@@ -30,7 +31,11 @@ class ObserveStage:
             self.started = True
             return np.zeros_like(x2)
         assert self.g_prev is not None
-        return self.observer.update(x2, self.g_prev, dt)
+        d_hat = self.observer.update(x2, self.g_prev, dt)
+        if not self.checked:
+            self.checked = True
+            return checked_output("observer", self.observer, "update", d_hat, x2.shape, "d_hat", pair=False)[0]
+        return d_hat
 
     def known_input(self, u: np.ndarray, F: np.ndarray, eta_d_ddot: np.ndarray) -> None:
         """Remember ``g = u - F - eta_d''`` for the next update."""
