@@ -39,7 +39,7 @@ from pathlib import Path
 from typing import Any, Optional
 
 from auvform_mj.config import scenario as scenario_mod
-from auvform_mj.config.resources import ModelError, shipped_scenarios
+from auvform_mj.config.resources import ModelError, shipped_scenarios, shipped_studies
 
 EXIT_OK = 0
 EXIT_DIVERGED = 1
@@ -615,9 +615,14 @@ def cmd_study(args) -> int:
     resume = ["auvform", "study", *args.study] + (["--out", args.out] if args.out else [])
     resume += [a for name in args.only or () for a in ("--only", name)] + ["--resume"]
     try:
-        for spec in args.study:
-            out = Path(args.out) / study_mod.load(spec)[0]["study"]["name"] if args.out else None
-            _, st = study_mod.run(spec, out, args.workers, args.only or None, resume=args.resume)
+        studies = [study_mod.load(spec) for spec in args.study]  # every file checked before any sweep runs
+        study_mod.check_only(studies, args.only)
+        for spec, (study, _) in zip(args.study, studies):
+            only = [n for n in args.only if n in study_mod.sweep_names(study)] if args.only else None
+            if args.only and not only:
+                continue  # --only names sweeps of the other studies
+            out = Path(args.out) / study["study"]["name"] if args.out else None
+            _, st = study_mod.run(spec, out, args.workers, only, resume=args.resume)
             status = study_mod.worst(status, st)
     except (study_mod.StudyError, sweep_mod.SweepSpecError, scenario_mod.ScenarioError, ModelError) as exc:
         raise UsageError(str(exc)) from None
@@ -704,7 +709,8 @@ def _add_sweep_parsers(sub) -> None:
         help="run a study (scenarios/studies/*.toml): its sweeps and their figures",
         epilog=_SWEEP_EXITS.replace("some sample", "some sample of a sweep"),
     )
-    st.add_argument("study", nargs="+", help="study files or shipped study names (actuation, fixed_time, sensor_noise)")
+    names = ", ".join(shipped_studies())  # what ships, read from scenarios/studies/ (no heavy import)
+    st.add_argument("study", nargs="+", help=f"study files or shipped study names ({names})")
     st.add_argument("--out", type=_path_arg, help="parent folder of the study folders (default: renders/studies/)")
     st.add_argument("--workers", type=int, help="worker processes (default: all cores)")
     st.add_argument("--only", action="append", metavar="SWEEP", help="run only this sweep (repeatable)")

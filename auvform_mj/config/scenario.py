@@ -229,7 +229,8 @@ def _vehicles(raw: Any, out: dict, base_dir: Path | None) -> list[dict]:
             path = resolve_model_path(veh["model"], base_dir)
         except ModelError as exc:
             fail(f"{vp}.model", veh["model"], str(exc))
-        if veh["thrust_limit"] != "none" and not _vehicle_model(vp, veh["model"], path).ideal:
+        model = _vehicle_model(vp, veh["model"], path)  # the whole file, whatever the scenario reads of it
+        if veh["thrust_limit"] != "none" and not model.ideal:
             fail(
                 f"{vp}.thrust_limit",
                 veh["thrust_limit"],
@@ -237,7 +238,7 @@ def _vehicles(raw: Any, out: dict, base_dir: Path | None) -> list[dict]:
                 f"([actuation] in {path.name}); thrust_limit applies to ideal actuation only",
             )
         if veh["thrust_limit"] == "model":
-            lim = load_vehicle_model(path).max_thrust
+            lim = model.max_thrust
             if lim is None:
                 fail(f"{vp}.thrust_limit", "model", f"vehicle model {veh['model']!r} gives no [limits] max_thrust")
             veh["thrust_limit"] = [float(x) for x in lim]  # resolved: the numbers themselves

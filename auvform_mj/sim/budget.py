@@ -101,12 +101,20 @@ def estimate(scn: Any) -> Budget:
 
 def _actuation_series(scn: Any) -> int:
     """Extra series of a run with thrusters (docs/actuation.md), in units of ``(samples, vehicles, 3)``:
-    ``thrust_cmd``, ``thrust`` and ``actuator_force`` of width K and ``tau_achievable``."""
-    from auvform_mj.config.resources import load_vehicle_model, resolve_model_path
+    ``thrust_cmd``, ``thrust`` and ``actuator_force`` of width K and ``tau_achievable``.
+
+    Raises:
+        BudgetError: a vehicle model file that does not load (changed since the scenario was
+            loaded, which read it), one line naming ``vehicles[i].model``.
+    """
+    from auvform_mj.config.resources import ModelError, load_vehicle_model, resolve_model_path
 
     K = 0
-    for v in _get(scn, "vehicles"):
-        act = load_vehicle_model(resolve_model_path(_get(v, "model"))).actuation
+    for i, v in enumerate(_get(scn, "vehicles")):
+        try:
+            act = load_vehicle_model(resolve_model_path(_get(v, "model"))).actuation
+        except ModelError as exc:
+            raise BudgetError(f"vehicles[{i}].model = {_get(v, 'model')!r}: {exc}") from None
         K = max(K, 0 if act is None else len(act.actuators))
     if K:
         return K + 1

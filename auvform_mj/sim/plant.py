@@ -32,7 +32,7 @@ import mujoco
 import numpy as np
 
 from auvform_mj.config.resources import ModelError, VehicleModel, models_dir
-from auvform_mj.core.actuation import ActuatorBank
+from auvform_mj.core.actuation import ActuatorBank, ActuatorSpec
 from auvform_mj.core.geometry import local_capsule, segment_distance
 from auvform_mj.core.hydrodynamics import Hydrodynamics, body_acceleration, rigid_coriolis
 from auvform_mj.core.primitives import rotate, rotate_t, skew_times
@@ -68,6 +68,7 @@ def build_spec(
     spec.option.gravity = [0.0, 0.0, 0.0]
     spec.option.disableflags &= ~int(mujoco.mjtDisableBit.mjDSBL_CONTACT)  # hull contacts (enable_hull_contacts)
     for v in vehicles:
+        check_vehicle(v.model)
         child = mujoco.MjSpec.from_file(str(v.model.mjcf))
         frame = spec.worldbody.add_frame()
         n_roots = len(spec.worldbody.bodies)
@@ -433,13 +434,10 @@ def actuator_bank(m: mujoco.MjModel, vehicles: Sequence[VehicleSpec]) -> Actuato
     """The thrusters and fins of ``vehicles`` as an :class:`ActuatorBank`, ideal rows padded.
 
     Each actuator's column of the allocation matrix is read from the compiled
-    model: its site's position ``p`` and orientation in the hull body, and its
-    gear, give the body-frame force direction ``d`` and the wrench
-    ``(d_x, d_y, p_x d_y - p_y d_x + gear torque_z)`` per newton along its axis.
-
-    Raises:
-        ModelError: an actuator is not a site actuator on the hull, pushes out
-            of the plane, or a fin's ``N_uudr`` disagrees with its site's moment arm.
+    model (:func:`site_wrench`): its site's position ``p`` and orientation in the
+    hull body, and its gear, give the body-frame force direction ``d`` and the
+    wrench ``(d_x, d_y, p_x d_y - p_y d_x)`` per newton along its axis. Each
+    vehicle's MJCF passed :func:`check_vehicle` when the model was built.
     """
     n = len(vehicles)
     K = max((len(v.model.actuation.actuators) for v in vehicles if v.model.actuation is not None), default=0)
@@ -453,42 +451,190 @@ def actuator_bank(m: mujoco.MjModel, vehicles: Sequence[VehicleSpec]) -> Actuato
         spec = v.model.actuation
         if spec is None:
             continue
-        hull = m.body(f"{v.name}/hull").id
-        if np.any(m.body_pos[hull]) or not np.allclose(m.body_quat[hull], [1, 0, 0, 0]):
-            raise ModelError(f"{v.model.mjcf}: body 'hull' must sit at the planar root's origin, unrotated")
         prio[i] = spec.priority
         for k, a in enumerate(spec.actuators):
-            where = f"{v.model.mjcf}: actuator {a.name!r}"
-            try:
-                aid = m.actuator(f"{v.name}/{a.name}").id
-            except KeyError:
-                raise ModelError(f"{where}: not in the MJCF (named in its .toml)") from None
-            if m.actuator_trntype[aid] != mujoco.mjtTrn.mjTRN_SITE:
-                raise ModelError(f"{where}: must act through a site (site=...)")
-            sid = m.actuator_trnid[aid, 0]
-            if m.site_bodyid[sid] != hull:
-                raise ModelError(f"{where}: its site must belong to the body 'hull'")
-            flat = np.zeros(9)
-            mujoco.mju_quat2Mat(flat, m.site_quat[sid])
-            rot = flat.reshape(3, 3)
-            gear = m.actuator_gear[aid]
-            f, t = rot @ gear[:3], rot @ gear[3:]
-            p = m.site_pos[sid]
-            if abs(f[2]) > 1e-9 or abs(t[0]) > 1e-9 or abs(t[1]) > 1e-9 or not np.hypot(f[0], f[1]) > 0:
-                raise ModelError(f"{where}: must push in the horizontal plane (force along x/y, moment about z)")
-            geom[i, :, k] = (f[0], f[1], p[0] * f[1] - p[1] * f[0] + t[2])
+            geom[i, :, k], _, p = site_wrench(m, m.actuator(f"{v.name}/{a.name}").id)
             pos[i, k] = p[:2]
             fin[i, k], valid[i, k] = a.kind == "fin", True
             lift[i, k], lo[i, k], hi[i, k] = a.lift, a.lo, a.hi
             tc[i, k], rate[i, k], dz[i, k] = a.time_constant, a.rate_limit, a.dead_zone
-            if a.kind == "fin" and a.moment is not None:
-                arm = geom[i, 2, k] * a.lift
-                if abs(arm - a.moment) > 0.01 * abs(a.moment):
-                    raise ModelError(
-                        f"{where}: N_uudr = {a.moment} but its site gives {arm:.4g} "
-                        f"(x_fin Y_uudr): move the site or correct the .toml"
-                    )
     return ActuatorBank(geom, pos, fin, lift, lo, hi, tc, rate, dz, valid, prio)
+
+
+def site_wrench(m: mujoco.MjModel, aid: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A site actuator's body wrench per unit of its force: the planar column ``(X, Y, N)``,
+    what leaves the plane ``(Z, K, M)``, and the site's position ``p`` in its body."""
+    sid = m.actuator_trnid[aid, 0]
+    flat = np.zeros(9)
+    mujoco.mju_quat2Mat(flat, m.site_quat[sid])
+    rot = flat.reshape(3, 3)
+    gear = m.actuator_gear[aid]
+    f, t = rot @ gear[:3], rot @ gear[3:]
+    p = m.site_pos[sid]
+    return np.array([f[0], f[1], p[0] * f[1] - p[1] * f[0] + t[2]]), np.array([f[2], t[0], t[1]]), p
+
+
+# ------------------------------------------------------------ vehicle files
+#: Body wrench ``(X, Y, N)`` per unit ``ctrl`` of each actuator of ideal actuation (docs/model.md §10).
+IDEAL_COLUMNS = {"surge": (1.0, 0.0, 0.0), "sway": (0.0, 1.0, 0.0), "yaw": (0.0, 0.0, 1.0)}
+#: Tolerance on a wrench column and a gear's length: far above the rounding of a site's
+#: orientation (``euler="0 0 45"`` gives its axis to ~1e-16), far below any gear meant.
+GEAR_TOL = 1e-9
+#: The MJCF files that passed :func:`check_vehicle`: ``(path, mtime_ns, size, actuators checked)``.
+_CHECKED: set[tuple] = set()
+_TRN_OBJECT = {
+    mujoco.mjtTrn.mjTRN_JOINT: mujoco.mjtObj.mjOBJ_JOINT,
+    mujoco.mjtTrn.mjTRN_JOINTINPARENT: mujoco.mjtObj.mjOBJ_JOINT,
+    mujoco.mjtTrn.mjTRN_SLIDERCRANK: mujoco.mjtObj.mjOBJ_SITE,
+    mujoco.mjtTrn.mjTRN_TENDON: mujoco.mjtObj.mjOBJ_TENDON,
+    mujoco.mjtTrn.mjTRN_SITE: mujoco.mjtObj.mjOBJ_SITE,
+    mujoco.mjtTrn.mjTRN_BODY: mujoco.mjtObj.mjOBJ_BODY,
+}
+
+
+def check_vehicle(model: VehicleModel) -> None:
+    """Refuse a vehicle MJCF whose actuators would apply other forces than the run records.
+
+    The run drives each actuator with ``ctrl`` = the force (N) or moment (N m) it
+    means and records that (``tau_applied``, ``actuator_force``); MuJoCo applies
+    exactly that only where every actuator of the MJCF
+
+    - is one the run drives: ``surge``, ``sway`` and ``yaw`` for ideal actuation, the
+      ``.toml``'s ``[actuation]`` actuators otherwise (each of them present);
+    - acts through a site (``trntype`` site, no ``refsite``) of the body ``hull``, which
+      sits at the planar root's origin, unrotated;
+    - applies ``ctrl`` itself: ``dyntype`` none (no activation: the ``.toml``'s time
+      constant is the lag), ``gaintype`` fixed with ``gainprm[0]`` = 1, ``biastype``
+      none (so ``dynprm``, ``biasprm`` and ``gainprm[1:]`` are unused), no plugin, and
+      neither ``forcelimited`` nor ``ctrllimited`` (the limits are the scenario's
+      ``thrust_limit`` or the ``.toml``'s, and the plant gives MuJoCo those);
+    - has the gear that gives the body wrench meant: ideal actuation's
+      :data:`IDEAL_COLUMNS` (in the plane); a thruster's or fin's a unit force in the
+      horizontal plane and no moment (a fin's ``N_uudr``, where given, agrees with its site).
+
+    The MJCF is compiled alone, once while unchanged (~2 ms).
+
+    Raises:
+        ModelError: one line naming the MJCF, the actuator, the attribute, its value and what is expected.
+        ValueError: MuJoCo cannot parse or compile the MJCF.
+    """
+    mjcf, act = Path(model.mjcf), model.actuation
+    drive = dict.fromkeys(ACTUATORS) if act is None else {a.name: a for a in act.actuators}
+    try:
+        st = mjcf.stat()
+        checked = None if act is None else tuple((a.name, a.kind, a.lift, a.moment) for a in act.actuators)
+        key: tuple | None = (str(mjcf), st.st_mtime_ns, st.st_size, checked)
+    except OSError:
+        key = None  # MuJoCo says what is wrong
+    if key in _CHECKED:
+        return
+    m = mujoco.MjSpec.from_file(str(mjcf)).compile()
+    try:
+        hull = m.body("hull").id
+    except KeyError:
+        raise ModelError(f"{mjcf}: no body 'hull' (the body of the planar root's joints)") from None
+    if np.any(m.body_pos[hull]) or not np.allclose(m.body_quat[hull], [1, 0, 0, 0]):
+        raise ModelError(f"{mjcf}: body 'hull' must sit at the planar root's origin, unrotated")
+    names = [m.actuator(i).name for i in range(m.nu)]
+    ideal = "ideal actuation drives surge, sway and yaw"
+    for name in drive:
+        if name not in names:
+            why = ideal if act is None else "its .toml's [actuation] names it"
+            raise ModelError(f"{mjcf}: actuator {name!r}: not in the MJCF ({why})")
+    for aid, name in enumerate(names):
+        where = f"{mjcf}: actuator {name or f'#{aid}'!r}"
+        if name not in drive:
+            why = f"{ideal} only" if act is None else "its .toml's [actuation] does not name it"
+            raise ModelError(f"{where}: not driven by the run ({why}); remove it")
+        _check_transmission(m, aid, hull, where)
+        _check_force(m, aid, where, act is None)
+        _check_gear(m, aid, where, name, drive[name])
+    if key is not None:
+        _CHECKED.add(key)
+
+
+def _named(m: mujoco.MjModel, obj: mujoco.mjtObj, i: int) -> str:
+    return repr(mujoco.mj_id2name(m, obj, i) or f"#{i}")
+
+
+def _word(e: object) -> str:
+    """An MJCF keyword from MuJoCo's enum: ``mjDYN_FILTER`` -> ``filter``."""
+    return e.name.split("_", 1)[1].lower()  # type: ignore[attr-defined]
+
+
+def _vector(x: np.ndarray) -> str:
+    return "[" + " ".join(f"{v:.6g}" for v in np.asarray(x) + 0.0) + "]"
+
+
+def _check_transmission(m: mujoco.MjModel, aid: int, hull: int, where: str) -> None:
+    trn = mujoco.mjtTrn(m.actuator_trntype[aid])
+    if trn != mujoco.mjtTrn.mjTRN_SITE:
+        obj = _TRN_OBJECT.get(trn)
+        target = f" ({obj.name[6:].lower()} {_named(m, obj, m.actuator_trnid[aid, 0])})" if obj else ""
+        raise ModelError(
+            f"{where}: trntype = {_word(trn)}{target}: expected site (site=\"...\", a site of the body 'hull')"
+        )
+    sid, ref = m.actuator_trnid[aid]
+    if ref != -1:
+        raise ModelError(f"{where}: refsite = {_named(m, mujoco.mjtObj.mjOBJ_SITE, ref)}: expected none")
+    if m.site_bodyid[sid] != hull:
+        body = _named(m, mujoco.mjtObj.mjOBJ_BODY, m.site_bodyid[sid])
+        raise ModelError(
+            f"{where}: site {_named(m, mujoco.mjtObj.mjOBJ_SITE, sid)} is on the body {body}: "
+            "expected a site of the body 'hull'"
+        )
+
+
+def _check_force(m: mujoco.MjModel, aid: int, where: str, ideal: bool) -> None:
+    """MuJoCo's force is ``ctrl`` itself: no dynamics, gain 1, no bias, no plugin, no limits of its own."""
+    lag = "ideal actuation has no lag" if ideal else "the .toml's time_constant is the lag"
+    limits = "the scenario's vehicles[].thrust_limit" if ideal else "the .toml's [actuation]"
+
+    def limited(flag: str, rng: str) -> str:
+        return f"true ({rng} = {_vector(getattr(m, 'actuator_' + rng)[aid])})" if getattr(m, flag)[aid] else "false"
+
+    checks = [  # (attribute, its value, expected, why)
+        ("dyntype", _word(mujoco.mjtDyn(m.actuator_dyntype[aid])), "none", f"no activation state: {lag}"),
+        ("actdim", str(m.actuator_actnum[aid]), "0", f"no activation state: {lag}"),
+        ("gaintype", _word(mujoco.mjtGain(m.actuator_gaintype[aid])), "fixed", "the force is ctrl itself"),
+        ("gainprm[0]", f"{m.actuator_gainprm[aid, 0]:g}", "1", "the force is ctrl itself, N or N m"),
+        ("biastype", _word(mujoco.mjtBias(m.actuator_biastype[aid])), "none", "no force at ctrl = 0"),
+        ("plugin", str(m.actuator_plugin[aid]), "-1", "the force is ctrl itself"),
+        ("forcelimited", limited("actuator_forcelimited", "forcerange"), "false", "a clip the run would not record"),
+        ("ctrllimited", limited("actuator_ctrllimited", "ctrlrange"), "false", f"limits belong in {limits}"),
+    ]
+    for attr, value, want, why in checks:
+        if value != want:
+            raise ModelError(f"{where}: {attr} = {value}: expected {want} ({why})")
+
+
+def _check_gear(m: mujoco.MjModel, aid: int, where: str, name: str, spec: ActuatorSpec | None) -> None:
+    column, off_plane, _ = site_wrench(m, aid)
+    gear = f"gear = {_vector(m.actuator_gear[aid])}"
+    if spec is None:  # ideal actuation: ctrl is the body wrench's own component
+        want = np.array(IDEAL_COLUMNS[name])
+        if np.abs(column - want).max() > GEAR_TOL or np.abs(off_plane).max() > GEAR_TOL:
+            raise ModelError(
+                f"{where}: {gear} gives the body wrench (X, Y, N) = {_vector(column)} per unit ctrl, "
+                f"{_vector(off_plane)} out of the plane: expected {_vector(want)} and none out of the plane"
+            )
+        return
+    if (
+        abs(np.hypot(column[0], column[1]) - 1.0) > GEAR_TOL
+        or np.abs(off_plane).max() > GEAR_TOL
+        or np.any(m.actuator_gear[aid, 3:])
+    ):
+        raise ModelError(
+            f"{where}: {gear}: expected a unit force in the horizontal plane and no moment "
+            f'(gear="1 0 0 0 0 0": along its site\'s x axis)'
+        )
+    if spec.kind == "fin" and spec.moment is not None:
+        arm = column[2] * spec.lift
+        if abs(arm - spec.moment) > 0.01 * abs(spec.moment):
+            raise ModelError(
+                f"{where}: N_uudr = {spec.moment} but its site gives {arm:.4g} "
+                f"(x_fin Y_uudr): move the site or correct the .toml"
+            )
 
 
 class PlantGroup:

@@ -53,21 +53,23 @@ def check_models(scn: Any) -> None:
     from auvform_mj.sim.plant import FormationPlant, VehicleSpec
 
     h = _get(_get(scn, "scenario"), "timestep")
-    done: set[Path] = set()
+    done: set[tuple[Path, Any]] = set()
     for i, v in enumerate(_get(scn, "vehicles")):
         where = f"vehicles[{i}].model = {_get(v, 'model')!r}"
         try:
             model = load_vehicle_model(resolve_model_path(_get(v, "model")))
         except ModelError as exc:
             raise PreflightError(f"{where}: {exc}") from None
-        if model.mjcf in done:
+        if (model.mjcf, model.actuation) in done:  # an MJCF is checked against each [actuation] naming it
             continue
-        done.add(model.mjcf)
+        done.add((model.mjcf, model.actuation))
         try:
             # MjSpec.from_file and compile raise ValueError for a file that is not MJCF or does
             # not compile (mass 0); the plant raises ValueError without a planar root and
             # KeyError where the vehicle's joints or actuators are not named as it needs.
             plant = FormationPlant([VehicleSpec("probe", model, None)], h)
+        except ModelError as exc:  # its actuators (plant.check_vehicle): the line names the file
+            raise PreflightError(f"{where}: {exc}") from None
         except (ValueError, KeyError) as exc:
             text = " ".join(str(exc).strip("'\"").split())
             raise PreflightError(f"{where}: {model.mjcf}: {text}") from None
