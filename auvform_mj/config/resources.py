@@ -42,6 +42,11 @@ def shipped_scenarios() -> dict[str, Path]:
     return {p.stem: p for p in sorted(scenarios_dir().glob("*.toml"))}
 
 
+def shipped_studies() -> dict[str, Path]:
+    """Shipped study files (``scenarios/studies/*.toml``) by name (file stem)."""
+    return {p.stem: p for p in sorted((scenarios_dir() / "studies").glob("*.toml"))}
+
+
 class ModelError(ValueError):
     """A vehicle model file is missing or malformed."""
 

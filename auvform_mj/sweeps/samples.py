@@ -37,6 +37,12 @@ from auvform_mj.sweeps.options import (
 _MISSING = object()
 #: Grid points tried when checking that a ``choice(...)`` value can run at all.
 _CHOICE_TRIES = 64
+#: A sweep of at most this many samples has every one resolved by :meth:`SamplePlan.check`
+#: (about 3 ms each), and a larger one with random draws this many spread over it besides its extremes.
+CHECK_ALL, CHECK_SPREAD = 1000, 256
+
+#: ``progress(phase, done, total)`` of :meth:`SamplePlan.check`.
+Progress = Callable[[str, int, int], None]
 
 
 def resolve(raw: dict, base_dir: Path | None) -> scenario_mod.Scenario:
@@ -244,20 +250,69 @@ class SamplePlan(SequenceABC):
         try:
             typed = self._resolved(set_to, name, seed)
         except (scenario_mod.ScenarioError, ModelError) as exc:
-            vals = ", ".join(f"{k} = {v!r}" for k, v in set_to.items())
-            raise SweepSpecError(f"sample {name} ({vals}): {exc}") from None
+            raise SweepSpecError(self._refusal(j, set_to, exc)) from None
         resolved = typed.to_dict()
         values = {k: get_value(resolved, linked(k)[0]) for k in self.keys}
         return Sample(j, name, seed, values, resolved, typed)
 
-    def check(self, note: Callable[[str], None] | None = None) -> None:
-        """Refuse the sweep now if any sample, or any ``choice(...)`` value even
-        if no draw lands on it, does not resolve. Holds one sample at a time."""
+    def check(self, note: Callable[[str], None] | None = None, progress: Progress | None = None) -> None:
+        """Refuse the sweep now if a sample, or a ``choice(...)`` value even if no draw lands on it,
+        does not resolve. Holds one sample at a time.
+
+        Every distinct set of values is resolved once: a sweep of at most :data:`CHECK_ALL` samples,
+        or one whose values are all grid values and choices, is checked whole. A larger sweep with
+        random draws resolves, besides one sample per distinct set of grid and choice values, the
+        samples holding each drawn key's smallest and largest value (the scenario's rules on a
+        number are ranges and orders, so the extremes decide them) and :data:`CHECK_SPREAD` samples
+        spread over the sweep. A sample that still fails when it is made stops the sweep there
+        with the same line (the rows done are kept).
+
+        ``progress(phase, done, total)`` is called as it goes (phase ``"values"`` or ``"resolve"``).
+        """
         self.check_choices()
-        if note is not None and self.total >= 2000:
-            note(f"checking {self.total} samples before running any")
+        picked = self._to_check(progress)
+        if note is not None and len(picked) >= 1000:
+            note(f"checking {len(picked)} of the {self.total} samples before running any")
+        for n, j in enumerate(picked):
+            self._check_sample(j)
+            if progress is not None and (n % 200 == 0 or n == len(picked) - 1):
+                progress("resolve", n + 1, len(picked))
+
+    def _check_sample(self, j: int) -> None:
+        set_to = self.values_of(j)
+        try:
+            self._resolved(set_to, sample_name(self.base.name, j, self.total), self.seed_of(j))
+        except (scenario_mod.ScenarioError, ModelError) as exc:
+            raise SweepSpecError(self._refusal(j, set_to, exc)) from None
+
+    def _refusal(self, j: int, set_to: dict, exc: Exception) -> str:
+        vals = ", ".join(f"{k} = {v!r}" for k, v in set_to.items())
+        return f"sample {sample_name(self.base.name, j, self.total)} ({vals}): {exc}"
+
+    def _to_check(self, progress: Progress | None) -> list[int]:
+        """The samples :meth:`check` resolves, in order (see there)."""
+        drawn = [v.key for v in self.vary if v.dist.continuous]
+        seen: dict[tuple, int] = {}  # a distinct set of grid and choice values -> its first sample
+        low: dict[str, tuple[float, int]] = {}
+        high: dict[str, tuple[float, int]] = {}
         for j in range(self.total):
-            self.sample(j)
+            values = self.values_of(j)
+            seen.setdefault(tuple(repr(v) for k, v in values.items() if k not in drawn), j)
+            for k in drawn:
+                x = values[k]
+                if k not in low or x < low[k][0]:
+                    low[k] = (x, j)
+                if k not in high or x > high[k][0]:
+                    high[k] = (x, j)
+            if progress is not None and (j % 5000 == 0 or j == self.total - 1):
+                progress("values", j + 1, self.total)
+        if not drawn:
+            return sorted(seen.values())
+        if self.total <= CHECK_ALL:
+            return list(range(self.total))
+        spread = (j * (self.total - 1) // (CHECK_SPREAD - 1) for j in range(CHECK_SPREAD))
+        extremes = [j for k in drawn for j in (low[k][1], high[k][1])]
+        return sorted({*seen.values(), *extremes, *spread})
 
     def check_choices(self) -> None:
         """Refuse a ``choice(...)`` value that cannot run, drawn or not."""

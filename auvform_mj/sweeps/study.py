@@ -26,12 +26,12 @@ get one panel each in those figures.
 from __future__ import annotations
 
 import copy
+import difflib
 import tomllib
 from collections.abc import Callable
 from pathlib import Path
 
-from auvform_mj.config.resources import scenarios_dir
-from auvform_mj.sweeps import report as report_mod
+from auvform_mj.config.resources import shipped_studies
 from auvform_mj.sweeps import sweep as sweep_mod
 
 _SWEEP_KEYS = {"name", "scenario", "description", "set", "grid", "vary", "samples", "seed", "report"}
@@ -39,10 +39,6 @@ _SWEEP_KEYS = {"name", "scenario", "description", "set", "grid", "vary", "sample
 
 class StudyError(ValueError):
     """A malformed study file; one line naming the key."""
-
-
-def shipped_studies() -> dict[str, Path]:
-    return {p.stem: p for p in sorted((scenarios_dir() / "studies").glob("*.toml"))}
 
 
 def locate(spec: str) -> Path:
@@ -87,6 +83,22 @@ def load(spec: str) -> tuple[dict, Path]:
     return data, path
 
 
+def sweep_names(study: dict) -> list[str]:
+    """The names of a loaded study's sweeps, in file order."""
+    return [sw["name"] for sw in study["sweeps"]]
+
+
+def check_only(studies: list[tuple[dict, Path]], only: list[str] | None) -> None:
+    """Refuse an ``--only`` name that no sweep of these studies has (one line listing theirs)."""
+    known = [n for study, _ in studies for n in sweep_names(study)]
+    for name in only or ():
+        if name not in known:
+            close = difflib.get_close_matches(name, known, 1)
+            hint = f"did you mean {close[0]!r}? " if close else ""
+            where = ", ".join(str(path) for _, path in studies)
+            raise StudyError(f"--only {name}: no such sweep in {where}; {hint}its sweeps: {', '.join(known)}")
+
+
 def base_scenario(sw: dict, study_dir: Path) -> sweep_mod.Base:
     """The base of one sweep: its scenario as written, with ``set`` applied before resolution
     (so that defaults copied from a set key follow it, as for the sweep's own keys)."""
@@ -118,7 +130,10 @@ def run(
         The study folder, and the worst :func:`~auvform_mj.sweeps.sweep.exit_status`
         of its sweeps (5 over 1 over 0).
     """
+    from auvform_mj.sweeps import report as report_mod  # matplotlib: only when figures are drawn
+
     study, path = load(spec)
+    check_only([(study, path)], only)
     name = study["study"]["name"]
     out = Path(out) if out else Path("renders") / "studies" / name
     status = sweep_mod.EXIT_OK

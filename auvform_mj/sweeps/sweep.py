@@ -49,7 +49,12 @@ table or list the file leaves out is filled from the resolved base first
 (varying ``vehicles[0].eta0[0]`` keeps that vehicle's resolved ``eta0[1:]``).
 Every sample is then resolved through the same validation as a file, and
 every ``choice(...)`` value is checked whether or not a draw lands on it, so an
-invalid value is refused with its key path before anything is written.
+invalid value is refused with its key path before anything is written (a
+large sweep resolves each distinct set of values once, and of its random draws
+each key's extremes and a spread: :meth:`SamplePlan.check`; a progress line
+shows on a terminal). A key that no sample's law reads (``controller.pd.kp``
+while every sample runs ``nfftsm``) is refused too, unless the sweep also
+varies that law's ``kind`` (:mod:`~auvform_mj.sweeps.reads`).
 
 Seeds: sample ``j`` of ``--seed S`` draws its values from
 ``numpy.random.SeedSequence(S, spawn_key=(j, 0))`` and gets
@@ -65,6 +70,11 @@ resume and exits 130; after SIGKILL the rows are in ``rows.jsonl`` alone.
 ``--resume`` (the same scenario and options) runs only the samples not done
 and gives the same ``sweep.parquet`` as an uninterrupted sweep (``wall_s``
 aside). A folder holding an unfinished sweep is refused without ``--resume``.
+"The same" is judged by content, never by the path a file was spelled by: the
+scenario as written and resolved, the bytes of every vehicle model file it
+uses (``.toml``, MJCF and what the MJCF includes), the option values, the
+engine and the package version (:mod:`~auvform_mj.sweeps.identity`); a resume
+of anything else is refused with one line saying what differs.
 
 Where it runs
 -------------
@@ -118,7 +128,6 @@ them together and re-exports their public names.
 from __future__ import annotations
 
 import contextlib
-import hashlib
 import json
 import math
 import os
@@ -133,6 +142,7 @@ from pathlib import Path
 from typing import Any
 
 from auvform_mj.outputs.runfolder import RunFolderError, claim_sweep
+from auvform_mj.sweeps import identity
 from auvform_mj.sweeps.executors import (
     BACKENDS,
     MAX_BATCH,
@@ -166,6 +176,7 @@ from auvform_mj.sweeps.options import (
     parse_vary,
     set_value,
 )
+from auvform_mj.sweeps.reads import check_read
 from auvform_mj.sweeps.rows import (
     BASE,
     FOLLOWER_COLUMNS,
@@ -304,21 +315,29 @@ class SweepProgress:
         self.stream.flush()
 
 
+def check_progress(label: str, stream=None) -> Callable[[str, int, int], None] | None:
+    """``name: checking samples: values 40000/100000`` on a terminal while a sweep is checked; ``None`` otherwise."""
+    stream = stream or sys.stderr
+    if not stream.isatty():
+        return None
+    words = {"values": "drawing their values", "resolve": "resolving"}
+
+    def show(phase: str, done: int, total: int) -> None:
+        stream.write(f"\r{label}: checking samples: {words.get(phase, phase)} {done}/{total}   ")
+        if phase == "resolve" and done >= total:
+            stream.write("\n")
+        stream.flush()
+
+    return show
+
+
 # --------------------------------------------------------------- the folder
 def fingerprint(
     base: Base, vary: Sequence[Vary], grid: Sequence[Grid], samples: int | None, seed: int, engine: str
 ) -> str:
-    """What makes two sweeps the same sweep (so that one may resume the other)."""
-    doc = {
-        "raw": base.raw,
-        "base_dir": str(base.base_dir),
-        "vary": [v.text for v in vary],
-        "grid": [g.text for g in grid],
-        "samples": samples,
-        "seed": seed,
-        "engine": engine,
-    }
-    return hashlib.sha256(json.dumps(doc, sort_keys=True, default=str).encode()).hexdigest()
+    """What makes two sweeps the same sweep (so that one may resume the other): :mod:`~auvform_mj.sweeps.identity`."""
+    pieces = identity.parts(base.raw, base.resolved, base.base_dir, vary, grid, samples, seed, engine)
+    return identity.fingerprint(pieces)
 
 
 def _engine_id(run_one: RunOne, run_many: RunMany | None) -> str:
@@ -352,8 +371,20 @@ def _clear(out: Path, base_name: str) -> None:
         (out / name).unlink(missing_ok=True)
 
 
-def open_journal(out: Path, base: Base, total: int, fp: str, resume: bool) -> tuple[Journal, dict[int, dict]]:
-    """The journal to append to and the rows already done (``--resume``), after checking the folder."""
+def _refuse_other(out: Path, recorded: dict, fp: str, pieces: dict | None) -> None:
+    """Refuse (one line naming what changed) to resume a sweep of ``out`` that is not this one."""
+    if recorded.get("fingerprint") != fp:
+        why = identity.what_changed(recorded.get("parts"), pieces) if pieces else "another scenario or other options"
+        raise SweepSpecError(f"--resume: {out} holds a different sweep: {why}; give the same ones, or another --out")
+
+
+def open_journal(
+    out: Path, base: Base, total: int, fp: str, resume: bool, pieces: dict | None = None
+) -> tuple[Journal, dict[int, dict]]:
+    """The journal to append to and the rows already done (``--resume``), after checking the folder.
+
+    ``pieces``: the sweep's :func:`~auvform_mj.sweeps.identity.parts`, kept in the journal's header so
+    that a later ``--resume`` of another sweep can say what differs."""
     path = out / JOURNAL
     header, done = Journal.read(path)
     if header is not None and not resume:
@@ -361,11 +392,8 @@ def open_journal(out: Path, base: Base, total: int, fp: str, resume: bool) -> tu
             f"{out}: holds an unfinished sweep ({len(done)} of {header.get('total')} rows in {JOURNAL}); "
             "add --resume to finish it, or give another --out"
         )
-    if header is not None and header.get("fingerprint") != fp:
-        raise SweepSpecError(
-            f"--resume: {out} holds a different sweep (another scenario or other options); "
-            "give the same ones, or another --out"
-        )
+    if header is not None:
+        _refuse_other(out, header, fp, pieces)
     try:
         for tmp in [*out.glob(".*.tmp"), *(out / SAMPLES).glob(".*.tmp")]:
             tmp.unlink()  # left by a write that a kill cut short (atomic_write's temporary names)
@@ -376,15 +404,18 @@ def open_journal(out: Path, base: Base, total: int, fp: str, resume: bool) -> tu
         write_text(out / BASE, base.scenario.to_toml())
     except OSError as exc:
         raise SweepIOError(f"{out}: cannot write: {exc.strerror or exc}") from None
-    return Journal(path, {"fingerprint": fp, "total": total, "scenario": base.name}), {}
+    return Journal(path, {"fingerprint": fp, "total": total, "scenario": base.name, "parts": pieces}), {}
 
 
-def _finished(out: Path, fp: str) -> dict | None:
-    """The summary of a sweep already complete in ``out`` with this fingerprint, else ``None``."""
+def _finished(out: Path, fp: str, pieces: dict | None = None) -> dict | None:
+    """The summary of a sweep already complete in ``out`` with this fingerprint, else ``None``;
+    refused (one line) if ``out`` holds another sweep, complete or not."""
     try:
         summary = json.loads((out / SUMMARY).read_text())
     except (OSError, ValueError):
         return None
+    if not (out / JOURNAL).is_file() and summary.get("fingerprint") is not None:
+        _refuse_other(out, summary, fp, pieces)  # with a journal, open_journal checks its header
     ok = summary.get("fingerprint") == fp and summary.get("complete") and (out / PARQUET).is_file()
     return summary if ok else None
 
@@ -405,13 +436,20 @@ def _keeper(out: Path, journal: Journal, ran: list[int]) -> Callable[[list[tuple
 
 
 def write_results(
-    out: Path, base: dict, run: SweepRun, spec: dict, total: int | None = None, fp: str | None = None
+    out: Path,
+    base: dict,
+    run: SweepRun,
+    spec: dict,
+    total: int | None = None,
+    fp: str | None = None,
+    pieces: dict | None = None,
 ) -> dict:
-    """Write ``sweep.parquet`` and ``summary.json`` (with the sweep's fingerprint ``fp``); returns the summary."""
+    """Write ``sweep.parquet`` and ``summary.json`` (with the sweep's fingerprint ``fp`` and its
+    ``parts``); returns the summary."""
     out = Path(out)
     summary = summarise(base, run, spec, total)
     if fp is not None:
-        summary["fingerprint"] = fp
+        summary["fingerprint"], summary["parts"] = fp, pieces
     try:
         write_parquet(out / PARQUET, run.rows)
         write_text(out / SUMMARY, json.dumps(summary, indent=2))
@@ -448,6 +486,7 @@ class _Job:
     spec: dict
     fp: str
     out: Path
+    parts: dict
 
 
 def _prepare(
@@ -467,17 +506,18 @@ def _prepare(
         raise SweepSpecError(f"--max-samples {max_samples}: must be a positive integer")
     vs = [parse_vary(t, base) for t in vary]
     gs = [parse_grid(t, base, max_samples) for t in grid]
+    check_read(base.resolved, vs, gs)
     plan = plan_samples(base, vs, gs, samples, seed, max_samples)
-    plan.check(note=lambda line: print(line, file=sys.stderr))
-    fp = fingerprint(base, vs, gs, samples, seed, engine_id)
+    plan.check(note=lambda line: print(line, file=sys.stderr), progress=check_progress(base.name))
+    pieces = identity.parts(base.raw, base.resolved, base.base_dir, vs, gs, samples, seed, engine_id)
     spec = {**spec_of(vs, gs, samples, seed), "max_samples": max_samples}
     out = Path(out) if out else Path("renders") / "sweeps" / base.name
-    return _Job(base, plan, spec, fp, out)
+    return _Job(base, plan, spec, identity.fingerprint(pieces), out, pieces)
 
 
 def _execute(job: _Job, client: Any, resume: bool, progress: bool, run_kw: dict) -> dict:
     """Run the samples not done, keeping each row as it finishes; write the results."""
-    journal, done = open_journal(job.out, job.base, len(job.plan), job.fp, resume)
+    journal, done = open_journal(job.out, job.base, len(job.plan), job.fp, resume, job.parts)
     ran, t0 = [0], time.perf_counter()
     bar = SweepProgress(job.base.name, len(job.plan), start=len(done)) if progress else None
     try:
@@ -489,13 +529,13 @@ def _execute(job: _Job, client: Any, resume: bool, progress: bool, run_kw: dict)
         journal.close()
         _, rows = Journal.read(job.out / JOURNAL)
         partial = SweepRun([rows[j] for j in sorted(rows)], run_kw["backend"], 0, time.perf_counter() - t0, ran[0])
-        write_results(job.out, job.base.resolved, partial, job.spec, len(job.plan), job.fp)
+        write_results(job.out, job.base.resolved, partial, job.spec, len(job.plan), job.fp, job.parts)
         raise SweepInterrupted(job.out, len(rows), len(job.plan)) from None
     finally:
         journal.close()
     _, rows = Journal.read(job.out / JOURNAL)  # the rows as kept: a resumed sweep gives the same table
     run.rows = [rows[j] for j in range(len(job.plan))]
-    summary = write_results(job.out, job.base.resolved, run, job.spec, len(job.plan), job.fp)
+    summary = write_results(job.out, job.base.resolved, run, job.spec, len(job.plan), job.fp, job.parts)
     (job.out / JOURNAL).unlink()
     return summary
 
@@ -568,7 +608,7 @@ def sweep(
             except RunFolderError as exc:
                 raise SweepSpecError(str(exc)) from None
             with claim:
-                done = _finished(job.out, job.fp) if resume else None
+                done = _finished(job.out, job.fp, job.parts) if resume else None
                 if done is not None:
                     return job.out, done
                 run_kw = dict(

@@ -1,0 +1,202 @@
+"""Sweep requests judged by what they mean: a resume by the sweep's content (model files
+included) and not the path it was spelled by, varied keys that no sample reads, a study's
+``--only`` names, and a large sweep checked without resolving every sample.
+
+Nothing here simulates: the sweeps use a stand-in engine on the serial backend.
+"""
+
+import os
+import shutil
+import subprocess
+import sys
+
+import pytest
+from conftest import HANG_S, SCENARIOS, short
+
+from auvform_mj import cli
+from auvform_mj.config import scenario
+from auvform_mj.config.resources import models_dir
+from auvform_mj.sweeps import samples as samples_mod
+from auvform_mj.sweeps import study, sweep
+from auvform_mj.sweeps.sweep import SweepSpecError
+
+VARY = ["vehicles[0].eta0[0]=uniform(-5,-3)"]
+
+
+#: Set while a test wants the stand-in engine to Ctrl-C the sweep on its third sample.
+STOP: list = []
+
+
+def _row(scn):
+    """A stand-in engine (one engine, so that an interrupted sweep and its resume are the same sweep)."""
+    if STOP and scn["scenario"]["name"].endswith("2"):
+        raise KeyboardInterrupt
+    return {"diverged": False, "diverged_t": None, "diverged_vehicle": None, "error": False, "message": None}
+
+
+def _sweep(base, out, vary=VARY, **kw):
+    return sweep.sweep(base, vary, [], 4, 1, out, "serial", run_one=_row, engine="single", **kw)
+
+
+@pytest.fixture
+def own_model(tmp_path):
+    """Paper case 1 (1 s) flying a copy of the default AUV from files of its own: ``(scenario file, its MJCF)``."""
+    folder = tmp_path / "case"
+    folder.mkdir()
+    for name in ("default_auv.toml", "default_auv.xml"):
+        shutil.copy(models_dir() / name, folder / name)
+    scn = short("paper_case1", 1.0)
+    for v in scn["vehicles"]:
+        v["model"] = str(folder / "default_auv.toml")
+    path = folder / "case.toml"
+    path.write_text(scenario.dumps(scn))
+    return path, folder / "default_auv.xml"
+
+
+def _interrupted(path, out):
+    """An unfinished sweep of ``path`` in ``out``: rows 0 and 1 kept, 2 and 3 to do."""
+    STOP.append(True)
+    try:
+        with pytest.raises(sweep.SweepInterrupted):
+            _sweep(sweep.Base.load(path), out)
+    finally:
+        STOP.clear()
+
+
+def test_resume_after_a_model_file_changed_is_refused_naming_it(own_model, tmp_path):
+    path, xml = own_model
+    out = tmp_path / "out"
+    _interrupted(path, out)
+    xml.write_text(xml.read_text().replace('mass="185"', 'mass="250"'))
+    with pytest.raises(SweepSpecError, match=rf"^--resume: .*different sweep: the model file {xml} has changed"):
+        _sweep(sweep.Base.load(path), out, resume=True)
+    # The same refusal once the sweep is complete: --resume never mixes two physics in one folder.
+    done = tmp_path / "done"
+    _sweep(sweep.Base.load(path), done)
+    xml.write_text(xml.read_text().replace('mass="250"', 'mass="300"'))
+    with pytest.raises(SweepSpecError, match=r"the model file .*default_auv\.xml has changed"):
+        _sweep(sweep.Base.load(path), done, resume=True)
+
+
+def test_the_same_sweep_spelled_otherwise_resumes(own_model, tmp_path, monkeypatch):
+    path, _ = own_model
+    out = tmp_path / "out"
+    _interrupted(path, out)
+    # Another spelling of the file, and of the option: the same content, so the same sweep.
+    monkeypatch.chdir(path.parent)
+    other = os.path.join(".", "..", path.parent.name, path.name)
+    _, summary = _sweep(sweep.Base.load(other), out, vary=["vehicles[0].eta0[0] = uniform(-5, -3)"], resume=True)
+    assert summary["complete"] and summary["throughput"]["runs"] == 2  # only the two missing samples ran
+    # A shipped scenario by name and by path, with and without detours.
+    shipped = tmp_path / "shipped"
+    spellings = ["paper_case1", str(SCENARIOS / "paper_case1.toml"), f"{SCENARIOS}/../scenarios/paper_case1.toml"]
+    _interrupted(spellings[0], shipped)
+    for spec in spellings[1:]:
+        _, summary = _sweep(sweep.Base.load(spec), shipped, resume=True)
+        assert summary["complete"]
+
+
+def test_resume_with_other_options_says_so(own_model, tmp_path):
+    path, _ = own_model
+    out = tmp_path / "out"
+    _interrupted(path, out)
+    with pytest.raises(SweepSpecError, match="different sweep: other --vary/--grid/--samples/--seed options"):
+        _sweep(sweep.Base.load(path), out, vary=["vehicles[0].eta0[0]=uniform(-5,-2)"], resume=True)
+
+
+# ------------------------------------------------------------ unread keys
+@pytest.mark.parametrize(
+    ("option", "words"),
+    [
+        (["--grid", "controller.pd.kp=1,2"], "controller.pd.kp is read only by controller.kind = 'pd'"),
+        (["--vary", "controller.smc.k=uniform(1,2)"], "controller.smc.k is read only by controller.kind = 'smc'"),
+        (["--grid", "observer.accel_free.k1=1,2"], "read only by observer.kind = 'accel_free'"),
+        (
+            ["--grid", "controller.lambda4=1,2", "--grid", "controller.kind=pd,smc"],
+            "controller.lambda4 is read only by controller.kind = 'nfftsm', but every sample runs "
+            "controller.kind = 'pd' or 'smc'",
+        ),
+        (["--grid", "observer.gamma1=1,2", "--grid", "observer.kind=none"], "read only by observer.kind = 'paper'"),
+    ],
+)
+def test_a_key_no_sample_reads_is_refused_before_anything_runs(tmp_path, capsys, no_simulation, option, words):
+    out = tmp_path / "out"
+    assert cli.main(["sweep", "paper_case1", "--samples", "2", *option, "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and words in err, err
+    assert no_simulation == [] and not out.exists()
+
+
+def test_a_key_some_sample_reads_is_accepted(tmp_path):
+    grid = ["controller.pd.kp=10,20", "controller.kind=nfftsm,pd"]
+    base = sweep.Base.load("paper_case1")
+    plan = sweep._prepare(base, [], grid, None, 0, tmp_path, "e", sweep.MAX_SAMPLES, None).plan
+    assert [s.scenario["controller"]["kind"] for s in plan] == ["nfftsm", "pd", "nfftsm", "pd"]
+    # A choice of the law reads its keys too, and keys that every law reads are never refused.
+    vary = ["controller.pd.kp=uniform(10,20)", "controller.kind=choice(pd,smc)", "formation.b=uniform(2,3)"]
+    assert len(sweep._prepare(base, vary, [], 3, 0, tmp_path, "e", sweep.MAX_SAMPLES, None).plan) == 3
+
+
+# ------------------------------------------------------------------ study
+def test_study_only_names_a_sweep_of_the_study(capsys, no_simulation):
+    assert cli.main(["study", "fixed_time", "--only", "initial_eror"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "--only initial_eror: no such sweep" in err
+    assert "did you mean 'initial_error'?" in err and "initial_error_thrust_limited" in err
+    with pytest.raises(study.StudyError, match="no such sweep"):
+        study.run("fixed_time", only=["nosuchsweep"])
+    assert no_simulation == []
+
+
+def test_study_help_lists_every_shipped_study():
+    shipped = sorted(p.stem for p in (SCENARIOS / "studies").glob("*.toml"))
+    assert "communication" in shipped
+    done = subprocess.run(
+        [sys.executable, "-m", "auvform_mj.cli", "study", "--help"], capture_output=True, text=True, timeout=HANG_S
+    )
+    assert done.returncode == 0
+    assert f"({', '.join(shipped)})" in " ".join(done.stdout.split())
+    # --help draws no figures: matplotlib is not imported to list the studies.
+    probe = "import sys, auvform_mj.cli as c; c.build_parser(); print('matplotlib' in sys.modules)"
+    done = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=HANG_S)
+    assert done.stdout.strip() == "False", done.stderr
+
+
+# ------------------------------------------------------- checking samples
+@pytest.fixture
+def resolves(monkeypatch):
+    """How many samples the check resolves."""
+    calls = []
+    real = samples_mod.resolve
+
+    def counting(raw, base_dir):
+        calls.append(raw["scenario"]["name"])
+        return real(raw, base_dir)
+
+    monkeypatch.setattr(samples_mod, "resolve", counting)
+    return calls
+
+
+def test_a_large_sweep_is_checked_without_resolving_every_sample(resolves):
+    base = sweep.Base.load("paper_case1")
+    n = 5000
+    vary = [sweep.parse_vary(t, base) for t in ("controller.lambda4=uniform(1,3)", "formation.b=uniform(2,3)")]
+    sweep.plan_samples(base, vary, [], n, 0).check()
+    # One sample per distinct choice/grid set (one here), each key's two extremes, and the spread ones.
+    assert len(resolves) <= 1 + 2 * 2 + samples_mod.CHECK_SPREAD + 1
+    # A sweep of grid values alone resolves each distinct set once, however many draws repeat it.
+    resolves.clear()
+    grid = [sweep.parse_grid("controller.kind=nfftsm,pd", base)]
+    sweep.plan_samples(base, [], grid, 3000, 0).check()
+    assert len(resolves) == 2
+
+
+def test_the_check_still_finds_a_rare_invalid_draw(resolves):
+    """``normal(3.3, 1)`` goes below 0 about once in 2000 draws: an extreme the check resolves."""
+    base = sweep.Base.load("paper_case1")
+    vary = [sweep.parse_vary("sensors.pose_noise[0]=normal(3.3,1)", base)]
+    plan = sweep.plan_samples(base, vary, [], 5000, 0)
+    low = min(range(len(plan)), key=lambda j: plan.values_of(j)["sensors.pose_noise[0]"])
+    assert plan.values_of(low)["sensors.pose_noise[0]"] < 0  # the sweep does hold an invalid sample
+    with pytest.raises(SweepSpecError, match=r"sample paper_case1_s\d{5} \(sensors\.pose_noise\[0\] = -"):
+        plan.check()
