@@ -36,14 +36,14 @@ def _args(base_file, out, *extra):
     return args + list(extra)
 
 
-def _without_wall(rows):
-    return [{k: v for k, v in r.items() if k != "wall_s"} for r in rows]
+def _without_batch(rows):
+    return [{k: v for k, v in r.items() if k not in sweep.BATCH_COLUMNS} for r in rows]
 
 
 def assert_same_rows(a, b):
     """Rows equal column by column; floats to 1e-9 relative, the batched engine's
     agreement with single runs (tests/test_batch.py), everything else exactly."""
-    a, b = _without_wall(a), _without_wall(b)
+    a, b = _without_batch(a), _without_batch(b)
     assert len(a) == len(b)
     for ra, rb in zip(a, b):
         assert ra.keys() == rb.keys()
@@ -134,9 +134,32 @@ def run_many_reference(scenarios):
     return [sweep.run_scenario(s) for s in scenarios]
 
 
+def batches(rows):
+    """``{batch_id: [rows]}``, after checking that each batch says the same of itself in every row."""
+    out = {}
+    for r in rows:
+        out.setdefault(r["batch_id"], []).append(r)
+    for first, members in out.items():
+        assert first == min(r["index"] for r in members)  # a batch is named by its first sample
+        assert {(r["batch_size"], r["batch_wall_s"]) for r in members} == {(len(members), members[0]["batch_wall_s"])}
+    return out
+
+
 def test_batched_serial_sweep_gives_the_same_rows(serial_dir, base_file, tmp_path):
     assert cli.main(_args(base_file, tmp_path, "--backend", "serial")) == 1
-    assert_same_rows(sweep.read_rows(tmp_path), sweep.read_rows(serial_dir))
+    rows = sweep.read_rows(tmp_path)
+    assert_same_rows(rows, sweep.read_rows(serial_dir))
+    # The time is the batch's, named so: one loop ran every sample (one chunk, one batch key), and the
+    # batches' times add up to no more than the sweep's, which ran them one after another.
+    summary = json.loads((tmp_path / sweep.SUMMARY).read_text())
+    assert "wall_s" not in rows[0] and summary["schema_version"] == sweep.SCHEMA_VERSION == 2
+    loops = batches(rows)
+    assert [len(m) for m in loops.values()] == [len(rows)]
+    assert 0 < sum(m[0]["batch_wall_s"] for m in loops.values()) <= summary["throughput"]["wall_s"]
+    # --engine single: each sample its own batch of one.
+    single = sweep.read_rows(serial_dir)
+    assert [(r["batch_id"], r["batch_size"]) for r in single] == [(r["index"], 1) for r in single]
+    assert all(r["batch_wall_s"] > 0 for r in single)
 
 
 def test_run_many_hook_gives_the_same_rows(serial_dir, base_file):
@@ -145,7 +168,9 @@ def test_run_many_hook_gives_the_same_rows(serial_dir, base_file):
         base, [sweep.parse_vary(v, base) for v in VARY], [sweep.parse_grid(g, base) for g in GRID], N_PER_POINT, 5
     )
     run = sweep.run_sweep(samples, backend="serial", run_many=run_many_reference, chunk_size=4)
-    assert _without_wall(run.rows) == _without_wall(sweep.read_rows(serial_dir))
+    assert _without_batch(run.rows) == _without_batch(sweep.read_rows(serial_dir))
+    # A run_many that does not time its own loops: each call is one batch.
+    assert {first: len(m) for first, m in batches(run.rows).items()} == {0: 4, 4: 2}
 
 
 def test_saved_sample_reruns_to_its_row(serial_dir, tmp_path):

@@ -43,7 +43,7 @@ def reference(base_file, tmp_path_factory):
     """The parquet table of the same sweep run in one go (serial, in this process)."""
     out = tmp_path_factory.mktemp("reference")
     assert cli.main(["sweep", str(base_file), *OPTS, "--backend", "serial", "--out", str(out)]) == 0
-    return pq.read_table(out / sweep.PARQUET).drop(["wall_s"])
+    return pq.read_table(out / sweep.PARQUET).drop(list(sweep.BATCH_COLUMNS))
 
 
 def _descendants(pid: int) -> list[int]:
@@ -127,7 +127,7 @@ def test_signal_keeps_rows_leaves_no_process_and_resumes(base_file, reference, t
     done = subprocess.run([sys.executable, "-m", "auvform_mj.cli", *resume], capture_output=True, text=True)
     assert done.returncode == 0, done.stderr
     assert f"{N - kept} runs of 1 s" in done.stdout  # only the missing samples ran
-    assert pq.read_table(out / sweep.PARQUET).drop(["wall_s"]).equals(reference)
+    assert pq.read_table(out / sweep.PARQUET).drop(list(sweep.BATCH_COLUMNS)).equals(reference)
     assert not (out / sweep.JOURNAL).exists()
     assert sorted(p.name for p in (out / "samples").iterdir()) == [f"paper_case1_s{j:05d}.toml" for j in range(N)]
 
@@ -274,8 +274,8 @@ def test_an_interrupted_batched_sweep_resumes_to_the_same_table(tmp_path, monkey
     # Other task sizes on resuming: a batched row does not depend on which samples share its batch.
     out, summary = sweep.sweep(*args, out=tmp_path / "cut", resume=True, chunk_size=3, **kw)
     assert summary["complete"] and summary["throughput"]["runs"] == 4
-    want = pq.read_table(whole / sweep.PARQUET).drop(["wall_s"])
-    assert pq.read_table(out / sweep.PARQUET).drop(["wall_s"]).equals(want)
+    want = pq.read_table(whole / sweep.PARQUET).drop(list(sweep.BATCH_COLUMNS))
+    assert pq.read_table(out / sweep.PARQUET).drop(list(sweep.BATCH_COLUMNS)).equals(want)
     again, summary2 = sweep.sweep(*args, out=out, resume=True, **kw)  # complete: nothing runs
     assert summary2 == summary
 

@@ -59,10 +59,12 @@ def run_scenario(scn: dict) -> dict:
     return result_row(run.arrays(), scn, run.bounds, run.diverged, run.metrics)
 
 
-def run_batched(scns: list[dict]) -> list[dict]:
+def run_batched(scns: list[dict], extra: Callable[[Any], dict] | None = None) -> list[dict]:
     """The batched engine as a ``run_many``: one :func:`~auvform_mj.sim.loop.simulate_many`
     loop per group of compatible scenarios (:func:`~auvform_mj.sim.loop.batch_key`),
     at most :data:`MAX_BATCH` formations each; follower-repulsion scenarios run alone.
+    ``extra(run) -> columns`` adds columns of each :class:`~auvform_mj.sim.run.Run` to its row
+    (a falsification's, :func:`auvform_mj.sweeps.falsify.extra_columns`).
 
     Rows equal :func:`run_scenario`'s: the batched and single loops are the same
     code (``tests/test_batch.py`` holds them to 1e-9).
@@ -82,10 +84,18 @@ def run_batched(scns: list[dict]) -> list[dict]:
             part = members[a : a + MAX_BATCH]
             t0 = time.perf_counter()
             runs = simulate_many([typed[i] for i in part], series=ROW_SERIES)
-            share = (time.perf_counter() - t0) / len(part)
+            batch = batch_columns(time.perf_counter() - t0, len(part), part[0])
             for i, run in zip(part, runs):
-                rows[i] = {**result_row(run.arrays(), scns[i], run.bounds, run.diverged, run.metrics), "wall_s": share}
+                row = result_row(run.arrays(), scns[i], run.bounds, run.diverged, run.metrics)
+                rows[i] = {**row, **(extra(run) if extra is not None else {}), **batch}
     return rows  # type: ignore[return-value]
+
+
+def batch_columns(wall_s: float | None, size: int, first: int) -> dict:
+    """The :data:`~auvform_mj.sweeps.rows.BATCH_COLUMNS` of the rows of one timed call of ``size`` samples
+    whose first is ``first`` (a ``run_many`` gives it as a position in its list; :func:`run_chunk` makes
+    that the sample index)."""
+    return {"batch_wall_s": wall_s, "batch_size": size, "batch_id": first}
 
 
 def run_chunk(
@@ -108,9 +118,14 @@ def run_chunk(
                 raise RuntimeError(f"run_many returned {len(rows)} rows for {len(chunk)} scenarios")
         except Exception as exc:  # noqa: BLE001 - a failure is a result, never a lost row
             msg = f"batch of {len(chunk)} failed: {type(exc).__name__}: {exc}"
-            return [(j, {**error_row(msg), "wall_s": 0.0}) for j, _ in chunk]
-        share = (time.perf_counter() - t0) / len(chunk)
-        return [(j, {**r, "wall_s": r.get("wall_s", share)}) for (j, _), r in zip(chunk, rows)]
+            return [(j, {**error_row(msg), **batch_columns(None, len(chunk), chunk[0][0])}) for j, _ in chunk]
+        whole = batch_columns(time.perf_counter() - t0, len(chunk), 0)
+        out = []
+        for (j, _), r in zip(chunk, rows):  # a run_many that timed its own batches says so; else the call is one
+            own = r.get("batch_id") if r.get("batch_wall_s") is not None else None
+            batch = whole if own is None else batch_columns(r["batch_wall_s"], r.get("batch_size", 1), own)
+            out.append((j, {**r, **batch, "batch_id": chunk[batch["batch_id"]][0]}))
+        return out
     out = []
     for j, scn in chunk:
         t0 = time.perf_counter()
@@ -118,7 +133,7 @@ def run_chunk(
             row = dict(run_one(scn))
         except Exception as exc:  # noqa: BLE001 - a failure is a result, never a lost row
             row = error_row(f"{type(exc).__name__}: {exc}")
-        row["wall_s"] = time.perf_counter() - t0
+        row.update(batch_columns(time.perf_counter() - t0, 1, j))
         out.append((j, row))
     return out
 
@@ -130,7 +145,7 @@ def _payload(samples: list[Sample]) -> list[tuple[int, dict]]:
 def _lost(samples: list[Sample], why: str) -> list[tuple[int, dict]]:
     # The worker itself died (killed, out of memory, a crash in native code):
     # its samples are still rows, flagged with what happened.
-    return [(s.index, {**error_row(why), "wall_s": 0.0}) for s in samples]
+    return [(s.index, {**error_row(why), **batch_columns(None, len(samples), samples[0].index)}) for s in samples]
 
 
 # ------------------------------------------------------------------ backends
@@ -309,7 +324,7 @@ def run_sweep(
 
     Returns:
         A :class:`SweepRun`; each row is ``index, name, seed``, the varied
-        values, then the result columns and ``wall_s``.
+        values, then the result columns and the batch columns (:data:`~auvform_mj.sweeps.rows.BATCH_COLUMNS`).
     """
     check_backend(backend, cluster if backend == "dask" else None, workers)
     n_workers = 1 if backend == "serial" else (workers or default_workers())

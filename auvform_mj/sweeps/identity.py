@@ -90,6 +90,7 @@ def parts(
 ) -> dict:
     """The pieces of a sweep's identity, each as a hash (module docstring)."""
     from auvform_mj import __version__
+    from auvform_mj.sweeps.rows import SCHEMA_VERSION
 
     models = [v["model"] for v in resolved["vehicles"]]
     options: list[Grid | Vary] = [*grid, *vary]
@@ -104,7 +105,7 @@ def parts(
         "seed": seed,
     }
     return {
-        "version": __version__,
+        "version": f"{__version__} (rows v{SCHEMA_VERSION})",
         "scenario": _doc_sha({"raw": raw, "resolved": resolved}),
         "models": {str(p): _file_sha(p) for p in model_files(models, base_dir)},
         "options": _doc_sha(chosen),

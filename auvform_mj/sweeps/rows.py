@@ -59,17 +59,31 @@ ROW_COLUMNS = {
     "index": "sample index",
     "name": "sample name, also its scenario file samples/<name>.toml",
     "seed": "scenario.seed of the sample",
-    "bound_T_s": "fixed-time settling bound T = max(T0, T1) + T2 of the sample's gains, s",
+    "bound_T_s": "fixed-time settling bound T = max(T0, T1) + T2 of the sample's gains, s "
+    "(empty unless it runs the paper's observer and controller)",
     "diverged": "the state became non-finite and the run stopped",
     "diverged_t": "time of divergence, s",
     "diverged_vehicle": "vehicle named by the divergence check",
     "error": "the sample raised an exception, or its worker died twice (message holds which)",
     "message": "divergence or error message; null for a clean run",
-    "wall_s": "wall time of the sample's run, s",
+    "batch_wall_s": "wall time of the batch the sample ran in (one loop of batch_size formations, or its "
+    "own run under --engine single), s; the sample's share is batch_wall_s / batch_size; null when "
+    "its worker died or the batch raised",
+    "batch_size": "samples simulated together in that batch (1 under --engine single)",
+    "batch_id": "index of the first sample of that batch: rows with the same batch_id ran in one loop",
     "warnings": "the run's plausibility warnings (metrics.json), their codes comma-separated; empty if none",
     "hull_contacts": "hull contact events of the run (metrics.json contacts)",
     "min_hull_clearance_m": "least hull surface-to-surface distance of the run, m (negative: overlap)",
 }
+
+
+#: The columns that say how a sample was run (timing and batching) rather than what it gave: a resumed
+#: or re-chunked sweep differs from an uninterrupted one in these alone.
+BATCH_COLUMNS = ("batch_wall_s", "batch_size", "batch_id")
+
+#: ``summary.json``'s ``schema_version``: 2 since the batch columns replaced ``wall_s`` (a batch's time
+#: that read like each sample's own).
+SCHEMA_VERSION = 2
 
 
 class SweepIOError(Exception):
@@ -139,7 +153,7 @@ def result_row(arrays: dict, scn: dict, bounds: dict, diverged: dict | None, met
     row["warnings"] = ",".join(sorted({str(w["code"]) for w in met.get("warnings", [])}))
     row["hull_contacts"] = len(met["contacts"]) if "contacts" in met else None
     row["min_hull_clearance_m"] = met.get("min_hull_clearance_m")
-    row["bound_T_s"] = float(bounds["T"])
+    row["bound_T_s"] = None if bounds["T"] is None else float(bounds["T"])  # None: the laws have no bound
     row["diverged"] = diverged is not None
     row["diverged_t"] = None if diverged is None else float(diverged["t"])
     row["diverged_vehicle"] = None if diverged is None else str(diverged["vehicle"])
@@ -323,6 +337,7 @@ def summarise(base: dict, run: Any, spec: dict, total: int | None = None) -> dic
     lengths = {r["scenario.duration"] for r in rows if "scenario.duration" in r}
     duration = lengths.pop() if len(lengths) == 1 else (None if lengths else base["scenario"]["duration"])
     return {
+        "schema_version": SCHEMA_VERSION,
         "scenario": base["scenario"]["name"],
         "duration_s": duration,
         "settle_tol": base["output"]["settle_tol"],

@@ -68,8 +68,8 @@ done. Ctrl-C or SIGTERM stops the workers, writes ``sweep.parquet`` and
 ``summary.json`` of the rows done so far (``"complete": false``), prints how to
 resume and exits 130; after SIGKILL the rows are in ``rows.jsonl`` alone.
 ``--resume`` (the same scenario and options) runs only the samples not done
-and gives the same ``sweep.parquet`` as an uninterrupted sweep (``wall_s``
-aside). A folder holding an unfinished sweep is refused without ``--resume``.
+and gives the same ``sweep.parquet`` as an uninterrupted sweep (the batch
+columns aside: :data:`BATCH_COLUMNS`). A folder holding an unfinished sweep is refused without ``--resume``.
 "The same" is judged by content, never by the path a file was spelled by: the
 scenario as written and resolved, the bytes of every vehicle model file it
 uses (``.toml``, MJCF and what the MJCF includes), the option values, the
@@ -116,8 +116,12 @@ returns one row dict per scenario, in the same order, with the same columns as
 exception). :func:`run_sweep` hands it chunks of ``chunk_size`` samples (default:
 the samples split evenly over the workers, at most :data:`MAX_BATCH`), one
 chunk per task, on any backend. Both callables must be module-level functions
-so that worker processes can unpickle them. ``wall_s`` is measured around each
-call (a chunk's time is shared equally among its rows unless a row sets it).
+so that worker processes can unpickle them. Each row says how it was run:
+``batch_wall_s`` (the wall time of the call or loop it ran in, not its own),
+``batch_size`` and ``batch_id`` (the index of that batch's first sample). They
+are measured around each call; a ``run_many`` that runs several loops per call
+sets them per loop itself (``batch_id`` the position of the loop's first
+scenario in its list), as :func:`run_batched` does.
 
 The pieces live in :mod:`~auvform_mj.sweeps.options` (the option language),
 :mod:`~auvform_mj.sweeps.samples`, :mod:`~auvform_mj.sweeps.executors`
@@ -179,12 +183,14 @@ from auvform_mj.sweeps.options import (
 from auvform_mj.sweeps.reads import check_read
 from auvform_mj.sweeps.rows import (
     BASE,
+    BATCH_COLUMNS,
     FOLLOWER_COLUMNS,
     JOURNAL,
     LINK_COLUMNS,
     PARQUET,
     ROW_COLUMNS,
     SAMPLES,
+    SCHEMA_VERSION,
     SUMMARY,
     Journal,
     SweepIOError,
@@ -214,6 +220,7 @@ from auvform_mj.sweeps.workers import WorkerPoolError
 __all__ = [
     "BACKENDS",
     "BASE",
+    "BATCH_COLUMNS",
     "DISTRIBUTIONS",
     "FOLLOWER_COLUMNS",
     "JOURNAL",
@@ -224,6 +231,7 @@ __all__ = [
     "ROW_COLUMNS",
     "ROW_SERIES",
     "SAMPLES",
+    "SCHEMA_VERSION",
     "SUMMARY",
     "Base",
     "Dist",
