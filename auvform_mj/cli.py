@@ -9,7 +9,7 @@ Exit status (documented in README.md, "Exit status"):
 3     ``run --strict``: the run raised plausibility warnings (``metrics.json``
       ``warnings``; a diverged run exits 1 all the same)
 4     I/O failure: a run folder could not be written (full disk, I/O error), the
-      previous one is unchanged
+      previous one is unchanged; or the machine ran out of memory (``MemoryError``)
 5     ``sweep``/``study`` only: some sample has no result (``auvform_mj.sweeps.sweep``)
 70    internal error, a bug: the traceback is printed (``EX_SOFTWARE``), so that
       it is not taken for "diverged"
@@ -256,19 +256,17 @@ def _quiet_numerics():
 
 
 def _limits(args) -> tuple[int | None, int | None]:
-    """``--max-memory`` (bytes) and ``--max-steps``."""
-    from auvform_mj.sim.budget import parse_size
+    """``--max-memory`` (bytes) and ``--max-steps`` (a whole number, also written like 1e8)."""
+    from auvform_mj.sim.budget import parse_count, parse_size
 
-    mem = None
-    if getattr(args, "max_memory", None) is not None:
+    limits: list[int | None] = []
+    for option, parse in (("max_memory", parse_size), ("max_steps", parse_count)):
+        text = getattr(args, option, None)
         try:
-            mem = parse_size(args.max_memory)
+            limits.append(None if text is None else parse(text))
         except ValueError as exc:
-            raise UsageError(f"--max-memory {exc}") from None
-    steps = getattr(args, "max_steps", None)
-    if steps is not None and steps < 1:
-        raise UsageError(f"--max-steps {steps}: expected a positive number of steps")
-    return mem, steps
+            raise UsageError(f"--{option.replace('_', '-')} {exc}") from None
+    return limits[0], limits[1]
 
 
 def _preflight(scn, args):
@@ -724,9 +722,10 @@ def _add_limit_options(p: argparse.ArgumentParser) -> None:
     g.add_argument(
         "--max-memory",
         metavar="SIZE",
-        help="most memory for the recording, e.g. 8G (default: 50%% of the memory available now)",
+        help="most memory for the recording, e.g. 8G (default: 25%% of the memory available now; "
+        "at most half of what ulimit -v or -d leaves)",
     )
-    g.add_argument("--max-steps", type=int, metavar="N", help="most physics steps (default 100000000)")
+    g.add_argument("--max-steps", metavar="N", help="most physics steps, e.g. 1e9 (default 1e+08)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -869,6 +868,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         sys.stderr.flush()
         print(f"auvform: {'terminated' if isinstance(exc, Terminated) else 'interrupted'}", file=sys.stderr)
         return EXIT_INTERRUPTED
+    except MemoryError as exc:  # numpy's _ArrayMemoryError too: the machine had less than the guard allowed
+        from auvform_mj.sim.budget import REMEDY
+
+        ProgressBar.close_all()
+        print(f"auvform: error: out of memory ({exc or 'an allocation failed'}); {REMEDY}", file=sys.stderr)
+        return EXIT_IO
     except OSError as exc:
         if exc.errno not in _IO_ERRNOS:
             return _internal_error()

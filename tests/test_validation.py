@@ -123,8 +123,8 @@ def test_cli_exits_2_with_one_line_and_no_traceback(args, needle):
     proc = subprocess.run([sys.executable, "-m", "auvform_mj.cli", *args], capture_output=True, text=True)
     assert proc.returncode == 2
     assert "Traceback" not in proc.stderr
-    errors = [line for line in proc.stderr.splitlines() if line.startswith("auvform: error:")]
-    assert len(errors) == 1 and needle in errors[0], proc.stderr
+    errors = [line for line in proc.stderr.splitlines() if line.startswith("auvform") and ": error: " in line]
+    assert len(errors) == 1 and needle in errors[0], proc.stderr  # "auvform: error:" or "auvform bounds: error:"
 
 
 def test_cli_names_the_key_in_a_bad_file(tmp_path):
@@ -261,7 +261,8 @@ def test_a_state_beyond_mujocos_range(tmp_path, capsys):
 def test_a_run_too_long_or_too_big_is_refused_with_the_remedy(tmp_path, capsys, monkeypatch):
     from auvform_mj.sim import budget
 
-    monkeypatch.setattr(budget, "available_memory", lambda: 16 << 30)  # the default limit is then 8 GiB
+    monkeypatch.setattr(budget, "available_memory", lambda: 16 << 30)  # the default limit is then 4 GiB
+    monkeypatch.setattr(budget, "rlimit_headroom", lambda: None)  # whatever ulimit this machine sets
     # 1e11 steps: above the default 1e8 steps
     rc, err = check_line(capsys, scenario_with(tmp_path, "timestep = 0.001", "timestep = 1e-9"))
     assert rc == 2 and "is 1e+11 steps, above the limit of 1e+08" in err and "--max-steps" in err, err
@@ -280,14 +281,14 @@ def test_a_run_too_long_or_too_big_is_refused_with_the_remedy(tmp_path, capsys, 
         )
         in err
     )
-    assert "above the limit of 8.0 GiB (50% of the memory available now)" in err, err
+    assert "above the limit of 4.0 GiB (25% of the memory available now)" in err, err
     assert "raise output.log_every (now 1), shorten scenario.duration (now 100000 s)" in err, err
     # --max-memory and --max-steps move the limits both ways
     assert cli.main(["check", "paper_case1", "--max-memory", "1M"]) == 2
     assert "the recording needs 11.3 MiB" in capsys.readouterr().err
     assert cli.main(["check", "paper_case1", "--max-memory", "12M"]) == 0
     assert cli.main(["check", "paper_case1", "--max-steps", "99999"]) == 2
-    assert "is 1e+05 steps, above the limit of 1e+05" in capsys.readouterr().err
+    assert "is 1e+05 steps, above the limit of 99999;" in capsys.readouterr().err  # the limit as given, exactly
     assert cli.main(["check", "paper_case1", "--max-steps", "100000"]) == 0
     assert cli.main(["check", "paper_case1", "--max-memory", "lots"]) == 2
     assert "--max-memory 'lots': expected a size such as 8G" in capsys.readouterr().err

@@ -24,12 +24,23 @@ class ScenarioError(ValueError):
     """Invalid scenario input; ``str()`` is the one-line message for users."""
 
 
+#: Integers of at least this many digits are shown by their size (Python refuses to print one of over 4300).
+_LONG_INT_DIGITS = 25
+#: An integer key (a count, a seed, an exponent) must fit in a signed 64-bit integer: the loops use int64.
+INT64 = 2**63
+
+
 def fmt(v: Any) -> str:
+    """A value for a one-line message: tables as ``{...}``, long arrays as ``[...]``, huge integers by size."""
     if isinstance(v, str):
         return repr(v)
     if isinstance(v, dict):
         return "{...}"
-    return repr(v) if not isinstance(v, list) or len(v) <= 6 else "[...]"
+    if isinstance(v, list):
+        return "[...]" if len(v) > 6 else "[" + ", ".join(map(fmt, v)) + "]"
+    if isinstance(v, int) and not isinstance(v, bool) and abs(v) >= 10 ** (_LONG_INT_DIGITS - 1):
+        return f"{'-' if v < 0 else ''}<an integer of {int(math.log10(abs(v))) + 1} digits>"
+    return repr(v)
 
 
 def fail(path: str, value: Any, why: str) -> typing.NoReturn:
@@ -38,16 +49,24 @@ def fail(path: str, value: Any, why: str) -> typing.NoReturn:
 
 # ----------------------------------------------------------------- value checks
 def number(path: str, v: Any) -> float:
+    """A finite float (an integer is converted, where it fits in one)."""
     if isinstance(v, bool) or not isinstance(v, (int, float)):
         fail(path, v, "expected a number")
-    if not math.isfinite(v):
+    try:
+        x = float(v)
+    except OverflowError:  # an integer beyond float range (about 1.8e308)
+        fail(path, v, "too large for a floating-point number (at most about 1.8e308)")
+    if not math.isfinite(x):
         fail(path, v, "must be finite")
-    return float(v)
+    return x
 
 
 def integer(path: str, v: Any) -> int:
+    """An integer within the signed 64-bit range."""
     if isinstance(v, bool) or not isinstance(v, int):
         fail(path, v, "expected an integer")
+    if not -INT64 <= v < INT64:
+        fail(path, v, "beyond the 64-bit integer range (|n| < 2**63)")
     return int(v)
 
 

@@ -33,7 +33,7 @@ from auvform_mj.config.resources import (
     shipped_scenarios,
 )
 from auvform_mj.config.schema import AXES, COMMUNICATION_FIELDS, SCHEMA, VEHICLE_FIELDS, law_table
-from auvform_mj.config.text import TextError, read_toml
+from auvform_mj.config.text import TextError, nesting_message, read_toml, show_path, too_deep
 from auvform_mj.core.faults import CHANNELS
 
 __all__ = ["AXES", "CHANNELS", "Scenario", "ScenarioError", "load", "locate", "resolve", "dumps"]
@@ -75,6 +75,7 @@ def resolve(data: dict, base_dir: Path | None = None) -> dict:
     """
     if not isinstance(data, dict):
         raise ScenarioError("scenario: expected a TOML document")
+    check_nesting(data)
     known = list(SCHEMA) + ["observer", "controller", "communication", "vehicles"]
     for k, v in data.items():
         if k not in known:
@@ -146,6 +147,8 @@ def _communication(raw: Any, out: dict, vehicles: list[dict]) -> dict:
     com = table("communication", raw, COMMUNICATION_FIELDS)
     roles = {v["name"]: v["role"] for v in vehicles}
     leader = next(n for n, r in roles.items() if r == "leader")
+    if "follower" not in roles.values():
+        fail("communication", raw, "the scenario has no follower to receive the leader's messages; remove the table")
     if com["links"] is None:
         com["links"] = [{"from": leader, "to": n} for n, r in roles.items() if r == "follower"]
     for path, node in [("communication", com)] + [(f"communication.links[{i}]", e) for i, e in enumerate(com["links"])]:
@@ -195,6 +198,12 @@ def _check_steps(out: dict) -> None:
             "output.log_every",
             out["output"]["log_every"],
             f"must be a multiple of scenario.control_every = {sc['control_every']}",
+        )
+    if out["output"]["log_every"] > n:  # the run would record t = 0 only, and call it final
+        fail(
+            "output.log_every",
+            out["output"]["log_every"],
+            f"more than the run's {n} steps (scenario.duration / scenario.timestep): it would record t = 0 only",
         )
 
 
@@ -318,13 +327,6 @@ def parse_path(path: str) -> list[str | int]:
     return out
 
 
-def _show(keys: list[str | int]) -> str:
-    s = ""
-    for k in keys:
-        s += f"[{k}]" if isinstance(k, int) else (f".{k}" if s else k)
-    return s
-
-
 def set_path(doc: dict, path: str, value: Any, fallback: dict | None = None) -> None:
     """Set ``path`` in the parsed document ``doc`` in place, creating tables as needed.
 
@@ -341,18 +343,18 @@ def set_path(doc: dict, path: str, value: Any, fallback: dict | None = None) -> 
     ref: Any = fallback
     for depth, key in enumerate(keys):
         last = depth == len(keys) - 1
-        here = _show(keys[: depth + 1])
+        here = show_path(keys[: depth + 1])
         nxt_ref = None
         if isinstance(key, int):
             if not isinstance(node, list):
-                raise ScenarioError(f"{here}: {_show(keys[:depth]) or 'document'} is not a list")
+                raise ScenarioError(f"{here}: {show_path(keys[:depth]) or 'document'} is not a list")
             if not -len(node) <= key < len(node):
                 raise ScenarioError(f"{here}: index out of range (length {len(node)})")
             if isinstance(ref, list) and -len(ref) <= key < len(ref):
                 nxt_ref = ref[key]
         else:
             if not isinstance(node, dict):
-                raise ScenarioError(f"{here}: {_show(keys[:depth])} is not a table")
+                raise ScenarioError(f"{here}: {show_path(keys[:depth])} is not a table")
             if isinstance(ref, dict):
                 nxt_ref = ref.get(key)
         if last:
@@ -365,10 +367,28 @@ def set_path(doc: dict, path: str, value: Any, fallback: dict | None = None) -> 
 
 def apply_overrides(doc: dict, overrides: Mapping[str, Any] | None, fallback: dict | None = None) -> dict:
     """A copy of the parsed document with ``overrides`` (key path -> value) set."""
-    out = copy.deepcopy(doc)
+    out = checked_copy(doc)
     for path, value in (overrides or {}).items():
-        set_path(out, path, copy.deepcopy(value), fallback)
+        set_path(out, path, checked_copy(value, path), fallback)
     return out
+
+
+def check_nesting(doc: Any, where: str = "") -> None:
+    """Refuse a document (or a value set at key path ``where``) that nests tables and arrays
+    deeper than :data:`~auvform_mj.config.text.MAX_NESTING`: before anything recurses over it.
+
+    Raises:
+        ScenarioError: one line naming the key path where the limit is passed.
+    """
+    deep = too_deep(doc)
+    if deep is not None:
+        raise ScenarioError(nesting_message((parse_path(where) if where else []) + deep))
+
+
+def checked_copy(doc: Any, where: str = "") -> Any:
+    """``copy.deepcopy(doc)`` once :func:`check_nesting` has passed it (deepcopy recurses)."""
+    check_nesting(doc, where)
+    return copy.deepcopy(doc)
 
 
 # ------------------------------------------------------------------- Scenario
@@ -409,7 +429,7 @@ class Scenario:
             data: the document, nested tables as dicts.
             base_dir: folder that relative model paths are taken from.
         """
-        doc = copy.deepcopy(dict(data)) if isinstance(data, Mapping) else data
+        doc = checked_copy(dict(data)) if isinstance(data, Mapping) else data
         resolved = resolve(doc, base_dir)  # type: ignore[arg-type]
         return cls(**rec.records(resolved), _resolved=resolved, _document=doc, _base_dir=base_dir)
 
@@ -487,7 +507,7 @@ def load(scenario: str | Path | Scenario | Mapping[str, Any], overrides: Mapping
     if overrides:
         # Paths through defaults (vehicles[0].eta0 on a file without eta0) copy
         # the resolved value first, so resolve once without the overrides.
-        fallback = resolve(copy.deepcopy(doc), base) if _needs_fallback(doc, overrides) else None
+        fallback = resolve(checked_copy(doc), base) if _needs_fallback(doc, overrides) else None
         doc = apply_overrides(doc, overrides, fallback)
     return Scenario.from_dict(doc, base)
 

@@ -7,6 +7,12 @@ it is too big, it is not UTF-8, it nests brackets deeper than
 arrays and inline tables recursively, so a document nested thousands of levels
 deep would otherwise end in a ``RecursionError`` traceback; the nesting is
 measured first, by a scan that skips strings and comments.
+
+Table headers (``[a.a.a]``) nest without brackets, and a document can also come
+from Python (the API's dicts and overrides), so :func:`too_deep` measures the
+parsed document itself, without recursing; every reader of a document
+(:func:`parse_toml`, and :mod:`auvform_mj.config.scenario` before it copies or
+resolves one) asks it first.
 """
 
 from __future__ import annotations
@@ -15,13 +21,16 @@ import os
 import re
 import stat
 import tomllib
+from collections.abc import Mapping
 from pathlib import Path
+from typing import Any
 
 #: Most bytes read from one file. The shipped scenarios are about 3 kB; a
 #: resolved one with every default is about 6 kB.
 MAX_BYTES = 1 << 20
-#: Deepest bracket nesting (``[`` and ``{`` outside strings and comments)
-#: accepted. The shipped files nest 2 deep (a list of inline term tables).
+#: Deepest nesting accepted: of brackets (``[`` and ``{`` outside strings and
+#: comments) in the text, and of tables and arrays in the parsed document. The
+#: shipped files nest at most 5 deep (``vehicles[0].faults.events[0]``).
 MAX_NESTING = 32
 
 
@@ -79,11 +88,54 @@ def parse_toml(raw: bytes | str, label: str, what: str = "file") -> dict:
     if depth > MAX_NESTING:
         raise TextError(f"{label}: brackets nested {depth} deep on line {line}; a {what} nests at most {MAX_NESTING}")
     try:
-        return tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
+        doc = tomllib.loads(text)
+    except ValueError as exc:  # TOMLDecodeError, or an integer of more than 4300 digits
         raise TextError(f"{label}: not valid TOML: {exc}") from None
     except RecursionError:  # a backstop: the scan above should have caught it
         raise TextError(f"{label}: nested too deeply to parse; a {what} nests at most {MAX_NESTING}") from None
+    deep = too_deep(doc)
+    if deep is not None:
+        raise TextError(f"{label}: {nesting_message(deep, what)}")
+    return doc
+
+
+def too_deep(doc: Any, limit: int = MAX_NESTING) -> list | None:
+    """The key path to the first table or array nested deeper than ``limit`` in ``doc``, or ``None``.
+
+    ``doc``: a parsed document, tables as mappings and arrays as lists or tuples
+    (a top-level table is at depth 1). A walk with its own stack, not recursion,
+    so that any depth (or a cycle, which is infinitely deep) is measured safely;
+    a node shared by several parents is walked once per depth.
+    """
+    if not isinstance(doc, (Mapping, list, tuple)):
+        return None
+    stack: list[tuple[Any, tuple]] = [(doc, ())]
+    seen: set[tuple[int, int]] = set()
+    while stack:
+        node, path = stack.pop()
+        items = node.items() if isinstance(node, Mapping) else enumerate(node)
+        for key, value in items:
+            if isinstance(value, (Mapping, list, tuple)):
+                here = (*path, key)
+                if len(here) > limit:
+                    return list(here)
+                if (id(value), len(here)) not in seen:
+                    seen.add((id(value), len(here)))
+                    stack.append((value, here))
+    return None
+
+
+def show_path(keys: list) -> str:
+    """``["vehicles", 0, "eta0"]`` -> ``"vehicles[0].eta0"``."""
+    s = ""
+    for k in keys:
+        s += f"[{k}]" if isinstance(k, int) else (f".{k}" if s else str(k))
+    return s
+
+
+def nesting_message(path: list, what: str = "scenario") -> str:
+    """One line for a :func:`too_deep` path."""
+    return f"{show_path(path)}: tables and arrays nest deeper here than the {MAX_NESTING} levels a {what} may"
 
 
 _SPECIAL = re.compile(r"[\"'#\[\]{}\n]")

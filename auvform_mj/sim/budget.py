@@ -11,20 +11,33 @@ Pure arithmetic on a resolved scenario (no MuJoCo), so ``auvform check`` and
   on one core, so :data:`DEFAULT_MAX_STEPS` = 1e8 steps is about 6 hours).
 
 Limits: the recording may take at most :data:`MEMORY_SHARE` of the memory
-available now (``MemAvailable`` in ``/proc/meminfo``), unless a larger limit
-is given (``--max-memory``); the steps at most :data:`DEFAULT_MAX_STEPS`
-unless ``--max-steps`` raises it.
+available now (``MemAvailable`` in ``/proc/meminfo``), unless another limit is
+given (``--max-memory``), and never more than :data:`RLIMIT_SHARE` of what the
+process's own memory limits (``ulimit -v``/``-d``: ``RLIMIT_AS``,
+``RLIMIT_DATA``) leave it (:func:`memory_limit`); the steps at most
+:data:`DEFAULT_MAX_STEPS` unless ``--max-steps`` raises it.
+
+Why a quarter: at its peak a run holds its recording about twice (the
+compiled loop's block beside the NumPy loop's arrays while it is built, and
+the arrays of the folder being written), so a quarter of ``MemAvailable``
+leaves half of what is free to the machine's other users; the rlimit's
+headroom is the process's own, so it may take half.
 """
 
 from __future__ import annotations
 
+import math
 import os
 import re
 from dataclasses import dataclass
 from typing import Any
 
-#: Share of the available memory that a run's recording may take by default.
-MEMORY_SHARE = 0.5
+#: Share of the available memory that a run's recording may take by default (see the module docstring).
+MEMORY_SHARE = 0.25
+#: Share of the headroom under the process's memory rlimits that the recording may take, any limit given.
+RLIMIT_SHARE = 0.5
+#: What to change when a recording does not fit (the limits' messages end with it).
+REMEDY = "raise output.log_every, shorten scenario.duration, or free memory"
 #: Most physics steps a run takes by default (100 s at 1 ms is 1e5).
 DEFAULT_MAX_STEPS = 10**8
 #: Bytes of a run folder besides the recorded series (scenario.toml,
@@ -136,10 +149,84 @@ def available_memory() -> int | None:
         return None
 
 
+def _status_bytes(key: str) -> int:
+    """A ``kB`` line of ``/proc/self/status`` (``VmSize``, ``VmData``) in bytes; 0 where unknown."""
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith(key + ":"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    return 0
+
+
+def rlimit_headroom() -> int | None:
+    """Bytes the process may still map under its soft ``RLIMIT_AS`` and ``RLIMIT_DATA`` (the limit
+    less what is mapped now, ``VmSize`` and ``VmData``), the smaller; ``None`` where neither is set."""
+    try:
+        import resource
+    except ImportError:  # not on POSIX
+        return None
+    room = None
+    for which, used in ((resource.RLIMIT_AS, "VmSize"), (resource.RLIMIT_DATA, "VmData")):
+        soft = resource.getrlimit(which)[0]
+        if soft != resource.RLIM_INFINITY:
+            left = max(0, soft - _status_bytes(used))
+            room = left if room is None else min(room, left)
+    return room
+
+
+def memory_limit(max_memory: int | None = None) -> tuple[int | None, str, str]:
+    """The most bytes a recording may take, what sets it, and how to allow more (for messages).
+
+    ``max_memory`` (``--max-memory``) if given, else :data:`MEMORY_SHARE` of
+    :func:`available_memory`; either way at most :data:`RLIMIT_SHARE` of
+    :func:`rlimit_headroom`. ``None``: no limit known.
+    """
+    limit, whose, allow = max_memory, "--max-memory", "allow it with a larger --max-memory"
+    if max_memory is None:
+        avail = available_memory()
+        limit = None if avail is None else int(avail * MEMORY_SHARE)
+        whose, allow = f"{MEMORY_SHARE:.0%} of the memory available now", "allow it with --max-memory"
+    room = rlimit_headroom()
+    if room is not None and (limit is None or room * RLIMIT_SHARE < limit):
+        limit = int(room * RLIMIT_SHARE)
+        whose = f"{RLIMIT_SHARE:.0%} of the {human(room)} that this process's memory rlimit, ulimit -v or -d, leaves it"
+        allow = "raise the rlimit"
+    return limit, whose, allow
+
+
 def default_memory_limit() -> int | None:
-    """:data:`MEMORY_SHARE` of :func:`available_memory` (``None``: no limit known)."""
-    avail = available_memory()
-    return None if avail is None else int(avail * MEMORY_SHARE)
+    """The limit without ``--max-memory`` (:func:`memory_limit`; ``None``: none known)."""
+    return memory_limit()[0]
+
+
+def parse_count(text: str) -> int:
+    """``"100000000"``, ``"1e8"``, ``"2.5e9"`` -> a whole number of at least 1 (below 2**63).
+
+    Raises:
+        ValueError: one line for users.
+    """
+    try:
+        value = int(text)
+    except ValueError:
+        try:
+            x = float(text)
+        except ValueError:
+            x = math.nan
+        if not x.is_integer():  # not a number, nan, inf, 1.5
+            raise ValueError(f"{text!r}: expected a whole number such as 100000000 or 1e8") from None
+        value = int(x)
+    if not 1 <= value < 2**63:
+        raise ValueError(f"{text!r}: expected a whole number of at least 1 (and below 2**63)")
+    return value
+
+
+def count_text(n: int) -> str:
+    """A count as :func:`parse_count` reads it back exactly: ``1e+08`` where that is exact, else its digits."""
+    short = f"{n:.3g}"
+    return short if float(short) == n else str(n)
 
 
 _UNITS = {"": 1, "K": 1 << 10, "M": 1 << 20, "G": 1 << 30, "T": 1 << 40}
@@ -175,7 +262,7 @@ def check(scn: Any, max_memory: int | None = None, max_steps: int | None = None)
 
     Args:
         scn: the resolved scenario.
-        max_memory: most bytes for the recording (default :func:`default_memory_limit`).
+        max_memory: most bytes for the recording (``--max-memory``; see :func:`memory_limit`).
         max_steps: most physics steps (default :data:`DEFAULT_MAX_STEPS`).
 
     Returns:
@@ -191,19 +278,16 @@ def check(scn: Any, max_memory: int | None = None, max_steps: int | None = None)
     if b.n_steps > limit_steps:
         raise BudgetError(
             f"scenario.duration = {duration:g} s at scenario.timestep = {h:g} s is {b.n_steps:.3g} steps, "
-            f"above the limit of {limit_steps:.3g}; shorten the duration, lengthen the timestep, "
-            f"or allow it with --max-steps {b.n_steps}"
+            f"above the limit of {count_text(limit_steps)}; shorten the duration, lengthen the timestep, "
+            f"or allow it with --max-steps {count_text(b.n_steps)}"
         )
-    if max_memory is None:
-        limit_mem, whose = default_memory_limit(), f"{MEMORY_SHARE:.0%} of the memory available now"
-    else:
-        limit_mem, whose = max_memory, "--max-memory"
+    limit_mem, whose, allow = memory_limit(max_memory)
     if limit_mem is not None and b.recording_bytes > limit_mem:
         raise BudgetError(
             f"the recording needs {human(b.recording_bytes)} ({b.n_samples} samples x ({b.n_vehicles} vehicles x "
             f"{b.n_series} series x 3 + {b.n_pairs} hull pairs) x 8 bytes), above the limit of {human(limit_mem)} "
             f"({whose}); "
             f"raise output.log_every (now {log_every}), shorten scenario.duration (now {duration:g} s), "
-            f"or allow it with --max-memory"
+            f"or {allow}"
         )
     return b

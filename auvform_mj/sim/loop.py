@@ -315,7 +315,16 @@ def run_setup(
     saying once why; ``"python"`` always runs this loop; ``"compiled"`` never falls back.
     """
     sinks = list(sinks) or [[] for _ in setup.scenarios]
+    return prepare(setup, controller, observer, keys, engine).run(progress, sinks)
+
+
+def prepare(
+    setup: Setup, controller: Controller, observer: Observer, keys: Sequence[str] = ALL_SERIES, engine: str = "auto"
+) -> Loop:
+    """The loop :func:`run_setup` runs, built and not stepped: the engine chosen, every stage made,
+    the recording allocated and (compiled) the setup packed, nothing compiled.
+    ``auvform check`` builds it too (:mod:`auvform_mj.sim.preflight`), so it fails where a run would."""
     from auvform_mj.sim.compiled import select
 
     loop_class = select(controller, observer, engine, setup) or Loop
-    return loop_class(setup, controller, observer, keys).run(progress, sinks)
+    return loop_class(setup, controller, observer, keys)

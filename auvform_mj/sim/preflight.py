@@ -3,7 +3,8 @@
 :func:`preflight` refuses, each with one :class:`PreflightError` line, what
 would otherwise fail minutes into a run or as a traceback:
 
-- a run too big for its limits (:func:`auvform_mj.sim.budget.check`);
+- a run too big for its limits (:func:`auvform_mj.sim.budget.check`; checked
+  once the engine's libraries are loaded and before the recording is allocated);
 - an initial state MuJoCo would reject (a coordinate beyond ``mjMAXVAL``,
   1e10: MuJoCo resets such a state, so a run could not say which vehicle);
 - a vehicle model file that does not load, or whose MJCF does not compile
@@ -12,8 +13,14 @@ would otherwise fail minutes into a run or as a traceback:
 - a controller the vehicles cannot follow: a fully actuated law on an
   underactuated vehicle (:func:`~auvform_mj.sim.setup.check_actuation`).
 
-It then builds the run's :class:`~auvform_mj.sim.setup.Setup` (the whole
-plant compiled, the fault timeline converted to steps), as the run will.
+It then builds what the run builds before its first step, with the run's own
+code: the :class:`~auvform_mj.sim.setup.Setup` (the whole plant compiled, the
+fault timeline converted to steps), the scenario's laws, and the loop
+(:func:`auvform_mj.sim.loop.prepare`: the engine chosen, every stage, the link
+included, the recording allocated, the compiled loop's arrays packed; nothing
+is compiled or stepped). So ``auvform check`` passes only what would start to
+run, and meets an allocation that fails (``MemoryError``: the CLI's one line,
+exit 4) where the run would.
 """
 
 from __future__ import annotations
@@ -88,18 +95,24 @@ def preflight(scn: Any, max_memory: int | None = None, max_steps: int | None = N
     Raises:
         PreflightError: one line.
     """
-    try:
-        b = budget_mod.check(scn, max_memory, max_steps)
-    except budget_mod.BudgetError as exc:
-        raise PreflightError(str(exc)) from None
     check_state(scn)
     check_models(scn)
     from auvform_mj.config.fields import ScenarioError
+    from auvform_mj.sim.compiled import select
+    from auvform_mj.sim.loop import prepare
     from auvform_mj.sim.setup import build, check_actuation
+    from auvform_mj.sim.simulate import default_laws
 
     try:
         check_actuation(scn)  # a fully actuated law on a propeller-and-rudder vehicle (docs/actuation.md)
     except ScenarioError as exc:
         raise PreflightError(str(exc)) from None
-    build(scn)
+    setup = build(scn)
+    laws = default_laws(setup)
+    select(*laws, "auto", setup)  # the engine's imports (numba, LLVM) map memory: before the rlimit's headroom is read
+    try:
+        b = budget_mod.check(scn, max_memory, max_steps)
+    except budget_mod.BudgetError as exc:
+        raise PreflightError(str(exc)) from None
+    prepare(setup, *laws)  # as simulate() builds it (the recording allocated), then dropped
     return b
