@@ -4,6 +4,9 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIOS = ROOT / "scenarios"
+#: Seconds after which a wait on a subprocess (or on something it should do) means a hang. A bound on
+#: what must not happen, never a speed: a loaded 2-core machine runs these waits 10-20x slower.
+HANG_S = 300.0
 
 
 @pytest.fixture(scope="session")

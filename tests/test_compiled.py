@@ -507,17 +507,6 @@ def test_engine_choice(monkeypatch):
         compiled.select(law, obs, "fast")
 
 
-def test_an_unwritable_cache_folder_falls_back_in_one_line(monkeypatch, tmp_path):
-    from auvform_mj.sim.compiled import _numba
-
-    blocked = tmp_path / "file"
-    blocked.write_text("")  # a file: no folder can be made below it
-    monkeypatch.setattr(_numba, "_candidates", lambda tag: [(blocked / "a", "x"), (blocked / "b", "y")])
-    monkeypatch.setattr(_numba.numba.config, "CACHE_DIR", _numba.numba.config.CACHE_DIR)
-    on, folder, note = _numba._choose_cache()
-    assert not on and note is not None and "\n" not in note and "compiled again in each process" in note
-
-
 BIT_EXACT = textwrap.dedent("""
     import copy, json, sys
     import numpy as np

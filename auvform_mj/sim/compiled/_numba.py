@@ -4,16 +4,26 @@ Compiling the loop costs several seconds (about 9 s once per source version;
 a variant with thrusters, fins or a link, compiled where one is first used,
 10-25 s more); numba's cache keeps the machine code on disk, so the next process
 (and every sweep worker) loads it in a fraction of a second. Only the entry
-point (:func:`~.steps.run_steps`) is cached, with every kernel it calls
-compiled into it. numba checks a cached function against its own source file
-only, so the cache folder is named after a hash of all this package's
-sources: editing any kernel starts a fresh cache.
+point (:func:`~.steps.run_steps`) and the zero clock are cached, with every
+kernel the entry point calls compiled into it. numba checks a cached function
+against its own source file only, so the cache folder is keyed by
+:func:`cache_key`: this package's version, a hash of all this folder's sources,
+and the versions of Python, numba, NumPy and MuJoCo. Editing any kernel, or
+upgrading any of those, starts a fresh cache.
 
-The folder is ``__pycache__/numba-<hash>`` beside these sources when that is
-writable, else ``$NUMBA_CACHE_DIR/auvform_mj-<hash>`` if that variable is set,
-else ``~/.cache/auvform_mj/numba-<hash>`` (``$XDG_CACHE_HOME`` honoured).
-Where none is writable the loop is compiled in every process, and
-:data:`CACHE_NOTE` says so in one line.
+The cache never lives inside the installed package (a folder there outlives
+``pip uninstall`` and then shadows the next install as a namespace package).
+It is ``numba-<version>-<hash>`` in the first writable of:
+``$AUVFORM_CACHE_DIR``; ``$NUMBA_CACHE_DIR/auvform_mj`` where the user set
+numba's own variable; the user's cache folder, ``$XDG_CACHE_HOME/auvform_mj``
+(default ``~/.cache/auvform_mj``; ``~/Library/Caches/auvform_mj`` on macOS,
+``%LOCALAPPDATA%\\auvform_mj`` on Windows). Only this package's own functions
+are pointed there (:func:`_cache_dir_for_decorating`): other numba users in the
+process keep numba's own choice. The newest :data:`KEEP` keys are kept (two
+environments with other versions each keep theirs); older ones, and the folders
+that earlier versions of this module left beside these sources, are removed. Where no
+folder is writable the loop is compiled in every process, and
+:data:`CACHE_NOTE` says so in one line. Deleting the folder is always safe.
 
 Both decorators use ``error_model="numpy"`` (a division by zero gives
 ``inf``/``nan`` as NumPy does, never an exception) and no ``fastmath``: the
@@ -23,25 +33,60 @@ operations.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import os
+import re
 import shutil
 import sys
 import tempfile
+from collections.abc import Iterator
 from pathlib import Path
 
+import mujoco
 import numba
+import numpy as np
+
+from auvform_mj import __version__
 
 HERE = Path(__file__).resolve().parent
+ENV = "AUVFORM_CACHE_DIR"
+#: How many cache keys are kept in one cache folder (the one in use among them).
+KEEP = 4
+PREFIX = "numba-"
 
 
 def source_hash() -> str:
-    """Hash of this package's sources, numba's and Python's versions."""
-    h = hashlib.sha1(f"{numba.__version__} {sys.version}".encode())
+    """Hash of this folder's sources and of the versions their machine code depends on."""
+    versions = f"{__version__} {sys.version} {numba.__version__} {np.__version__} {mujoco.__version__}"
+    h = hashlib.sha1(versions.encode())
     for path in sorted(HERE.glob("*.py")):
         h.update(path.name.encode())
         h.update(path.read_bytes())
     return h.hexdigest()[:16]
+
+
+def cache_key() -> str:
+    """The cache folder's name: ``numba-<package version>-<source_hash()>``."""
+    return f"{PREFIX}{re.sub(r'[^0-9A-Za-z.+]', '_', __version__)}-{source_hash()}"
+
+
+def user_cache_root() -> Path:
+    """The user's cache folder for this package (no environment override)."""
+    home = Path.home()
+    if sys.platform == "darwin":
+        return home / "Library" / "Caches" / "auvform_mj"
+    if sys.platform == "win32":
+        return Path(os.environ.get("LOCALAPPDATA") or home / "AppData" / "Local") / "auvform_mj"
+    return Path(os.environ.get("XDG_CACHE_HOME") or home / ".cache") / "auvform_mj"
+
+
+def cache_parents() -> list[Path]:
+    """The folders to keep the cache in, in order of preference (module docstring)."""
+    out = [Path(os.environ[ENV])] if os.environ.get(ENV) else []
+    if os.environ.get("NUMBA_CACHE_DIR"):
+        out.append(Path(os.environ["NUMBA_CACHE_DIR"]) / "auvform_mj")
+    return [*out, user_cache_root()]
 
 
 def _writable(folder: Path) -> bool:
@@ -53,46 +98,71 @@ def _writable(folder: Path) -> bool:
         return False
 
 
-def _candidates(tag: str) -> list[tuple[Path, str]]:
-    """``(parent, name)`` of each cache folder to try, in order."""
-    out = [(HERE / "__pycache__", f"numba-{tag}")]
-    if os.environ.get("NUMBA_CACHE_DIR"):
-        out.append((Path(os.environ["NUMBA_CACHE_DIR"]), f"auvform_mj-{tag}"))
-    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
-    out.append((Path(base) / "auvform_mj", f"numba-{tag}"))
-    return out
+def _ours(parent: Path) -> list[Path]:
+    """This package's cache folders in ``parent`` (the names :func:`cache_key` makes)."""
+    pattern = re.compile(re.escape(PREFIX) + r"(.+-)?[0-9a-f]{16}")
+    try:
+        return [p for p in parent.iterdir() if pattern.fullmatch(p.name) and p.is_dir()]
+    except OSError:
+        return []
 
 
 def _prune(parent: Path, keep: str) -> None:
-    """Remove this package's caches of older sources beside ``keep``."""
-    prefix = keep.rsplit("-", 1)[0] + "-"
-    for old in parent.glob(prefix + "*"):
-        if old.name != keep and old.is_dir() and len(old.name) == len(keep):
-            shutil.rmtree(old, ignore_errors=True)
+    """Mark ``keep`` as used now, and remove all but the :data:`KEEP` newest cache folders beside it."""
+    with contextlib.suppress(OSError):
+        os.utime(parent / keep)
+    others = sorted((p for p in _ours(parent) if p.name != keep), key=_mtime, reverse=True)
+    for old in others[KEEP - 1 :]:
+        shutil.rmtree(old, ignore_errors=True)
+
+
+def _mtime(path: Path) -> float:
+    try:
+        return path.stat().st_mtime
+    except OSError:
+        return 0.0
+
+
+def _remove_in_tree() -> None:
+    """Remove the caches that earlier versions of this module kept beside these sources, so that the
+    next ``pip uninstall`` leaves no folder behind."""
+    for old in _ours(HERE / "__pycache__"):
+        shutil.rmtree(old, ignore_errors=True)
 
 
 def _choose_cache() -> tuple[bool, str, str | None]:
-    """``(cache on, folder, note)``; points ``numba.config.CACHE_DIR`` at the folder."""
-    tag = source_hash()
+    """``(cache on, folder, note)``."""
+    _remove_in_tree()
+    key = cache_key()
     tried = []
-    for parent, name in _candidates(tag):
-        folder = parent / name
-        if _writable(folder):
-            _prune(parent, name)
-            numba.config.CACHE_DIR = str(folder)  # type: ignore[attr-defined]
-            return True, str(folder), None
+    for parent in cache_parents():
+        if _writable(parent / key):
+            _prune(parent, key)
+            return True, str(parent / key), None
         tried.append(str(parent))
     return (
         False,
         "",
         (
-            "auvform_mj: no writable numba cache folder (" + ", ".join(tried) + "): the compiled loop "
-            "is compiled again in each process (several seconds)"
+            "auvform_mj: no writable numba cache folder (" + ", ".join(tried) + f"; set {ENV}): the compiled "
+            "loop is compiled again in each process (several seconds)"
         ),
     )
 
 
 CACHE, CACHE_DIR, CACHE_NOTE = _choose_cache()
+
+
+@contextlib.contextmanager
+def _cache_dir_for_decorating() -> Iterator[None]:
+    """numba picks a cached function's folder when it is decorated (``numba.config.CACHE_DIR``, else
+    beside its source): point it at :data:`CACHE_DIR` for this package's functions only."""
+    saved = numba.config.CACHE_DIR  # type: ignore[attr-defined]
+    numba.config.CACHE_DIR = CACHE_DIR  # type: ignore[attr-defined]
+    try:
+        yield
+    finally:
+        numba.config.CACHE_DIR = saved  # type: ignore[attr-defined]
 
 
 def jit(fn):
@@ -102,4 +172,15 @@ def jit(fn):
 
 def entry(fn):
     """``numba.njit`` for the entry point Python calls: cached on disk (module docstring)."""
-    return numba.njit(cache=CACHE, nogil=True, error_model="numpy")(fn)
+    with _cache_dir_for_decorating():
+        return numba.njit(cache=CACHE, nogil=True, error_model="numpy")(fn)
+
+
+def cfunc(signature: str):
+    """``numba.cfunc(signature)``, cached on disk (module docstring)."""
+
+    def decorate(fn):
+        with _cache_dir_for_decorating():
+            return numba.cfunc(signature, cache=CACHE)(fn)
+
+    return decorate

@@ -2,11 +2,9 @@
 
 from __future__ import annotations
 
-from numba import cfunc
-
-from auvform_mj.sim.compiled._numba import CACHE
+from auvform_mj.sim.compiled._numba import cfunc
 
 
-@cfunc("float64()", cache=CACHE)
+@cfunc("float64()")
 def zero_clock():
     return 0.0
