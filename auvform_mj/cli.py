@@ -356,13 +356,20 @@ def cmd_list(args) -> int:
 
 
 def cmd_bounds(args) -> int:
-    from auvform_mj.laws.bounds import scenario_bounds
+    from auvform_mj.laws.bounds import BOUND_LAWS, scenario_bounds
 
     b = scenario_bounds(_load(args.scenario))  # pure arithmetic: no MuJoCo import
-    print(f"T0 = {b['T0']:.4f} s   (observer, eq. 24)")
-    print(f"T1 = {b['T1']:.4f} s   (reaching phase, eq. 38)")
-    print(f"T2 = {b['T2']:.4f} s   (sliding phase, eq. 39)")
-    print(f"T  = {b['T']:.4f} s   (settling bound max(T0, T1) + T2)")
+    for key, what in (
+        ("T0", "observer, eq. 24"),
+        ("T1", "reaching phase, eq. 38"),
+        ("T2", "sliding phase, eq. 39"),
+        ("T", "settling bound max(T0, T1) + T2"),
+    ):
+        if b[key] is None:  # a law without this bound
+            laws = " and ".join(f"{role} {kind!r}" for role, kind in BOUND_LAWS[key].items())
+            print(f"{key:<2} = -          ({what}: a bound of the {laws} only)")
+        else:
+            print(f"{key:<2} = {b[key]:.4f} s   ({what})")
     return 0
 
 

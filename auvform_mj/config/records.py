@@ -147,6 +147,7 @@ class WarningSettings:
     """``[warnings]``: the threshold of each plausibility warning (``auvform_mj/sim/plausibility.py``)."""
 
     saturation_share: float
+    command_share: float
     min_clearance: float
     formation_error: float
     formation_after: float | str  # s, or "bound"

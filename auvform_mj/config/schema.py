@@ -116,12 +116,23 @@ WARNING_FIELDS = {
     "saturation_share": Field(
         number, 0.05, _share, doc="actuator_saturated: a channel at its limit in more than this share of the samples"
     ),
+    "command_share": Field(
+        number,
+        0.05,
+        _share,
+        doc="command_beyond_limits: a channel commanded beyond the vehicle model's max_thrust in more than this share",
+    ),
     "min_clearance": Field(number, 0.5, nonneg, doc="hull_clearance: hull surface-to-surface distance below this, m"),
     "formation_error": Field(
-        number, 0.5, positive, doc="formation_lost: a follower farther than this from its desired position, m"
+        number,
+        0.5,
+        positive,
+        doc="formation_lost: a follower farther than this from its place by the leader, or the leader from its path, m",
     ),
     "formation_after": Field(
-        _after, "bound", doc="formation_lost: checked from this time on, s; 'bound': the fixed-time bound T"
+        _after,
+        "bound",
+        doc="formation_lost: checked from this time on, s; 'bound': the bound T or the run's second half, the earlier",
     ),
     "max_acceleration": Field(
         number, 0.5 * 9.80665, positive, doc="peak_acceleration: planar acceleration above this, m/s^2 (default 0.5 g)"

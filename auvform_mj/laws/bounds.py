@@ -27,11 +27,32 @@ def settling_bounds(obs: ObserverParams, ctl: ControllerParams) -> dict[str, flo
     return {"T0": t0, "T1": t1, "T2": t2, "T": max(t0, t1) + t2}
 
 
-def scenario_bounds(scn: Any) -> dict[str, float]:
-    """Bounds of a :class:`~auvform_mj.config.scenario.Scenario`, from its paper observer and
-    controller gains (whatever laws it runs: the bounds are the paper's)."""
+#: The laws each bound is a property of (docs/model.md §8): ``T0`` the paper's observer (eq. 24),
+#: ``T1`` and ``T2`` the paper's controller (eqs. 38, 39), ``T`` (Theorem 1) the two together.
+#: A run of any other law has no such bound: the key is ``None``.
+BOUND_LAWS: dict[str, dict[str, str]] = {
+    "T0": {"observer": "paper"},
+    "T1": {"controller": "nfftsm"},
+    "T2": {"controller": "nfftsm"},
+    "T": {"observer": "paper", "controller": "nfftsm"},
+}
+
+
+def scenario_bounds(scn: Any, controller: str | None = None, observer: str | None = None) -> dict[str, float | None]:
+    """Bounds of a :class:`~auvform_mj.config.scenario.Scenario`'s run, from its paper observer and
+    controller gains, for the laws it runs: a bound whose law (:data:`BOUND_LAWS`) it does not run is ``None``.
+
+    Args:
+        controller, observer: the kind of law the run flies instead of the scenario's own
+            (``""``: a law object, which has no bound); ``None``: the scenario's.
+    """
     if isinstance(scn, dict):  # transitional: a resolved dict from an older caller
         from auvform_mj.config.scenario import as_scenario
 
         scn = as_scenario(scn)
-    return settling_bounds(scn.observer.tables["paper"], scn.controller.tables["nfftsm"])
+    kinds = {
+        "controller": scn.controller.kind if controller is None else controller,
+        "observer": scn.observer.kind if observer is None else observer,
+    }
+    b = settling_bounds(scn.observer.tables["paper"], scn.controller.tables["nfftsm"])
+    return {k: (v if all(kinds[r] == law for r, law in BOUND_LAWS[k].items()) else None) for k, v in b.items()}

@@ -67,6 +67,10 @@ SPACING_BAND = 0.01
 #: Start of the late window, s: after the initial transient (observer RMS, formation error RMS).
 LATE_S = 10.0
 
+#: ``max_abs_x1_late`` is the largest error over the run's last share (``t >= LATE_SHARE * duration``):
+#: the steady state, whatever the duration.
+LATE_SHARE = 0.5
+
 
 def link_metrics(t: np.ndarray, arrays: dict, i: int, tol: float) -> dict:
     """Metrics of vehicle ``i`` over a ``[communication]`` link (its recording has the link series).
@@ -95,7 +99,8 @@ def compute(arrays: dict, scenario: Any, bounds: dict, diverged: dict | None = N
     Args:
         arrays: the run's series (``t``, ``names``, ``roles``, ``eta``, ``x1``, ...).
         scenario: the :class:`~auvform_mj.config.scenario.Scenario` (a resolved dict is accepted too).
-        bounds: ``T0, T1, T2, T`` in s.
+        bounds: ``T0, T1, T2, T`` in s, ``None`` where the run's laws have no such bound
+            (:data:`auvform_mj.laws.bounds.BOUND_LAWS`).
         diverged: ``None`` or the divergence record of the run.
     """
     if isinstance(scenario, dict):  # transitional: resolved dicts from older callers
@@ -112,6 +117,8 @@ def compute(arrays: dict, scenario: Any, bounds: dict, diverged: dict | None = N
     else:
         dmin = None
     late = t >= LATE_S
+    late_from = LATE_SHARE * scenario.scenario.duration
+    last_share = t >= late_from
     spacing = apf_spacing(scenario)
     vehicles = {}
     for i, (name, role) in enumerate(zip(names, roles)):
@@ -134,6 +141,7 @@ def compute(arrays: dict, scenario: Any, bounds: dict, diverged: dict | None = N
                 None if role == "leader" or not len(t) else float(np.linalg.norm(eta[-1, i, :2] - eta[-1, leader, :2]))
             ),
             "max_abs_x1_after_settling": None if after is None else float(after),
+            "max_abs_x1_late": float(np.max(np.abs(x1[last_share, i]))) if last_share.any() else None,
             "observer_rms": [float(x) for x in np.sqrt(np.mean(err**2, axis=0))] if late.any() else None,
         }
         if "link_age" in arrays and role == "follower":  # only over a [communication] link
@@ -142,7 +150,8 @@ def compute(arrays: dict, scenario: Any, bounds: dict, diverged: dict | None = N
         "scenario": scenario.scenario.name,
         "duration_s": scenario.scenario.duration,
         "timestep_s": scenario.scenario.timestep,
-        "bounds_s": {k: float(v) for k, v in bounds.items()},
+        "bounds_s": {k: None if v is None else float(v) for k, v in bounds.items()},
+        "late_from_s": late_from,
         "apf_spacing_m": spacing,
         "min_pairwise_distance_m": dmin,
         "vehicles": vehicles,
@@ -286,7 +295,7 @@ def summary_table(metrics: dict, settle_tol: float | None = None) -> str:
     widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
     lines = ["  ".join(c.ljust(w) for c, w in zip(r, widths)).rstrip() for r in rows]
     lines.insert(1, "  ".join("-" * w for w in widths))
-    b = metrics["bounds_s"]
+    T = metrics["bounds_s"]["T"]  # None: the run's laws have no fixed-time bound
     tol = "" if settle_tol is None else f" < {settle_tol:g}"
     lines.append(f"settling: tracking the APF-shaped reference, max |x1|{tol} from then on")
     spacing = metrics.get("apf_spacing_m")
@@ -295,7 +304,7 @@ def summary_table(metrics: dict, settle_tol: float | None = None) -> str:
             f"spacing 1 %: distance to the leader within 1 % of the APF equilibrium {spacing:.4f} m from then on"
         )
     dmin = _fmt(metrics["min_pairwise_distance_m"], " m")
-    lines.append(f"fixed-time bound T = {b['T']:.1f} s; min pairwise distance {dmin}")
+    lines.append(("" if T is None else f"fixed-time bound T = {T:.1f} s; ") + f"min pairwise distance {dmin}")
     if "min_hull_clearance_m" in metrics:
         lines.append(
             f"min hull clearance {_fmt(metrics['min_hull_clearance_m'], ' m')} (surface to surface); "

@@ -12,16 +12,29 @@ table (defaults in :data:`auvform_mj.config.schema.WARNING_FIELDS`):
     first such sample. Unlimited channels never saturate. On a vehicle with
     thrusters or fins (docs/actuation.md), each actuator whose allocated target
     (``thrust_cmd``) sat at one of its limits that often.
+``command_beyond_limits`` (``command_share``, 0.05)
+    A vehicle's channel (surge, sway, yaw) was commanded (``tau_cmd``) beyond its
+    model's own thrust, the vehicle file's ``[limits] max_thrust``, in more than
+    this share of the samples, where the run does not limit that channel to it
+    (``thrust_limit = "none"`` or above the model's): ideal actuation then delivers
+    what the vehicle could not. One warning per vehicle; ``t`` is the first such
+    sample; the message gives each channel's share and peak against the limit. Vehicles with thrusters or fins, whose
+    actuators bound what is delivered, are ``actuator_saturated``'s.
 ``hull_contact``
     Two hulls touched (one warning per contact event, ``metrics.json``
     ``contacts``); ``t`` is its start.
 ``hull_clearance`` (``min_clearance``, 0.5 m)
     Two hulls came closer than this, surface to surface; ``t`` is the closest sample.
 ``formation_lost`` (``formation_error``, 0.5 m; ``formation_after``, ``"bound"``)
-    A follower's planar distance from its desired position, ``|x1_xy|``, exceeded
-    ``formation_error`` at a sample at or after ``formation_after`` (s; ``"bound"``:
-    the fixed-time settling bound ``T`` the paper promises, ``bounds_s.T``, so
-    nothing is checked when ``T`` lies beyond the run); ``t`` is the first such sample.
+    A follower's planar distance from its place in the formation around the
+    leader's *true* position (``|(p_i - p_l) - delta_i|``, the offset ``delta_i``
+    its reference used: over a ``[communication]`` link the series
+    ``formation_error``, else ``|x1_i - x1_l|`` planar), or the leader's from its
+    path (``|x1_xy|``), exceeded ``formation_error`` at a sample at or after
+    ``formation_after`` (s; ``"bound"``: the fixed-time settling bound ``T`` the
+    paper promises, ``bounds_s.T``, or the start of the run's second half,
+    whichever is earlier: a run shorter than ``T``, or of a law without a bound,
+    is still judged on its second half); ``t`` is the first such sample.
 ``peak_acceleration`` (``max_acceleration``, 0.5 g = 4.903 m/s^2)
     A vehicle's planar acceleration ``|(x'', y'')|`` exceeded this at some physics
     step (the run's ``peak_acceleration``); ``t`` is when it peaked.
@@ -47,6 +60,7 @@ from auvform_mj.core.faults import CHANNELS
 #: The warning codes, in the order they are reported.
 CODES = (
     "actuator_saturated",
+    "command_beyond_limits",
     "hull_contact",
     "hull_clearance",
     "formation_lost",
@@ -54,6 +68,8 @@ CODES = (
     "leader_backwards",
     "leader_sideways",
 )
+
+UNITS = ("N", "N", "N m")  # of the body-frame channels CHANNELS
 
 SATURATED_REL = 1e-9  # a delivered value within this relative distance of its limit is at the limit
 
@@ -91,6 +107,51 @@ def saturation_channels(arrays: dict, scenario: Any) -> Iterator[tuple[int, str,
                 yield i, act.name, at_limit(arrays["thrust_cmd"][:, i, k], act.lo, act.hi, SATURATED_REL)
 
 
+def command_channels(arrays: dict, scenario: Any) -> Iterator[tuple[int, int, float, np.ndarray]]:
+    """``(vehicle index, channel, the model's limit, |tau_cmd| per sample (T,))`` for every channel the
+    run commands without holding it to the vehicle model's ``max_thrust`` (ideal actuation)."""
+    if "tau_cmd" not in arrays:
+        return
+    from auvform_mj.config.resources import load_vehicle_model, resolve_model_path
+
+    for i, v in enumerate(scenario.vehicles):
+        vm = load_vehicle_model(resolve_model_path(v.model))
+        if vm.max_thrust is None or vm.actuation is not None:  # no limit given, or actuators that bound it
+            continue
+        for c in range(3):
+            lim = float(vm.max_thrust[c])
+            if v.thrust_limit is None or v.thrust_limit[c] > lim:
+                yield i, c, lim, np.abs(arrays["tau_cmd"][:, i, c])
+
+
+def formation_errors(arrays: dict, scenario: Any, roles: list[str]) -> np.ndarray | None:
+    """``(T, N)`` planar errors, m: each follower's from its place around the leader's true position,
+    the leader's from its path; ``None`` without the series they need (``x1``; over a link ``formation_error``)."""
+    if "x1" not in arrays or "leader" not in roles:
+        return None
+    xy = arrays["x1"][:, :, :2]
+    lead = roles.index("leader")
+    if scenario.communication is None:  # every follower's reference is the leader's path plus its offset
+        err = np.hypot(*np.moveaxis(xy - xy[:, lead : lead + 1], -1, 0))
+    elif "formation_error" in arrays:  # its reference is the leader's last message: x1 does not say
+        err = arrays["formation_error"].copy()
+    else:
+        return None
+    err[:, lead] = np.hypot(xy[:, lead, 0], xy[:, lead, 1])
+    return err
+
+
+def formation_from(scenario: Any, bounds: dict) -> float:
+    """Time from which ``formation_lost`` is judged, s (``warnings.formation_after``)."""
+    from auvform_mj.sim.metrics import LATE_SHARE
+
+    after = scenario.warnings.formation_after
+    if after != "bound":
+        return float(after)
+    late = LATE_SHARE * scenario.scenario.duration
+    return late if bounds.get("T") is None else min(float(bounds["T"]), late)
+
+
 def check(arrays: dict, scenario: Any, bounds: dict) -> list[dict]:
     """The warnings of a run, in :data:`CODES` order, then by time."""
     w = scenario.warnings
@@ -114,6 +175,29 @@ def check(arrays: dict, scenario: Any, bounds: dict) -> list[dict]:
                     f"(threshold {100 * w.saturation_share:g} %)",
                 )
             )
+
+    over_by: dict[int, list[tuple[float, str]]] = {}  # vehicle -> (first t, "channel share, peak")
+    for i, c, lim, cmd in command_channels(arrays, scenario):
+        over = cmd > lim
+        share = float(np.count_nonzero(over)) / n_t
+        if share > w.command_share:
+            over_by.setdefault(i, []).append(
+                (
+                    float(t[np.argmax(over)]),
+                    f"{CHANNELS[c]} in {100 * share:.1f} % of the samples (peak {cmd.max():.3g} {UNITS[c]} "
+                    f"= {cmd.max() / lim:.3g}x its {lim:g})",
+                )
+            )
+    for i, chans in over_by.items():  # one warning per vehicle, its channels in order
+        out.append(
+            warning(
+                "command_beyond_limits",
+                names[i],
+                min(t0 for t0, _ in chans),
+                f"{names[i]} commanded beyond its model's max_thrust: {'; '.join(c for _, c in chans)} "
+                f"(threshold {100 * w.command_share:g} %)",
+            )
+        )
 
     pair = lambda i, j: f"{names[int(i)]}-{names[int(j)]}"  # noqa: E731
     for t0, t1, i, j, imp, peak, depth in arrays.get("contacts", np.zeros((0, 7))):
@@ -142,20 +226,21 @@ def check(arrays: dict, scenario: Any, bounds: dict) -> list[dict]:
                     )
                 )
 
-    after = float(bounds["T"]) if w.formation_after == "bound" else float(w.formation_after)
+    after = formation_from(scenario, bounds)
     late = t >= after
-    if "x1" in arrays and late.any():
-        err = np.hypot(arrays["x1"][:, :, 0], arrays["x1"][:, :, 1])
+    err = formation_errors(arrays, scenario, roles)
+    if err is not None and late.any():
         for i, (name, role) in enumerate(zip(names, roles)):
             lost = late & (err[:, i] > w.formation_error)
-            if role == "follower" and lost.any():
+            if lost.any():
                 k = int(np.argmax(lost))
+                where = "from its path" if role == "leader" else "from its place around the leader"
                 out.append(
                     warning(
                         "formation_lost",
                         name,
                         t[k],
-                        f"{name} {err[k, i]:.3g} m from its desired position at t = {t[k]:.2f} s, after "
+                        f"{role} {name} {err[k, i]:.3g} m {where} at t = {t[k]:.2f} s, after "
                         f"t = {after:.3g} s (threshold {w.formation_error:g} m; peak "
                         f"{err[late, i].max():.3g} m)",
                     )

@@ -25,7 +25,8 @@ class Run:
             :data:`auvform_mj.sim.recording.SERIES` says what each is).
         metrics: the ``metrics.json`` document (settling, distances, observer
             RMS, bounds, and ``diverged`` when it stopped early).
-        bounds: fixed-time bounds ``T0, T1, T2, T``, s (eqs. 24, 38, 39).
+        bounds: fixed-time bounds ``T0, T1, T2, T``, s (eqs. 24, 38, 39); ``None`` where the
+            run's laws have no such bound (:data:`auvform_mj.laws.bounds.BOUND_LAWS`).
         diverged: ``None``, or ``{t, vehicle, message}`` where it stopped.
     """
 
@@ -35,11 +36,11 @@ class Run:
     roles: tuple[str, ...]
     series: dict[str, np.ndarray]
     metrics: dict
-    bounds: dict[str, float]
+    bounds: dict[str, float | None]
     diverged: dict | None = None
 
     @classmethod
-    def from_recording(cls, scenario: Scenario, rec: Recording, bounds: dict[str, float]) -> Run:
+    def from_recording(cls, scenario: Scenario, rec: Recording, bounds: dict[str, float | None]) -> Run:
         arrays = rec.arrays()
         met = metrics_mod.compute(arrays, scenario, bounds, rec.diverged)
         series = {k: v for k, v in arrays.items() if k not in ("t", "names", "roles")}

@@ -107,11 +107,11 @@ class Setup:
         return self.scenarios[0].output.log_every
 
     @property
-    def bounds(self) -> dict[str, float]:
-        """Fixed-time bounds of the first (or only) scenario."""
+    def bounds(self) -> dict[str, float | None]:
+        """Fixed-time bounds of the first (or only) scenario (``None`` for a law without one)."""
         return self.bounds_of(0)
 
-    def bounds_of(self, f: int) -> dict[str, float]:
+    def bounds_of(self, f: int) -> dict[str, float | None]:
         return scenario_bounds(self.scenarios[f])
 
     def members(self, f: int) -> np.ndarray:

@@ -9,6 +9,7 @@ from typing import Any, Union
 
 from auvform_mj.config.scenario import Scenario, as_scenario, load
 from auvform_mj.laws import registry
+from auvform_mj.laws.bounds import scenario_bounds
 from auvform_mj.laws.protocols import Controller, Observer
 from auvform_mj.sim.loop import Progress, run_setup
 from auvform_mj.sim.recording import ACTUATION_SERIES, ALL_SERIES, Sink
@@ -39,6 +40,13 @@ def _law(role: str, given: Any, setup: Setup) -> Any:
     if missing:
         raise TypeError(f"{role} {given!r} lacks {', '.join(missing)}(): see auvform_mj.{role.capitalize()}")
     return given
+
+
+def _bounds(scn: Scenario, controller: Any, observer: Any) -> dict[str, float | None]:
+    """The fixed-time bounds of the laws a run flies: the scenario's, a registered one's by name,
+    none for a law object (laws/bounds.py)."""
+    kind = lambda given: given if given is None or isinstance(given, str) else ""  # noqa: E731
+    return scenario_bounds(scn, kind(controller), kind(observer))
 
 
 def default_laws(setup: Setup) -> tuple[Any, Any]:
@@ -81,7 +89,7 @@ def simulate(
         [list(sinks)],
         engine=engine,
     )[0]
-    return Run.from_recording(scn, rec, setup.bounds)
+    return Run.from_recording(scn, rec, _bounds(scn, controller, observer))
 
 
 def simulate_many(
@@ -137,6 +145,6 @@ def simulate_many(
             keys,
             engine,
         )
-        for f, (i, rec) in enumerate(zip(idx, recs)):
-            out[i] = Run.from_recording(scns[i], rec, setup.bounds_of(f))
+        for i, rec in zip(idx, recs):
+            out[i] = Run.from_recording(scns[i], rec, _bounds(scns[i], controller, observer))
     return [r for r in out if r is not None]

@@ -284,9 +284,9 @@ def _send_closing(rr, rec, scene: Scene, t: np.ndarray, s: dict, metrics: dict |
     from auvform_mj.sim.metrics import summary_table  # one formatter for the terminal and the viewer
 
     t_end = float(t[-1])
-    T = float(metrics["bounds_s"]["T"])
+    T = metrics["bounds_s"]["T"]  # None: the run's laws have no fixed-time bound (laws/bounds.py)
     rows = []
-    if t[0] <= T <= t_end:
+    if T is not None and t[0] <= T <= t_end:
         rows.append((T, "INFO", f"fixed-time settling bound T = {T:.2f} s (eqs. 24, 38, 39)"))
         # A vertical segment: two samples at the same time, spanning the plotted range.
         lines = {
