@@ -203,7 +203,7 @@ def test_a_model_path_that_is_not_a_vehicle_file(tmp_path, capsys, target, needl
         (("N_rdot = -20.0", "N_rdot = [1, 2]"), ("", ""), "added_mass.N_rdot = [1, 2]: expected a finite number"),
         (("[damping]", "[dampin]"), ("", ""), "missing table [damping] of hydrodynamic derivatives"),
         (("max_thrust = [1000.0, 1000.0, 400.0]", "max_thrust = 5"), ("", ""), "limits.max_thrust = 5"),
-        (("", ""), ('name="x" type="slide"', 'name="surge_x" type="slide"'), "probe/x"),
+        (("", ""), ('name="x" type="slide"', 'name="surge_x" type="slide"'), "joint 'x': not in the MJCF"),
         (("", ""), ("<mujoco", "<mujoco><worldbody>"), "XML parse error"),
     ],
 )

@@ -121,6 +121,12 @@ MJCF_CASES = [
     ("default_auv", SURGE, SURGE + '\n    <general name="extra" site="thrust"/>', "'extra': not driven by the run"),
     ("default_auv", SURGE, "", "actuator 'surge': not in the MJCF"),
     ("default_auv", '<body name="hull">', '<body name="hull" euler="0 0 30">', "body 'hull' must sit at the"),
+    ("default_auv", 'type="slide" axis="1 0 0"', 'type="slide" axis="0 1 0"', "joint 'x': axis = [0 1 0]: exp"),
+    ("default_auv", 'type="slide" axis="1 0 0"', 'type="hinge" axis="1 0 0"', "joint 'x': type = hinge: exp"),
+    ("default_auv", 'type="slide" axis="1 0 0"', 'type="slide" axis="1 0 0" damping="50"', "'x': damping = 50:"),
+    ("default_auv", 'type="hinge" axis="0 0 1"', 'type="hinge" axis="0 0 1" stiffness="5"', "'yaw': stiffness = 5"),
+    ("default_auv", 'type="slide" axis="0 1 0"', 'type="slide" axis="0 1 0" frictionloss="2"', "frictionloss = 2"),
+    ("default_auv", 'type="slide" axis="0 1 0"', 'type="slide" axis="0 1 0" range="-5 5"', "limited = true (ra"),
     ("default_auv_thrusters", T_FL, T_FL.replace('gear="1', 'gear="2'), "'t_fl': gear = [2 0 0 0 0 0]: expected a u"),
     ("default_auv_thrusters", T_FL, T_FL.replace("1 0 0 0 0 0", "0 0 1 0 0 0"), "'t_fl': gear = [0 0 1 0 0 0]"),
     ("default_auv_thrusters", T_FL, T_FL.replace("1 0 0 0 0 0", "1 0 0 0 0 1"), "gear = [1 0 0 0 0 1]: expected"),
@@ -136,6 +142,7 @@ MJCF_CASES = [
 ]
 
 
+@pytest.mark.filterwarnings("error::UserWarning")  # MuJoCo's compile warnings too: one line is one line
 @pytest.mark.parametrize("model, old, new, needle", MJCF_CASES, ids=[f"{c[0]}:{c[3][:40]}" for c in MJCF_CASES])
 def test_an_actuator_the_run_does_not_model_is_one_line(
     tmp_path, capsys, monkeypatch, no_simulation, model, old, new, needle

@@ -24,6 +24,7 @@ MuJoCo's surface-to-surface geometry distance (``mj_geomDistance``).
 from __future__ import annotations
 
 import itertools
+import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -475,6 +476,13 @@ def site_wrench(m: mujoco.MjModel, aid: int) -> tuple[np.ndarray, np.ndarray, np
 
 
 # ------------------------------------------------------------ vehicle files
+#: The planar root (docs/model.md §10): each joint's name, type and axis in the body ``hull``.
+ROOT = (
+    ("x", mujoco.mjtJoint.mjJNT_SLIDE, (1.0, 0.0, 0.0)),
+    ("y", mujoco.mjtJoint.mjJNT_SLIDE, (0.0, 1.0, 0.0)),
+    ("yaw", mujoco.mjtJoint.mjJNT_HINGE, (0.0, 0.0, 1.0)),
+)
+_ROOT_WORDS = "slide x along 1 0 0, slide y along 0 1 0, hinge yaw about 0 0 1, on the body 'hull'"
 #: Body wrench ``(X, Y, N)`` per unit ``ctrl`` of each actuator of ideal actuation (docs/model.md §10).
 IDEAL_COLUMNS = {"surge": (1.0, 0.0, 0.0), "sway": (0.0, 1.0, 0.0), "yaw": (0.0, 0.0, 1.0)}
 #: Tolerance on a wrench column and a gear's length: far above the rounding of a site's
@@ -502,7 +510,8 @@ def check_vehicle(model: VehicleModel) -> None:
     - is one the run drives: ``surge``, ``sway`` and ``yaw`` for ideal actuation, the
       ``.toml``'s ``[actuation]`` actuators otherwise (each of them present);
     - acts through a site (``trntype`` site, no ``refsite``) of the body ``hull``, which
-      sits at the planar root's origin, unrotated;
+      sits at the planar root's origin, unrotated, and carries its joints (:data:`ROOT`)
+      without a passive force of MuJoCo's own (no damping, stiffness, friction loss or limit);
     - applies ``ctrl`` itself: ``dyntype`` none (no activation: the ``.toml``'s time
       constant is the lag), ``gaintype`` fixed with ``gainprm[0]`` = 1, ``biastype``
       none (so ``dynprm``, ``biasprm`` and ``gainprm[1:]`` are unused), no plugin, and
@@ -528,13 +537,16 @@ def check_vehicle(model: VehicleModel) -> None:
         key = None  # MuJoCo says what is wrong
     if key in _CHECKED:
         return
-    m = mujoco.MjSpec.from_file(str(mjcf)).compile()
+    with warnings.catch_warnings():  # a singular inertia: what is wrong is said below, or by the plant's compile
+        warnings.simplefilter("ignore", UserWarning)
+        m = mujoco.MjSpec.from_file(str(mjcf)).compile()
     try:
         hull = m.body("hull").id
     except KeyError:
         raise ModelError(f"{mjcf}: no body 'hull' (the body of the planar root's joints)") from None
     if np.any(m.body_pos[hull]) or not np.allclose(m.body_quat[hull], [1, 0, 0, 0]):
         raise ModelError(f"{mjcf}: body 'hull' must sit at the planar root's origin, unrotated")
+    _check_root(m, mjcf, hull)
     names = [m.actuator(i).name for i in range(m.nu)]
     ideal = "ideal actuation drives surge, sway and yaw"
     for name in drive:
@@ -585,14 +597,43 @@ def _check_transmission(m: mujoco.MjModel, aid: int, hull: int, where: str) -> N
         )
 
 
+def _refuse(where: str, checks: Sequence[tuple[str, str, str, str]]) -> None:
+    """The first of ``checks`` ``(attribute, its value, expected, why)`` whose value is not the expected one."""
+    for attr, value, want, why in checks:
+        if value != want:
+            raise ModelError(f"{where}: {attr} = {value}: expected {want} ({why})")
+
+
+def _limited(m: mujoco.MjModel, flag: str, rng: str, i: int) -> str:
+    """``true (ctrlrange = [lo hi])`` or ``false``: an MJCF ``*limited`` attribute as compiled."""
+    return f"true ({rng.split('_', 1)[1]} = {_vector(getattr(m, rng)[i])})" if getattr(m, flag)[i] else "false"
+
+
+def _check_root(m: mujoco.MjModel, mjcf: Path, hull: int) -> None:
+    """The joints of :data:`ROOT` on the body ``hull``, with no passive force of MuJoCo's own."""
+    root, passive = f"the planar root: {_ROOT_WORDS}", "a force the run would not record"
+    for name, kind, axis in ROOT:
+        try:
+            j = m.joint(name).id
+        except KeyError:
+            raise ModelError(f"{mjcf}: joint {name!r}: not in the MJCF ({root})") from None
+        dof = m.jnt_dofadr[j]
+        checks = [  # (attribute, its value, expected, why)
+            ("body", _named(m, mujoco.mjtObj.mjOBJ_BODY, m.jnt_bodyid[j]), "'hull'", root),
+            ("type", _word(mujoco.mjtJoint(m.jnt_type[j])), _word(kind), root),
+            ("axis", _vector(m.jnt_axis[j]), _vector(np.array(axis)), root),
+            ("damping", f"{m.dof_damping[dof]:g}", "0", "the .toml's [damping] is the hull's"),
+            ("stiffness", f"{m.jnt_stiffness[j]:g}", "0", passive),
+            ("frictionloss", f"{m.dof_frictionloss[dof]:g}", "0", passive),
+            ("limited", _limited(m, "jnt_limited", "jnt_range", j), "false", passive),
+        ]
+        _refuse(f"{mjcf}: joint {name!r}", checks)
+
+
 def _check_force(m: mujoco.MjModel, aid: int, where: str, ideal: bool) -> None:
     """MuJoCo's force is ``ctrl`` itself: no dynamics, gain 1, no bias, no plugin, no limits of its own."""
     lag = "ideal actuation has no lag" if ideal else "the .toml's time_constant is the lag"
     limits = "the scenario's vehicles[].thrust_limit" if ideal else "the .toml's [actuation]"
-
-    def limited(flag: str, rng: str) -> str:
-        return f"true ({rng} = {_vector(getattr(m, 'actuator_' + rng)[aid])})" if getattr(m, flag)[aid] else "false"
-
     checks = [  # (attribute, its value, expected, why)
         ("dyntype", _word(mujoco.mjtDyn(m.actuator_dyntype[aid])), "none", f"no activation state: {lag}"),
         ("actdim", str(m.actuator_actnum[aid]), "0", f"no activation state: {lag}"),
@@ -600,12 +641,20 @@ def _check_force(m: mujoco.MjModel, aid: int, where: str, ideal: bool) -> None:
         ("gainprm[0]", f"{m.actuator_gainprm[aid, 0]:g}", "1", "the force is ctrl itself, N or N m"),
         ("biastype", _word(mujoco.mjtBias(m.actuator_biastype[aid])), "none", "no force at ctrl = 0"),
         ("plugin", str(m.actuator_plugin[aid]), "-1", "the force is ctrl itself"),
-        ("forcelimited", limited("actuator_forcelimited", "forcerange"), "false", "a clip the run would not record"),
-        ("ctrllimited", limited("actuator_ctrllimited", "ctrlrange"), "false", f"limits belong in {limits}"),
+        (
+            "forcelimited",
+            _limited(m, "actuator_forcelimited", "actuator_forcerange", aid),
+            "false",
+            "a clip the run would not record",
+        ),
+        (
+            "ctrllimited",
+            _limited(m, "actuator_ctrllimited", "actuator_ctrlrange", aid),
+            "false",
+            f"limits belong in {limits}",
+        ),
     ]
-    for attr, value, want, why in checks:
-        if value != want:
-            raise ModelError(f"{where}: {attr} = {value}: expected {want} ({why})")
+    _refuse(where, checks)
 
 
 def _check_gear(m: mujoco.MjModel, aid: int, where: str, name: str, spec: ActuatorSpec | None) -> None:
