@@ -12,6 +12,7 @@ import sys
 from pathlib import Path
 from types import SimpleNamespace
 
+import matplotlib.colors
 import matplotlib.pyplot as plt
 import numpy as np
 import pytest
@@ -290,3 +291,112 @@ def test_vehicle_colours_are_distinct():
     rgb = np.array([style.vehicle_rgb(i) for i in range(len(style.VEHICLE_COLOURS))])
     d = np.linalg.norm(rgb[:, None] - rgb[None], axis=2) + np.eye(len(rgb))
     assert d.min() > 0.15
+
+
+def _per_run_figures(run: plots.Run):
+    """Every per-run figure of ``run`` (a matplotlib Figure each), drawn as plot_run draws them."""
+    yield plots.draw_trajectories(run)
+    yield plots.draw_distances(run)
+    yield plots.draw_errors(run, "x1")
+    yield plots.draw_errors(run, "x2")
+    yield plots.draw_controls(run)
+    for i in run.followers:
+        yield plots.draw_disturbance(run, i)
+    yield plots.draw_sliding(run)
+
+
+def _data_lines(ax):
+    """The curves of ``ax``: its lines less the fault marks."""
+    return [ln for ln in ax.get_lines() if ln.get_gid() != plots.FAULT_GID and len(ln.get_xdata()) > 2]
+
+
+def _title(fig) -> str:
+    return fig._suptitle.get_text() if fig._suptitle is not None else fig.axes[0].get_title()
+
+
+def _display_path(line):
+    return line.get_transform().transform_path(line.get_path())
+
+
+def _mirror_run(run: plots.Run) -> plots.Run:
+    """``run`` with the second follower's series replaced by the first's: every curve of one hides the other's."""
+    a, b = run.followers[:2]
+    series = {k: v.copy() for k, v in run.series.items()}
+    for v in series.values():
+        if v.ndim == 3 and v.shape[1] == len(run.names):
+            v[:, b] = v[:, a]
+    return dataclasses.replace(run, series=series)
+
+
+def _assert_styles_differ(fig, colours: tuple[str, str]) -> int:
+    """Two followers' curves (by colour) never share a line style in any axes; returns the axes checked."""
+    checked = 0
+    for ax in fig.axes:
+        by_colour: dict[str, set] = {c: set() for c in colours}
+        for ln in _data_lines(ax):
+            c = matplotlib.colors.to_hex(ln.get_color())
+            if c in by_colour:
+                by_colour[c].add(ln.get_linestyle())
+        if all(by_colour.values()):
+            checked += 1
+            assert by_colour[colours[0]].isdisjoint(by_colour[colours[1]]), (_title(fig), by_colour)
+    return checked
+
+
+def _assert_legends_clear(fig) -> None:
+    """A figure-level legend lies outside every data axes; a legend inside one has no curve through it."""
+    data_axes = [ax for ax in fig.axes if ax.axison and ax.get_lines()]
+    for leg in fig.legends:
+        box = leg.get_window_extent()
+        for ax in data_axes:
+            assert not box.overlaps(ax.get_window_extent()), _title(fig)
+    for ax in data_axes:
+        leg = ax.get_legend()
+        if leg is not None:
+            box = leg.get_window_extent()
+            for ln in _data_lines(ax):
+                assert not _display_path(ln).intersects_bbox(box, filled=False), (_title(fig), ln.get_label())
+
+
+def _assert_insets_clear(fig) -> int:
+    """Each inset sits where no curve of its panel passes, with tick labels of 8 pt; returns the insets."""
+    insets = [a for a in fig.axes if a.get_subplotspec() is None]
+    for ins in insets:
+        parent = next(a for a in fig.axes if a.get_subplotspec() is not None and a.bbox.contains(*ins.bbox.p0))
+        box = ins.get_window_extent()
+        for ln in _data_lines(parent):
+            assert not _display_path(ln).intersects_bbox(box, filled=False), (_title(fig), ln.get_label())
+        assert min(lab.get_fontsize() for lab in ins.get_yticklabels()) >= 8
+    return len(insets)
+
+
+@pytest.mark.slow  # nine figures drawn: 5-20 s on two shared cores
+def test_run_figures_legible_where_followers_coincide(runs):
+    """Every per-run figure of a run whose two followers have the same series (the paper's
+    mirror-image pair, made exact): their curves differ in line style wherever both show (fig10's
+    inputs hid auv1 under auv2); no legend sits over data (figs. 11-12's covered d_x at 37-45 s);
+    fig10's insets cover no curve, the start-up peak included, and have legible ticks."""
+    run = _mirror_run(plots.load_run(runs[0]))
+    colours = tuple(matplotlib.colors.to_hex(style.vehicle_colour(i)) for i in run.followers[:2])
+    checked = insets = 0
+    for fig in _per_run_figures(run):
+        fig.canvas.draw()
+        checked += _assert_styles_differ(fig, colours)
+        _assert_legends_clear(fig)
+        insets += _assert_insets_clear(fig)
+        plt.close(fig)
+    assert checked >= 20 and insets >= 1  # figs 2, 3, 8, 9, 10 and S: every panel with both followers
+
+
+def test_fig10_insets_clear_of_a_dominant_start_up_peak():
+    """The start-up peak of test_fig10_transient_is_scaled_past_the_start_up_peak, 100 x the signal:
+    the insets avoid the peak's path through the panel."""
+    t = np.linspace(0.0, 10.0, 1001)
+    run = _synthetic(t, np.zeros((len(t), 2, 3)))
+    cmd = np.zeros((len(t), 2, 3))
+    cmd[:, 0, :] = (1000.0 * np.exp(-t / 0.1) + 10.0 * np.sin(t))[:, None]
+    run.series["tau_cmd"], run.series["tau_applied"] = cmd, cmd + 0.5
+    fig = plots.draw_controls(run)
+    fig.canvas.draw()
+    assert _assert_insets_clear(fig) == 3
+    plt.close(fig)

@@ -35,7 +35,10 @@ theirs, as dotted vertical lines at the step time ``k h`` the loop applies
 them (:func:`auvform_mj.core.faults.fault_onsets`); their labels sit in a strip
 above the axes, clear of the curves. Log panels shade the display floor
 (:data:`LOG_FLOOR`) where a magnitude was raised to it. Colours are
-:mod:`auvform_mj.outputs.style`'s, shared with the video and Rerun.
+:mod:`auvform_mj.outputs.style`'s, shared with the video and Rerun. Each
+follower keeps its own dash as well as its colour (:data:`FOLLOWER_DASHES`),
+so curves that coincide (the paper's mirror-image followers) both show; the
+time figures' legends sit in a row below the axes, never over the data.
 """
 
 from __future__ import annotations
@@ -75,6 +78,12 @@ CASE_STYLES = (("#000000", "-"), ("#d62728", "--"), ("#1f77b4", ":"), ("#2ca02c"
 #: Dash of the k-th follower in per-run figures: the paper's followers mirror each other,
 #: so solid over solid would hide one.
 FOLLOWER_DASHES = ("-", "--", "-.", ":")
+
+
+def _dash(k: int):
+    """Dash of the ``k``-th follower (:data:`FOLLOWER_DASHES`)."""
+    return FOLLOWER_DASHES[k % len(FOLLOWER_DASHES)]
+
 
 AXIS_NAMES = ("x", "y", r"\psi")
 POSE_UNITS = ("m", "m", "rad")
@@ -305,14 +314,16 @@ def _mark_floor(ax, clipped: bool) -> None:
     )
 
 
-def _time_axes(nrows: int, ncols: int, title: str, width: float = 10.0, strip: bool = False):
-    """A grid of time axes sharing x per column, with a fault-label strip above it when ``strip``.
+def _time_axes(nrows: int, ncols: int, title: str, width: float = 10.0, strip: bool = False, legend: bool = False):
+    """A grid of time axes sharing x per column, with a fault-label strip above it when ``strip``
+    and room for a legend row below it when ``legend`` (:func:`_legend_below`).
 
     Returns:
         ``(fig, axes (nrows, ncols), strips (ncols,) or None)``.
     """
     row_in = 1.9
-    fig = plt.figure(figsize=(width, row_in * nrows + 0.9 + (STRIP_IN if strip else 0.0)))
+    extra = (STRIP_IN if strip else 0.0) + (LEGEND_IN if legend else 0.0)
+    fig = plt.figure(figsize=(width, row_in * nrows + 0.9 + extra))
     ratios = ([STRIP_IN / row_in] if strip else []) + [1.0] * nrows
     gs = fig.add_gridspec(len(ratios), ncols, height_ratios=ratios)
     off = 1 if strip else 0
@@ -347,9 +358,24 @@ def _label_onsets(axes, strips, onsets: Sequence[Onset], ranges: Sequence[tuple[
             left = [o for o in left if o not in mine]
 
 
-def _finish(fig, axes, strips, onsets: Sequence[Onset], ranges: Sequence[tuple[float, float]]) -> None:
-    """Lay the figure out, then label the onsets in the strip."""
-    fig.tight_layout()
+#: Height of the legend row below a figure's axes, in (:func:`_legend_below`).
+LEGEND_IN = 0.35
+
+
+def _legend_below(fig, ax) -> float:
+    """The legend of ``ax``'s labelled lines in a row below every axes, never over the data;
+    returns the share of the figure's height it takes (the bottom of ``tight_layout``'s rect)."""
+    handles, labels = ax.get_legend_handles_labels()
+    if not labels:
+        return 0.0
+    fig.legend(handles, labels, fontsize=8, loc="lower center", ncol=min(4, len(labels)), frameon=False)
+    return LEGEND_IN / fig.get_figheight()
+
+
+def _finish(fig, axes, strips, onsets: Sequence[Onset], ranges: Sequence[tuple[float, float]], legend_of=None) -> None:
+    """Lay the figure out (with the legend of ``legend_of``'s lines below it), then label the onsets."""
+    bottom = _legend_below(fig, legend_of) if legend_of is not None else 0.0
+    fig.tight_layout(rect=(0, bottom, 1, 1))
     _label_onsets(axes, strips, onsets, ranges)
 
 
@@ -371,7 +397,10 @@ def draw_trajectories(run: Run, instants: int = 5):
     L, F = run.leader, [i for i, r in enumerate(run.roles) if r == "follower"]
     for i, name in enumerate(run.names):
         tag = f"{name} ({run.roles[i]})"
-        ax.plot(eta[:, i, 0], eta[:, i, 1], color=vehicle_colour(i), lw=1.6, label=tag, zorder=2)
+        # Paths can coincide (a column formation follows the leader's): each follower its dash, the leader
+        # a broad solid line beneath them all.
+        style = dict(lw=2.6, zorder=1) if i == L else dict(lw=1.6, zorder=2, ls=_dash(F.index(i) if i in F else i))
+        ax.plot(eta[:, i, 0], eta[:, i, 1], color=vehicle_colour(i), label=tag, **style)
     ax.plot(eta_d[:, L, 0], eta_d[:, L, 1], color="k", lw=1.1, ls=(0, (4, 3)), label="leader reference", zorder=6)
     span = np.ptp(eta[:, :, :2].reshape(-1, 2), axis=0).max()
     arrow = 0.06 * max(span, 1.0)
@@ -407,11 +436,11 @@ def draw_distances(run: Run):
     fig, axes, strips = _time_axes(
         1, 1, f"Distances between the AUVs ({run.name})", width=9.0, strip=_needs_strip(onsets, rng)
     )
-    fig.set_size_inches(9.0, 4.2 + (STRIP_IN if strips is not None else 0.0))
+    fig.set_size_inches(9.0, 4.2 + LEGEND_IN + (STRIP_IN if strips is not None else 0.0))
     ax = axes[0, 0]
     for k, i in enumerate(F):
         d = np.linalg.norm(eta[:, i, :2] - eta[:, L, :2], axis=1)
-        dash = FOLLOWER_DASHES[k % len(FOLLOWER_DASHES)]
+        dash = _dash(k)
         ax.plot(t, d, color=vehicle_colour(i), lw=1.5, ls=dash, label=f"{run.names[i]} to {run.names[L]}")
     for a, b in zip(F[:-1], F[1:]):
         d = np.linalg.norm(eta[:, a, :2] - eta[:, b, :2], axis=1)
@@ -427,8 +456,7 @@ def draw_distances(run: Run):
     ax.set_xlabel("time [s]")
     ax.set_ylabel("distance [m]")
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
-    _finish(fig, axes, strips, onsets, rng)
+    _finish(fig, axes, strips, onsets, rng, legend_of=ax)
     return fig
 
 
@@ -468,15 +496,14 @@ def _error_panels(
     _col_title(axes, strips, 1, "whole run, magnitude (log)")
     axes[-1, 0].set_xlabel("time [s]")
     axes[-1, 1].set_xlabel("time [s]")
-    axes[0, 0].legend(fontsize=8, loc="best")
 
 
 def _error_figure(runs: Sequence[Run], lines, title: str, names, units, onsets, t_zoom: float):
     t_end = max(float(tt[-1]) for tt, *_ in lines)
     ranges = [(0.0, t_zoom), (0.0, t_end)]
-    fig, axes, strips = _time_axes(3, 2, title, strip=_needs_strip(onsets, ranges))
+    fig, axes, strips = _time_axes(3, 2, title, strip=_needs_strip(onsets, ranges), legend=True)
     _error_panels(axes, t_zoom, lines, names, units, onsets, strips)
-    _finish(fig, axes, strips, onsets, ranges)
+    _finish(fig, axes, strips, onsets, ranges, legend_of=axes[0, 0])
     return fig
 
 
@@ -485,8 +512,7 @@ def draw_errors(run: Run, key: str):
     sym, units, what = ("e", POSE_UNITS, "Position") if key == "x1" else ("\\dot e", VEL_UNITS, "Velocity")
     names = [f"{sym}_{a}" for a in ("x", "y", r"\psi")]
     lines = [
-        (run.t, run.series[key][:, i], run.names[i], vehicle_colour(i), FOLLOWER_DASHES[k % len(FOLLOWER_DASHES)])
-        for k, i in enumerate(run.followers)
+        (run.t, run.series[key][:, i], run.names[i], vehicle_colour(i), _dash(k)) for k, i in enumerate(run.followers)
     ]
     return _error_figure(
         [run],
@@ -504,8 +530,7 @@ def draw_sliding(run: Run):
     time ``T1`` (eq. 38), after which the errors slide to zero within ``T2`` (eq. 39)."""
     names = [f"S_{a}" for a in ("x", "y", r"\psi")]
     lines = [
-        (run.t, run.series["s"][:, i], run.names[i], vehicle_colour(i), FOLLOWER_DASHES[k % len(FOLLOWER_DASHES)])
-        for k, i in enumerate(run.followers)
+        (run.t, run.series["s"][:, i], run.names[i], vehicle_colour(i), _dash(k)) for k, i in enumerate(run.followers)
     ]
     return _error_figure(
         [run],
@@ -534,30 +559,43 @@ def _transient_limits(t: np.ndarray, ys: Sequence[np.ndarray], t_zoom: float) ->
     return lo - pad, hi + pad
 
 
-def _emptiest_corner(ax, t: np.ndarray, ys: Sequence[np.ndarray], ylim: tuple[float, float]) -> str:
-    """Of the four corners of ``ax``, the one (matplotlib ``loc``) the curves cross least."""
-    x0, x1 = ax.get_xlim()
-    counts = {}
-    corners = {"upper right": (1, 1), "lower right": (1, 0), "upper left": (0, 1), "lower left": (0, 0)}
-    for loc, (ux, uy) in corners.items():
-        n = 0
-        for y in ys:
-            u = (t - x0) / (x1 - x0)
-            v = (y - ylim[0]) / (ylim[1] - ylim[0])
-            inx = (u >= 0.55) if ux else (u <= 0.45)
-            iny = (v >= 0.45) if uy else (v <= 0.55)
-            n += int(np.count_nonzero(inx & iny & (u >= 0) & (u <= 1) & (v >= 0) & (v <= 1)))
-        counts[loc] = n
-    return min(counts, key=lambda loc: counts[loc])
+#: Size of a transient panel's inset, as shares of the panel (:func:`_inset_room`).
+INSET_W, INSET_H = 0.34, 0.38
+#: Gap kept between the inset and the panel's curves, as a share of the panel's height.
+INSET_GAP = 0.06
+
+
+def _inset_room(t: np.ndarray, ys: Sequence[np.ndarray], ylim: tuple[float, float], t_zoom: float):
+    """Where a transient panel's inset goes and the y-limits that keep it clear of every curve.
+
+    The inset sits in the right-hand corner (the start-up peak it shows lies in
+    the first 15 % of the window, far left), upper or lower; the panel's
+    y-range grows on that side until the curves under the inset's columns stay
+    ``INSET_GAP`` below (or above) it: whichever side needs less growth.
+
+    Returns:
+        ``(loc, (lo, hi))``: the inset's matplotlib ``loc`` and the panel's y-limits.
+    """
+    lo, hi = ylim
+    under = (t >= (1.0 - INSET_W - INSET_GAP) * t_zoom) & (t <= t_zoom)
+    y_lo = min(float(y[under].min()) for y in ys) if under.any() else hi
+    y_hi = max(float(y[under].max()) for y in ys) if under.any() else lo
+    free = 1.0 - INSET_H - INSET_GAP  # share of the height the curves under the inset may use
+    up = max(hi, lo + (y_hi - lo) / free)  # the top grows: curves in the lower share
+    down = min(lo, hi - (hi - y_lo) / free)  # the bottom grows
+    return ("upper right", (lo, up)) if up - hi <= lo - down else ("lower right", (down, hi))
 
 
 def draw_controls(run: Run):
-    """Fig. 10: body-frame command ``tau_cmd`` (solid) and delivered ``tau_applied`` (dashed).
+    """Fig. 10: body-frame command ``tau_cmd`` (broad, pale) and delivered ``tau_applied`` (thin).
 
-    Left: the transient, scaled to the signals after the start-up peak so that
-    command and applied can be told apart, with the whole transient (peak
-    included) in an inset; right: the rest of the run, on its own scale,
-    where the fault onsets show.
+    Each follower has its own colour and dash (:data:`FOLLOWER_DASHES`), so
+    two followers with the same inputs (the paper's mirror-image pair) show
+    both. Left: the transient, scaled to the signals after the start-up peak
+    so that command and applied can be told apart, with the whole transient
+    (peak included) in an inset in a corner the curves leave free
+    (:func:`_inset_room`); right: the rest of the run, on its own scale, where
+    the fault onsets show.
     """
     from mpl_toolkits.axes_grid1.inset_locator import inset_axes
 
@@ -566,7 +604,7 @@ def draw_controls(run: Run):
     late = t >= min(t_zoom, t[-1] * 0.5)
     ranges = [(0.0, t_zoom), (float(t[late][0]), float(t[-1]))]
     fig, axes, strips = _time_axes(
-        3, 2, f"Control inputs of the followers ({run.name})", strip=_needs_strip(onsets, ranges)
+        3, 2, f"Control inputs of the followers ({run.name})", strip=_needs_strip(onsets, ranges), legend=True
     )
     m = t <= t_zoom
     insets = []
@@ -574,42 +612,42 @@ def draw_controls(run: Run):
         a0, a1 = axes[row]
         lo, hi = np.inf, -np.inf
         drawn = []
-        for i in run.followers:
-            c = vehicle_colour(i)
-            for key, dash, lw, tag in (("tau_cmd", "-", 1.4, "command"), ("tau_applied", "--", 1.0, "applied")):
+        for k, i in enumerate(run.followers):
+            c, dash = vehicle_colour(i), _dash(k)
+            for key, lw, alpha, tag in (("tau_cmd", 2.8, 0.45, "command"), ("tau_applied", 1.1, 1.0, "applied")):
                 y = run.series[key][:, i, row]
-                a0.plot(t[m], y[m], color=c, ls=dash, lw=lw, label=f"{run.names[i]} {tag}")
-                a1.plot(t[late], y[late], color=c, ls=dash, lw=lw)
+                style = dict(color=c, ls=dash, lw=lw, alpha=alpha)
+                a0.plot(t[m], y[m], label=f"{run.names[i]} {tag}", **style)
+                a1.plot(t[late], y[late], **style)
                 lo, hi = min(lo, y[late].min()), max(hi, y[late].max())
-                drawn.append((y, c, dash, lw))
+                drawn.append((y, style))
         pad = 0.08 * (hi - lo) if hi > lo else 1.0
         a1.set_ylim(lo - pad, hi + pad)
         a0.set_xlim(0.0, t_zoom)
         a1.set_xlim(*ranges[1])
-        ys = [y for y, *_ in drawn]
+        ys = [y for y, _ in drawn]
         lim = _transient_limits(t, ys, t_zoom)
         if lim is not None:
+            loc, lim = _inset_room(t, ys, lim, t_zoom)
             a0.set_ylim(*lim)
-            insets.append((a0, _emptiest_corner(a0, t[m], [y[m] for y in ys], lim), drawn))
+            insets.append((a0, loc, drawn))
         for a in (a0, a1):
             a.set_ylabel(f"${FORCE_NAMES[row]}$ [{FORCE_UNITS[row]}]")
             a.grid(alpha=0.3)
         _mark_faults(a0, onsets, *ranges[0])
         _mark_faults(a1, onsets, *ranges[1])
-    _col_title(axes, strips, 0, f"transient (first {t_zoom:.3g} s; insets: with the start-up peak)")
+    _col_title(axes, strips, 0, f"transient (first {t_zoom:.3g} s; insets: the same span with the start-up peak)")
     _col_title(axes, strips, 1, f"from {t[late][0]:.3g} s")
     axes[-1, 0].set_xlabel("time [s]")
     axes[-1, 1].set_xlabel("time [s]")
-    handles, labels = axes[0, 0].get_legend_handles_labels()
-    fig.legend(handles, labels, fontsize=7, loc="lower center", ncol=min(4, len(labels)), frameon=False)
-    fig.tight_layout(rect=(0, 0.04, 1, 1))
+    fig.tight_layout(rect=(0, _legend_below(fig, axes[0, 0]), 1, 1))
     for a0, loc, drawn in insets:  # after the layout: tight_layout cannot place inset axes
-        ins = inset_axes(a0, width="34%", height="42%", loc=loc, borderpad=0.8)
-        for y, c, dash, _ in drawn:
-            ins.plot(t[m], y[m], color=c, ls=dash, lw=0.8)
-        ins.set_xlim(0.0, t_zoom)
+        ins = inset_axes(a0, width=f"{100 * INSET_W:.0f}%", height=f"{100 * INSET_H:.0f}%", loc=loc, borderpad=0.6)
+        for y, style in drawn:
+            ins.plot(t[m], y[m], **{**style, "lw": 0.6 * style["lw"]})
+        ins.set_xlim(0.0, t_zoom)  # the panel's own time span: its x labels serve (none here to crowd it)
         ins.yaxis.set_major_locator(MaxNLocator(3))
-        ins.tick_params(labelsize=6, length=2, pad=1)
+        ins.tick_params(labelsize=8, length=3, pad=2, labelbottom=False)
         ins.grid(alpha=0.3)
     _label_onsets(axes, strips, onsets, ranges)
     return fig
@@ -627,7 +665,7 @@ def draw_disturbance(run: Run, i: int):
     onsets = run.onsets([i])
     ranges = [(float(t[0]), float(t[-1]))] * 2
     fig, axes, strips = _time_axes(
-        3, 2, f"Disturbance estimation of {run.names[i]} ({run.name})", strip=_needs_strip(onsets, ranges)
+        3, 2, f"Disturbance estimation of {run.names[i]} ({run.name})", strip=_needs_strip(onsets, ranges), legend=True
     )
     c = vehicle_colour(i)
     for row in range(3):
@@ -649,11 +687,10 @@ def draw_disturbance(run: Run, i: int):
             a.set_xlim(t[0], t[-1])
             a.grid(alpha=0.3)
             _mark_faults(a, onsets, *ranges[0])
-    axes[0, 0].legend(fontsize=8, loc="lower left")
     _col_title(axes, strips, 1, "estimation error (log)")
     axes[-1, 0].set_xlabel("time [s]")
     axes[-1, 1].set_xlabel("time [s]")
-    _finish(fig, axes, strips, onsets, ranges)
+    _finish(fig, axes, strips, onsets, ranges, legend_of=axes[0, 0])
     return fig
 
 
@@ -666,10 +703,10 @@ def draw_link(run: Run):
     onsets = run.onsets(F)
     rng = [(float(t[0]), float(t[-1]))]
     fig, axes, strips = _time_axes(
-        2, 1, f"Leader messages and the formation ({run.name})", strip=_needs_strip(onsets, rng)
+        2, 1, f"Leader messages and the formation ({run.name})", strip=_needs_strip(onsets, rng), legend=True
     )
     for k, i in enumerate(F):
-        dash = FOLLOWER_DASHES[k % len(FOLLOWER_DASHES)]
+        dash = _dash(k)
         axes[0, 0].plot(t, age[:, i], color=vehicle_colour(i), lw=1.1, ls=dash, label=run.names[i])
         gone = lost[:, i] > 0
         axes[0, 0].plot(
@@ -693,8 +730,7 @@ def draw_link(run: Run):
         _mark_faults(ax, onsets, *rng[0])
         ax.set_xlim(*rng[0])
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=8, loc="upper right")
-    _finish(fig, axes, strips, onsets, rng)
+    _finish(fig, axes, strips, onsets, rng, legend_of=axes[0, 0])
     return fig
 
 
