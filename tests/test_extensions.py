@@ -13,6 +13,7 @@ import pytest
 
 import auvform_mj as af
 from auvform_mj.laws import registry
+from auvform_mj.sim import metrics
 from auvform_mj.sim import plant as plant_mod
 
 H = 1e-3
@@ -331,5 +332,9 @@ def test_a_plugins_default_gains_are_validated_and_its_run_folder_reloads(entry_
     assert fixed.controller.params.omega == 2.0
     # The run folder's scenario.toml of a plug-in law loads again, to the same scenario.
     scn = with_("paper_case1", 0.05, **{"controller.kind": "damped"})
-    folder = af.simulate(scn).save(tmp_path / "damped")
+    run = af.simulate(scn)
+    folder = run.save(tmp_path / "damped")
     assert af.load(folder / "scenario.toml") == scn
+    # The plug-in has no fixed-time bound: none recorded (the paper observer's T0 holds), none printed.
+    assert run.metrics["bounds_s"]["T"] is None and run.metrics["bounds_s"]["T0"] == pytest.approx(95.7175, abs=1e-4)
+    assert "fixed-time bound" not in metrics.summary_table(run.metrics)
