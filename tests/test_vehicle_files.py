@@ -135,7 +135,7 @@ MJCF_CASES = [
     ("default_auv_thrusters", T_FL, T_FL[:-2] + ' dyntype="filter" dynprm="0.2"/>', "'t_fl': dyntype = filter"),
     ("default_auv_thrusters", T_FL, T_FL[:-2] + ' forcerange="-100 100"/>', "'t_fl': forcelimited = true"),
     ("default_auv_thrusters", T_FL, T_FL[:-2] + ' ctrlrange="-100 100"/>', "'t_fl': ctrllimited = true"),
-    ("default_auv_thrusters", T_FL, T_FL.replace('site="t_fl"', 'site="t_nowhere"'), "t_nowhere"),
+    ("default_auv_thrusters", T_FL, T_FL.replace('site="t_fl"', 'site="t_nowhere"'), "target 't_nowhere' not found"),
     ("remus100", RUDDER, RUDDER[:-2] + ' biastype="affine" biasprm="0 -1 0"/>', "'rudder': biastype = affine"),
     ("remus100", 'pos="-0.638 0 0" euler', 'pos="-0.3 0 0" euler', "'rudder': N_uudr = -6.15 but its site gives"),
     ("remus100_virtual_sway", 'gear="0 0 0 0 0 1"', 'gear="0 0 0 0 0 -1"', "'yaw': gear = [0 0 0 0 0 -1] gives"),
@@ -152,8 +152,7 @@ def test_an_actuator_the_run_does_not_model_is_one_line(
     for line in refused(capsys, scn, tmp_path / "out"):
         assert line.startswith(f"auvform: error: {scn}: vehicles[0].model = '{path}': {tmp_path / 'v.xml'}: "), line
         assert needle in line, line
-    if "t_nowhere" not in needle:  # MuJoCo's own compile error is a ValueError, not the plant's check
-        simulate_refuses(monkeypatch, scn, f"^{re.escape(str(tmp_path / 'v.xml'))}: .*{re.escape(needle)}")
+    simulate_refuses(monkeypatch, scn, f"^{re.escape(str(tmp_path / 'v.xml'))}: .*{re.escape(needle)}")
 
 
 @pytest.mark.parametrize("model", FLOWN_BY)

@@ -115,9 +115,12 @@ _READ: dict[str, tuple[tuple[int, int], VehicleModel]] = {}
 def load_vehicle_model(path: Path) -> VehicleModel:
     """Read a vehicle model ``.toml`` (see ``models/default_auv.toml``).
 
-    Every coefficient must be a finite number <= 0 and ``mjcf`` must name a
-    file beside it; the MJCF itself is compiled by the plant
-    (:func:`auvform_mj.sim.preflight.check_models` does it before a run).
+    Every coefficient must be a finite number <= 0, every ``[actuation]`` value
+    in its range, and ``mjcf`` must name a file beside it; the MJCF itself is
+    compiled and checked against this file where the plant is built
+    (:func:`auvform_mj.sim.plant.check_vehicle`: its actuators and joints; this
+    layer does not load MuJoCo). A scenario reads every vehicle's file when it
+    is loaded.
     A file read before and unchanged since (same modification time and
     size) is not parsed again; its coefficient arrays are read-only.
     """

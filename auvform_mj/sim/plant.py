@@ -524,8 +524,8 @@ def check_vehicle(model: VehicleModel) -> None:
     The MJCF is compiled alone, once while unchanged (~2 ms).
 
     Raises:
-        ModelError: one line naming the MJCF, the actuator, the attribute, its value and what is expected.
-        ValueError: MuJoCo cannot parse or compile the MJCF.
+        ModelError: one line naming the MJCF, the actuator or joint, the attribute, its value and what
+            is expected; or the MJCF and MuJoCo's own error where it does not parse or compile.
     """
     mjcf, act = Path(model.mjcf), model.actuation
     drive = dict.fromkeys(ACTUATORS) if act is None else {a.name: a for a in act.actuators}
@@ -537,9 +537,12 @@ def check_vehicle(model: VehicleModel) -> None:
         key = None  # MuJoCo says what is wrong
     if key in _CHECKED:
         return
-    with warnings.catch_warnings():  # a singular inertia: what is wrong is said below, or by the plant's compile
-        warnings.simplefilter("ignore", UserWarning)
-        m = mujoco.MjSpec.from_file(str(mjcf)).compile()
+    try:
+        with warnings.catch_warnings():  # a singular inertia: what is wrong is said below, or by the plant's compile
+            warnings.simplefilter("ignore", UserWarning)
+            m = mujoco.MjSpec.from_file(str(mjcf)).compile()
+    except ValueError as exc:  # not MJCF, or MuJoCo refuses it (a mass of 0, a site that is not there)
+        raise ModelError(f"{mjcf}: {' '.join(str(exc).split())}") from None
     try:
         hull = m.body("hull").id
     except KeyError:
