@@ -16,7 +16,7 @@ Layers (each imports only those above it):
 - :mod:`auvform_mj.sim`: the plant (the one MuJoCo door), the loop's stages,
   recording, metrics and :class:`Run`;
 - :mod:`auvform_mj.outputs`: run folder, figures, Rerun, video;
-- :mod:`auvform_mj.sweeps`: sweeps, studies, reports, tuning;
+- :mod:`auvform_mj.sweeps`: sweeps, studies, reports, tuning, falsification;
 - :mod:`auvform_mj.cli`: the ``auvform`` command; :mod:`auvform_mj.gym`: a Gymnasium environment.
 
 ``import auvform_mj`` stays light: MuJoCo loads with the first simulation.
@@ -47,6 +47,7 @@ _EXPORTS = {
     "ControlOutput": "auvform_mj.laws.protocols",
     "LawSpec": "auvform_mj.laws.registry",
     "gain": "auvform_mj.laws.gains",
+    "falsify": "auvform_mj.sweeps.falsify",
 }
 __all__ = [
     "SERIES",
@@ -59,6 +60,7 @@ __all__ = [
     "Scenario",
     "ScenarioError",
     "__version__",
+    "falsify",
     "gain",
     "load",
     "simulate",
@@ -73,6 +75,7 @@ if TYPE_CHECKING:
     from auvform_mj.sim.recording import SERIES
     from auvform_mj.sim.run import Run
     from auvform_mj.sim.simulate import simulate, simulate_many
+    from auvform_mj.sweeps.falsify import falsify
 
 
 assert set(__all__) == {"__version__", *_EXPORTS}

@@ -190,14 +190,20 @@ class WorkerPool:
         self.boot_deaths = 0
         self._source: Iterator[list] = iter(())
 
-    def run(self, tasks: Iterable[list]) -> Iterator[tuple[list, Any]]:
-        """``(items, result)`` per task as each finishes; tasks are taken from ``tasks`` only when a worker is free."""
+    def run(self, tasks: Iterable[list], close: bool = True) -> Iterator[tuple[list, Any]]:
+        """``(items, result)`` per task as each finishes; tasks are taken from ``tasks`` only when a worker is free.
+
+        ``close=False`` leaves the workers up when the tasks are done (a search's next generation reuses
+        them; :meth:`close` ends them). An interruption or an error closes the pool either way.
+        """
         self._source = iter(tasks)
+        finished = False
         try:
             while True:
                 self._fill()
                 busy = [w for w in self.workers if w.task is not None]
                 if not busy and not self.todo:
+                    finished = True
                     return
                 if not busy:  # only retries are left and no worker is new enough: make room for one
                     self._retire(next(w for w in self.workers if w.task is None))
@@ -207,7 +213,8 @@ class WorkerPool:
                     if w.conn in ready or w.proc.sentinel in ready:
                         yield from self._collect(w)
         finally:
-            self.close()
+            if close or not finished:
+                self.close()
 
     def prestart(self) -> None:
         """Start every worker now, before any task exists: they boot (imports, the compiled loop's cache)
