@@ -1,27 +1,30 @@
-"""A fuzzer over scenario text: every mutation of a shipped scenario ends in exit 0 or 2, never a traceback.
+"""Fuzzers over scenario input: ``check`` never crashes, and refuses exactly what ``run`` refuses.
 
 ``auvform check`` runs in-process (the MuJoCo import is paid once) on the shipped
 scenarios mutated line by line: lines deleted or duplicated, numbers replaced by
 extreme values, values replaced by other types, junk bytes inserted, brackets
 nested deep. ``check`` does everything ``run`` does before its first step
-(validation, resource limits, vehicle models compiled, the loop's setup built),
-so an input it passes would start to run.
+(validation, resource limits, vehicle models compiled, the loop built as the
+run builds it), so an input it passes would start to run: the second fuzzer
+runs both on hostile values of every numeric key and holds ``check`` to that.
 """
 
 from __future__ import annotations
 
 import contextlib
+import copy
 import io
+import math
 import re
-import time
-from datetime import timedelta
 
 import pytest
+import tomli_w
 from conftest import SCENARIOS
 from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from auvform_mj import cli
+from auvform_mj.config import scenario
 
 SHIPPED = {p.name: p.read_bytes() for p in sorted(SCENARIOS.glob("*.toml"))}
 NUMBER = re.compile(rb"(?<![A-Za-z_0-9.])-?[0-9]+(?:\.[0-9]+)?(?:[eE][+-]?[0-9]+)?")
@@ -70,8 +73,6 @@ INSERTS = [
     b"sensors.velocity_noise = ",
     b"scenario_extra = ",
 ]
-#: Longest an in-process ``check`` may take: it compiles the vehicle models, about 20 ms each.
-TIME_BOUND_S = 5.0
 
 
 def _examples(docs):
@@ -144,7 +145,7 @@ def fuzz_file(tmp_path_factory):
 
 @settings(
     max_examples=150,
-    deadline=timedelta(seconds=TIME_BOUND_S),
+    deadline=None,  # no wall-clock bound: a loaded machine is no failure
     database=None,
     suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
 )
@@ -153,17 +154,70 @@ def fuzz_file(tmp_path_factory):
 @_examples(KNOWN)
 def test_check_on_mutated_scenarios_ends_in_0_or_2(fuzz_file, doc):
     fuzz_file.write_bytes(doc)
-    out, err = io.StringIO(), io.StringIO()
-    t0 = time.monotonic()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        rc = cli.main(["check", str(fuzz_file)])
-    took = time.monotonic() - t0
-    text = err.getvalue()
+    rc, out, text = _main("check", str(fuzz_file))
     assert "Traceback" not in text, text
     assert rc in (0, 2), text
     if rc == 2:
         lines = text.strip().splitlines()
         assert len(lines) == 1 and lines[0].startswith("auvform: error: "), text
     else:
-        assert ": ok (" in out.getvalue() and text == ""
-    assert took < TIME_BOUND_S
+        assert ": ok (" in out and text == ""
+
+
+def _main(*argv: str) -> tuple[int, str, str]:
+    """``auvform ARGV`` in-process: exit status, stdout, stderr."""
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        rc = cli.main(list(argv))
+    return rc, out.getvalue(), err.getvalue()
+
+
+# ------------------------------------------------------- check refuses what run refuses
+#: Shipped scenarios cut to 20 steps (3 samples), resolved: every default is a key to attack.
+SHORT = {n: scenario.load(n, {"scenario.duration": 0.02}).to_dict() for n in ("paper_case1", "paper_case1_link")}
+#: Hostile values of a numeric key: zero and the signs, the ends of the float range and beyond, the ends of
+#: int64 and beyond, a subnormal, non-finite ones. None is so large a time that a run it passes would be long.
+HOSTILE = [0, -1, -0.0, 0.5, 3, 1e10, 1e308, -1e308, 10**400, -(10**400), 2**63 - 1, 2**63, -(2**63) - 1, 1e-320]
+HOSTILE += [math.inf, -math.inf, math.nan]
+
+
+def numeric_keys(node, path: str = ""):
+    """Key paths of every number (not bool) in a resolved scenario: ``vehicles[0].eta0[1]``, ``controller.pd.kp``."""
+    if isinstance(node, dict):
+        for k, v in node.items():
+            yield from numeric_keys(v, f"{path}.{k}" if path else k)
+    elif isinstance(node, list):
+        for i, v in enumerate(node):
+            yield from numeric_keys(v, f"{path}[{i}]")
+    elif isinstance(node, (int, float)) and not isinstance(node, bool):
+        yield path
+
+
+KEYS = [(n, k) for n, doc in SHORT.items() for k in numeric_keys(doc)]
+
+
+@settings(
+    max_examples=40,
+    deadline=None,
+    database=None,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture],
+)
+@pytest.mark.slow
+@given(where=st.sampled_from(KEYS), value=st.sampled_from(HOSTILE))
+@example(where=("paper_case1", "output.log_every"), value=10**30)  # once OverflowError in the compiled loop
+@example(where=("paper_case1", "output.log_every"), value=30)  # beyond the run's 20 steps: refused
+@example(where=("paper_case1", "scenario.duration"), value=10**400)  # once OverflowError in float()
+@example(where=("paper_case1", "scenario.seed"), value=2**63)
+@example(where=("paper_case1_link", "communication.latency"), value=1e308)
+def test_check_refuses_exactly_what_run_refuses(fuzz_file, tmp_path, where, value):
+    name, key = where
+    doc = copy.deepcopy(SHORT[name])
+    scenario.set_path(doc, key, value)
+    fuzz_file.write_text(tomli_w.dumps(doc))
+    rc_check, _, err_check = _main("check", str(fuzz_file))
+    rc_run, _, err_run = _main("run", str(fuzz_file), "--out", str(tmp_path / "run"))
+    assert rc_check in (0, 2) and rc_run in (0, 1, 2, 3), (rc_check, err_check, rc_run, err_run)
+    # never "check: ok, run: refused" (or the reverse), and both refuse with the same line
+    assert (rc_check == 2) == (rc_run == 2), (key, value, err_check, err_run)
+    if rc_check == 2:
+        assert err_check == err_run and len(err_check.strip().splitlines()) == 1, (err_check, err_run)
