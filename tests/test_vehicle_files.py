@@ -103,6 +103,7 @@ def test_a_bad_actuation_table_is_one_line(tmp_path, capsys, monkeypatch, no_sim
 # MJCF actuators that would apply another force than the run records: (model, old, new, expected text)
 SURGE = '<general name="surge" site="thrust" gear="1 0 0 0 0 0"/>'
 T_FL = '<general name="t_fl" site="t_fl" gear="1 0 0 0 0 0"/>'
+THRUST = '<site name="thrust" pos="0 0 0" size="0.02"/>'
 RUDDER = '<general name="rudder" site="rudder" gear="1 0 0 0 0 0"/>'
 MJCF_CASES = [
     ("default_auv", SURGE, SURGE[:-2] + ' gainprm="10"/>', "'surge': gainprm[0] = 10: expected 1"),
@@ -111,6 +112,7 @@ MJCF_CASES = [
     ("default_auv", SURGE, SURGE.replace("1 0 0", "0 1 0"), "= [0 1 0] per unit ctrl, [0 0 0] out of the plane: exp"),
     ("default_auv", SURGE, SURGE.replace("1 0 0 0 0 0", "1 0 1 0 0 0"), "[1 0 0] per unit ctrl, [1 0 0] out of"),
     ("default_auv", 'pos="0 0 0" size="0.02"', 'pos="0 0.3 0" size="0.02"', "(X, Y, N) = [1 0 -0.3] per unit"),
+    ("default_auv", THRUST, f'<body name="pod">{THRUST}</body>', "'surge': site 'thrust' is on the body 'pod'"),
     ("default_auv", SURGE, SURGE.replace('site="thrust"', 'joint="y"'), "'surge': trntype = joint (joint 'y'): exp"),
     ("default_auv", SURGE, SURGE[:-2] + ' dyntype="filter" dynprm="0.5"/>', "'surge': dyntype = filter: expected none"),
     ("default_auv", SURGE, SURGE[:-2] + ' dyntype="integrator" actlimited="true" actrange="-1 1"/>', "dyntype = in"),
@@ -153,6 +155,17 @@ def test_an_actuator_the_run_does_not_model_is_one_line(
         assert line.startswith(f"auvform: error: {scn}: vehicles[0].model = '{path}': {tmp_path / 'v.xml'}: "), line
         assert needle in line, line
     simulate_refuses(monkeypatch, scn, f"^{re.escape(str(tmp_path / 'v.xml'))}: .*{re.escape(needle)}")
+
+
+def test_one_mjcf_is_checked_against_each_file_naming_it(tmp_path, capsys, no_simulation):
+    """Two vehicle files sharing one MJCF: the second's [actuation] is checked too (vehicles[1])."""
+    good = vehicle_copy(tmp_path, "default_auv_thrusters")
+    bad = tmp_path / "w.toml"
+    bad.write_text(good.read_text().replace('name = "t_rr"', 'name = "t_xx"'))
+    scn = scenario_flying(tmp_path, "default_auv_thrusters", good)
+    scn.write_text(scn.read_text().replace(f'model = "{good}"', f'model = "{bad}"', 2).replace(str(bad), str(good), 1))
+    for line in refused(capsys, scn, tmp_path / "out"):
+        assert f"vehicles[1].model = '{bad}': {tmp_path / 'v.xml'}: actuator 't_xx': not in the MJCF" in line, line
 
 
 @pytest.mark.parametrize("model", FLOWN_BY)

@@ -490,12 +490,12 @@ IDEAL_COLUMNS = {"surge": (1.0, 0.0, 0.0), "sway": (0.0, 1.0, 0.0), "yaw": (0.0,
 GEAR_TOL = 1e-9
 #: The MJCF files that passed :func:`check_vehicle`: ``(path, mtime_ns, size, actuators checked)``.
 _CHECKED: set[tuple] = set()
+#: The object a transmission other than a site acts on (named in a refusal).
 _TRN_OBJECT = {
     mujoco.mjtTrn.mjTRN_JOINT: mujoco.mjtObj.mjOBJ_JOINT,
     mujoco.mjtTrn.mjTRN_JOINTINPARENT: mujoco.mjtObj.mjOBJ_JOINT,
     mujoco.mjtTrn.mjTRN_SLIDERCRANK: mujoco.mjtObj.mjOBJ_SITE,
     mujoco.mjtTrn.mjTRN_TENDON: mujoco.mjtObj.mjOBJ_TENDON,
-    mujoco.mjtTrn.mjTRN_SITE: mujoco.mjtObj.mjOBJ_SITE,
     mujoco.mjtTrn.mjTRN_BODY: mujoco.mjtObj.mjOBJ_BODY,
 }
 
@@ -551,15 +551,15 @@ def check_vehicle(model: VehicleModel) -> None:
         raise ModelError(f"{mjcf}: body 'hull' must sit at the planar root's origin, unrotated")
     _check_root(m, mjcf, hull)
     names = [m.actuator(i).name for i in range(m.nu)]
-    ideal = "ideal actuation drives surge, sway and yaw"
+    drives = "ideal actuation drives surge, sway and yaw"
     for name in drive:
         if name not in names:
-            why = ideal if act is None else "its .toml's [actuation] names it"
+            why = drives if act is None else "its .toml's [actuation] names it"
             raise ModelError(f"{mjcf}: actuator {name!r}: not in the MJCF ({why})")
     for aid, name in enumerate(names):
         where = f"{mjcf}: actuator {name or f'#{aid}'!r}"
         if name not in drive:
-            why = f"{ideal} only" if act is None else "its .toml's [actuation] does not name it"
+            why = f"{drives} only" if act is None else "its .toml's [actuation] does not name it"
             raise ModelError(f"{where}: not driven by the run ({why}); remove it")
         _check_transmission(m, aid, hull, where)
         _check_force(m, aid, where, act is None)
