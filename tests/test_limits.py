@@ -12,7 +12,7 @@ import tomllib
 import numpy as np
 import pytest
 from conftest import SCENARIOS
-from test_validation import check_line, scenario_with
+from test_validation import check_line, custom_vehicle, scenario_with, with_model
 
 import auvform_mj as af
 from auvform_mj import cli
@@ -130,6 +130,22 @@ def test_numbers_beyond_range_in_a_file(tmp_path, capsys):
     assert rc == 2 and err.endswith(
         "output.log_every = <an integer of 31 digits>: beyond the 64-bit integer range (|n| < 2**63)"
     ), err
+
+
+@pytest.mark.parametrize(
+    "edit",
+    [
+        ("X_u = -70.0", "X_u = -1" + "0" * 400),
+        ("max_thrust = [1000.0, 1000.0, 400.0]", "max_thrust = [1" + "0" * 400 + ", 1, 1]"),
+    ],
+    ids=["damping", "max_thrust"],
+)
+def test_numbers_beyond_float_in_a_vehicle_file(tmp_path, capsys, edit):
+    model = custom_vehicle(tmp_path, edit)
+    scn = with_model(tmp_path, str(model))
+    scn.write_text(scn.read_text().replace(f'model = "{model}"\n', f'model = "{model}"\nthrust_limit = "model"\n'))
+    rc, err = check_line(capsys, scn)
+    assert rc == 2 and ("expected a finite number" in err or "expected three positive numbers" in err), err
 
 
 def test_log_every_beyond_the_run_is_refused(tmp_path, capsys):

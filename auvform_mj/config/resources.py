@@ -151,7 +151,7 @@ def _read_vehicle_model(path: Path) -> VehicleModel:
             val = data[table][key]
         except (KeyError, TypeError):
             raise ModelError(f"{path}: missing {table}.{key}") from None
-        if isinstance(val, bool) or not isinstance(val, (int, float)) or not math.isfinite(val):
+        if not _finite(val):
             raise ModelError(f"{path}: {table}.{key} = {val!r}: expected a finite number")
         if val > 0:
             raise ModelError(f"{path}: {table}.{key} = {val!r}: hydrodynamic derivatives are <= 0")
@@ -189,11 +189,7 @@ def _max_thrust(path: Path, data: dict) -> np.ndarray | None:
     lim = limits.get("max_thrust")
     if lim is None:
         return None
-    if (
-        not isinstance(lim, list)
-        or len(lim) != 3
-        or not all(isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) and x > 0 for x in lim)
-    ):
+    if not isinstance(lim, list) or len(lim) != 3 or not all(_finite(x) and x > 0 for x in lim):
         raise ModelError(f"{path}: limits.max_thrust = {lim!r}: expected three positive numbers")
     return np.array(lim, dtype=float)
 
@@ -278,4 +274,10 @@ def _actuation(path: Path, data: dict) -> ActuationSpec | None:
 
 
 def _finite(x: object) -> bool:
-    return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+    """A number that is a finite float (an integer beyond float range, about 1.8e308, is not)."""
+    if isinstance(x, bool) or not isinstance(x, (int, float)):
+        return False
+    try:
+        return math.isfinite(x)
+    except OverflowError:  # math.isfinite(10**400)
+        return False
