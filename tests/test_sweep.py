@@ -227,7 +227,9 @@ def test_report_observer_figure_and_group(tmp_path):
             diverged_vehicle=None,
             error=False,
             message="diverged" if j == 5 else None,
-            wall_s=1.0,
+            batch_wall_s=1.0,
+            batch_size=1,
+            batch_id=j,
         )
         if j == 5:
             r["auv1.settling_time_s"] = None

@@ -5,7 +5,9 @@ included) and not the path it was spelled by, varied keys that no sample reads, 
 Nothing here simulates: the sweeps use a stand-in engine on the serial backend.
 """
 
+import json
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -200,3 +202,71 @@ def test_the_check_still_finds_a_rare_invalid_draw(resolves):
     assert plan.values_of(low)["sensors.pose_noise[0]"] < 0  # the sweep does hold an invalid sample
     with pytest.raises(SweepSpecError, match=r"sample paper_case1_s\d{5} \(sensors\.pose_noise\[0\] = -"):
         plan.check()
+
+
+# ------------------------------------------------------------------ report
+def _report_folder(folder, kind):
+    """Six synthetic rows of two followers against ``sensors.noise``, varied by ``kind`` (grid or uniform)."""
+    from auvform_mj.sweeps import rows as rows_mod
+
+    rows = []
+    for j in range(6):
+        noise = 1.0 + 0.5 * j if kind == "grid" else [1.3, 2.9, 1.1, 3.4, 2.2, 1.8][j]
+        r = {"index": j, "name": f"s{j}", "seed": j, "sensors.noise": noise, "bound_T_s": 191.4, "diverged": False}
+        for v, scale in (("auv1", 1.0), ("auv2", 1.01)):
+            r.update({f"{v}.{c}": scale * (1.0 + j) for c in rows_mod.FOLLOWER_COLUMNS})
+            r.update({f"{v}.observer_rms_{a}": scale * 1.7e-4 * (1 + 0.01 * j) for a in ("x", "y", "psi")})
+        rows.append({**r, "error": False, "message": None})
+    sweep.write_parquet(folder / sweep.PARQUET, rows)
+    varied = {"sensors.noise": {"kind": "grid", "values": [r["sensors.noise"] for r in rows]}}
+    if kind == "uniform":
+        varied = {"sensors.noise": {"kind": "uniform", "args": [1.0, 3.5]}}
+    summary = {"scenario": "x", "duration_s": 20.0, "vehicles": ["auv1", "auv2", "auv3"], "spec": {"varied": varied}}
+    (folder / sweep.SUMMARY).write_text(json.dumps(summary))
+    return folder
+
+
+@pytest.fixture
+def figures(monkeypatch):
+    """The figures the report draws, by file stem, open (not written)."""
+    from auvform_mj.sweeps import report
+
+    drawn = {}
+
+    def keep(fig, path):
+        drawn[path.stem] = fig
+        return path
+
+    monkeypatch.setattr(report, "_save", keep)
+    return drawn
+
+
+@pytest.mark.parametrize("kind", ["grid", "uniform"])
+def test_report_lines_only_along_a_grid_colours_per_vehicle_tidy_ticks(tmp_path, figures, kind):
+    from matplotlib.colors import to_hex
+    from matplotlib.ticker import ScalarFormatter
+
+    from auvform_mj.outputs.style import VEHICLE_COLOURS
+    from auvform_mj.sweeps import report
+
+    report.report(_report_folder(tmp_path, kind))
+    fig = figures["observer_rms_vs_sensors_noise"]
+    ax = fig.axes[0]
+    joined = [ln for ln in ax.get_lines() if len(ln.get_xdata()) > 1]
+    if kind == "grid":  # each follower a function of the grid value: joined, in its own dash
+        assert sorted(ln.get_linestyle() for ln in joined) == ["-", "--"]
+        colours = [to_hex(ln.get_color()) for ln in joined]
+    else:  # random draws are points, never a line through them
+        assert joined == []
+        colours = [to_hex(c.get_facecolor()[0]) for c in ax.collections]
+    # auv1 and auv2 in their run-figure colours (blue and orange), not one colour for both.
+    assert sorted(colours) == sorted(VEHICLE_COLOURS[:2])
+    # Ticks: a few digits and a shared power of ten, not 0.000171700.
+    fig.canvas.draw()
+    fmt = ax.yaxis.get_major_formatter()
+    assert isinstance(fmt, ScalarFormatter) and fmt.get_useMathText()
+    assert re.search(r"10\^\{[-\u2212]4\}", ax.yaxis.get_offset_text().get_text())  # x10^-4 above the axis
+    # One x label under the row of panels, not one per panel running into the next.
+    assert "sensors.noise" in fig.get_supxlabel() and all(a.get_xlabel() == "" for a in fig.axes)
+    thrust = figures["thrust_vs_init_error_planar_m"]
+    assert thrust.get_supxlabel() and all(a.get_xlabel() == "" for a in thrust.axes)

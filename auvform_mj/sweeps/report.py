@@ -26,8 +26,12 @@ a varied key path. Its axis is logarithmic when every value is positive and
 they span at least a factor of 10 (or the key was drawn from ``loguniform``);
 the same rule sets each y axis. Colours are the groups of a categorical
 column: ``--group``, or by default the first key varied with ``choice(...)``
-or over a grid of strings (``controller.kind``, say). Marker shapes are the
-followers.
+or over a grid of strings (``controller.kind``, say); with one group, each
+follower has its own colour, the one the run figures give it
+(:mod:`auvform_mj.outputs.style`). Marker shapes are the followers. Points
+are joined by lines (a dash per follower) only when every varied key steps
+through a grid, so that each series is a function of ``x``; random draws are
+points alone. Linear axes print a few digits and a shared power of ten.
 
 Failures stay on the plots: a diverged sample is a red ``x`` at the top of the
 settling-time axes (and at its thrust up to divergence on the thrust axes); a
@@ -41,6 +45,7 @@ import io
 import json
 import math
 import re
+import textwrap
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -50,11 +55,12 @@ import matplotlib
 matplotlib.use("Agg")  # headless; must precede pyplot
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
-from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter  # noqa: E402
+from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter, ScalarFormatter  # noqa: E402
 from matplotlib.transforms import blended_transform_factory  # noqa: E402
 
 from auvform_mj.config.scenario import AXES, CHANNELS  # noqa: E402
 from auvform_mj.outputs.runfolder import atomic_write  # noqa: E402
+from auvform_mj.outputs.style import vehicle_colour  # noqa: E402
 from auvform_mj.sweeps import sweep as sweep_mod  # noqa: E402
 
 FIGURES = "figures"
@@ -227,6 +233,48 @@ def _set_xscale(ax, values: list[float | None], log: bool = False) -> None:
 def _set_yscale(ax, values: list[float | None]) -> None:
     if _wants_log(values):
         ax.set_yscale("log")
+    _tidy_ticks(ax)
+
+
+def _tidy_ticks(ax) -> None:
+    """Linear axes label ticks with a few digits and a shared power of ten (``1.765`` and ``x10^-4``
+    above the axis), never ``0.000176525``; log axes keep their ``10^k`` labels."""
+    for axis, scale in ((ax.xaxis, ax.get_xscale()), (ax.yaxis, ax.get_yscale())):
+        if scale == "linear":
+            fmt = ScalarFormatter(useMathText=True)
+            fmt.set_powerlimits((-3, 4))
+            axis.set_major_formatter(fmt)
+
+
+def _wrap(label: str, width: int) -> str:
+    """An axis label broken into lines of at most ``width`` characters (each of its own lines kept)."""
+    return "\n".join(textwrap.fill(line, width) for line in label.splitlines())
+
+
+def _x_axis_label(fig, axes: Sequence, label: str) -> None:
+    """One x label: under a single panel, or once under a row of panels that share x (one per panel
+    would run into its neighbours)."""
+    if len(axes) == 1:
+        axes[0].set_xlabel(_wrap(label, 70))
+    else:
+        fig.supxlabel(_wrap(label, 110), fontsize=10)
+
+
+def joined(summary: dict) -> bool:
+    """Whether a figure may join a series' points with lines: only when every varied key steps
+    through a grid (then each series is a function of it); random draws are points alone."""
+    varied = summary.get("spec", {}).get("varied", {})
+    return bool(varied) and all(d.get("kind") == "grid" for d in varied.values())
+
+
+def colour_of(summary: dict, fol: list[str], groups: int, gi: int, vehicle: str) -> Any:
+    """A series' colour: its group's when there are several groups (marker and dash tell the
+    vehicles apart), else the vehicle's own colour, as in the run figures
+    (:data:`auvform_mj.outputs.style.VEHICLE_COLOURS`, by position in the scenario)."""
+    if groups > 1:
+        return _colour(gi)
+    names = summary.get("vehicles") or fol
+    return vehicle_colour(names.index(vehicle) if vehicle in names else fol.index(vehicle))
 
 
 def _groups(rows: list[dict], group: str | None) -> list[tuple[str, list[int]]]:
@@ -284,8 +332,10 @@ def fig_settling(rows: list[dict], summary: dict, x: str, group: str | None, pat
     top = blended_transform_factory(ax.transData, ax.transAxes)
     settled_all, xs_first = [], None
     shown = {"diverged": False, "not_settled": False}
-    for gi, (glabel, idx) in enumerate(_groups(rows, group)):
+    groups = _groups(rows, group)
+    for gi, (glabel, idx) in enumerate(groups):
         for vi, v in enumerate(fol):
+            colour = colour_of(summary, fol, len(groups), gi, v)
             xs = _x_values(rows, x, v)
             xs_first = xs_first or xs
             pts = [
@@ -295,7 +345,7 @@ def fig_settling(rows: list[dict], summary: dict, x: str, group: str | None, pat
             ]
             label = glabel if len(fol) == 1 else f"{glabel}, {v}"
             if pts:
-                ax.scatter(*zip(*pts), marker=_MARKERS[vi % len(_MARKERS)], color=_colour(gi), alpha=0.8, label=label)
+                ax.scatter(*zip(*pts), marker=_MARKERS[vi % len(_MARKERS)], color=colour, alpha=0.8, label=label)
                 settled_all += [p[1] for p in pts]
             div = [xv for i in idx if (xv := xs[i]) is not None and rows[i].get("diverged")]
             if div:
@@ -321,7 +371,7 @@ def fig_settling(rows: list[dict], summary: dict, x: str, group: str | None, pat
                     never,
                     [0.95 - 0.035 * gi] * len(never),
                     marker="^",
-                    color=_colour(gi),
+                    color=colour,
                     s=60,
                     edgecolors="black",
                     linewidths=0.8,
@@ -340,7 +390,7 @@ def fig_settling(rows: list[dict], summary: dict, x: str, group: str | None, pat
         ax.set_ylim(lo, max(ys) * 8.0 if ax.get_yscale() == "log" else max(ys) * 1.4)
     _set_xscale(ax, [a for v in fol for a in _x_values(rows, x, v)])
     tol = summary.get("settle_tol")
-    ax.set_xlabel(_x_label(x))
+    _x_axis_label(fig, [ax], _x_label(x))
     ax.set_ylabel(f"settling time (max |x1| < {tol if tol is not None else 'settle_tol'} to the end) [s]")
     fig.suptitle(_title("Settling time", rows, summary))  # suptitle: constrained layout keeps it whole
     ax.grid(True, which="both", alpha=0.3)
@@ -366,13 +416,18 @@ def _points(rows: list[dict], idx: list[int], xs: list, col: str) -> tuple[list,
     )
 
 
-def _draw(ax, ok: list, bad: list, vi: int, gi: int, label: str, line: bool) -> list:
-    """Completed points in the group's colour and the follower's marker (joined when
-    ``line``), diverged ones as red crosses; returns the y values drawn."""
+#: Line styles of the followers' series where they are joined (curves that coincide stay visible).
+_DASHES = ("-", "--", ":", "-.")
+
+
+def _draw(ax, ok: list, bad: list, vi: int, gi: int, label: str, line: bool, colour: Any) -> list:
+    """Completed points in ``colour`` and the follower's marker, joined (in the follower's dash) when
+    ``line`` and no two share an x (a function of x, as along a grid); diverged ones as red crosses;
+    returns the y values drawn."""
     if ok:
-        style = dict(marker=_MARKERS[vi % len(_MARKERS)], color=_colour(gi), alpha=0.8, label=label)
-        if line:
-            ax.plot(*zip(*sorted(ok)), lw=0.8, **style)
+        style = dict(marker=_MARKERS[vi % len(_MARKERS)], color=colour, alpha=0.8, label=label)
+        if line and len({p[0] for p in ok}) == len(ok):
+            ax.plot(*zip(*sorted(ok)), lw=0.9, ls=_DASHES[vi % len(_DASHES)], **style)
         else:
             ax.scatter(*zip(*ok), **style)
     if bad:
@@ -395,18 +450,19 @@ def fig_thrust(rows: list[dict], summary: dict, x: str, group: str | None, path:
         for rowi, stat in enumerate(("peak", "rms")):
             ax = axes[rowi, col]
             vals = []
-            for gi, (glabel, idx) in enumerate(_groups(rows, group)):
+            groups = _groups(rows, group)
+            for gi, (glabel, idx) in enumerate(groups):
                 for vi, v in enumerate(fol):
                     xs = _x_values(rows, x, v)
                     key = f"{v}.tau_cmd_{stat}_{ch}"
                     label = glabel if len(fol) == 1 else f"{glabel}, {v}"
-                    vals += _draw(ax, *_points(rows, idx, xs, key), vi, gi, label, line=False)
-            _set_yscale(ax, vals)
+                    colour = colour_of(summary, fol, len(groups), gi, v)
+                    vals += _draw(ax, *_points(rows, idx, xs, key), vi, gi, label, False, colour)
             _set_xscale(ax, [a for v in fol for a in _x_values(rows, x, v)])
+            _set_yscale(ax, vals)
             ax.set_ylabel(f"{stat.upper()} |tau_cmd| {ch} [{unit}]")
             ax.grid(True, which="both", alpha=0.3)
-            if rowi == 1:
-                ax.set_xlabel(_x_label(x))
+    _x_axis_label(fig, axes[1], _x_label(x))
     handles, labels = axes[0, 0].get_legend_handles_labels()
     if handles:
         fig.legend(handles, labels, fontsize=8, loc="outside right center")
@@ -436,16 +492,18 @@ def fig_observer(rows: list[dict], summary: dict, key: str, group: str | None, p
     for col, (a, unit) in enumerate(zip(AXES, units)):
         ax = axes[col]
         vals = []
-        for gi, (glabel, idx) in enumerate(_groups(rows, group if group != key else None)):
+        groups = _groups(rows, group if group != key else None)
+        for gi, (glabel, idx) in enumerate(groups):
             for vi, v in enumerate(fol):
                 c = f"{v}.observer_rms_{a}"
                 label = glabel if len(fol) == 1 else f"{glabel}, {v}"
-                vals += _draw(ax, *_points(rows, idx, xs, c), vi, gi, label, line=True)
-        _set_yscale(ax, vals)
+                colour = colour_of(summary, fol, len(groups), gi, v)
+                vals += _draw(ax, *_points(rows, idx, xs, c), vi, gi, label, joined(summary), colour)
         _set_xscale(ax, xs, log=summary.get("spec", {}).get("varied", {}).get(key, {}).get("kind") == "loguniform")
-        ax.set_xlabel(key_label(key))
+        _set_yscale(ax, vals)
         ax.set_ylabel(f"observer RMS of d_hat - d_true, {a} [{unit}]")
         ax.grid(True, which="both", alpha=0.3)
+    _x_axis_label(fig, axes, key_label(key))
     handles, labels = axes[0].get_legend_handles_labels()
     if handles:
         fig.legend(handles, labels, fontsize=8, loc="outside right center")
@@ -462,7 +520,8 @@ def fig_metric(
     rows: list[dict], summary: dict, x: str, y: str, group: str | None, facet: str | None, path: Path
 ) -> Path:
     """Per-follower column ``y`` against ``x``: one panel per value of ``facet``, groups in colour,
-    followers by marker, joined in ``x``; a completed run without a value is a triangle at the top."""
+    followers by marker, joined in ``x`` along a grid (:func:`joined`); a completed run without a value
+    is a triangle at the top."""
     fol = followers(rows)
     if facet is None:
         panels = [(None, list(range(len(rows))))]
@@ -484,12 +543,15 @@ def fig_metric(
     for p, (value, members) in enumerate(panels):
         ax = axes.flat[p]
         top = blended_transform_factory(ax.transData, ax.transAxes)
-        for gi, (glabel, idx) in enumerate(_groups(rows, group)):
+        groups = _groups(rows, group)
+        for gi, (glabel, idx) in enumerate(groups):
             idx = [i for i in idx if i in set(members)]
             for vi, v in enumerate(fol):
                 xs = _x_values(rows, x, v)
                 label = glabel if len(fol) == 1 else f"{glabel}, {v}"
-                vals += _draw(ax, *_points(rows, idx, xs, f"{v}.{y}"), vi, gi, label if p == 0 else "", line=True)
+                colour = colour_of(summary, fol, len(groups), gi, v)
+                pts = _points(rows, idx, xs, f"{v}.{y}")
+                vals += _draw(ax, *pts, vi, gi, label if p == 0 else "", joined(summary), colour)
                 never = [
                     xs[i] for i in idx if xs[i] is not None and not _failed(rows[i]) and rows[i].get(f"{v}.{y}") is None
                 ]
@@ -498,7 +560,7 @@ def fig_metric(
                         never,
                         [0.96 - 0.03 * gi] * len(never),
                         marker="^",
-                        color=_colour(gi),
+                        color=colour,
                         s=40,
                         edgecolors="black",
                         linewidths=0.6,
@@ -510,10 +572,9 @@ def fig_metric(
         ax.grid(True, which="both", alpha=0.3)
     for ax in axes.flat[len(panels) :]:
         ax.set_visible(False)
-    _set_yscale(axes.flat[0], vals)
     _set_xscale(axes.flat[0], [a for v in fol for a in _x_values(rows, x, v)])
-    for ax in axes[-1]:
-        ax.set_xlabel(_x_label(x))
+    _set_yscale(axes.flat[0], vals)
+    _x_axis_label(fig, axes[-1], _x_label(x))
     for ax in axes[:, 0]:
         ax.set_ylabel(Y_LABELS.get(y, y))
     handles, labels = axes.flat[0].get_legend_handles_labels()

@@ -339,6 +339,7 @@ def summarise(base: dict, run: Any, spec: dict, total: int | None = None) -> dic
     return {
         "schema_version": SCHEMA_VERSION,
         "scenario": base["scenario"]["name"],
+        "vehicles": [v["name"] for v in base["vehicles"]],  # in scenario order: the report's colours
         "duration_s": duration,
         "settle_tol": base["output"]["settle_tol"],
         "spec": spec,
