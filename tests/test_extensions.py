@@ -227,9 +227,23 @@ def test_a_plugin_that_fails_to_load_breaks_only_a_scenario_that_selects_it(entr
         r"ModuleNotFoundError: No module named 'no_such_package_xyz'$",
     ):
         af.load("paper_case1", {"observer.kind": "gone"})
-    assert set(registry.broken("controller")) == {"broken", "absent"} and set(registry.plugins("controller")) == {
-        "damped"
-    }
+    # A law the registry or the schema cannot use is one line too, when it is selected.
+    entry_points(tuple_gains="auvform_testlaw.faulty:TupleGainsLaw", sideways="auvform_testlaw.faulty:Sideways")
+    registry._PLUGINS.clear()  # entry points are read once per process: read them again
+    with pytest.raises(
+        af.ScenarioError,
+        match=r"^controller.kind = 'sideways': controller plug-in 'sideways' .* "
+        r"failed to load: LawError: .*actuation = 'sideways', expected one of 'full', 'underactuated'$",
+    ):
+        af.load("paper_case1", {"controller.kind": "sideways"})
+    with pytest.raises(
+        af.ScenarioError,
+        match=r"^controller.tuple_gains: gains dataclass auvform_testlaw.faulty."
+        r"TupleGains: TupleGains.k: gains must be float, int, bool or str, not <class 'tuple'>$",
+    ):
+        af.load("paper_case1", {"controller.kind": "tuple_gains"})
+    assert set(registry.broken("controller")) == {"broken", "absent", "sideways"}
+    assert set(registry.plugins("controller")) == {"damped", "tuple_gains"}
     capsys.readouterr()
     path = tmp_path / "broken.toml"
     path.write_text(af.load("paper_case1").to_toml().replace('kind = "nfftsm"', 'kind = "broken"'))
@@ -286,6 +300,14 @@ def test_an_observer_that_breaks_its_protocol_is_named_and_a_good_law_is_checked
         af.simulate(scn, observer=Gives(lambda n: np.zeros((n, 2)), observer=True))
     with pytest.raises(LawOutputError, match=r"^observer .*: update\(\) returned a tuple; expected d_hat"):
         af.simulate(scn, observer=Gives(lambda n: (np.zeros((n, 3)), None), observer=True))
+    wrench = Gives(lambda n: np.zeros((n, 2)))  # an underactuated law: its body wrench, checked the same way
+    wrench.actuation, wrench.compute_wrench = "underactuated", lambda t, state: wrench.make(wrench.n)
+    with pytest.raises(
+        LawOutputError,
+        match=r"^controller .*: compute_wrench\(\) returned an array of shape \(3, 2\) "
+        r"\(float64\) for tau; expected tau as a float array of shape \(3, 3\), or a pair \(tau, s\)",
+    ):
+        af.simulate(scn, controller=wrench)
     # Checked once: a law that goes non-finite later is the loop's divergence report, as before.
     calls = []
 

@@ -180,7 +180,10 @@ def resolve_gains(path: str, data: Any, cls: type) -> dict:
     run folder's ``scenario.toml`` writes it out, and must load again. A bad one
     (a plug-in's) is named as the dataclass's default.
     """
-    fields = gains_fields(cls)
+    try:
+        fields = gains_fields(cls)
+    except (TypeError, NameError) as exc:  # a (plug-in's) gains dataclass the schema cannot read
+        raise ScenarioError(f"{path}: gains dataclass {cls.__module__}.{cls.__qualname__}: {exc}") from None
     out = table(path, data, fields)
     for k, f in fields.items():
         if k not in data:

@@ -23,6 +23,8 @@ from importlib import metadata
 from typing import Any
 
 GROUPS = {"controller": "auvform_mj.controllers", "observer": "auvform_mj.observers"}
+#: A controller's ``actuation`` (:class:`LawSpec`).
+ACTUATIONS = ("full", "underactuated")
 
 
 @dataclass(frozen=True)
@@ -55,24 +57,31 @@ class LawSpec:
 
 
 def as_spec(name: str, obj: Any, role: str) -> LawSpec:
-    """A :class:`LawSpec` from what an entry point names.
+    """A :class:`LawSpec` from what an entry point names, checked: its role, that its gains are a
+    dataclass, a controller's ``actuation``.
 
     Either a ``LawSpec`` itself, or a class whose optional class attribute
     ``Gains`` is its gains dataclass: it is built as ``cls(gains)`` when it has
     gains and ``cls()`` otherwise.
     """
+    where = f"{GROUPS[role]} entry point {name!r}"
     if isinstance(obj, LawSpec):
         if obj.role != role:
-            raise LawError(f"{GROUPS[role]} entry point {name!r} is a {obj.role}, not a {role}")
-        return obj if obj.name == name else dataclasses.replace(obj, name=name)
-    if isinstance(obj, type):
-        gains: type | None = getattr(obj, "Gains", None)
-        if gains is not None and not (isinstance(gains, type) and dataclasses.is_dataclass(gains)):
-            raise LawError(f"{GROUPS[role]} entry point {name!r}: {obj.__name__}.Gains must be a dataclass")
+            raise LawError(f"{where} is a {obj.role}, not a {role}")
+        spec, gains_of = (obj if obj.name == name else dataclasses.replace(obj, name=name)), "its LawSpec's gains"
+    elif isinstance(obj, type):
+        gains = getattr(obj, "Gains", None)
         build = (lambda g, cls=obj: cls(g)) if gains is not None else (lambda g, cls=obj: cls())
         doc = (obj.__doc__ or "").strip().splitlines()
-        return LawSpec(name, role, build, gains, False, doc[0] if doc else "", getattr(obj, "actuation", "full"))
-    raise LawError(f"{GROUPS[role]} entry point {name!r} must name a LawSpec or a class, not {type(obj).__name__}")
+        spec = LawSpec(name, role, build, gains, False, doc[0] if doc else "", getattr(obj, "actuation", "full"))
+        gains_of = f"{obj.__name__}.Gains"
+    else:
+        raise LawError(f"{where} must name a LawSpec or a class, not {type(obj).__name__}")
+    if spec.gains is not None and not (isinstance(spec.gains, type) and dataclasses.is_dataclass(spec.gains)):
+        raise LawError(f"{where}: {gains_of} must be a dataclass")
+    if spec.actuation not in ACTUATIONS:
+        raise LawError(f"{where}: actuation = {spec.actuation!r}, expected one of {', '.join(map(repr, ACTUATIONS))}")
+    return spec
 
 
 class LawError(ValueError):

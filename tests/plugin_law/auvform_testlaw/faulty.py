@@ -1,7 +1,8 @@
 """Plug-in laws that break their protocol, for tests/test_extensions.py (registered there, not in pyproject.toml).
 
 ``SHAPE``: a controller returning ``u`` of shape ``(n, 2)``; ``BAD_DEFAULT``: a law whose gains
-dataclass has a default its own check refuses.
+dataclass has a default its own check refuses; ``TupleGainsLaw``: gains of a type the schema cannot
+read; ``Sideways``: an unknown ``actuation``.
 """
 
 from dataclasses import dataclass
@@ -32,3 +33,16 @@ class BadDefaultGains:
 
 SHAPE = LawSpec("shape", "controller", lambda g: Returns(lambda n: np.zeros((n, 2))))
 BAD_DEFAULT = LawSpec("bad_default", "controller", lambda g: Returns(lambda n: np.zeros((n, 3))), BadDefaultGains)
+
+
+@dataclass(frozen=True)
+class TupleGains:
+    k: tuple = (1.0, 2.0)
+
+
+class TupleGainsLaw(Returns):
+    Gains = TupleGains
+
+
+class Sideways(Returns):
+    actuation = "sideways"
