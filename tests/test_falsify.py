@@ -7,9 +7,15 @@ from __future__ import annotations
 import json
 import math
 import re
+import shlex
+import signal
+import subprocess
+import sys
+import time
 
 import pyarrow.parquet as pq
 import pytest
+from conftest import HANG_S, default_sigint
 
 from auvform_mj import cli
 from auvform_mj.sweeps import falsify as fz
@@ -196,3 +202,40 @@ def test_objectives_read_the_worst_follower_and_censor_what_never_comes():
     clear = fz.Objective.of("min_hull_clearance_m")
     assert clear.goal == "min" and clear.value({"min_hull_clearance_m": 0.4}, 30.0) == (0.4, False)
     assert obj.loss(None) > obj.loss(-math.inf) > obj.loss(1.0) > obj.loss(5.0)  # refused worst for the search
+
+
+@pytest.mark.slow
+def test_a_terminated_falsification_keeps_its_runs_and_resumes_to_the_same_rows(tmp_path):
+    # Real runs (1 s of paper case 1) on two worker processes; SIGTERM (the CLI turns it into Ctrl-C's path)
+    # once the first generation is on disk.
+    opts = [
+        "paper_case1", "--set", "scenario.duration=1", "--bound", "vehicles[0].eta0[0]=uniform(-9,-2)",
+        "--bound", "vehicles[1].eta0[1]=uniform(-6,0)", "--budget", "32", "--seeds", "1", "--workers", "2",
+    ]  # fmt: skip
+    whole = tmp_path / "whole"
+    assert cli.main(["falsify", *opts, "--backend", "serial", "--out", str(whole)]) == 0
+    out = tmp_path / "cut"
+    cmd = [sys.executable, "-m", "auvform_mj", "falsify", *opts, "--out", str(out)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=default_sigint)
+    journal = out / sweep_mod.JOURNAL
+    deadline = time.monotonic() + HANG_S
+    while not journal.is_file() or journal.read_text().count("\n") < 1 + 16:
+        assert proc.poll() is None, proc.communicate()
+        assert time.monotonic() < deadline, f"no generation within {HANG_S} s"
+        time.sleep(0.02)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=HANG_S)
+    assert proc.returncode == 130 and "Traceback" not in err, err
+    line = err.strip().splitlines()[-1]
+    assert "falsification interrupted; the runs done are kept; resume with: auvform falsify" in line, line
+    resume = shlex.split(line.split("resume with: ", 1)[1])[1:]
+    assert cli.main([a for a in resume if a != "--resume"]) == cli.EXIT_BAD_INPUT  # not overwritten
+    done = subprocess.run([sys.executable, "-m", "auvform_mj", *resume], capture_output=True, text=True, timeout=HANG_S)
+    assert done.returncode == 0, done.stderr
+    drop = [*sweep_mod.BATCH_COLUMNS]
+    cut = pq.read_table(out / "candidates.parquet").drop(drop).to_pylist()
+    assert cut == pq.read_table(whole / "candidates.parquet").drop(drop).to_pylist()
+    assert (
+        json.loads((out / "falsify.json").read_text())["verdict"]
+        == json.loads((whole / "falsify.json").read_text())["verdict"]
+    )

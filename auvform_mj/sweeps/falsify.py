@@ -378,8 +378,9 @@ class Problem:
 
     @property
     def generation(self) -> int:
-        """Candidates per generation: pycma's default population for the dimension, or ``popsize``."""
-        return self.popsize or 4 + int(3 * math.log(self.dim))
+        """Candidates per generation: ``popsize``, else pycma's default for the dimension (4 + 3 ln dim),
+        at least 16 (a batch per worker worth its start-up, whatever the machine: the same on every one)."""
+        return self.popsize or max(16, 4 + int(3 * math.log(self.dim)))
 
     def values(self, z: Sequence[float]) -> dict[str, float]:
         return {b.key: b.at(zi) for b, zi in zip(self.bounds, z)}

@@ -47,7 +47,7 @@ def convergence(summary: dict, objective: Any, path: Path) -> Path:
         with np.errstate(all="ignore"):
             med = np.nanmedian(y, axis=0) if np.isfinite(y).any() else np.full(n, np.nan)
             lo, hi = np.nanmin(y, axis=0), np.nanmax(y, axis=0)
-        label = f"{method} (median of {len(curves)} seed{'s' if len(curves) > 1 else ''}; band: range)"
+        label = f"{method} (median of {len(curves)} seeds; band: their range)" if len(curves) > 1 else method
         ax.plot(x, med, color=colour, linestyle=style, label=label)
         if len(curves) > 1:
             ax.fill_between(x, lo, hi, color=colour, alpha=0.18, linewidth=0)
