@@ -52,12 +52,12 @@ def resonance_problem() -> fz.Problem:
 
 @pytest.mark.slow
 def test_search_finds_a_narrow_worst_case_that_random_sampling_misses(tmp_path):
-    # 5 seeds of each method, 240 evaluations per search, on the stand-in engine (serial: no simulation).
+    # 5 seeds of each method, 320 evaluations per search (20 generations of 16), on the stand-in engine (serial: no simulation).
     # A random draw lands within 0.2 W of all three centres with probability (0.4 * 0.02)^3 = 5e-7, so random
-    # sampling cannot be expected to find the peak in 240 draws; CMA-ES follows the peak's tails, which rank
+    # sampling cannot be expected to find the peak in 320 draws; CMA-ES follows the peak's tails, which rank
     # every candidate, to it.
     result = fz.run_problem(
-        resonance_problem(), tmp_path / "f", budget=240, seeds=5, backend="serial", run_many=resonant_settling,
+        resonance_problem(), tmp_path / "f", budget=320, seeds=5, backend="serial", run_many=resonant_settling,
         replay=False,
     )  # fmt: skip
     cma_worst = result.summary["by_method"]["cma"]["per_seed"]
