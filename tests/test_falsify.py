@@ -52,7 +52,8 @@ def resonance_problem() -> fz.Problem:
 
 @pytest.mark.slow
 def test_search_finds_a_narrow_worst_case_that_random_sampling_misses(tmp_path):
-    # 5 seeds of each method, 320 evaluations per search (20 generations of 16), on the stand-in engine (serial: no simulation).
+    # 5 seeds of each method, 320 evaluations per search (20 generations of 16), on the stand-in engine
+    # (serial: no simulation).
     # A random draw lands within 0.2 W of all three centres with probability (0.4 * 0.02)^3 = 5e-7, so random
     # sampling cannot be expected to find the peak in 320 draws; CMA-ES follows the peak's tails, which rank
     # every candidate, to it.
