@@ -17,12 +17,13 @@ from pathlib import Path
 import imageio.v2 as imageio
 import numpy as np
 import pytest
+from conftest import HANG_S
 
 from auvform_mj import cli
 from auvform_mj.config import scenario
 from auvform_mj.core.faults import FaultSchedule, fault_events
 from auvform_mj.outputs import render, runfolder, style
-from auvform_mj.outputs.render import overlay
+from auvform_mj.outputs.render import decorations, overlay
 from auvform_mj.sim import metrics
 from auvform_mj.sim import simulate as simulation
 
@@ -188,7 +189,7 @@ def test_no_gl_backend_is_one_clear_line_exit_2(run_dir, env):
         env=_no_gl_env(**env),
         capture_output=True,
         text=True,
-        timeout=120,
+        timeout=HANG_S,
     )
     assert proc.returncode == cli.EXIT_BAD_INPUT
     lines = proc.stderr.strip().splitlines()
@@ -201,17 +202,36 @@ def test_no_gl_backend_is_one_clear_line_exit_2(run_dir, env):
 def test_active_faults_follow_the_event_times():
     scn = scenario.load("paper_case1")
     h, vehicles = scn.scenario.timestep, scn.vehicles
-    assert render.active_faults(vehicles, h, 0.0) == ["bias 0.3/0.4/0.2"]
+    # Every line names its vehicles (all three share these faults) and the bias its units.
+    bias = ["auv1, auv2, auv3:", "  bias 0.3 N, 0.4 N, 0.2 N m"]
+    assert render.active_faults(vehicles, h, 0.0) == bias
     # "after t0" applies from the first step k with k h > t0 (docs/model.md §4): 20.001 s for 20 s.
-    assert render.active_faults(vehicles, h, 20.0) == ["bias 0.3/0.4/0.2"]
-    assert render.active_faults(vehicles, h, 20.0009) == ["bias 0.3/0.4/0.2"]
-    assert render.active_faults(vehicles, h, 20.001) == ["yaw e=0.9 (from 20.001 s)", "bias 0.3/0.4/0.2"]
+    assert render.active_faults(vehicles, h, 20.0) == bias
+    assert render.active_faults(vehicles, h, 20.0009) == bias
+    assert render.active_faults(vehicles, h, 20.001) == [bias[0], "  yaw x0.9 from 20.001 s", bias[1]]
     lines = render.active_faults(vehicles, h, 30.5)
     assert lines == [
-        "surge e=1.2 (from 30.001 s)",
-        "sway e=1.15 (from 28.001 s)",
-        "yaw e=0.9 (from 20.001 s)",
-        "bias 0.3/0.4/0.2",
+        bias[0],
+        "  surge x1.2 from 30.001 s",
+        "  sway x1.15 from 28.001 s",
+        "  yaw x0.9 from 20.001 s",
+        bias[1],
+    ]
+    terse = render.active_faults(vehicles, h, 30.5, terse=True)
+    assert terse == ["auv1,auv2,auv3: surge x1.2 sway x1.15 yaw x0.9 bias"]
+
+
+def test_fault_lines_group_vehicles_by_their_faults():
+    scn = scenario.load("paper_case1").replace(
+        "vehicles[0].faults.events", [{"after": 0.0, "channel": "sway", "effectiveness": 0.5}]
+    )
+    lines = render.active_faults(scn.vehicles, scn.scenario.timestep, 0.5)
+    assert lines == [
+        "auv1:",
+        "  sway x0.5 from 0.001 s",
+        "  bias 0.3 N, 0.4 N, 0.2 N m",
+        "auv2, auv3:",
+        "  bias 0.3 N, 0.4 N, 0.2 N m",
     ]
 
 
@@ -231,8 +251,8 @@ def test_overlay_faults_switch_at_the_loops_step():
     for e in events:
         for k in (e.step - 1, e.step, e.step + 1):
             assert ft.entry_at(k * h) == sched.index(k), (e, k)
-    assert "auv1: bias 0.3/5/0.2" not in ft.lines(ft.entry_at(0.3))  # step 300 still runs without it
-    assert "auv1: bias 0.3/5/0.2" in ft.lines(ft.entry_at(0.301))
+    assert "  bias 0.3 N, 5 N, 0.2 N m" not in ft.lines(ft.entry_at(0.3))  # step 300 still runs without it
+    assert "  bias 0.3 N, 5 N, 0.2 N m" in ft.lines(ft.entry_at(0.301))
 
 
 def test_frame_times_cover_the_range():
@@ -372,12 +392,51 @@ def test_scale_bar_matches_the_projection(run_dir):
         assert length * rp.px_per_m(pose) <= 0.18 * 320 and length in overlay.SCALE_LENGTHS
 
 
-def test_legend_names_the_follower_edge_in_its_drawn_colour(run_dir):
+def test_legend_names_the_edges_and_the_beacon_in_their_drawn_colours(run_dir):
     with render.Replay(run_dir, render.RenderOptions(width=640, height=480)) as rp:
-        _, edges = rp.legend_lines()
+        vehicles, edges = rp.legend_lines()
+        r_eq = rp.r_eq
     colours = dict(edges)
     assert colours["follower-follower edge"] == pytest.approx(style.FOLLOWER_EDGE[:3])
-    assert colours["edge at APF radius"] == pytest.approx(tuple(render.edge_rgba(4.0, 4.0)[:3]))
+    assert colours["edge: follower on its place"] == pytest.approx(tuple(render.edge_rgba(0.0, r_eq)[:3]))
+    assert colours["edge: 1 m off its place"] == pytest.approx(tuple(render.edge_rgba(0.25 * r_eq, r_eq)[:3]))
+    assert dict(vehicles)["gold beacon: the leader"] == pytest.approx(style.LEADER_BEACON[:3])
+
+
+def test_shape_error_is_the_distance_from_the_place_around_the_actual_leader():
+    # Leader at (1, 2), off its reference (0, 0); the follower's APF offset (-4, 3), 5 m: at the
+    # equilibrium radius 4 m its place is the leader's actual position plus (-3.2, 2.4).
+    eta = np.array([[1.0 - 4.0, 2.0 + 3.0, 0.3], [1.0, 2.0, 0.1]])
+    eta_d = np.array([[-4.0, 3.0, 0.0], [0.0, 0.0, 0.0]])
+    err = decorations.shape_errors(eta, eta_d, 1, [0], 4.0)
+    assert err == pytest.approx([1.0], abs=1e-12)  # 5 m out along the offset, 4 m wanted
+    assert decorations.shape_errors(eta, eta_d, 1, [0], None) == pytest.approx([0.0], abs=1e-12)  # on p_l + d
+    on_place = eta.copy()
+    on_place[0, :2] = [1.0 - 3.2, 2.0 + 2.4]
+    assert decorations.shape_errors(on_place, eta_d, 1, [0], 4.0) == pytest.approx([0.0], abs=1e-12)
+    # Green on the place, red from 25 % of the radius (1 m here) off it.
+    np.testing.assert_allclose(render.edge_rgba(0.0, 4.0), [0.2, 0.95, 0.3, 1.0], rtol=1e-6)
+    np.testing.assert_allclose(render.edge_rgba(1.0, 4.0), [1.0, 0.35, 0.3, 1.0], rtol=1e-6)
+
+
+def test_overlay_number_and_edge_colours_agree(run_dir):
+    """The overlay's formation shape error is the largest of the followers' shape errors, the very
+    numbers that colour their edges; the tracking error x1 is a row of its own, labelled so.
+    (Paper case 2 at 1 s: the followers' references are still far from the APF radius.)"""
+    drawn: list[np.ndarray] = []
+    with render.Replay(run_dir, render.RenderOptions(width=640, height=480)) as rp:
+        st = rp.state_at(1.0)
+        errs = decorations.shape_errors(st.eta, st.eta_d, rp.leader, rp.followers, rp.r_eq)
+        dec = rp.decorations
+        dec.line = lambda a, b, rgba, width: drawn.append(np.asarray(rgba))
+        dec.edges(st.eta, st.eta_d)
+        rows = dict(rp.overlay_rows(1.0, st))
+    assert st.shape_err == errs.max() and st.shape_err > 0.2  # 0.2 m: 20 % of the red mark
+    for e, rgba in zip(errs, drawn):  # the leader-follower edges come first
+        np.testing.assert_array_equal(rgba, render.edge_rgba(float(e), rp.r_eq))
+    assert rows["formation shape error"] == f"{st.shape_err:.3f} m"
+    assert rows["tracking error"].startswith(f"{st.err:.3f} m" if st.err >= 0.1 else f"{st.err * 1000:.1f} mm")
+    assert "max formation error" not in rows
 
 
 def test_sea_floor_is_one_depth_in_video_scene_and_rerun(run_dir):

@@ -17,14 +17,19 @@ model's physics is untouched):
 - each vehicle's desired pose ``eta_d`` as a translucent ghost hull, fading
   out as the vehicle reaches it;
 - trails (the last :attr:`RenderOptions.trail_s` seconds of the path);
-- formation edges, leader to follower coloured by how far the distance is
-  from the APF radius (green on it, red far off), follower to follower grey;
+- formation edges, leader to follower coloured by the follower's
+  formation-shape error (:func:`.decorations.shape_errors`: green on its
+  place around the leader's actual position, red far off), follower to
+  follower grey;
 - the sea floor (:func:`auvform_mj.outputs.style.seafloor_z`, 4 m below in
   ``models/scene.xml``) with a 1 m grid, water fog, and in oblique views a
   shadow and a plumb line under each hull as depth cues; in the top views a
   heading arrow ahead of each hull and a scale bar;
-- an overlay: scenario, time, maximum formation error, the active faults
-  (switching at the step the loop applies them) and a legend of colours.
+- an overlay: scenario, time, the formation-shape error (the number the
+  edges' colours show) and the tracking error against the moving reference,
+  hull clearance, the active faults by vehicle with units (switching at the
+  step the loop applies them) and a legend of colours, the leader's beacon
+  included.
 
 Cameras (:data:`CAMERAS`): ``top`` looks straight down (x to the right, y up,
 as in Fig. 2) and zooms to keep every vehicle and its ghost in frame, clear of

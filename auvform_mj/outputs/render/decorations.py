@@ -26,12 +26,43 @@ _EYE = np.eye(3).ravel()
 _ZERO = np.zeros(3)
 
 
-def edge_rgba(dist: float, r_eq: float | None) -> np.ndarray:
-    """Colour of a leader-follower edge of length ``dist``, m: green on the APF radius
-    ``r_eq``, red from 25 % off it (light grey without an equilibrium)."""
+def shape_errors(
+    eta: np.ndarray, eta_d: np.ndarray, leader: int, followers: Sequence[int], r_eq: float | None
+) -> np.ndarray:
+    """Formation-shape error of each follower, m, ``(len(followers),)``.
+
+    The planar distance of the follower from the place the formation's shape
+    gives it around the leader's *actual* position: ``p_l + r_eq d / |d|``, with
+    ``d = p_d,i - p_d,l`` the APF offset its reference carries (docs/model.md
+    §5; the offset's direction, at the equilibrium radius, where the APF
+    converges). Without an equilibrium (``r_eq`` ``None``) the shape is the
+    offset itself, ``p_l + d``. Unlike the tracking error ``x1`` (against the
+    moving reference), it is large while the APF is still drawing a follower in.
+
+    Args:
+        eta, eta_d: poses and desired poses ``(N, 3)``, earth frame, m m rad.
+        leader: the leader's row; followers: the followers' rows.
+        r_eq: the APF equilibrium radius, m, or ``None``.
+    """
+    f = list(followers)
+    d = eta_d[f, :2] - eta_d[[leader], :2]
+    if r_eq is not None:
+        n = np.linalg.norm(d, axis=1, keepdims=True)
+        d = np.where(n > 0, d * (r_eq / np.where(n > 0, n, 1.0)), d)
+    return np.linalg.norm(eta[f, :2] - eta[[leader], :2] - d, axis=1)
+
+
+#: A leader-follower edge is fully red at this shape error, as a share of the APF radius.
+EDGE_RED_SHARE = 0.25
+
+
+def edge_rgba(shape_error: float, r_eq: float | None) -> np.ndarray:
+    """Colour of a leader-follower edge whose follower has the formation-shape error
+    ``shape_error``, m (:func:`shape_errors`): green on its place, red from
+    :data:`EDGE_RED_SHARE` of the APF radius ``r_eq`` off it (light grey without an equilibrium)."""
     if r_eq is None:
         return np.array([0.9, 0.9, 0.9, 1.0], dtype=_f32)
-    x = min(abs(dist - r_eq) / (0.25 * r_eq), 1.0)
+    x = min(shape_error / (EDGE_RED_SHARE * r_eq), 1.0)
     return np.array([0.2 + 0.8 * x, 0.95 - 0.6 * x, 0.3, 1.0], dtype=_f32)
 
 
@@ -147,7 +178,7 @@ class Decorations:
         self.floor_grid(cam)
         self.ghosts(eta, eta_d)
         self.trails(t, eta)
-        self.edges(eta)
+        self.edges(eta, eta_d)
         if self.top:
             self.heading_arrows(eta)
         else:
@@ -196,13 +227,15 @@ class Decorations:
             for k in range(len(pts) - 1):
                 self.line(pts[k], pts[k + 1], rgba[k], 2.0)
 
-    def edges(self, eta: np.ndarray) -> None:
-        """Formation edges at hull height (hidden inside the hulls near their ends):
-        leader-follower by :func:`edge_rgba`, follower-follower in :data:`FOLLOWER_EDGE`."""
+    def edges(self, eta: np.ndarray, eta_d: np.ndarray) -> None:
+        """Formation edges at hull height (hidden inside the hulls near their ends): leader-follower
+        by :func:`edge_rgba` of the follower's :func:`shape_errors` (the number the overlay shows),
+        follower-follower in :data:`FOLLOWER_EDGE`."""
         n, L = len(eta), self.leader
         p3 = np.column_stack([eta[:, :2], np.zeros(n)])
-        for f in self.followers:
-            self.line(p3[L], p3[f], edge_rgba(float(np.linalg.norm(eta[f, :2] - eta[L, :2])), self.r_eq), 3.0)
+        errs = shape_errors(eta, eta_d, L, self.followers, self.r_eq)
+        for f, e in zip(self.followers, errs):
+            self.line(p3[L], p3[f], edge_rgba(float(e), self.r_eq), 3.0)
         for a, b in zip(self.followers[:-1], self.followers[1:]):
             self.line(p3[a], p3[b], FOLLOWER_EDGE, 2.0)
 

@@ -19,6 +19,9 @@ import numpy as np
 
 from auvform_mj.core.faults import CHANNELS, FaultSchedule, fault_events
 
+#: Units of a fault's bias on each channel of :data:`~auvform_mj.core.faults.CHANNELS`.
+BIAS_UNITS = ("N", "N", "N m")
+
 
 class Sprite(NamedTuple):
     """An overlay element: premultiplied colour ``(h, w, 3)`` in 0..255 and opacity
@@ -121,15 +124,18 @@ class FaultText:
         return self.schedule.index(step_of(t, self.h))
 
     def lines(self, entry: int, terse: bool = False) -> list[str]:
-        """Short descriptions of the faults of one stretch.
+        """Short descriptions of the faults of one stretch, naming the vehicles, with units.
 
-        A fault is an effectiveness other than 1 or a non-zero bias. Vehicles with
-        the same faults share one line; a line names them unless all share it.
+        A fault is an effectiveness other than 1 (a factor on the channel's
+        command, eq. 12's ``E``) or a non-zero bias (N, N, N m on surge, sway,
+        yaw). Vehicles with the same faults share a group: a line naming them
+        (``"auv1, auv2:"``; ``"all 5 vehicles:"`` past three), then their faults
+        indented, e.g. ``"  yaw x0.9 from 20.001 s"``, ``"  bias 0.3 N, 0.4 N, 0.2 N m"``.
 
         Args:
             entry: the stretch (see :meth:`entry_at`).
-            terse: one line per group of vehicles, e.g. ``"surge x1.2 yaw x0.9 bias"``
-                (for small frames); otherwise one line per channel, with its onset.
+            terse: one line per group, e.g. ``"auv1,auv2: surge x1.2 yaw x0.9 bias"``
+                (for small frames).
         """
         eff, bias = self.schedule.effectiveness[entry], self.schedule.bias[entry]
         step = self.schedule.steps[entry - 1] if entry > 0 else 0
@@ -146,9 +152,9 @@ class FaultText:
                 parts += ["bias"] if np.any(b_i != 0.0) else []
                 items = [" ".join(parts)] if parts else []
             else:
-                items = [f"{ch} e={e_i[c]:g} (from {since[c]:g} s)" for c, ch in enumerate(CHANNELS) if e_i[c] != 1.0]
+                items = [f"{ch} x{e_i[c]:g} from {since[c]:g} s" for c, ch in enumerate(CHANNELS) if e_i[c] != 1.0]
                 if np.any(b_i != 0.0):
-                    items.append("bias " + "/".join(f"{b:g}" for b in b_i))
+                    items.append("bias " + ", ".join(f"{b:g} {u}" for b, u in zip(b_i, BIAS_UNITS)))
             per_vehicle.append(tuple(items))
         groups: dict[tuple[str, ...], list[str]] = {}
         for name, lines in zip(self.names, per_vehicle):
@@ -156,8 +162,9 @@ class FaultText:
                 groups.setdefault(lines, []).append(name)
         out: list[str] = []
         for lines, names in groups.items():
-            who = "" if len(names) == len(self.names) else ",".join(names) + ": "
-            out.extend(who + it for it in lines)
+            many = len(names) > 3 and len(names) == len(self.names)
+            who = f"all {len(names)} vehicles" if many else ("," if terse else ", ").join(names)
+            out.extend([who + ": " + lines[0]] if terse else [who + ":", *("  " + it for it in lines)])
         return out
 
 

@@ -20,13 +20,19 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from auvform_mj.config import scenario as scenario_mod
 from auvform_mj.config.resources import load_vehicle_model, resolve_model_path
 from auvform_mj.core.reference import ApfParams
 from auvform_mj.outputs import runfolder, style
 from auvform_mj.outputs.render import encoder, gl
 from auvform_mj.outputs.render.camera import CameraPath, CameraPose, interp
-from auvform_mj.outputs.render.decorations import FOLLOWER_EDGE, Decorations, edge_rgba
+from auvform_mj.outputs.render.decorations import (
+    EDGE_RED_SHARE,
+    FOLLOWER_EDGE,
+    LEADER_BEACON,
+    Decorations,
+    edge_rgba,
+    shape_errors,
+)
 from auvform_mj.outputs.render.options import (
     CAMERAS,
     TOP_VIEWS,
@@ -56,19 +62,28 @@ from auvform_mj.procs import die_with_parent
 _CAMERA_NAMES = {"top": "top view", "top_fixed": "fixed top view", "chase": "chase view"}
 
 
+def _length(x: float) -> str:
+    """A distance for the overlay: mm below 0.1 m, else m."""
+    return f"{x * 1000:.1f} mm" if x < 0.1 else f"{x:.3f} m"
+
+
 class ReplayState(NamedTuple):
     """The recorded state at one time.
 
     Attributes:
         eta, eta_d: pose and desired pose ``(N, 3)``, earth frame, m m rad.
-        err: max over the vehicles of the planar position error ``|x1[:2]|``, m.
+        err: max over the vehicles of the planar tracking error ``|x1[:2]|`` (against the
+            moving reference), m.
         err_psi: max over the vehicles of the heading error ``|x1[2]|``, rad.
+        shape_err: max over the followers of the formation-shape error
+            (:func:`~.decorations.shape_errors`, what the edges' colours show), m; 0 without followers.
     """
 
     eta: np.ndarray
     eta_d: np.ndarray
     err: float
     err_psi: float
+    shape_err: float
 
 
 class Replay:
@@ -107,6 +122,7 @@ class Replay:
         self.names = [str(x) for x in arrays["names"]]
         self.roles = [str(x) for x in arrays["roles"]]
         self.leader = self.roles.index("leader")
+        self.followers = [i for i, r in enumerate(self.roles) if r == "follower" and i != self.leader]
         self.name = self.scn.name
         fr = self.scn.formation
         self.r_eq: float | None
@@ -297,7 +313,8 @@ class Replay:
         ``r_top`` of the frame), the camera label and legend the bottom corners.
         """
         n_faults = max(len(self.faults.lines(j)) for j in self.faults.entries)
-        lines = 4 if self.compact else max(3, 1 + max(n_faults, 1))
+        rows = len(self.overlay_rows(float(self.t[0]), self.state_at(float(self.t[0]))))
+        lines = 4 if self.compact else max(rows, 1 + max(n_faults, 1))
         r_top = (lines * self.font_px + 12) / self.options.height
         r_bot = 1.5 * self.font_px / self.options.height
         o = self.options
@@ -335,7 +352,14 @@ class Replay:
         eta = interp(self.t, self.eta, tq)[0]
         eta_d = interp(self.t, self.eta_d, tq)[0]
         x1 = interp(self.t, self.x1, tq)[0]
-        return ReplayState(eta, eta_d, float(np.max(np.hypot(x1[:, 0], x1[:, 1]))), float(np.max(np.abs(x1[:, 2]))))
+        shape = shape_errors(eta, eta_d, self.leader, self.followers, self.r_eq)
+        return ReplayState(
+            eta,
+            eta_d,
+            float(np.max(np.hypot(x1[:, 0], x1[:, 1]))),
+            float(np.max(np.abs(x1[:, 2]))),
+            float(shape.max()) if len(shape) else 0.0,
+        )
 
     def _prepare(self, t: float) -> tuple:
         """Build the scene of the frame at ``t``, s (no GL calls).
@@ -479,21 +503,37 @@ class Replay:
         return np.array([x0 - 2, y - 8 - h, x1 + 2, y + 3], dtype=float)
 
     # ------------------------------------------------------------ overlay text
-    def _overlay(self, t: float, st: ReplayState) -> None:
-        """The text that changes every frame, drawn by MuJoCo: scenario, time, formation error."""
-        mj = self.mj
-        err = st.err
-        err_txt = (f"{err * 1000:.1f} mm" if err < 0.1 else f"{err:.3f} m") + f", {math.degrees(st.err_psi):.1f} deg"
+    def overlay_rows(self, t: float, st: ReplayState) -> list[tuple[str, str]]:
+        """The per-frame text box's rows at ``t``, s, as ``(label, value)``.
+
+        The formation-shape error (what the edges' colours show: how far the
+        followers are from their places in the shape around the leader's actual
+        position) and the tracking error against the moving reference ``x1``
+        (max over the vehicles, leader included, and its heading part) are two
+        rows: the second is near zero while the APF is still drawing the
+        followers in, the first is not.
+        """
+        rows = [("scenario", self.name), ("time", f"{t:7.2f} s")]
+        if self.followers:
+            rows.append(("formation shape error", _length(st.shape_err)))
+        rows.append(("tracking error", f"{_length(st.err)}, {math.degrees(st.err_psi):.1f} deg"))
         hull = self.hulls.at(t)
-        if self.compact:
+        if hull is not None:
+            rows.append(("hull clearance", hull) if not hull.startswith("CONTACT") else ("hulls", hull))
+        return rows
+
+    def _overlay(self, t: float, st: ReplayState) -> None:
+        """The text that changes every frame, drawn by MuJoCo: :meth:`overlay_rows`."""
+        mj = self.mj
+        rows = self.overlay_rows(t, st)
+        if self.compact:  # one column; the formation's own error only (a small frame has no room for both)
             faults = self.faults.lines(self.faults.entry_at(t), terse=True) or ["none"]
-            rows = [self.name, f"t = {t:.2f} s", f"max error {err_txt}", "faults: " + "; ".join(faults)]
-            rows += [] if hull is None else [hull if hull.startswith("CONTACT") else f"hull clearance {hull}"]
-            text = "\n".join(rows)
+            short = {"time": "t =", "formation shape error": "shape error"}
+            lines = [rows[0][1]] + [f"{short.get(k, k)} {v.strip()}" for k, v in rows[1:] if k != "tracking error"]
+            text = "\n".join([*lines[:3], "faults: " + "; ".join(faults), *lines[3:]])
             mj.mjr_overlay(mj.mjtFont.mjFONT_NORMAL, mj.mjtGridPos.mjGRID_TOPLEFT, self.viewport, text, "", self.con)
             return
-        left = "\n".join(["scenario", "time", "max formation error"] + ([] if hull is None else ["hull clearance"]))
-        right = "\n".join([self.name, f"{t:7.2f} s", err_txt] + ([] if hull is None else [hull]))
+        left, right = ("\n".join(col) for col in zip(*rows))
         mj.mjr_overlay(mj.mjtFont.mjFONT_NORMAL, mj.mjtGridPos.mjGRID_TOPLEFT, self.viewport, left, right, self.con)
 
     def _draw_faults(self, faults) -> None:
@@ -504,12 +544,16 @@ class Replay:
     def legend_lines(self) -> tuple[list, list]:
         """The two legends, top to bottom, as ``(text, RGB)``: bottom left the vehicles and
         the ghost, bottom right the formation edges' colours."""
-        left = [(f"{self.names[i]}  {self.roles[i]}", self.colours[i]) for i in range(len(self.names))]
+        left: list[tuple[str, tuple[float, ...]]] = [
+            (f"{self.names[i]}  {self.roles[i]}", self.colours[i]) for i in range(len(self.names))
+        ]
+        left.append(("gold beacon: the leader", tuple(float(c) for c in LEADER_BEACON[:3])))
         left.append(("ghost: desired pose", (0.85, 0.85, 0.85)))
         right = []
         if self.r_eq is not None:
-            right.append(("edge at APF radius", tuple(float(c) for c in edge_rgba(self.r_eq, self.r_eq)[:3])))
-            right.append(("edge 25% off radius", tuple(float(c) for c in edge_rgba(1.25 * self.r_eq, self.r_eq)[:3])))
+            red = EDGE_RED_SHARE * self.r_eq
+            right.append(("edge: follower on its place", tuple(float(c) for c in edge_rgba(0.0, self.r_eq)[:3])))
+            right.append((f"edge: {red:.2g} m off its place", tuple(float(c) for c in edge_rgba(red, self.r_eq)[:3])))
         else:
             right.append(("leader-follower edge", tuple(float(c) for c in edge_rgba(0.0, None)[:3])))
         if len(self.decorations.followers) > 1:
