@@ -119,6 +119,7 @@ def test_resume_with_other_options_says_so(own_model, tmp_path):
             "controller.kind = 'pd' or 'smc'",
         ),
         (["--grid", "observer.gamma1=1,2", "--grid", "observer.kind=none"], "read only by observer.kind = 'paper'"),
+        (["--grid", "actuation.limit_scale=0.5,1"], "changes only thrusters and fins, and every sample flies"),
     ],
 )
 def test_a_key_no_sample_reads_is_refused_before_anything_runs(tmp_path, capsys, no_simulation, option, words):
@@ -137,6 +138,9 @@ def test_a_key_some_sample_reads_is_accepted(tmp_path):
     # A choice of the law reads its keys too, and keys that every law reads are never refused.
     vary = ["controller.pd.kp=uniform(10,20)", "controller.kind=choice(pd,smc)", "formation.b=uniform(2,3)"]
     assert len(sweep._prepare(base, vary, [], 3, 0, tmp_path, "e", sweep.MAX_SAMPLES, None).plan) == 3
+    # [actuation] is read once some sample flies a vehicle with thrusters.
+    grid = ["actuation.limit_scale=0.5,1", "vehicles[0].model=default_auv,default_auv_thrusters"]
+    assert len(sweep._prepare(base, [], grid, None, 0, tmp_path, "e", sweep.MAX_SAMPLES, None).plan) == 4
 
 
 # ------------------------------------------------------------------ study

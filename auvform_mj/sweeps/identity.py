@@ -19,7 +19,8 @@ from pathlib import Path
 from typing import Any
 
 from auvform_mj.config.resources import ModelError, load_vehicle_model, models_dir, resolve_model_path
-from auvform_mj.sweeps.options import Grid, Vary, linked
+from auvform_mj.sweeps.options import Grid, Vary
+from auvform_mj.sweeps.reads import models
 
 
 def _sha(data: bytes) -> str:
@@ -92,12 +93,7 @@ def parts(
     from auvform_mj import __version__
     from auvform_mj.sweeps.rows import SCHEMA_VERSION
 
-    models = [v["model"] for v in resolved["vehicles"]]
-    options: list[Grid | Vary] = [*grid, *vary]
-    for opt in options:  # a varied model brings its files too
-        if any(k.endswith(".model") for k in linked(opt.key)):
-            values = opt.values if isinstance(opt, Grid) else opt.dist.args
-            models += [v for v in values if isinstance(v, str)]
+    flown = models(resolved, [*grid, *vary])  # a varied model brings its files too
     chosen = {
         "grid": [[g.key, list(g.values)] for g in grid],
         "vary": [[v.key, v.dist.kind, list(v.dist.args)] for v in vary],
@@ -107,7 +103,7 @@ def parts(
     return {
         "version": f"{__version__} (rows v{SCHEMA_VERSION})",
         "scenario": _doc_sha({"raw": raw, "resolved": resolved}),
-        "models": {str(p): _file_sha(p) for p in model_files(models, base_dir)},
+        "models": {str(p): _file_sha(p) for p in model_files(flown, base_dir)},
         "options": _doc_sha(chosen),
         "engine": engine,
     }

@@ -514,7 +514,7 @@ def _prepare(
         raise SweepSpecError(f"--max-samples {max_samples}: must be a positive integer")
     vs = [parse_vary(t, base) for t in vary]
     gs = [parse_grid(t, base, max_samples) for t in grid]
-    check_read(base.resolved, vs, gs)
+    check_read(base.resolved, vs, gs, base.base_dir)
     plan = plan_samples(base, vs, gs, samples, seed, max_samples)
     plan.check(note=lambda line: print(line, file=sys.stderr), progress=check_progress(base.name))
     pieces = identity.parts(base.raw, base.resolved, base.base_dir, vs, gs, samples, seed, engine_id)
