@@ -240,3 +240,26 @@ def test_a_terminated_falsification_keeps_its_runs_and_resumes_to_the_same_rows(
         json.loads((out / "falsify.json").read_text())["verdict"]
         == json.loads((whole / "falsify.json").read_text())["verdict"]
     )
+
+
+def test_a_study_runs_its_falsifications_with_the_shared_bounds(tmp_path, capsys):
+    from auvform_mj.sweeps import study
+
+    spec = tmp_path / "audit.toml"
+    spec.write_text(
+        '[study]\nname = "audit"\n\n[bounds]\n'
+        '"vehicles[0].eta0[0]" = { range = [-9.0, -2.0], assumption = "initial conditions: any" }\n\n'
+        '[[falsify]]\nname = "ideal"\nscenario = "paper_case1"\nset = { "scenario.duration" = 2.0 }\n'
+        "budget = 4\nseeds = 1\npopsize = 4\n\n"
+        '[[falsify]]\nname = "bad"\nscenario = "paper_case1"\nbudget = 0\n'
+    )
+    with pytest.raises(fz.FalsifyError, match="--budget 0"):  # every entry is checked before anything runs
+        study.run(str(spec), tmp_path / "out", workers=1)
+    assert not (tmp_path / "out").exists()
+    spec.write_text(spec.read_text().replace("budget = 0", "budget = 4\nseeds = 1\npopsize = 4"))
+    out, status = study.run(str(spec), tmp_path / "out", workers=1, only=["ideal"])
+    assert status == 0
+    summary = json.loads((out / "ideal" / "falsify.json").read_text())
+    assert [b["key"] for b in summary["problem"]["bounds"]] == ["vehicles[0].eta0[0]"]
+    assert summary["evaluations"] == 8 and not (out / "bad").exists()
+    assert capsys.readouterr().out.startswith("ideal: worst settling")

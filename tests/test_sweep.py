@@ -447,10 +447,11 @@ report = {{ x = "init_error_planar_m", group = "controller.kind" }}
         study.load(str(bad))
     for shipped in study.shipped_studies().values():
         st, _ = study.load(str(shipped))
-        for sw in st["sweeps"]:
+        for sw in st.get("sweeps", []):
             base_ = study.base_scenario(sw, shipped.parent)
             for g in sw.get("grid", []):
                 sweep.parse_grid(g, base_)
+        study.falsifications(st, shipped)  # each [[falsify]] entry is a well-formed problem
 
 
 def _step_timer(task):

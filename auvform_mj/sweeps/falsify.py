@@ -629,10 +629,12 @@ def run_problem(
         fp = identity.fingerprint(pieces)
         journal_path = out / sweep_mod.JOURNAL
         header, done = Journal.read(journal_path)
-        if header is not None or (out / "falsify.json").exists():
+        if header is not None and not resume:
+            raise FalsifyError(f"--out {out}: holds an unfinished falsification; --resume goes on with it")
+        if header is None and not resume:
+            _clear(out)  # a finished falsification is replaced whole, as a finished sweep is
+        elif header is not None or (out / "falsify.json").exists():
             old = header.get("identity") if header else _old_identity(out)
-            if not resume:
-                raise FalsifyError(f"--out {out}: holds a falsification already; --resume goes on with it")
             if (header or {}).get("fingerprint", _old_fingerprint(out)) != fp:
                 why = identity.what_changed(old, pieces)
                 raise FalsifyError(f"--out {out}: --resume of a different falsification: {why}")
@@ -654,11 +656,21 @@ def run_problem(
             journal.close()
         wall = time.perf_counter() - t0
         write_parquet(out / "candidates.parquet", rows)
-        result = _finish(problem, out, rows, hist, plan, budget, wall, replay)
+        result = _finish(problem, out, rows, hist, plan, budget, wall, replay, {"fingerprint": fp, "identity": pieces})
         journal_path.unlink(missing_ok=True)
         return result
     finally:
         claim.release()
+
+
+def _clear(out: Path) -> None:
+    """Remove what an earlier falsification wrote into ``out`` (its own files only)."""
+    import shutil
+
+    for name in (*FOLDER_FILES, "figures/convergence.png", "figures/worst_case.png"):
+        (out / name).unlink(missing_ok=True)
+    if (out / "worst" / "scenario.toml").is_file():
+        shutil.rmtree(out / "worst")
 
 
 def _old_identity(out: Path) -> dict | None:
@@ -858,6 +870,7 @@ def _finish(
     budget: int,
     wall: float,
     do_replay: bool,
+    identity: dict,
 ) -> Result:
     from auvform_mj.outputs import runfolder
     from auvform_mj.sweeps.rows import write_text
@@ -899,6 +912,7 @@ def _finish(
         },
         "verdict": line,
         "history": hist,
+        **identity,
     }
     write_text(out / "falsify.json", json.dumps(summary, indent=1, default=str) + "\n")
     result = Result(out, rows, summary, {k: [list(best_so_far(v, problem.objective))] for k, v in hist.items()})

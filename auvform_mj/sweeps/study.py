@@ -21,6 +21,22 @@ writes its figures into ``<out>/<sweep name>/figures/``::
 ``report`` may also list ``y``, per-follower columns drawn against ``x``
 (``y = ["formation_error_rms_m"]``), and ``facet``, a column whose values
 get one panel each in those figures.
+
+A study may also (or instead) list falsifications, each exactly an ``auvform
+falsify`` (:mod:`~auvform_mj.sweeps.falsify`: its keys are the command's
+options, ``set`` as for sweeps), run into ``<out>/<name>/`` after the sweeps;
+a top-level ``[bounds]`` table is the admissible set of every entry that has
+none of its own::
+
+    [bounds]
+    "vehicles[0].eta0[0]" = { range = [-14.0, 6.0], assumption = "initial conditions: any" }
+
+    [[falsify]]
+    name = "paper_ideal"
+    scenario = "paper_case1"
+    set = { "scenario.duration" = 30.0 }
+    objective = "settling_time_s"
+    budget = 400
 """
 
 from __future__ import annotations
@@ -64,28 +80,42 @@ def load(spec: str) -> tuple[dict, Path]:
         raise StudyError(f"{path}: not UTF-8 text ({exc.reason} at byte {exc.start})") from None
     except OSError as exc:
         raise StudyError(f"{path}: {exc.strerror or exc}") from None
-    if set(data) - {"study", "sweeps"} or "study" not in data or not data.get("sweeps"):
-        raise StudyError(f"{path}: expected a [study] table and one or more [[sweeps]]")
+    if set(data) - {"study", "sweeps", "falsify", "bounds"} or "study" not in data or not _entries(data):
+        raise StudyError(f"{path}: expected a [study] table and one or more [[sweeps]] or [[falsify]]")
     if not isinstance(data["study"].get("name"), str):
         raise StudyError(f"{path}: study.name: missing or not a string")
+    from auvform_mj.sweeps.falsify import FALSIFY_KEYS
+
     names = set()
-    for i, sw in enumerate(data["sweeps"]):
-        unknown = set(sw) - _SWEEP_KEYS
+    for table, i, sw in _entries(data):
+        if not isinstance(sw, dict):
+            raise StudyError(f"{path}: {table}[{i}]: expected a table")
+        allowed = _SWEEP_KEYS if table == "sweeps" else FALSIFY_KEYS
+        unknown = set(sw) - allowed
         if unknown:
             raise StudyError(
-                f"{path}: sweeps[{i}].{sorted(unknown)[0]}: unknown key; expected one of {sorted(_SWEEP_KEYS)}"
+                f"{path}: {table}[{i}].{sorted(unknown)[0]}: unknown key; expected one of {sorted(allowed)}"
             )
         if not isinstance(sw.get("name"), str) or not isinstance(sw.get("scenario"), str):
-            raise StudyError(f"{path}: sweeps[{i}]: needs a name and a scenario")
+            raise StudyError(f"{path}: {table}[{i}]: needs a name and a scenario")
         if sw["name"] in names:
-            raise StudyError(f"{path}: sweeps[{i}].name = {sw['name']!r}: duplicate sweep name")
+            raise StudyError(f"{path}: {table}[{i}].name = {sw['name']!r}: duplicate sweep name")
         names.add(sw["name"])
     return data, path
 
 
+def _entries(data: dict) -> list[tuple[str, int, dict]]:
+    """``(table, position, entry)`` of every sweep and falsification of a study document."""
+    out = []
+    for table in ("sweeps", "falsify"):
+        entries = data.get(table, [])
+        out += [(table, i, e) for i, e in enumerate(entries if isinstance(entries, list) else [entries])]
+    return out
+
+
 def sweep_names(study: dict) -> list[str]:
-    """The names of a loaded study's sweeps, in file order."""
-    return [sw["name"] for sw in study["sweeps"]]
+    """The names of a loaded study's sweeps and falsifications, in file order."""
+    return [sw["name"] for _, _, sw in _entries(study)]
 
 
 def check_only(studies: list[tuple[dict, Path]], only: list[str] | None) -> None:
@@ -137,7 +167,8 @@ def run(
     name = study["study"]["name"]
     out = Path(out) if out else Path("renders") / "studies" / name
     status = sweep_mod.EXIT_OK
-    for sw in study["sweeps"]:
+    audits = [a for a in falsifications(study, path) if not only or a[0]["name"] in only]  # checked before any run
+    for sw in study.get("sweeps", []):
         if only and sw["name"] not in only:
             continue
         base = base_scenario(sw, path.parent)
@@ -162,7 +193,36 @@ def run(
             log(f"  figure: {p}")
         for note in notes:
             log(f"  note: {note}")
+    from auvform_mj.sweeps import falsify as falsify_mod
+
+    for entry, base, spec, where in audits:
+        folder = out / entry["name"]
+        problem, result = falsify_mod.run_entry(spec, base, folder, where, workers=workers, resume=resume)
+        log(f"{entry['name']}: {result.verdict}")
+        log(f"  {falsify_mod.comparison_line(result.summary, problem.objective)}")
+        log(f"  falsification folder: {folder}/")
     return out, status
+
+
+def falsifications(study: dict, path: Path) -> list[tuple[dict, sweep_mod.Base, dict, str]]:
+    """Each ``[[falsify]]`` entry checked as a problem (one line for a bad one): ``(entry, base, spec, where)``,
+    ``base`` with the entry's ``set`` applied (:func:`base_scenario`), ``spec`` the rest with the study's
+    ``[bounds]`` where the entry has none."""
+    from auvform_mj.sweeps import falsify as falsify_mod
+
+    out = []
+    for i, entry in enumerate(study.get("falsify", [])):
+        where = f"{path}: falsify[{i}]"
+        base = base_scenario(entry, path.parent)
+        spec = {k: v for k, v in entry.items() if k != "set"}
+        spec.setdefault("bounds", study.get("bounds", {}))
+        falsify_mod.problem_of({k: v for k, v in spec.items() if k not in falsify_mod.RUN_KEYS}, base, where)
+        falsify_mod.check_request(
+            spec.get("method", "cma"), spec.get("budget", falsify_mod.BUDGET), spec.get("seeds", falsify_mod.SEEDS),
+            sweep_mod.MAX_SAMPLES,
+        )  # fmt: skip
+        out.append((entry, base, spec, where))
+    return out
 
 
 def worst(a: int, b: int) -> int:
