@@ -67,6 +67,7 @@ def test_run_writes_the_contract(tmp_path):
         "spacing_settling_time_s",
         "final_distance_to_leader_m",
         "max_abs_x1_after_settling",
+        "max_abs_x1_late",
         "observer_rms",
         "peak_acceleration_m_s2",
         "peak_acceleration_t_s",
