@@ -187,9 +187,13 @@ def test_a_large_sweep_is_checked_without_resolving_every_sample(resolves):
     base = sweep.Base.load("paper_case1")
     n = 5000
     vary = [sweep.parse_vary(t, base) for t in ("controller.lambda4=uniform(1,3)", "formation.b=uniform(2,3)")]
-    sweep.plan_samples(base, vary, [], n, 0).check()
+    shown = []
+    sweep.plan_samples(base, vary, [], n, 0).check(progress=lambda *a: shown.append(a))
     # One sample per distinct choice/grid set (one here), each key's two extremes, and the spread ones.
     assert len(resolves) <= 1 + 2 * 2 + samples_mod.CHECK_SPREAD + 1
+    # Progress as it goes (a terminal shows it: sweep.check_progress), each phase to its end.
+    assert shown[-1] == ("resolve", len(resolves) - 1, len(resolves) - 1)
+    assert ("values", n, n) in shown and len(shown) > 2
     # A sweep of grid values alone resolves each distinct set once, however many draws repeat it.
     resolves.clear()
     grid = [sweep.parse_grid("controller.kind=nfftsm,pd", base)]
@@ -274,3 +278,20 @@ def test_report_lines_only_along_a_grid_colours_per_vehicle_tidy_ticks(tmp_path,
     assert "sensors.noise" in fig.get_supxlabel() and all(a.get_xlabel() == "" for a in fig.axes)
     thrust = figures["thrust_vs_init_error_planar_m"]
     assert thrust.get_supxlabel() and all(a.get_xlabel() == "" for a in thrust.axes)
+
+
+def test_the_check_shows_progress_on_a_terminal_only():
+    import io
+
+    class Terminal(io.StringIO):
+        def isatty(self):
+            return True
+
+    assert sweep.check_progress("s", io.StringIO()) is None
+    screen = Terminal()
+    show = sweep.check_progress("s", screen)
+    show("values", 5000, 100000)
+    show("resolve", 261, 261)
+    assert screen.getvalue() == (
+        "\rs: checking samples: drawing their values 5000/100000   \rs: checking samples: resolving 261/261   \n"
+    )

@@ -270,9 +270,9 @@ class SamplePlan(SequenceABC):
         ``progress(phase, done, total)`` is called as it goes (phase ``"values"`` or ``"resolve"``).
         """
         self.check_choices()
+        if note is not None and self.total >= 2000:
+            note(f"checking {self.total} samples before running any")
         picked = self._to_check(progress)
-        if note is not None and len(picked) >= 1000:
-            note(f"checking {len(picked)} of the {self.total} samples before running any")
         for n, j in enumerate(picked):
             self._check_sample(j)
             if progress is not None and (n % 200 == 0 or n == len(picked) - 1):
