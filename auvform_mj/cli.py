@@ -282,12 +282,13 @@ def _preflight(scn, args):
         raise UsageError(f"{args.scenario}: {exc}") from None
 
 
-def _claim(out: Path, need_bytes: int):
-    """Claim the run folder before simulating: not a file, writable, free, with room."""
+def _claim(out: Path, need_bytes: int, force: bool = False):
+    """Claim the run folder before simulating: not a file, writable, free, with room, nothing of the user's
+    in it (unless ``force``)."""
     from auvform_mj.outputs import runfolder
 
     try:
-        return runfolder.claim(out, need_bytes)
+        return runfolder.claim(out, need_bytes, force)
     except runfolder.RunFolderError as exc:
         raise UsageError(f"--out {exc}") from None
     except runfolder.WriteFailed as exc:
@@ -308,7 +309,7 @@ def cmd_run(args) -> int:
     scn = _load(args.scenario, args.overrides)
     budget = _preflight(scn, args)
     out = Path(args.out) if args.out else Path("renders") / scn.name
-    claim = _claim(out, budget.folder_bytes)
+    claim = _claim(out, budget.folder_bytes, getattr(args, "force", False))
     try:
         rr_out = _rerun_output(args, scn)
         bar = ProgressBar(scn.name)
@@ -323,9 +324,13 @@ def cmd_run(args) -> int:
         bar.close()
         arrays, met = run.arrays(), run.metrics
         try:
-            runfolder.write_run(out, scn, arrays, met)
+            runfolder.write_run(out, scn, arrays, met, force=getattr(args, "force", False))
         except runfolder.WriteFailed as exc:
             raise IOFailure(exc.strerror) from None
+        except runfolder.RunFolderError as exc:  # files of the user's came in while it ran
+            raise UsageError(f"--out {exc}") from None
+        if claim.removed_line():
+            print(f"run folder: {claim.removed_line()}")
         if run.diverged:
             print(f"auvform: {run.diverged['message']}; wrote what was recorded to {out}/", file=sys.stderr)
         else:  # the result first; video and figures take minutes
@@ -445,11 +450,19 @@ def _video_preflight(args) -> None:
 def _render(args, folder: Path, out: Path | None = None) -> None:
     """Render ``folder`` to ``out`` (default: its ``video.mp4``, what ``run --video`` writes)."""
     from auvform_mj.outputs.render import GLUnavailable, RenderError, render_video
+    from auvform_mj.outputs.runfolder import RunFolderError
 
     opts = _render_options(args)
     try:
         res = render_video(folder, opts, out=out, progress=ProgressBar("render"))
-    except (FileNotFoundError, RenderError, GLUnavailable, ModelError, scenario_mod.ScenarioError) as exc:
+    except (
+        FileNotFoundError,
+        RunFolderError,
+        RenderError,
+        GLUnavailable,
+        ModelError,
+        scenario_mod.ScenarioError,
+    ) as exc:
         raise UsageError(str(exc)) from None
     print(
         f"video: {res.path} ({res.frames} frames, {opts.width}x{opts.height}, "
@@ -472,11 +485,19 @@ def _plot(folders: Sequence[Path], cases_out: Optional[Path]) -> None:
 
 
 def _video_and_figures(args, out: Path) -> None:
-    """``run --video`` and ``run --plots``, on the run folder just written."""
-    if getattr(args, "video", False):
-        _render(args, out)
-    if getattr(args, "plots", False):
-        _run_figures(out)
+    """``run --video`` and ``run --plots``, on the run folder just written; an interrupt says what was not made."""
+    todo = [what for what, option in (("video", "video"), ("figures", "plots")) if getattr(args, option, False)]
+    try:
+        if "video" in todo:
+            _render(args, out)
+            todo.remove("video")
+        if "figures" in todo:
+            _run_figures(out)
+    except KeyboardInterrupt:  # Ctrl-C or SIGTERM: main() then says "interrupted" or "terminated"
+        ProgressBar.close_all()
+        verb = "was" if todo == ["video"] else "were"
+        print(f"auvform: the run folder {out}/ was written; the {' and the '.join(todo)} {verb} not", file=sys.stderr)
+        raise
 
 
 def _run_figures(out: Path) -> None:
@@ -497,11 +518,12 @@ def cmd_render(args) -> int:
     """``auvform render RUN``: a new file named after camera, size and range (or ``--out``),
     never over an existing video without ``--force``."""
     from auvform_mj.outputs.render import RenderError, default_video_path
+    from auvform_mj.outputs.runfolder import RunFolderError
 
     folder = Path(args.run)
     try:
         out = Path(args.out) if args.out else default_video_path(folder, _render_options(args))
-    except (FileNotFoundError, RenderError) as exc:
+    except (FileNotFoundError, RunFolderError, RenderError) as exc:
         raise UsageError(str(exc)) from None
     if out.exists() and not args.force:
         raise UsageError(f"{out} exists; --force replaces it, --out FILE writes elsewhere")
@@ -748,6 +770,11 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("scenario", help="scenario file, or the name of a shipped scenario")
     r.add_argument(
         "--out", type=_path_arg, help="run folder (default: renders/<scenario name>/); a new run replaces it whole"
+    )
+    r.add_argument(
+        "--force",
+        action="store_true",
+        help="run into --out even if it holds files that no run wrote (they are deleted with the previous run)",
     )
     _add_set_option(r)
     r.add_argument("--video", action="store_true", help="then render the run to video.mp4 in the run folder")

@@ -449,3 +449,153 @@ def test_write_run_replaces_a_run_folder_whole(tmp_path):
     os.rename(folder, folder.parent / ".run.old-123")
     runfolder.claim(folder).release()
     assert which_set(folder) == pytest.approx(0.1) and leftovers(folder) == []
+
+
+# ------------------------------------------------- what a run owns in its folder
+def test_a_rerun_never_deletes_the_users_files_unless_forced(old_run, tmp_path, capsys):
+    folder, new_scn = old_run
+    mine = {"analysis_notes.txt": b"keep me", "figures/my_sketch.pdf": b"mine too"}
+    theirs = {"video.mp4": b"the previous run's video", "run.rrd": b"rrd", "figures/fig02_trajectories.png": b"png"}
+    for name, data in {**mine, **theirs}.items():
+        (folder / name).parent.mkdir(exist_ok=True)
+        (folder / name).write_bytes(data)
+    capsys.readouterr()
+    # Refused before simulating, naming them, and nothing is touched.
+    assert cli.main(["run", str(new_scn), "--out", str(folder)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and "holds analysis_notes.txt, figures/my_sketch.pdf, which no run wrote" in err, err
+    assert "--force" in err and runfolder.read_metrics(folder)["duration_s"] == OLD_S
+    assert all((folder / n).read_bytes() == d for n, d in {**mine, **theirs}.items())
+    # Without them, the previous run's video, figures and recording go with it, named in one line.
+    (folder / "analysis_notes.txt").unlink()
+    (folder / "figures/my_sketch.pdf").unlink()
+    assert cli.main(["run", str(new_scn), "--out", str(folder)]) == 0
+    out = capsys.readouterr().out.splitlines()
+    said = [line for line in out if line.startswith("run folder: ")]
+    assert said == [
+        "run folder: removed the previous run's figures/, run.rrd, video.mp4 (made from the run this one replaces)"
+    ]
+    assert which_set(folder) == NEW_S
+    # --force deletes the user's files with the previous run, and says so.
+    (folder / "analysis_notes.txt").write_bytes(b"again")
+    assert cli.main(["run", str(new_scn), "--out", str(folder), "--force"]) == 0
+    assert "run folder: deleted analysis_notes.txt (--force)" in capsys.readouterr().out
+    assert which_set(folder) == NEW_S
+
+
+def test_files_that_come_in_while_it_runs_are_kept_too(old_run, monkeypatch, capsys):
+    folder, new_scn = old_run
+
+    def add_notes(name):  # the user saves notes into the folder while the new set is being written
+        if name == runfolder.METRICS:
+            (folder / "late_notes.txt").write_text("written during the run")
+
+    monkeypatch.setattr(runfolder, "_after_file", add_notes)
+    assert cli.main(["run", str(new_scn), "--out", str(folder)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and "holds late_notes.txt, which no run wrote" in err, err
+    assert (folder / "late_notes.txt").read_text() == "written during the run"
+    assert runfolder.read_metrics(folder)["duration_s"] == OLD_S and leftovers(folder) == []
+
+
+def test_the_owned_names_are_the_writers_names():
+    from auvform_mj.outputs import plots
+    from auvform_mj.outputs.render import VIDEO, video_name
+    from auvform_mj.outputs.render.options import RenderOptions
+    from auvform_mj.outputs.rerun import RRD
+
+    for name in (VIDEO, video_name(RenderOptions(camera="chase"), 10.0), RRD):
+        (kind,) = {k for n, k in _ownership_of({name: b"", runfolder.SCENARIO: b""}) if n == name}
+        assert kind == "derived", name
+    assert runfolder.DERIVED_FOLDERS == {plots.FIGURES: "*.png"}
+
+
+def _ownership_of(files: dict) -> list:
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as d:
+        for name, data in files.items():
+            (Path(d) / name).write_bytes(data)
+        return runfolder.ownership(Path(d))
+
+
+# ------------------------------------------------------------ stale lock files
+KILLED = """
+import os, signal, sys
+from auvform_mj.outputs import runfolder
+folder = sys.argv[1]
+runfolder.claim(folder)
+os.mkdir(os.path.join(os.path.dirname(folder), f".{os.path.basename(folder)}.new-{os.getpid()}"))
+os.kill(os.getpid(), signal.SIGKILL)
+"""
+
+
+def test_a_killed_writers_lock_is_swept_by_the_next_claim_beside_it(tmp_path):
+    killed = tmp_path / "killed"
+    proc = subprocess.Popen([sys.executable, "-c", KILLED, str(killed)])
+    assert proc.wait(timeout=120) == -signal.SIGKILL
+    assert leftovers(killed) == [".killed.lock", f".killed.new-{proc.pid}"]
+    other = tmp_path / ".other.lock"  # another program's lock file: not auvform's to remove
+    other.write_text("locked by someone else")
+    with runfolder.claim(tmp_path / "held"):  # a live holder's lock stays
+        runfolder.claim(tmp_path / "next").release()
+        assert leftovers(killed) == [] and leftovers(tmp_path / "held") == [".held.lock"]
+    assert leftovers(tmp_path / "held") == [] and leftovers(tmp_path / "next") == [] and other.exists()
+
+
+CLAIMER = """
+import json, os, sys
+from auvform_mj.outputs import runfolder
+parent, me, rounds = sys.argv[1], int(sys.argv[2]), int(sys.argv[3])
+won = 0
+for k in range(rounds):
+    name = f"f{k % 2}"
+    # a stale lock of a killed writer for the others to sweep meanwhile
+    with open(os.path.join(parent, f".stale{me}_{k}.lock"), "w") as f:
+        json.dump({"pid": 1, "host": "x", "started": "then"}, f)
+    try:
+        c = runfolder.claim(os.path.join(parent, name))
+    except runfolder.FolderBusy:
+        continue
+    try:  # inside: nobody else may be
+        fd = os.open(os.path.join(parent, name + ".inside"), os.O_CREAT | os.O_EXCL | os.O_WRONLY)
+        os.close(fd)
+        os.unlink(os.path.join(parent, name + ".inside"))
+        won += 1
+    finally:
+        c.release()
+print(won)
+"""
+
+
+def test_sweeping_stale_locks_never_lets_two_writers_in(tmp_path):
+    procs = [
+        subprocess.Popen(
+            [sys.executable, "-c", CLAIMER, str(tmp_path), str(i), "150"], stdout=subprocess.PIPE, text=True
+        )
+        for i in range(4)
+    ]
+    results = [(p.wait(timeout=300), p.communicate()[0]) for p in procs]
+    assert all(rc == 0 for rc, _ in results), results  # a FileExistsError of .inside would be a second writer
+    assert sum(int(out) for _, out in results) > 0
+    runfolder.claim(tmp_path / "last").release()  # sweeps what the last rounds left
+    assert sorted(p.name for p in tmp_path.iterdir()) == []
+
+
+# ----------------------------------------------------------- interrupts after the write
+@pytest.mark.parametrize(
+    "during, said", [("_render", "the video and the figures were not"), ("_run_figures", "the figures were not")]
+)
+def test_an_interrupt_after_the_write_says_what_was_not_made(tmp_path, monkeypatch, capsys, during, said):
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(cli, "_video_preflight", lambda args: None)
+    monkeypatch.setattr(cli, "_render", lambda *args, **kwargs: None)
+    monkeypatch.setattr(cli, "_run_figures", lambda *args, **kwargs: None)
+    monkeypatch.setattr(cli, during, interrupted)
+    out = tmp_path / "out"
+    assert cli.main(["run", str(write_short(tmp_path, duration=NEW_S)), "--out", str(out), "--video", "--plots"]) == 130
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert lines[-2:] == [f"auvform: the run folder {out}/ was written; {said}", "auvform: interrupted"]
+    assert which_set(out) == NEW_S

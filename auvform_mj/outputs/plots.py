@@ -143,24 +143,16 @@ class Run:
 
 
 def load_run(folder: Path) -> Run:
-    """Read a run folder's scenario and time series."""
-    folder = Path(folder)
-    for f in (runfolder.SCENARIO, runfolder.TIMESERIES):
-        if not (folder / f).is_file():
-            raise FileNotFoundError(f"{folder}: not a run folder (no {f})")
-    scn = scenario_mod.load(folder / runfolder.SCENARIO)
-    arrays = runfolder.read_timeseries(folder)
-    if len(arrays["t"]) < 2:
-        raise ValueError(f"{folder}: the run recorded fewer than two samples")
-    series = {k: v for k, v in arrays.items() if k not in ("t", "names", "roles")}
+    """Read a run folder's scenario and time series (checked: :func:`~auvform_mj.outputs.runfolder.read_run`)."""
+    c = runfolder.read_run(Path(folder), min_samples=2, need="a figure")
     return Run(
-        folder=folder,
-        name=scn.name,
-        scenario=scn,
-        t=arrays["t"],
-        series=series,
-        names=[str(x) for x in arrays["names"]],
-        roles=[str(x) for x in arrays["roles"]],
+        folder=c.folder,
+        name=c.scenario.name,
+        scenario=c.scenario,
+        t=c.t,
+        series=c.series,
+        names=c.names,
+        roles=c.roles,
     )
 
 

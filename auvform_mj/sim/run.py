@@ -52,30 +52,38 @@ class Run:
         out.update(self.series)
         return out
 
-    def save(self, folder: str | Path) -> Path:
-        """Write the run folder (``scenario.toml``, ``timeseries.npz``, ``metrics.json``); returns it."""
+    def save(self, folder: str | Path, force: bool = False) -> Path:
+        """Write the run folder (``scenario.toml``, ``timeseries.npz``, ``metrics.json``); returns it.
+
+        An existing run folder is replaced whole, with the outputs made from it
+        (video, figures, ``run.rrd``); a folder holding anything else is refused
+        (:class:`~auvform_mj.outputs.runfolder.RunFolderError`) unless ``force``.
+        """
         from auvform_mj.outputs.runfolder import write_run
 
-        return write_run(Path(folder), self.scenario, self.arrays(), self.metrics)
+        return write_run(Path(folder), self.scenario, self.arrays(), self.metrics, force=force)
 
     @classmethod
     def load(cls, folder: str | Path) -> Run:
-        """A saved run folder back as a :class:`Run` (nothing is simulated)."""
-        from auvform_mj.config.scenario import load
-        from auvform_mj.outputs.runfolder import SCENARIO, read_metrics, read_timeseries
+        """A saved run folder back as a :class:`Run` (nothing is simulated).
 
-        folder = Path(folder)
-        arrays = read_timeseries(folder)
-        met = read_metrics(folder)
-        series = {k: v for k, v in arrays.items() if k not in ("t", "names", "roles")}
+        Raises:
+            FileNotFoundError: not a run folder.
+            RunFolderError: the folder breaks its contract
+                (:func:`auvform_mj.outputs.runfolder.read_run`); one line.
+        """
+        from auvform_mj.outputs.runfolder import read_run
+
+        c = read_run(Path(folder))
+        met = c.metrics
         return cls(
-            load(folder / SCENARIO),
-            arrays["t"],
-            tuple(str(x) for x in arrays["names"]),
-            tuple(str(x) for x in arrays["roles"]),
-            series,
+            c.scenario,
+            c.t,
+            tuple(c.names),
+            tuple(c.roles),
+            c.series,
             met,
-            dict(met["bounds_s"]),
+            dict(met.get("bounds_s") or {}),
             met.get("diverged"),
         )
 

@@ -108,14 +108,13 @@ def default_video_path(folder: Path, options: RenderOptions) -> Path:
 
     Raises:
         FileNotFoundError: not a run folder.
+        RunFolderError: the folder breaks its contract, or recorded too little for a video
+            (:func:`~auvform_mj.outputs.runfolder.read_run`).
     """
     from auvform_mj.outputs import runfolder
 
     folder = Path(folder)
     if options.end is not None:
         return folder / video_name(options, options.end)
-    if not (folder / runfolder.TIMESERIES).is_file():
-        raise FileNotFoundError(f"{folder}: not a run folder (no {runfolder.TIMESERIES})")
-    with np.load(folder / runfolder.TIMESERIES, allow_pickle=False) as z:  # only "t", not every series
-        t_end = float(z["t"][-1])
+    t_end = float(runfolder.read_run(folder, min_samples=2, need="a video").t[-1])
     return folder / video_name(options, t_end)

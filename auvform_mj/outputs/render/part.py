@@ -24,6 +24,7 @@ def main(argv: list[str]) -> int:
     from auvform_mj.outputs.render import encoder, gl
     from auvform_mj.outputs.render.options import RenderError, RenderOptions, frame_times
     from auvform_mj.outputs.render.replay import Replay, _render_frames
+    from auvform_mj.outputs.runfolder import RunFolderError
 
     folder, options_json, first, count, out = argv
     options = RenderOptions(**json.loads(options_json))
@@ -37,7 +38,7 @@ def main(argv: list[str]) -> int:
             if len(times) != int(count):  # the parent's list, recomputed: the same function of the same run
                 raise RenderError(f"the render has {len(times)} frames here, {count} in the parent")
             _render_frames(rp, options, times[int(first) :], out, said)
-    except (RenderError, encoder.EncoderError, gl.GLUnavailable, FileNotFoundError) as exc:
+    except (RenderError, RunFolderError, encoder.EncoderError, gl.GLUnavailable, FileNotFoundError) as exc:
         print(f"{type(exc).__name__}: {exc}", file=sys.stderr)
         return USER_ERROR
     return 0

@@ -96,6 +96,8 @@ class Replay:
 
     Raises:
         FileNotFoundError: not a run folder.
+        RunFolderError: the folder breaks its contract, or recorded fewer than two
+            samples (:func:`~auvform_mj.outputs.runfolder.read_run`), before GL is opened.
         RenderError: bad options.
         GLUnavailable: no OpenGL backend.
     """
@@ -103,24 +105,18 @@ class Replay:
     def __init__(self, folder: Path, options: RenderOptions | None = None):
         self.folder = Path(folder)
         options = options or RenderOptions()
-        for f in (runfolder.SCENARIO, runfolder.TIMESERIES):
-            if not (self.folder / f).is_file():
-                raise FileNotFoundError(f"{self.folder}: not a run folder (no {f})")
         self.options = options
         w, h = options.width, options.height
         check_size(w, h)
+        run = runfolder.read_run(self.folder, min_samples=2, need="a video")
         self.backend = gl.open_gl(w, h)
         mj = self.mj = gl.mujoco()
         from auvform_mj.sim import plant  # after open_gl: plant imports mujoco at module level
 
-        self.scn = scenario_mod.load(self.folder / runfolder.SCENARIO)
-        arrays = runfolder.read_timeseries(self.folder)
+        self.scn, arrays = run.scenario, run.arrays
         self.t = arrays["t"]
-        if len(self.t) < 2:
-            raise RenderError(f"{self.folder}: the run recorded fewer than two samples")
         self.eta, self.eta_d, self.x1 = arrays["eta"], arrays["eta_d"], arrays["x1"]
-        self.names = [str(x) for x in arrays["names"]]
-        self.roles = [str(x) for x in arrays["roles"]]
+        self.names, self.roles = run.names, run.roles
         self.leader = self.roles.index("leader")
         self.followers = [i for i, r in enumerate(self.roles) if r == "follower" and i != self.leader]
         self.name = self.scn.name
@@ -750,15 +746,14 @@ def render_video(
     return RenderResult(out, len(times), time.perf_counter() - wall0, loop_s, backend)
 
 
-def _frame_count(folder: Path, options: RenderOptions) -> int | None:
-    """The render's number of frames from the run's time axis alone (``t`` of ``timeseries.npz``);
-    ``None`` where it cannot be read: :class:`Replay` then says what is wrong."""
-    try:
-        with np.load(folder / runfolder.TIMESERIES, allow_pickle=False) as z:
-            t = z["t"]
-        return len(frame_times(options, float(t[-1]))) if len(t) >= 2 else None
-    except Exception:  # any unreadable folder: the one-process path reports it
-        return None
+def _frame_count(folder: Path, options: RenderOptions) -> int:
+    """The render's number of frames from the run's time axis (the folder checked as :class:`Replay` checks it).
+
+    Raises:
+        FileNotFoundError, RunFolderError: as :class:`Replay`, before any process or GL context starts.
+    """
+    t = runfolder.read_run(folder, min_samples=2, need="a video").t
+    return len(frame_times(options, float(t[-1])))
 
 
 def _render_frames(rp: Replay, options: RenderOptions, times: list[float], path: str | Path, progress=None) -> None:
