@@ -18,8 +18,9 @@ table (defaults in :data:`auvform_mj.config.schema.WARNING_FIELDS`):
     this share of the samples, where the run does not limit that channel to it
     (``thrust_limit = "none"`` or above the model's): ideal actuation then delivers
     what the vehicle could not. One warning per vehicle; ``t`` is the first such
-    sample; the message gives each channel's share and peak against the limit. Vehicles with thrusters or fins, whose
-    actuators bound what is delivered, are ``actuator_saturated``'s.
+    sample; the message gives each channel's share and peak against the limit.
+    Vehicles with thrusters or fins, whose actuators bound what is delivered,
+    are ``actuator_saturated``'s.
 ``hull_contact``
     Two hulls touched (one warning per contact event, ``metrics.json``
     ``contacts``); ``t`` is its start.
