@@ -310,6 +310,7 @@ def cmd_run(args) -> int:
     budget = _preflight(scn, args)
     out = Path(args.out) if args.out else Path("renders") / scn.name
     claim = _claim(out, budget.folder_bytes, getattr(args, "force", False))
+    rr_out = None
     try:
         rr_out = _rerun_output(args, scn)
         bar = ProgressBar(scn.name)
@@ -346,6 +347,8 @@ def cmd_run(args) -> int:
         _video_and_figures(args, out)
     finally:
         claim.release()
+        if rr_out is not None:  # an interrupt or an error before finish: let go of a live stream
+            rr_out.abort()
     if run.diverged:
         return EXIT_DIVERGED
     return EXIT_WARNINGS if getattr(args, "strict", False) and met["warnings"] else EXIT_OK

@@ -11,9 +11,14 @@ float32 resolution.
 
 from __future__ import annotations
 
+import contextlib
+import os
+import signal
+import socket
 import subprocess
 import sys
 import textwrap
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -294,6 +299,10 @@ def test_cli_bad_input_exits_2(short_run, tmp_path, capsys):
             ["run", str(spec), "--rerun", "connect", "--rerun-url", "http://127.0.0.1:9876"],
             "expected a URL starting with",
         ),
+        (
+            ["run", str(spec), "--rerun-url", "rerun+http://127.0.0.1:99999/proxy"],
+            "the port is not a number from 1 to 65535",
+        ),
         (["view", str(tmp_path / "nothing")], "not a run folder"),
         (["view", str(tmp_path)], "no timeseries.npz"),
     ):
@@ -476,3 +485,182 @@ def test_viewers_started_here_listen_on_localhost_only():
 
     cmd = live.viewer_command("--port", "1")
     assert cmd[cmd.index("--bind") + 1] == "127.0.0.1"
+
+
+# ------------------------------------------------------------ live streams: nothing waits for ever
+#: ``auvform ARGS`` in a fresh interpreter: ``python -c CHILD CONNECT_S STOP_PGID ARGS...``. CONNECT_S
+#: replaces ``live.CONNECT_TIMEOUT_S`` ("-": kept), so that a signal test cannot lose a race against
+#: that timeout; STOP_PGID ("-": none) is a viewer's process group, stopped (SIGSTOP) once the
+#: stream is open, so that the run streams to a viewer that accepts and then never reads.
+CHILD = textwrap.dedent(
+    """
+    import os, signal, sys
+    from auvform_mj import cli
+    from auvform_mj.outputs.rerun import live
+    connect_s, stop, argv = sys.argv[1], sys.argv[2], sys.argv[3:]
+    if connect_s != "-":
+        live.CONNECT_TIMEOUT_S = float(connect_s)
+    if stop != "-":
+        opened = live.Output.__init__
+        def open_then_stop_the_viewer(self, *args, **kwargs):
+            opened(self, *args, **kwargs)
+            os.killpg(int(stop), signal.SIGSTOP)
+        live.Output.__init__ = open_then_stop_the_viewer
+    sys.exit(cli.main(argv))
+    """
+)
+#: A hang is bounded by this, generously (a loaded 2-core CI machine); never a speed.
+HANG_S = 120
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def url(port: int) -> str:
+    return f"rerun+http://127.0.0.1:{port}/proxy"
+
+
+class Child:
+    """``auvform run short.toml --rerun-url URL`` in a fresh interpreter, its output read as it comes."""
+
+    def __init__(self, tmp_path: Path, viewer_url: str, connect_s: str = "-", stop: str = "-"):
+        spec = tmp_path / "short.toml"
+        spec.write_text(scenario.dumps(short_scenario()))
+        self.out = tmp_path / "run"
+        argv = ["run", str(spec), "--out", str(self.out), "--rerun-url", viewer_url]
+        self.proc = subprocess.Popen(
+            [sys.executable, "-c", CHILD, connect_s, stop, *argv],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        self.lines: list[str] = []
+        self.simulated = threading.Event()  # the run is over: the CLI is in Output.finish
+        threading.Thread(target=self._read, daemon=True).start()
+
+    def _read(self) -> None:
+        for line in self.proc.stdout:
+            self.lines.append(line)
+            if line.startswith("simulated "):
+                self.simulated.set()
+
+    def result(self) -> tuple[int, str]:
+        """``(exit status, stderr)``; fails if it does not exit within :data:`HANG_S`."""
+        try:
+            _, err = self.proc.communicate(timeout=HANG_S)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.communicate()
+            raise AssertionError(f"auvform still running after {HANG_S} s") from None
+        assert not runfolder.lock_path(self.out).exists(), "the run's lock file was left behind"
+        return self.proc.returncode, err
+
+    def kill(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.kill()
+            self.proc.communicate()
+
+
+@pytest.fixture
+def silent_listener():
+    """A TCP server on 127.0.0.1 that accepts and reads but never answers: ``(port, spoken)``,
+    ``spoken`` set once a client sent HTTP/2's preface (Rerun's gRPC client is connecting)."""
+    server = socket.create_server(("127.0.0.1", 0))
+    spoken, conns = threading.Event(), []
+
+    def read(c: socket.socket) -> None:
+        with contextlib.suppress(OSError):
+            while data := c.recv(65536):
+                if b"PRI * HTTP/2.0" in data:
+                    spoken.set()
+
+    def accept() -> None:
+        with contextlib.suppress(OSError):
+            while True:
+                c, _ = server.accept()
+                conns.append(c)
+                threading.Thread(target=read, args=(c,), daemon=True).start()
+
+    threading.Thread(target=accept, daemon=True).start()
+    yield server.getsockname()[1], spoken
+    server.close()
+    for c in conns:
+        c.close()
+
+
+@pytest.fixture(scope="module")
+def grpc_viewer():
+    """Rerun's own gRPC server (``rerun --serve-grpc``, no window) on 127.0.0.1: ``(port, process group)``."""
+    from auvform_mj.outputs.rerun import live
+
+    port = free_port()
+    proc = subprocess.Popen(
+        live.viewer_command("--serve-grpc", "--port", str(port)),
+        start_new_session=True,
+        stdin=subprocess.DEVNULL,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    try:
+        assert live.wait_listening(proc, port, timeout=HANG_S), "rerun --serve-grpc did not listen"
+        yield port, proc.pid
+    finally:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(proc.pid, signal.SIGCONT)
+            os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()
+
+
+@pytest.mark.slow  # a fresh interpreter: about 3 s
+def test_connect_without_a_viewer_is_one_line_exit_2(tmp_path):
+    """Nothing listens: the one line, exit 2, no lock file (8f3ef94 waited in connect_grpc for ever)."""
+    port = free_port()
+    child = Child(tmp_path, url(port))
+    rc, err = child.result()
+    assert (rc, err) == (2, f"auvform: error: no Rerun viewer at {url(port)} (start one with 'rerun')\n")
+    assert not child.lines, "nothing is simulated"
+
+
+@pytest.mark.slow  # a fresh interpreter each: about 3 s
+@pytest.mark.parametrize("sig, said", [(signal.SIGINT, "interrupted"), (signal.SIGTERM, "terminated")])
+def test_signal_while_connecting_exits_130(tmp_path, silent_listener, sig, said):
+    """A listener that never answers, and a connect timeout far beyond the test's bound: the signal
+    alone must end the wait. 8f3ef94 sat in native code, where Python's handlers never run."""
+    port, spoken = silent_listener
+    child = Child(tmp_path, url(port), connect_s="1000")
+    try:
+        assert spoken.wait(HANG_S), "auvform never tried to connect"
+        child.proc.send_signal(sig)
+        rc, err = child.result()
+    finally:
+        child.kill()
+    assert rc == 130 and err.splitlines()[-1] == f"auvform: {said}", err
+    assert not child.lines, "the run did not start"
+
+
+@pytest.mark.slow  # a fresh interpreter each: about 3 s (the no-signal case 5 s longer)
+@pytest.mark.parametrize("sig", [signal.SIGINT, None])  # SIGTERM: the same wait (and tested above)
+def test_viewer_that_stops_reading(tmp_path, grpc_viewer, sig):
+    """The viewer is stopped once the stream is open; the run goes on and ends in the final flush.
+    A signal there (a connect timeout far beyond the test's bound) exits 130; without one the run
+    ends after the default timeout with one warning and exit 0. 8f3ef94 waited in disconnect for ever."""
+    port, group = grpc_viewer
+    child = Child(tmp_path, url(port), connect_s="1000" if sig else "-", stop=str(group))
+    try:
+        assert child.simulated.wait(HANG_S) or child.proc.poll() is not None, "no run"
+        if sig is not None:
+            child.proc.send_signal(sig)
+        rc, err = child.result()
+    finally:
+        child.kill()
+        os.killpg(group, signal.SIGCONT)
+    assert child.simulated.is_set(), err
+    if sig is None:
+        assert rc == 0, err
+        assert "auvform: warning: Rerun viewer went away (no answer within 5 s)\n" in err
+    else:
+        assert rc == 130 and err.splitlines()[-1] == "auvform: interrupted", err
+    assert (child.out / runfolder.TIMESERIES).is_file(), "the run folder was written before the viewer's end"

@@ -6,6 +6,18 @@ recording (:mod:`.senders`), at most every :data:`LIVE_PERIOD_S` of wall-clock
 time and with at most :data:`LIVE_BUDGET` of the wall time spent sending. A
 viewer this module starts listens on 127.0.0.1 only (Rerun's own default is
 every interface).
+
+Nothing here waits without a bound, and Ctrl-C and SIGTERM reach the process
+at every moment. Rerun's gRPC calls (``connect_grpc``, ``flush``,
+``disconnect``) block in native code, where Python's signal handlers do not
+run, and in rerun-sdk 0.41 some never return: ``connect_grpc`` with a large
+default blueprint when nothing answers, ``disconnect`` (and Rerun's own
+at-exit flush) from a viewer that stopped reading. So the viewer's port is
+first probed with a plain TCP connect, and each of these calls runs through
+:func:`bounded`: in a thread of its own, waited for at most a timeout by a
+main thread that signals can interrupt. A stream given up on is left to that
+thread, and Rerun's at-exit flush, which would wait for it for ever, is
+unregistered (:func:`abandon`).
 """
 
 from __future__ import annotations
@@ -15,9 +27,11 @@ import shutil
 import socket
 import subprocess
 import sys
+import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
+from urllib.parse import urlsplit
 
 import numpy as np
 
@@ -35,14 +49,20 @@ from auvform_mj.outputs.rerun.senders import (
 
 MODES = ("save", "spawn", "connect")
 _URL_SCHEMES = ("rerun://", "rerun+http://", "rerun+https://")  # what rec.connect_grpc accepts
-#: How long a live stream may wait for its viewer (at the start and at the end), s.
+#: How long a live stream may wait for its viewer (each of connect, flush, disconnect), s.
 CONNECT_TIMEOUT_S = 5.0
+#: How long the TCP probe of a viewer's port may take (a name lookup included), s.
+PROBE_TIMEOUT_S = 3.0
+#: How long an interrupted or failed run gives the viewer to take what was sent, s.
+ABORT_TIMEOUT_S = 1.0
 #: How long a viewer started here may take to listen, s.
 VIEWER_START_S = 20.0
 #: Where a viewer started here listens: this machine only.
 BIND = "127.0.0.1"
-#: Rerun's default port (``rec.spawn`` and ``rerun`` use it).
+#: Rerun's default port (``rec.spawn`` and ``rerun`` use it; also for a URL that names none).
 DEFAULT_PORT = 9876
+#: Where ``--rerun connect`` streams without a URL (Rerun's default).
+DEFAULT_URL = f"rerun+http://{BIND}:{DEFAULT_PORT}/proxy"
 
 #: Live modes send what accumulated at most this often (wall clock), s, and spend
 #: at most this fraction of the wall time doing it (the batch rate drops if needed).
@@ -63,6 +83,8 @@ def parse_target(values: Sequence[str]) -> tuple[str, str | None]:
         url = rest[0] if rest else None
         if url is not None and not url.startswith(_URL_SCHEMES):
             raise ValueError(f"--rerun connect {url!r}: expected a URL starting with {', '.join(_URL_SCHEMES)}")
+        if url is not None:
+            address(url)
         return mode, url
     if rest:
         what = "one URL" if mode == "connect" else "no URL"
@@ -70,8 +92,71 @@ def parse_target(values: Sequence[str]) -> tuple[str, str | None]:
     return mode, None
 
 
+def address(url: str | None) -> tuple[str, int]:
+    """``(host, port)`` of a viewer URL (``None``: Rerun's default); Rerun's port 9876 where it names none.
+
+    Raises:
+        ValueError: no host, or a port that is not one, in one line.
+    """
+    parts = urlsplit(url or DEFAULT_URL)
+    try:
+        port = parts.port or DEFAULT_PORT
+    except ValueError:  # not a number, or out of range
+        raise ValueError(f"--rerun connect {url!r}: the port is not a number from 1 to 65535") from None
+    if not parts.hostname:
+        raise ValueError(f"--rerun connect {url!r}: expected a host, as in {DEFAULT_URL}")
+    return parts.hostname, port
+
+
 class ViewerError(RuntimeError):
     """No viewer took the live stream; ``str()`` is a one-line message for users."""
+
+
+def abandon() -> None:
+    """Give up on this process's live streams: Rerun's at-exit flush would wait for them for ever."""
+    import rerun as rr
+
+    rr.unregister_shutdown()
+
+
+def bounded(timeout_s: float, what: str, call: Callable, *args, **kwargs):
+    """``call(*args, **kwargs)`` (a blocking Rerun call) for at most ``timeout_s``, interruptible.
+
+    The call runs in a daemon thread; this thread waits for it, so that Ctrl-C
+    and SIGTERM (raised in the main thread) end the wait at once. On a
+    timeout, an interrupt or a failure the stream is given up on
+    (:func:`abandon`); the thread, if still blocked, is left behind.
+
+    Raises:
+        ViewerError: the time ran out, or the call raised Rerun's ``RuntimeError``
+            ("unable to connect"); ``what`` first, in one line.
+        KeyboardInterrupt: Ctrl-C, or the CLI's SIGTERM.
+    """
+    result: dict = {}
+
+    def target():
+        try:
+            result["value"] = call(*args, **kwargs)
+        except BaseException as exc:  # noqa: BLE001 - handed to the waiting thread
+            result["error"] = exc
+
+    worker = threading.Thread(target=target, name=f"rerun: {what}", daemon=True)
+    worker.start()
+    try:
+        worker.join(timeout_s)
+    except BaseException:
+        abandon()
+        raise
+    if worker.is_alive():
+        abandon()
+        raise ViewerError(f"{what} (no answer within {timeout_s:g} s)")
+    error = result.get("error")
+    if isinstance(error, RuntimeError):
+        abandon()
+        raise ViewerError(f"{what}: {str(error).splitlines()[0] if str(error) else type(error).__name__}")
+    if error is not None:
+        raise error
+    return result.get("value")
 
 
 class LiveStream:
@@ -99,6 +184,7 @@ class LiveStream:
         self.series = {k: np.zeros((n, len(scene.names), 3)) for k in LOGGED}
         self.series.update({k: np.zeros((n, len(scene.names))) for k in LINK_LOGGED if scene.link})
         self.count = self.sent = 0
+        self.closed = False
         self._next = time.perf_counter()
         rec.send_recording_name(scene.scenario.name)
         _send_static(rr, rec, scene)
@@ -125,10 +211,8 @@ class LiveStream:
         Raises:
             ViewerError: not within :data:`CONNECT_TIMEOUT_S`.
         """
-        try:
-            self.rec.flush(timeout_sec=CONNECT_TIMEOUT_S)
-        except RuntimeError as exc:  # the SDK's "unable to connect" / timeout
-            raise ViewerError(f"{what}: {exc}") from None
+        # Rerun's own timeout first (its message says more), this one if that never comes.
+        bounded(CONNECT_TIMEOUT_S + 1.0, what, self.rec.flush, timeout_sec=CONNECT_TIMEOUT_S)
 
     def close(self, metrics: dict | None) -> None:
         """Send the rest, the bound markers and the summary; then close the stream.
@@ -139,10 +223,19 @@ class LiveStream:
         self.flush()
         n = self.count
         _send_closing(self._rr, self.rec, self.scene, self.t[:n], {k: v[:n] for k, v in self.series.items()}, metrics)
-        try:
-            self.wait("Rerun viewer went away")
-        finally:
-            self.rec.disconnect()
+        self.closed = True  # from here on, abort() has nothing left to do
+        what = "Rerun viewer went away"
+        self.wait(what)
+        bounded(CONNECT_TIMEOUT_S, what, self.rec.disconnect)
+
+    def abort(self) -> None:
+        """After an interrupt or an error: a short last chance for what was sent, then give up."""
+        if not self.closed:
+            self.closed = True
+            try:
+                bounded(ABORT_TIMEOUT_S, "Rerun viewer", self.rec.disconnect)
+            except ViewerError:
+                pass
 
 
 def _check_display(what: str, hint: str) -> None:
@@ -163,11 +256,13 @@ def _ensure_viewer_on_path() -> None:
         os.environ["PATH"] = f"{here}{os.pathsep}{os.environ.get('PATH', '')}"
 
 
-def _listening(port: int, host: str = BIND) -> bool:
-    """Whether something accepts TCP connections on ``host:port``."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.settimeout(0.2)
-        return s.connect_ex((host, port)) == 0
+def _listening(port: int, host: str = BIND, timeout: float = 0.2) -> bool:
+    """Whether something accepts TCP connections on ``host:port`` (within ``timeout`` s, a name lookup aside)."""
+    try:
+        with socket.create_connection((host, port), timeout=timeout):
+            return True
+    except OSError:  # refused, timed out, no route, no such host
+        return False
 
 
 def viewer_command(*args: str) -> list[str]:
@@ -229,7 +324,6 @@ class Output:
         import rerun as rr
 
         scene = Scene.from_scenario(scn, dumps(scn))
-        rec = _stream(rr)
         if mode == "spawn":
             _check_display(
                 "--rerun spawn",
@@ -237,19 +331,27 @@ class Output:
                 "or --rerun connect URL to a viewer elsewhere",
             )
             url = spawn_local_viewer()
-        rec.connect_grpc(url, default_blueprint=blueprint(scene))
+        url = url or DEFAULT_URL
+        # Fail before the run, not after it, when nobody listens: first the port, then the viewer.
+        nobody = f"no Rerun viewer at {url} (start one with 'rerun')"
+        host, port = address(url)
+        if not bounded(PROBE_TIMEOUT_S + 1.0, nobody, _listening, port, host, PROBE_TIMEOUT_S):
+            raise ViewerError(nobody)
+        rec = _stream(rr)
+        what = f"the Rerun viewer at {url} did not take the stream"
+        bounded(CONNECT_TIMEOUT_S, what, rec.connect_grpc, url, default_blueprint=blueprint(scene))
         live = LiveStream(rec, scene)
-        # Fail before the run, not after it, when nobody listens.
-        try:
-            live.wait(f"no Rerun viewer at {url or 'the default URL'} (start one with 'rerun')")
-        except ViewerError:
-            rec.disconnect()
-            raise
+        live.wait(what)
         self.live = live
 
     @property
     def sinks(self) -> tuple:
         return (self.live,) if self.live is not None else ()
+
+    def abort(self) -> None:
+        """The run ended early (an interrupt, an error): let go of the live stream, within a second."""
+        if self.live is not None:
+            self.live.abort()
 
     def finish(self, folder: Path, arrays: dict, metrics: dict | None) -> Path | None:
         """After the run: write ``run.rrd`` (save) or close the live stream. Returns the file, if any."""
