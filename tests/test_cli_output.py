@@ -13,7 +13,7 @@ import time
 from pathlib import Path
 
 import pytest
-from conftest import ROOT, SCENARIOS
+from conftest import HANG_S, ROOT, SCENARIOS
 
 from auvform_mj import cli
 from auvform_mj.outputs import runfolder
@@ -74,6 +74,7 @@ def test_readme_exit_status_table_matches_the_cli():
         cli.EXIT_IO,
         cli.EXIT_SOFTWARE,
         cli.EXIT_INTERRUPTED,
+        cli.EXIT_BROKEN_PIPE,
         sweep.EXIT_NO_RESULT,
     }
     assert {int(c) for c in rows} == codes
@@ -154,10 +155,10 @@ def test_progress_bar_has_an_eta_and_interrupted_gets_its_own_line(tmp_path):
         )
     buf = bytearray()
     try:
-        assert _read_until(fd, b" left]", buf, 60.0), bytes(buf)
+        assert _read_until(fd, b" left]", buf, HANG_S), bytes(buf)
         time.sleep(0.3)  # a few updates, so an ETA has been estimated
         os.kill(pid, signal.SIGINT)
-        _read_until(fd, b"auvform: interrupted", buf, 30.0)
+        _read_until(fd, b"auvform: interrupted", buf, HANG_S)
         _read_until(fd, b"\n", bytearray(), 1.0)
     finally:
         _, status = os.waitpid(pid, 0)
