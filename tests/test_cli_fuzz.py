@@ -174,7 +174,10 @@ def _main(*argv: str) -> tuple[int, str, str]:
 
 # ------------------------------------------------------- check refuses what run refuses
 #: Shipped scenarios cut to 20 steps (3 samples), resolved: every default is a key to attack.
-SHORT = {n: scenario.load(n, {"scenario.duration": 0.02}).to_dict() for n in ("paper_case1", "paper_case1_link")}
+SHORT = {
+    n: scenario.load(n, {"scenario.duration": 0.02}).to_dict()
+    for n in ("paper_case1", "paper_case1_link", "remus_current")  # ideal; a link; fins and the los law
+}
 #: Hostile values of a numeric key: zero and the signs, the ends of the float range and beyond, the ends of
 #: int64 and beyond, a subnormal, non-finite ones. None is so large a time that a run it passes would be long.
 HOSTILE = [0, -1, -0.0, 0.5, 3, 1e10, 1e308, -1e308, 10**400, -(10**400), 2**63 - 1, 2**63, -(2**63) - 1, 1e-320]
@@ -208,6 +211,8 @@ KEYS = [(n, k) for n, doc in SHORT.items() for k in numeric_keys(doc)]
 @example(where=("paper_case1", "output.log_every"), value=30)  # beyond the run's 20 steps: refused
 @example(where=("paper_case1", "scenario.duration"), value=10**400)  # once OverflowError in float()
 @example(where=("paper_case1", "scenario.seed"), value=2**63)
+@example(where=("paper_case1", "controller.phi"), value=1e-320)  # once OverflowError building the compiled loop
+@example(where=("remus_current", "controller.los.lookahead"), value=1e200)  # likewise
 @example(where=("paper_case1_link", "communication.latency"), value=1e308)
 def test_check_refuses_exactly_what_run_refuses(fuzz_file, tmp_path, where, value):
     name, key = where

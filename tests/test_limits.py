@@ -106,6 +106,9 @@ BIG = 10**400  # beyond float range (about 1.8e308)
         ("scenario.control_every", 2**64, "scenario.control_every = 18446744073709551616: beyond the 64-bit"),
         ("observer.m1", -(2**63) - 1, "observer.m1 = -9223372036854775809: beyond the 64-bit"),
         ("scenario.duration", 10**5000, "scenario.duration = <an integer of 5001 digits>: too large"),
+        # finite, but what the law computes from it before the first step is not (once OverflowError, exit 70)
+        ("controller.phi", 1e-320, "controller.phi = 1e-320: too small: sigma1, sigma2 of eq. (33)"),
+        ("controller.los.lookahead", 1e200, "controller.los.lookahead = 1e+200: too large: the law squares it"),
     ],
     ids=lambda x: x if isinstance(x, str) and "=" not in x else "",  # pytest cannot print 10**5000 either
 )

@@ -32,6 +32,8 @@ underactuated vehicle in a current cannot hold an arbitrary heading, so its
 
 from __future__ import annotations
 
+import math
+import sys
 from dataclasses import dataclass
 
 import numpy as np
@@ -55,6 +57,12 @@ class LOSParams:
     crab: bool = gain(True, doc="steer the course: heading = course - measured crab angle")
     crab_speed: float = gain(0.2, nonnegative, doc="below this speed over ground the crab angle is taken as 0, m/s")
     observer: float = gain(1.0, nonnegative, doc="share of the observer's surge and yaw estimate fed forward")
+
+    def check(self) -> list[tuple[str, str]]:
+        # The law squares Delta (Python's float pow in the compiled loop's packing, which raises on overflow).
+        if not self.lookahead <= math.sqrt(sys.float_info.max):
+            return [("lookahead", "too large: the law squares it, beyond float range")]
+        return []
 
 
 def los_control(p: LOSParams, m_hat: np.ndarray, st: LawInput) -> tuple[np.ndarray, np.ndarray]:

@@ -7,11 +7,12 @@ and becomes the body-frame thrust ``tau_A = M_hat R^T u``.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
-from auvform_mj.core.primitives import fast_gain, sig, switch_exponent, terminal_smooth
+from auvform_mj.core.primitives import fast_gain, sig, switch_exponent, terminal_coefficients, terminal_smooth
 from auvform_mj.laws.gains import even, fast_gain_rules, gain, odd, positive, unit_open
 from auvform_mj.laws.protocols import ControlOutput, LawContext
 from auvform_mj.laws.registry import LawSpec
@@ -46,7 +47,14 @@ class ControllerParams:
     q3: int = gain(15, odd, doc="k6: odd q")
 
     def check(self) -> list[tuple[str, str]]:
-        return fast_gain_rules(self, 2) + fast_gain_rules(self, 3)
+        out = fast_gain_rules(self, 2) + fast_gain_rules(self, 3)
+        try:  # phi^(k4 - 2) with k4 < 1 overflows for a tiny phi: the run would fail at its first step
+            finite = all(map(math.isfinite, terminal_coefficients(self.p2 / self.q2, self.phi)))
+        except (OverflowError, ZeroDivisionError):
+            finite = False
+        if not finite:
+            out.append(("phi", "too small: sigma1, sigma2 of eq. (33) (phi^(k4-1), phi^(k4-2)) overflow"))
+        return out
 
 
 def sliding_surface(p: ControllerParams, x1: np.ndarray, x2: np.ndarray) -> np.ndarray:
