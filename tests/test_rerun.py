@@ -276,6 +276,30 @@ def test_view_builds_missing_recording(short_run, tmp_path, capsys):
     assert (run / "run.rrd").stat().st_mtime_ns > stamp
 
 
+def test_view_reads_the_folder_once_through_its_contract(short_run, tmp_path, monkeypatch, capsys):
+    """``view`` builds run.rrd from one read_run (the run-folder contract); a folder that breaks it
+    is the contract's one line, exit 2, and leaves no recording (whole or temporary) behind."""
+    scn, folder, arrays, met = short_run
+    run = tmp_path / "run"
+    run.mkdir()
+    for name in (runfolder.SCENARIO, runfolder.TIMESERIES, runfolder.METRICS):
+        (run / name).write_bytes((folder / name).read_bytes())
+    reads = []
+    real = runfolder.read_run
+    monkeypatch.setattr(runfolder, "read_run", lambda *a, **k: reads.append(a) or real(*a, **k))
+    assert cli.main(["view", str(run), "--no-spawn"]) == 0
+    assert len(reads) == 1
+    capsys.readouterr()
+    npz = run / runfolder.TIMESERIES
+    npz.write_bytes(npz.read_bytes()[: npz.stat().st_size // 2])  # truncated
+    assert cli.main(["view", str(run), "--rebuild", "--no-spawn"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith(f"auvform: error: {npz}: "), err
+    assert sorted(p.name for p in run.iterdir()) == sorted(
+        [runfolder.SCENARIO, runfolder.TIMESERIES, runfolder.METRICS, "run.rrd"]
+    ), "the earlier run.rrd stays, nothing temporary is left"
+
+
 def test_failed_write_leaves_no_file(short_run, tmp_path, monkeypatch):
     scn, folder, arrays, met = short_run
 

@@ -8,7 +8,6 @@ accumulate) share this code and carry the same series.
 from __future__ import annotations
 
 import os
-import tomllib
 import uuid
 from pathlib import Path
 
@@ -431,23 +430,17 @@ def save_run(folder: Path, scn: dict, arrays: dict, metrics: dict | None) -> Pat
 def build_recording(folder: Path, out: Path | None = None) -> Path:
     """Build ``run.rrd`` from a run folder's ``scenario.toml``, ``timeseries.npz`` and ``metrics.json``.
 
+    The folder is read once, through the run-folder contract (:func:`runfolder.read_run`).
+
     Args:
         folder: the run folder.
         out: target file (default ``<folder>/run.rrd``).
 
     Raises:
-        FileNotFoundError: ``scenario.toml`` or ``timeseries.npz`` is missing.
-        ValueError: they do not belong together or cannot be parsed.
+        FileNotFoundError: the folder or one of its files is missing.
+        RunFolderError: a ``ValueError``, one line: the files break the contract (truncated,
+            tampered, non-finite, of different runs).
     """
-    folder = Path(folder)
-    for name in (runfolder.SCENARIO, runfolder.TIMESERIES):
-        if not (folder / name).is_file():
-            raise FileNotFoundError(f"{folder}: no {name}")
-    text = (folder / runfolder.SCENARIO).read_text()
-    try:
-        scn = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ValueError(f"{folder / runfolder.SCENARIO}: {exc}") from None
-    metrics = runfolder.read_metrics(folder) if (folder / runfolder.METRICS).is_file() else None
-    arrays = runfolder.read_timeseries(folder)
-    return write_recording(out or folder / RRD, Scene.from_scenario(scn, text), arrays, metrics)
+    run = runfolder.read_run(folder)
+    text = (run.folder / runfolder.SCENARIO).read_text()
+    return write_recording(out or run.folder / RRD, Scene.from_scenario(run.scenario, text), run.arrays, run.metrics)
