@@ -295,3 +295,22 @@ def test_the_check_shows_progress_on_a_terminal_only():
     assert screen.getvalue() == (
         "\rs: checking samples: drawing their values 5000/100000   \rs: checking samples: resolving 261/261   \n"
     )
+
+
+@pytest.mark.parametrize("backend", ["serial", pytest.param("process", marks=pytest.mark.slow)])
+def test_a_sample_the_check_missed_becomes_an_error_row(tmp_path, monkeypatch, backend):
+    """Should a sample that the check did not resolve turn out invalid when the sweep makes it, it is
+    an error row naming its value (exit 5) and the other samples run; it is not a crash mid-sweep."""
+    monkeypatch.setattr(samples_mod.SamplePlan, "check", lambda self, note=None, progress=None: None)
+    base = sweep.Base.load("paper_case1")
+    out, summary = sweep.sweep(
+        base, ["controller.lambda4=normal(0.5,1)"], [], 6, 1, tmp_path, backend, run_one=_row, engine="single"
+    )
+    rows = sweep.read_rows(out)
+    bad = [r for r in rows if r["error"]]
+    assert bad and len(bad) < len(rows)  # this seed draws both
+    assert all(r["controller.lambda4"] <= 0 and "controller.lambda4 = -" in r["message"] for r in bad)
+    assert all(r["batch_size"] == 0 and r["batch_wall_s"] is None for r in bad)
+    assert summary["counts"]["errors"] == len(bad) and sweep.exit_status(summary) == sweep.EXIT_NO_RESULT
+    files = sorted(p.stem for p in (out / sweep.SAMPLES).iterdir())
+    assert files == [r["name"] for r in rows if not r["error"]]  # no file for a sample that does not resolve

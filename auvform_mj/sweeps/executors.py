@@ -333,7 +333,6 @@ def run_sweep(
     if chunk_size is None:
         chunk_size = 1 if run_many is None else min(MAX_BATCH, max(1, math.ceil(len(todo) / n_workers)))
     chunks = _chunks(todo, chunk_size)
-    tasks = ([samples[j] for j in c] for c in chunks)  # made as the backend asks for them
     n_failed = sum(failed(r) for r in results.values())
     client = None
     if backend == "dask":
@@ -343,19 +342,35 @@ def run_sweep(
         n_workers = dask_threads(client)
     elif backend == "process":
         n_workers = max(1, min(n_workers, len(chunks)))  # no idle processes for a short sweep
+
+    def keep(task: list[Sample], pairs: list[tuple[int, dict]]) -> None:
+        nonlocal n_failed
+        by_index = dict(pairs)
+        rows = [(s, {"index": s.index, "name": s.name, "seed": s.seed, **s.values, **by_index[s.index]}) for s in task]
+        if on_rows is not None:
+            on_rows(rows)
+        results.update((s.index, row) for s, row in rows)
+        n_failed += sum(failed(row) for _, row in rows)
+        if progress is not None:
+            progress(len(results), n_failed)
+
+    make = getattr(samples, "made", samples.__getitem__)
+
+    def tasks() -> Iterator[list[Sample]]:
+        """Each chunk's samples, made as the backend asks for them; one that does not resolve is
+        kept as an error row here and not sent."""
+        for c in chunks:
+            made = [make(j) for j in c]
+            bad = [s for s in made if s.error is not None]
+            if bad:
+                keep(bad, [(s.index, {**error_row(str(s.error)), **batch_columns(None, 0, s.index)}) for s in bad])
+            if len(bad) < len(made):
+                yield [s for s in made if s.error is None]
+
     t0 = time.perf_counter()
     try:
-        for task, pairs in _stream(backend, tasks, n_workers, client, run_one, run_many, pool):
-            by_index = dict(pairs)
-            rows = [
-                (s, {"index": s.index, "name": s.name, "seed": s.seed, **s.values, **by_index[s.index]}) for s in task
-            ]
-            if on_rows is not None:
-                on_rows(rows)
-            results.update((s.index, row) for s, row in rows)
-            n_failed += sum(failed(row) for _, row in rows)
-            if progress is not None:
-                progress(len(results), n_failed)
+        for task, pairs in _stream(backend, tasks(), n_workers, client, run_one, run_many, pool):
+            keep(task, pairs)
     finally:
         if client is not None and client is not cluster:
             client.close()

@@ -138,6 +138,8 @@ class Sample:
         values: key path -> value as resolved (the varied values).
         scenario: the resolved scenario as a nested dict (what the engines take).
         typed: the same as a :class:`~auvform_mj.config.scenario.Scenario`.
+        error: why the sample does not resolve (:meth:`SamplePlan.made`; then
+            ``scenario`` is empty, ``values`` are as set, and it has no file).
     """
 
     index: int
@@ -146,6 +148,7 @@ class Sample:
     values: dict
     scenario: dict
     typed: scenario_mod.Scenario | None = field(default=None, compare=False, repr=False)
+    error: str | None = None
 
     def to_toml(self) -> str:
         """The sample's scenario file (``auvform run`` on it reruns this row alone)."""
@@ -255,6 +258,15 @@ class SamplePlan(SequenceABC):
         values = {k: get_value(resolved, linked(k)[0]) for k in self.keys}
         return Sample(j, name, seed, values, resolved, typed)
 
+    def made(self, j: int) -> Sample:
+        """Sample ``j`` as a sweep runs it: one that does not resolve is returned with its ``error``
+        (it becomes an error row) instead of raised, so a sweep whose check did not resolve it goes on."""
+        try:
+            return self.sample(j)
+        except SweepSpecError as exc:
+            name = sample_name(self.base.name, j, self.total)
+            return Sample(j, name, self.seed_of(j), self.values_of(j), {}, error=str(exc))
+
     def check(self, note: Callable[[str], None] | None = None, progress: Progress | None = None) -> None:
         """Refuse the sweep now if a sample, or a ``choice(...)`` value even if no draw lands on it,
         does not resolve. Holds one sample at a time.
@@ -264,8 +276,8 @@ class SamplePlan(SequenceABC):
         random draws resolves, besides one sample per distinct set of grid and choice values, the
         samples holding each drawn key's smallest and largest value (the scenario's rules on a
         number are ranges and orders, so the extremes decide them) and :data:`CHECK_SPREAD` samples
-        spread over the sweep. A sample that still fails when it is made stops the sweep there
-        with the same line (the rows done are kept).
+        spread over the sweep. A sample that still fails when the sweep makes it becomes an error
+        row with the same line (:meth:`made`).
 
         ``progress(phase, done, total)`` is called as it goes (phase ``"values"`` or ``"resolve"``).
         """

@@ -52,7 +52,8 @@ every ``choice(...)`` value is checked whether or not a draw lands on it, so an
 invalid value is refused with its key path before anything is written (a
 large sweep resolves each distinct set of values once, and of its random draws
 each key's extremes and a spread: :meth:`SamplePlan.check`; a progress line
-shows on a terminal). A key that no sample's law reads (``controller.pd.kp``
+shows on a terminal; a sample that still turns out invalid when it is made is
+an error row naming its value). A key that no sample's law reads (``controller.pd.kp``
 while every sample runs ``nfftsm``) is refused too, unless the sweep also
 varies that law's ``kind`` (:mod:`~auvform_mj.sweeps.reads`).
 
@@ -433,6 +434,8 @@ def _keeper(out: Path, journal: Journal, ran: list[int]) -> Callable[[list[tuple
 
     def keep(pairs: list[tuple[Sample, dict]]) -> None:
         for s, _ in pairs:
+            if s.error is not None:
+                continue  # it does not resolve: its row says why, and there is no file to rerun
             try:
                 write_text(out / SAMPLES / f"{s.name}.toml", s.to_toml())
             except OSError as exc:
