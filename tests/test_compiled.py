@@ -33,7 +33,7 @@ import pytest
 
 pytest.importorskip("numba")
 
-from conftest import ROOT, batch_variants, short  # noqa: E402
+from conftest import HANG_S, ROOT, batch_variants, short  # noqa: E402
 
 from auvform_mj.config import scenario  # noqa: E402
 from auvform_mj.sim import compiled  # noqa: E402
@@ -239,7 +239,7 @@ def test_thruster_sinks_see_the_actuation_series():
 # own atan2, sin and cos differ from the C library's by an ulp now and then, and the saturating rudder and
 # propeller carry it: measured over the full 60 s, positions agree to 9e-16 m and the wrench to 5e-12 N, so
 # the module's tolerances hold with a margin of 1e3 or more; with SIMD off the two agree to the bit
-# (test_bit_identical_without_numpy_simd: 20 s of it).
+# (test_bit_identical_without_numpy_simd: its first 3 s, where both saturate and leave their bounds).
 def remus_variants(duration: float = 0.6) -> list:
     """remus_current formations that differ in an observer gain, the current, the actuators' lag and los
     gains (a batch's differing gains reach the law as per-vehicle columns; the crab switch among them)."""
@@ -507,37 +507,52 @@ def test_engine_choice(monkeypatch):
         compiled.select(law, obs, "fast")
 
 
+# Each case runs in both loops with NumPy's SIMD off; the script prints, per case, the series that differ
+# (none may) and what the windows cover (the events the shipped runs' full length adds, measured there).
 BIT_EXACT = textwrap.dedent("""
-    import copy, json, sys
+    import json, sys
     import numpy as np
     sys.path.insert(0, sys.argv[1])
     from test_compiled import CRASH, NOISE, load, remus_variants, thruster_variants, variants
     from auvform_mj.config import scenario
     from auvform_mj.sim.simulate import simulate, simulate_many
-    out = {}
+
+    def differing(a, b):
+        return [k for k in a.series if not np.array_equal(a.series[k], b.series[k], equal_nan=True)]
+
+    def bound_switches(cmd, hi, lo):  # how often the set of commands at a bound changes
+        at = (cmd >= hi - 1e-9) | (cmd <= lo + 1e-9)
+        return int(np.any(at[1:] != at[:-1], axis=tuple(range(1, at.ndim))).sum())
+
+    out, ref = {}, {}
     cases = {"paper_case1": load("paper_case1", 1.0),
              "noise": load("paper_case2", 0.6, **NOISE),
              "held": load("paper_case2", 0.6, **NOISE, **{"sensors.velocity_rate": 100.0,
                                                           "observer.kind": "accel_free"}),
              "ntsm_accel_free": load("paper_case3", 0.6, **{"controller.kind": "ntsm", "observer.kind": "accel_free"}),
-             "crash": scenario.load(CRASH),
+             "crash": scenario.load({**CRASH, "scenario": {**CRASH["scenario"], "duration": 2.0}}),
              "thrusters": load("paper_case1_thrusters", 1.0),
              "link": load("paper_case1_link", 3.0),
-             "thrusters_full": scenario.load("paper_case1_thrusters"),
              "los": load("paper_case1", 1.0, **{"controller.kind": "los"}),
              "los_thrusters": load("paper_case1_thrusters", 1.0, **{"controller.kind": "los"}),
-             "remus_current": scenario.load("remus_current", {"scenario.duration": 20.0})}
+             "remus_current": scenario.load("remus_current", {"scenario.duration": 3.0})}
     for name, scn in cases.items():
-        a, b = simulate(scn, engine="compiled"), simulate(scn, engine="python")
-        out[name] = [k for k in a.series if not np.array_equal(a.series[k], b.series[k])]
+        a, ref[name] = simulate(scn, engine="compiled"), simulate(scn, engine="python")
+        out[name] = differing(a, ref[name])
     scns = variants(0.6)
     for i, (a, b) in enumerate(zip(simulate_many(scns, engine="compiled"), simulate_many(scns, engine="python"))):
-        out[f"batch{i}"] = [k for k in a.series if not np.array_equal(a.series[k], b.series[k])]
+        out[f"batch{i}"] = differing(a, b)
     for name, scns in (("thrusters", thruster_variants(0.6)), ("remus", remus_variants(1.0))):
         pairs = zip(simulate_many(scns, engine="compiled"), simulate_many(scns, engine="python"))
         for i, (a, b) in enumerate(pairs):
-            out[f"{name}{i}"] = [k for k in a.series if not np.array_equal(a.series[k], b.series[k], equal_nan=True)]
-    print(json.dumps(out))
+            out[f"{name}{i}"] = differing(a, b)
+    remus = ref["remus_current"].series["thrust_cmd"]
+    covered = {"thruster bound switches": bound_switches(ref["thrusters"].series["thrust_cmd"], 250.0, -200.0),
+               "propeller bound switches": bound_switches(remus[:, :, 0], 10.0, -3.0),
+               "rudder samples at max_angle": int((np.abs(remus[:, :, 1]) >= 0.23736 - 1e-9).sum()),
+               "crash contacts": len(ref["crash"].series["contacts"]),
+               "link_lost samples": int(np.sum(ref["link"].series["link_lost"]))}
+    print(json.dumps({"differing": out, "covered": covered}))
 """)
 
 
@@ -547,11 +562,14 @@ def test_bit_identical_without_numpy_simd(tmp_path):
     """With NumPy's SIMD loops off, NumPy's exp and pow are the C library's, which the compiled
     code calls: then the two loops agree to the last bit, which pins every operation's order.
 
-    The full 100 s of paper_case1_thrusters is here: with SIMD on, NumPy's ulps in exp and pow
-    grow to ~2e-4 m over that run (the saturated allocation switches bounds, the law chatters),
-    so 1e-9 m holds only over the short runs above; with SIMD off the two loops agree to the bit.
-    remus_current runs its first 20 s here (the fins' matrix, the rudder and propeller saturating, the
-    formation closing); its full 60 s agree to the bit too (measured), at ~25 s more of the NumPy loop."""
+    Every step of a run agreeing to the bit, a longer run only repeats the same operations, so the
+    windows here are short but hold each event that the shipped runs' full length adds: the thrusters'
+    saturated allocation switching bounds (in the 1 s thruster run as over the full 100 s, from 0.01 s
+    on), remus_current's propeller at its bound and leaving it (0-2.37 s), its rudder at max_angle and
+    the formation closing, the hulls' contact (0.8-1.8 s) and lost link messages; the script reports
+    each, and the test holds it. Measured with SIMD off (load 8): the full 100 s of
+    paper_case1_thrusters and remus_current's first 20 s agree to the bit too, at 278 s and 46 s of
+    the NumPy loop, which this test spent before."""
     from numpy._core import _multiarray_umath as mu
 
     off = [f for f in mu.__cpu_dispatch__ if mu.__cpu_features__.get(f)]
@@ -564,11 +582,15 @@ def test_bit_identical_without_numpy_simd(tmp_path):
         capture_output=True,
         text=True,
         cwd=ROOT,
-        timeout=600,
+        timeout=HANG_S,
     )
     assert done.returncode == 0, done.stderr[-2000:]
-    differing = json.loads(done.stdout.strip().splitlines()[-1])
-    assert differing and all(v == [] for v in differing.values()), differing
+    report = json.loads(done.stdout.strip().splitlines()[-1])
+    differing, covered = report["differing"], report["covered"]
+    assert len(differing) == 19 and all(v == [] for v in differing.values()), differing
+    assert covered["thruster bound switches"] >= 4 and covered["propeller bound switches"] >= 1, covered
+    assert covered["rudder samples at max_angle"] >= 1 and covered["crash contacts"] >= 1, covered
+    assert covered["link_lost samples"] >= 1, covered
 
 
 def test_the_shipped_scenarios_default_to_the_compiled_loop():

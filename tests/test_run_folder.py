@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import SCENARIOS, default_sigint, short
+from conftest import HANG_S, SCENARIOS, default_sigint, short
 
 from auvform_mj import cli
 from auvform_mj.config import scenario
@@ -221,7 +221,7 @@ def start_held(tmp_path, *args):
     t0 = time.monotonic()
     while not marker.exists():
         assert proc.poll() is None, proc.communicate()
-        assert time.monotonic() - t0 < 60, "the held run never reached its final write"
+        assert time.monotonic() - t0 < HANG_S, "the held run never reached its final write"
         time.sleep(0.02)
     return proc, release
 
@@ -234,7 +234,7 @@ def test_a_signal_in_the_final_write_leaves_the_old_set(old_run, tmp_path, sig, 
     proc, _ = start_held(tmp_path, "run", str(new_scn), "--out", str(folder))
     children = psutil.Process(proc.pid).children(recursive=True)
     proc.send_signal(sig)
-    out, err = proc.communicate(timeout=30)
+    out, err = proc.communicate(timeout=HANG_S)
     assert proc.returncode == code, err
     assert "Traceback" not in err
     assert which_set(folder) == OLD_S
@@ -259,7 +259,7 @@ def test_a_second_run_into_a_held_folder_exits_2_naming_the_holder(old_run, tmp_
         err = capsys.readouterr().err
     finally:
         release.write_text("go")
-    assert proc.wait(timeout=30) == 0
+    assert proc.wait(timeout=HANG_S) == 0
     assert rc == 2 and no_simulation == []  # refused before simulating
     line = err.strip()
     assert "\n" not in line and f"pid {proc.pid} on {socket.gethostname()}, started " in line, err
@@ -281,7 +281,7 @@ def test_two_concurrent_runs_never_mix_the_folder(tmp_path):
         )
         for f in files
     ]
-    results = [(p.wait(timeout=60), p.communicate()[1]) for p in procs]
+    results = [(p.wait(timeout=HANG_S), p.communicate()[1]) for p in procs]
     codes = sorted(rc for rc, _ in results)
     assert codes in ([0, 0], [0, 2]), results  # in turn, or the second refused
     for rc, err in results:

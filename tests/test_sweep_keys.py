@@ -7,7 +7,6 @@ used to get lost.
 """
 
 import json
-import time
 import tracemalloc
 
 import pytest
@@ -16,6 +15,7 @@ from conftest import SCENARIOS
 from auvform_mj import cli
 from auvform_mj.config import scenario
 from auvform_mj.sweeps import sweep
+from auvform_mj.sweeps.samples import SamplePlan
 from auvform_mj.sweeps.sweep import SweepSpecError
 
 
@@ -221,12 +221,15 @@ def test_a_huge_grid_is_refused_before_it_is_allocated(base):
         sweep.plan_samples(base, [], [g], 100_000)
 
 
-def test_a_large_sweep_is_planned_without_making_its_samples(base):
+def test_a_large_sweep_is_planned_without_making_its_samples(base, monkeypatch):
+    made: list[int] = []  # what sample() resolved (counted, not timed: a loaded machine is no failure)
+    real = SamplePlan.sample
+    monkeypatch.setattr(SamplePlan, "sample", lambda self, j: made.append(j) or real(self, j))
     vary = [sweep.parse_vary("controller.lambda4=uniform(1,3)", base)]
-    t0 = time.perf_counter()
     plan = sweep.plan_samples(base, vary, [], sweep.MAX_SAMPLES, 0)
-    assert len(plan) == 100_000 and time.perf_counter() - t0 < 0.5  # nothing made or resolved yet
+    assert len(plan) == 100_000 and made == []  # nothing made or resolved yet
     s = plan[99_999]
+    assert made == [99_999]
     assert s.name == "paper_case1_s99999" and 1 <= s.values["controller.lambda4"] < 3
     # Sample j is the same whatever the sweep's size (it is made from j alone).
     assert sweep.plan_samples(base, vary, [], 5, 0)[3] == plan[3]

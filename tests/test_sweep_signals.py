@@ -9,6 +9,7 @@ hook :data:`auvform_mj.sweeps.workers.CRASH_ENV`, which makes a worker
 ``os._exit`` when it is handed one named sample.
 """
 
+import os
 import shlex
 import signal
 import subprocess
@@ -18,7 +19,7 @@ from pathlib import Path
 
 import pyarrow.parquet as pq
 import pytest
-from conftest import default_sigint, short
+from conftest import HANG_S, default_sigint, short
 
 from auvform_mj import cli
 from auvform_mj.config import scenario
@@ -94,17 +95,17 @@ def _start(base_file, out):
 def test_signal_keeps_rows_leaves_no_process_and_resumes(base_file, reference, tmp_path, sig):
     out = tmp_path / "sweep"
     proc = _start(base_file, out)
-    deadline = time.monotonic() + 60
+    deadline = time.monotonic() + HANG_S
     while _journal_rows(out) < 1:
         assert proc.poll() is None, proc.communicate()
-        assert time.monotonic() < deadline, "no row within 60 s"
+        assert time.monotonic() < deadline, f"no row within {HANG_S} s"
         time.sleep(0.01)
     workers = _descendants(proc.pid)
     assert len(workers) >= 2  # the two workers (and multiprocessing's resource tracker)
     proc.send_signal(sig)
-    _, err = proc.communicate(timeout=60)
+    _, err = proc.communicate(timeout=HANG_S)
     # Every worker is gone soon after (SIGKILL gives the parent no say: PR_SET_PDEATHSIG does it).
-    deadline = time.monotonic() + 10
+    deadline = time.monotonic() + HANG_S
     while any(_alive(p) for p in workers) and time.monotonic() < deadline:
         time.sleep(0.05)
     assert not [p for p in workers if _alive(p)]
@@ -124,7 +125,9 @@ def test_signal_keeps_rows_leaves_no_process_and_resumes(base_file, reference, t
         resume = shlex.split(line.split("resume with: ", 1)[1])[1:]
     # Without --resume the unfinished sweep is refused, not overwritten.
     assert cli.main([a for a in resume if a != "--resume"]) == 2
-    done = subprocess.run([sys.executable, "-m", "auvform_mj.cli", *resume], capture_output=True, text=True)
+    done = subprocess.run(
+        [sys.executable, "-m", "auvform_mj.cli", *resume], capture_output=True, text=True, timeout=HANG_S
+    )
     assert done.returncode == 0, done.stderr
     assert f"{N - kept} runs of 1 s" in done.stdout  # only the missing samples ran
     assert pq.read_table(out / sweep.PARQUET).drop(list(sweep.BATCH_COLUMNS)).equals(reference)
@@ -207,25 +210,32 @@ def test_a_sample_that_kills_every_worker_is_an_error_row_and_exit_5(tmp_path, m
 
 
 def test_workers_die_with_their_parent(tmp_path):
-    """The pool's workers exit when their parent is SIGKILLed while they compute (no sweep needed)."""
+    """The pool's workers exit when their parent is SIGKILLed while they compute (no sweep needed). Each
+    task sleeps 10 x HANG_S, so a worker gone within the HANG_S wait below was ended, not done."""
     code = (
         "import sys, time\n"
         "from auvform_mj.sweeps.workers import WorkerPool\n"
-        "pool = WorkerPool(2, time.sleep, (), lambda items: 30.0, None)\n"
+        f"pool = WorkerPool(2, time.sleep, (), lambda items: {10 * HANG_S}, None)\n"
         "for _ in pool.run([[0], [1]]): pass\n"
     )
     proc = subprocess.Popen([sys.executable, "-c", code])
-    deadline = time.monotonic() + 30
-    while len(workers := [p for p in _descendants(proc.pid) if _alive(p)]) < 2:
-        assert time.monotonic() < deadline and proc.poll() is None
-        time.sleep(0.05)
-    time.sleep(1.0)  # the workers are inside time.sleep(30) now
-    proc.kill()
-    proc.wait()
-    deadline = time.monotonic() + 5
-    while any(_alive(p) for p in workers) and time.monotonic() < deadline:
-        time.sleep(0.05)
-    assert not [p for p in workers if _alive(p)]
+    workers: list[int] = []
+    try:
+        deadline = time.monotonic() + HANG_S
+        while len(workers := [p for p in _descendants(proc.pid) if _alive(p)]) < 2:
+            assert time.monotonic() < deadline and proc.poll() is None
+            time.sleep(0.05)
+        time.sleep(1.0)  # most likely inside their task now (one killed before it exits all the same)
+        proc.kill()
+        proc.wait(timeout=HANG_S)
+        deadline = time.monotonic() + HANG_S
+        while any(_alive(p) for p in workers) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert not [p for p in workers if _alive(p)]
+    finally:  # a failed run leaves no sleeper behind
+        proc.kill()
+        for p in (p for p in workers if _alive(p)):
+            os.kill(p, signal.SIGKILL)
 
 
 def test_an_io_failure_exits_4(base_file, tmp_path, monkeypatch, capsys):
