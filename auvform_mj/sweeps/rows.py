@@ -64,12 +64,12 @@ ROW_COLUMNS = {
     "diverged": "the state became non-finite and the run stopped",
     "diverged_t": "time of divergence, s",
     "diverged_vehicle": "vehicle named by the divergence check",
-    "error": "the sample raised an exception, or its worker died twice (message holds which)",
+    "error": "the sample raised an exception, its worker died twice, or it does not resolve (message holds which)",
     "message": "divergence or error message; null for a clean run",
     "batch_wall_s": "wall time of the batch the sample ran in (one loop of batch_size formations, or its "
     "own run under --engine single), s; the sample's share is batch_wall_s / batch_size; null when "
-    "its worker died or the batch raised",
-    "batch_size": "samples simulated together in that batch (1 under --engine single)",
+    "its worker died, the batch raised or the sample did not resolve",
+    "batch_size": "samples simulated together in that batch (1 under --engine single, 0 if it never ran)",
     "batch_id": "index of the first sample of that batch: rows with the same batch_id ran in one loop",
     "warnings": "the run's plausibility warnings (metrics.json), their codes comma-separated; empty if none",
     "hull_contacts": "hull contact events of the run (metrics.json contacts)",
