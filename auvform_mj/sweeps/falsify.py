@@ -249,7 +249,8 @@ def parse_bound(text: str, base: Any) -> Bound:
         raise FalsifyError(f"--bound {text}: {exc}") from None
     if d.kind not in ("uniform", "loguniform"):
         raise FalsifyError(f"--bound {text}: a bound is uniform(lo,hi) or loguniform(lo,hi), not {d.kind}")
-    return _bound_of(key.strip(), *d.args, d.kind == "loguniform", "given on the command line", base)
+    lo, hi = d.args
+    return _bound_of(key.strip(), lo, hi, d.kind == "loguniform", "given on the command line", base)
 
 
 def bounds_table(table: Any, base: Any, where: str) -> list[Bound]:
@@ -367,6 +368,12 @@ class Problem:
             raise FalsifyError(f"waive {unknown[0]!r}: no such assumption; expected one of {', '.join(ASSUMPTIONS)}")
         if self.popsize is not None and not (isinstance(self.popsize, int) and self.popsize >= 2):
             raise FalsifyError(f"popsize {self.popsize!r}: expected an integer >= 2")
+        if self.objective.margin is not None:
+            from auvform_mj.laws.bounds import scenario_bounds
+
+            if scenario_bounds(self.base.scenario)[self.objective.margin] is None:
+                laws = f"{self.base.scenario.observer.kind} observer, {self.base.scenario.controller.kind} controller"
+                raise FalsifyError(f"margin {self.objective.margin}: this scenario's laws ({laws}) have no such bound")
 
     @property
     def dim(self) -> int:
@@ -382,10 +389,10 @@ class Problem:
         at least 16 (a batch per worker worth its start-up, whatever the machine: the same on every one)."""
         return self.popsize or max(16, 4 + int(3 * math.log(self.dim)))
 
-    def values(self, z: Sequence[float]) -> dict[str, float]:
+    def values(self, z: Sequence[float] | np.ndarray) -> dict[str, float]:
         return {b.key: b.at(zi) for b, zi in zip(self.bounds, z)}
 
-    def sample(self, index: int, z: Sequence[float], total: int) -> tuple[Any, list[str]]:
+    def sample(self, index: int, z: Sequence[float] | np.ndarray, total: int) -> tuple[Any, list[str]]:
         """Candidate ``z`` (unit cube) as sample ``index``, and the assumptions it breaks."""
         raw = copy.deepcopy(self.base.raw)
         values = self.values(z)
@@ -459,7 +466,7 @@ class Search:
 def extra_columns(run: Any) -> dict:
     """What a falsification row needs beyond :func:`~auvform_mj.sweeps.rows.result_row`: each follower's
     spacing settling time and the four fixed-time bounds (for margins)."""
-    out: dict[str, Any] = {f"bound_{k}_s": float(run.bounds[k]) for k in MARGINS}
+    out: dict[str, Any] = {f"bound_{k}_s": None if run.bounds[k] is None else float(run.bounds[k]) for k in MARGINS}
     for name, v in run.metrics["vehicles"].items():
         if v.get("role", "follower") == "follower" and "spacing_settling_time_s" in v:
             out[f"{name}.spacing_settling_time_s"] = None if run.diverged else v["spacing_settling_time_s"]
@@ -824,7 +831,8 @@ def _label(objective: Objective) -> str:
 
 
 def verdict(problem: Problem, worst: dict | None, value: float | None, censored: bool) -> str:
-    """One line: the worst case, where it is, and whether the fixed-time bound holds there."""
+    """One line: the worst case, where it is, and whether the fixed-time bound holds there (a law without one,
+    docs/model.md §8, says so)."""
     obj = problem.objective
     if worst is None or value is None:
         return f"no admissible candidate ran: every one broke an assumption ({problem.objective.label})"
@@ -833,18 +841,25 @@ def verdict(problem: Problem, worst: dict | None, value: float | None, censored:
     if not OBJECTIVES[obj.metric].is_time:
         return f"worst {_label(obj)} {_fmt(value)} {unit} at {at}"
     name = obj.margin or "T"
-    bound = float(worst[f"bound_{name}_s"])
-    time_value = value + bound if obj.margin else value
+    bound: float | None = worst.get(f"bound_{name}_s")
+    time_value = value + bound if (obj.margin and bound is not None) else value
     shown = f"{_label(obj)} - {name} = {_fmt(value)} s" if obj.margin else f"{_label(obj)} {_fmt(time_value)} s"
     if worst.get("diverged"):
-        return f"worst: diverged at {at}; bound {name} = {bound:.1f} s exceeds nothing: the run did not settle"
+        where = f" (t = {_fmt(worst['diverged_t'])} s)" if worst.get("diverged_t") is not None else ""
+        tail = f"bound {name} = {bound:.1f} s exceeded" if bound is not None else "the law has no fixed-time bound"
+        return f"worst: the run diverged{where} at {at}, so it never settles; {tail}"
+    if bound is None:
+        kind = problem.base.resolved["controller"]["kind"]
+        if censored:
+            shown = f"{_label(obj)}: not within the {problem.duration:g} s run"
+        return f"worst {shown} at {at}; the {kind} law has no fixed-time bound to hold"
     if censored and time_value < bound:
         return (
             f"worst {_label(obj)}: not within the {problem.duration:g} s run at {at}; bound {name} = {bound:.1f} s "
             "undecided (run longer)"
         )
     holds = time_value < bound
-    stages = ", ".join(f"{k} = {float(worst[f'bound_{k}_s']):.1f} s" for k in ("T0", "T1", "T2"))
+    stages = ", ".join(f"{k} = {worst[f'bound_{k}_s']:.1f} s" for k in ("T0", "T1", "T2") if worst[f"bound_{k}_s"])
     return f"worst {shown} at {at}; bound {name} = {bound:.1f} s {'holds' if holds else 'exceeded'} ({stages})"
 
 

@@ -22,7 +22,7 @@ FIGURES = "figures"
 _STYLE = {"cma": ("#1f77b4", "-"), "random": ("#7f7f7f", "--")}
 
 
-def _save(fig: Any, path: Path) -> Path:
+def _save(fig, path):  # -> Path
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=120)
     plt.close(fig)

@@ -195,9 +195,9 @@ def run(
             log(f"  note: {note}")
     from auvform_mj.sweeps import falsify as falsify_mod
 
-    for entry, base, spec, where in audits:
+    for entry, base, audit, where in audits:
         folder = out / entry["name"]
-        problem, result = falsify_mod.run_entry(spec, base, folder, where, workers=workers, resume=resume)
+        problem, result = falsify_mod.run_entry(audit, base, folder, where, workers=workers, resume=resume)
         log(f"{entry['name']}: {result.verdict}")
         log(f"  {falsify_mod.comparison_line(result.summary, problem.objective)}")
         log(f"  falsification folder: {folder}/")
