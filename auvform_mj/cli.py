@@ -34,7 +34,7 @@ import sys
 import threading
 import time
 import traceback
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any, Optional
 
@@ -69,7 +69,7 @@ class Terminated(KeyboardInterrupt):
 class _ArgParser(argparse.ArgumentParser):
     """argparse with one-line usage errors: ``auvform run: error: ... (see 'auvform run --help')``, exit 2."""
 
-    commands: dict[str, argparse.ArgumentParser] = {}
+    commands: Mapping[str, _ArgParser] = {}
 
     def error(self, message: str):
         self.exit(EXIT_BAD_INPUT, f"{self.prog}: error: {message} (see '{self.prog} --help')\n")
@@ -661,6 +661,73 @@ def cmd_study(args) -> int:
     return status
 
 
+def cmd_falsify(args) -> int:
+    """``auvform falsify SCENARIO``: the worst case of a control claim over an admissible set (one verdict line)."""
+    _need_mujoco()
+    from auvform_mj.sim.plant import silence_mujoco_warnings
+    from auvform_mj.sweeps import falsify as falsify_mod
+    from auvform_mj.sweeps import sweep as sweep_mod
+
+    silence_mujoco_warnings()
+    entry: dict[str, Any] = falsify_mod.read_space(Path(args.space)) if args.space else {}
+    where = args.space or "falsify"
+    for opt in ("objective", "goal", "margin", "method", "budget", "seeds", "seed", "popsize"):
+        if getattr(args, opt) is not None:
+            entry[opt] = getattr(args, opt)
+    if args.waive:
+        entry["waive"] = [*entry.get("waive", []), *args.waive]
+    out: Path | None = Path(args.out) if args.out else None
+    try:
+        base = sweep_mod.Base.load(args.scenario)
+        if args.overrides:
+            base = falsify_mod.with_set(base, dict(args.overrides), "--set")
+        more = [falsify_mod.parse_bound(b, base) for b in args.bound]
+        out = out or Path("renders") / "falsify" / base.name
+        bar = ProgressBar(f"falsify {base.name}")
+        _, result = falsify_mod.run_entry(
+            entry, base, out, where, more, backend=args.backend or ("dask" if args.cluster else "process"),
+            workers=args.workers, cluster=args.cluster, resume=args.resume, max_samples=args.max_samples,
+            progress=lambda done, total: bar(done / total),
+        )  # fmt: skip
+        bar.close()
+    except (falsify_mod.FalsifyError, sweep_mod.SweepSpecError, scenario_mod.ScenarioError, ModelError) as exc:
+        raise UsageError(str(exc)) from None
+    except sweep_mod.SweepIOError as exc:
+        raise IOFailure(str(exc)) from None
+    except KeyboardInterrupt:
+        ProgressBar.close_all()
+        if out is None:  # before anything ran
+            raise
+        hint = _falsify_resume_command(args, out)
+        print(f"auvform: falsification interrupted; the runs done are kept; resume with: {hint}", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    print(result.verdict)
+    print(falsify_mod.comparison_line(result.summary, falsify_mod.Objective.of(**_objective_of(result.summary))))
+    for name, text in result.summary["problem"]["assumptions_waived"].items():
+        print(f"assumption waived: {name} ({text})")
+    print(f"falsification folder: {out}/ (replay the worst case: auvform run {out / 'worst.toml'})")
+    return EXIT_OK
+
+
+def _falsify_resume_command(args, out: Path) -> str:
+    """The command line that goes on with an interrupted ``auvform falsify``."""
+    import shlex
+
+    cmd = ["auvform", "falsify", args.scenario]
+    for opt in ("space", "objective", "goal", "margin", "method", "budget", "seeds", "seed", "popsize", "workers",
+                "backend", "cluster", "max_samples"):  # fmt: skip
+        if getattr(args, opt) is not None:
+            cmd += [f"--{opt.replace('_', '-')}", str(getattr(args, opt))]
+    cmd += [a for b in args.bound for a in ("--bound", b)] + [a for w in args.waive for a in ("--waive", w)]
+    cmd += [a for k, v in args.overrides for a in ("--set", f"{k}={v}")]
+    return shlex.join(cmd + ["--out", str(out), "--resume"])
+
+
+def _objective_of(summary: dict) -> dict:
+    p = summary["problem"]
+    return {"metric": p["objective"], "goal": p["goal"], "margin": p["margin"]}
+
+
 def cmd_report(args) -> int:
     from auvform_mj.sweeps import report as report_mod
 
@@ -748,6 +815,50 @@ def _add_sweep_parsers(sub) -> None:
     st.set_defaults(func=cmd_study)
 
 
+def _add_falsify_parser(sub) -> None:
+    """The ``falsify`` subcommand (:mod:`auvform_mj.sweeps.falsify`)."""
+    from auvform_mj.sweeps.options import MAX_SAMPLES
+
+    objectives = "settling_time_s, spacing_settling_time_s, planar_error_rms_m, tau_cmd_peak_{surge,sway,yaw}, "
+    f = sub.add_parser(
+        "falsify",
+        help="search a scenario's admissible set for the worst case of a control claim (CMA-ES against random)",
+        description="Search the admissible set (--bound, --space) for the worst value of a run metric with CMA-ES, "
+        "random sampling at the same budget beside it; writes candidates.parquet, falsify.json, worst.toml "
+        "(auvform run replays it to the reported value) and figures/ into --out, and prints one verdict line.",
+        epilog="exit status: 0 done; 2 bad input (nothing run); 4 the folder could not be written; "
+        "130 interrupted (the runs done are kept: --resume goes on)",
+    )
+    f.add_argument("scenario", help="base scenario file, or the name of a shipped scenario")
+    f.add_argument(
+        "--bound",
+        action="append",
+        default=[],
+        metavar="KEY=uniform(lo,hi)",
+        help="one dimension of the admissible set (repeatable; loguniform(lo,hi) searches in log; KEY+KEY links)",
+    )
+    f.add_argument("--space", type=_path_arg, metavar="FILE", help="TOML file: a [bounds] table and other options")
+    _add_set_option(f)
+    f.add_argument("--objective", help=f"run metric, the worst follower's: {objectives}min_hull_clearance_m")
+    f.add_argument("--goal", choices=("max", "min"), help="the worst is its max (default for times, errors) or min")
+    f.add_argument("--margin", choices=("T0", "T1", "T2", "T"), help="search the margin objective - bound instead")
+    f.add_argument("--method", choices=("cma", "random"), help="search method (default cma; random beside it)")
+    f.add_argument("--budget", type=int, help="evaluations per search (default 200)")
+    f.add_argument("--seeds", type=int, help="searches per method, from --seed on (default 3)")
+    f.add_argument("--seed", type=int, help="first search seed (default 0)")
+    f.add_argument("--popsize", type=int, help="candidates per generation (default 4 + 3 ln dim, at least 16)")
+    f.add_argument("--waive", action="append", default=[], metavar="ASSUMPTION", help="do not check this assumption")
+    f.add_argument("--out", type=_path_arg, help="falsification folder (default: renders/falsify/<scenario name>/)")
+    f.add_argument("--workers", type=int, help="worker processes for --backend process (default: all cores)")
+    f.add_argument("--backend", choices=("serial", "process", "dask"), help="default: process (dask with --cluster)")
+    f.add_argument("--cluster", metavar="ADDRESS", help="Dask scheduler address, e.g. tcp://host:8786")
+    f.add_argument("--resume", action="store_true", help="go on with the interrupted falsification in --out")
+    f.add_argument(
+        "--max-samples", type=int, default=MAX_SAMPLES, metavar="N", help=f"most runs in all (default {MAX_SAMPLES})"
+    )
+    f.set_defaults(func=cmd_falsify)
+
+
 def _add_limit_options(p: argparse.ArgumentParser) -> None:
     """The resource limits shared by ``run`` and ``check`` (see :mod:`auvform_mj.sim.budget`)."""
     g = p.add_argument_group("limits")
@@ -760,7 +871,7 @@ def _add_limit_options(p: argparse.ArgumentParser) -> None:
     g.add_argument("--max-steps", metavar="N", help="most physics steps, e.g. 1e9 (default 1e+08)")
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser() -> _ArgParser:
     p = _ArgParser(prog="auvform", description="Fixed-time AUV formation control in MuJoCo.")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_ArgParser)
     p.commands = sub.choices  # name -> its parser, for errors found after parsing (unrecognized arguments)
@@ -856,6 +967,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     v.set_defaults(func=cmd_view)
     _add_sweep_parsers(sub)
+    _add_falsify_parser(sub)
     rp = sub.add_parser("report", help="figures of a sweep folder into <SWEEP_DIR>/figures/")
     rp.add_argument("sweep_dir", metavar="SWEEP_DIR")
     rp.add_argument(
