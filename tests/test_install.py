@@ -8,11 +8,13 @@ the next (editable) install: ``No module named 'auvform_mj.sim.budget'``.
 
 from __future__ import annotations
 
+import importlib.util
 import os
 import shutil
 import site
 import subprocess
 import sys
+from importlib import metadata
 from pathlib import Path
 
 import pytest
@@ -35,7 +37,9 @@ def _outside_package(path: str | Path) -> bool:
 def test_the_cache_is_outside_the_package_and_keyed_by_version():
     from auvform_mj.sim.compiled import clock, steps
 
-    assert _numba.CACHE and _outside_package(_numba.CACHE_DIR)
+    if not _numba.CACHE:
+        pytest.skip(_numba.CACHE_NOTE)  # no writable folder here (tested below)
+    assert _outside_package(_numba.CACHE_DIR)
     assert Path(_numba.CACHE_DIR).name == f"numba-{auvform_mj.__version__}-{_numba.source_hash()}"
     # Where numba itself will write each cached function (its locator, chosen when decorated).
     for fn in (steps.run_steps, clock.zero_clock):
@@ -103,7 +107,8 @@ def _venv(tmp_path: Path) -> tuple[Path, list[str]]:
     The packages are links in one folder named in a .pth file (a ``--system-site-packages`` venv made
     from a venv sees the base interpreter's packages, not the venv's). A setuptools that builds a wheel
     by itself (70.1 or later: a 3.11 venv's own 65.5 needs the wheel package) comes first there, from
-    pip's cache or PyPI, so that both builds below skip pip's isolated build environments.
+    pip's cache or PyPI where this environment has none, so that both builds below skip pip's isolated
+    build environments.
     """
     venv, deps, build = tmp_path / "venv", tmp_path / "deps", tmp_path / "build"
     subprocess.run([sys.executable, "-m", "venv", "--without-pip", str(venv)], check=True, timeout=HANG_S)
@@ -122,8 +127,18 @@ def _venv(tmp_path: Path) -> tuple[Path, list[str]]:
     ).stdout.strip()
     (Path(purelib) / "zz_deps.pth").write_text(f"{build}\n{deps}\n")
     pip = [python, "-m", "pip", "--disable-pip-version-check", "--no-input", "-q"]
-    subprocess.run([*pip, "install", "--target", str(build), "setuptools>=70.1"], check=True, timeout=HANG_S)
+    if not _builds_wheels():
+        subprocess.run([*pip, "install", "--target", str(build), "setuptools>=70.1"], check=True, timeout=HANG_S)
     return venv, pip
+
+
+def _builds_wheels() -> bool:
+    """This environment's setuptools builds a wheel without the wheel package (70.1 on), or has it."""
+    try:
+        major, minor = (int(x) for x in metadata.version("setuptools").split(".")[:2])
+    except (metadata.PackageNotFoundError, ValueError):
+        return False
+    return (major, minor) >= (70, 1) or importlib.util.find_spec("wheel") is not None
 
 
 def _source_copy(tmp_path: Path) -> Path:
