@@ -53,9 +53,10 @@ invalid value is refused with its key path before anything is written (a
 large sweep resolves each distinct set of values once, and of its random draws
 each key's extremes and a spread: :meth:`SamplePlan.check`; a progress line
 shows on a terminal; a sample that still turns out invalid when it is made is
-an error row naming its value). A key that no sample's law reads (``controller.pd.kp``
-while every sample runs ``nfftsm``) is refused too, unless the sweep also
-varies that law's ``kind`` (:mod:`~auvform_mj.sweeps.reads`).
+an error row naming its value). A key that no sample's law or stage reads
+(``controller.pd.kp`` while every sample runs ``nfftsm``, ``actuation.*`` on
+vehicles with ideal actuation) is refused too, unless the sweep also varies
+that law's ``kind`` or a vehicle's ``model`` (:mod:`~auvform_mj.sweeps.reads`).
 
 Seeds: sample ``j`` of ``--seed S`` draws its values from
 ``numpy.random.SeedSequence(S, spawn_key=(j, 0))`` and gets
@@ -70,7 +71,8 @@ done. Ctrl-C or SIGTERM stops the workers, writes ``sweep.parquet`` and
 resume and exits 130; after SIGKILL the rows are in ``rows.jsonl`` alone.
 ``--resume`` (the same scenario and options) runs only the samples not done
 and gives the same ``sweep.parquet`` as an uninterrupted sweep (the batch
-columns aside: :data:`BATCH_COLUMNS`). A folder holding an unfinished sweep is refused without ``--resume``.
+columns aside: :data:`BATCH_COLUMNS`). A folder holding an unfinished sweep is
+refused without ``--resume``.
 "The same" is judged by content, never by the path a file was spelled by: the
 scenario as written and resolved, the bytes of every vehicle model file it
 uses (``.toml``, MJCF and what the MJCF includes), the option values, the
