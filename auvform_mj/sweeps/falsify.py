@@ -892,7 +892,7 @@ def _finish(
 
     worst = worst_row(rows, problem.objective)
     value, censored = (None, False) if worst is None else (worst["objective"], bool(worst["censored"]))
-    replayed = None
+    replayed, arrays = None, None
     if worst is not None:
         z = worst["z"]
         sample, _ = problem.sample(worst["index"], z, len(rows))
@@ -900,8 +900,11 @@ def _finish(
         if do_replay:
             run, row = replay(problem, out / "worst.toml")
             value, censored = problem.objective.value({**row, "admissible": True}, problem.duration)
-            replayed = value
-            runfolder.write_run(out / "worst", run.scenario, run.arrays(), run.metrics)
+            replayed, arrays = value, run.arrays()
+            try:
+                runfolder.write_run(out / "worst", run.scenario, arrays, run.metrics)
+            except runfolder.RunFolderError as exc:  # files of the user's in worst/: kept, and said
+                raise FalsifyError(f"--out {exc}") from None
             worst = {**worst, **{k: v for k, v in row.items() if k.startswith("bound_")}}
     line = verdict(problem, worst, value, censored)
     summary = {
@@ -933,7 +936,7 @@ def _finish(
     result = Result(out, rows, summary, {k: [list(best_so_far(v, problem.objective))] for k, v in hist.items()})
     from auvform_mj.sweeps import falsify_figures
 
-    falsify_figures.draw(out, problem, summary, out / "worst" if replayed is not None else None)
+    falsify_figures.draw(out, problem, summary, arrays)
     return result
 
 

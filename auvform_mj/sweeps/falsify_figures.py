@@ -59,11 +59,11 @@ def convergence(summary: dict, objective: Any, path: Path) -> Path:
     return _save(fig, path)
 
 
-def worst_case(run_folder: Path, title: str, path: Path) -> Path:
-    """The worst case's replay: the paths in the plane (desired dashed) and each follower's max |x1|."""
-    with np.load(run_folder / "timeseries.npz") as z:
-        t, eta, eta_d, x1 = z["t"], z["eta"], z["eta_d"], z["x1"]
-        names, roles = [str(n) for n in z["names"]], [str(r) for r in z["roles"]]
+def worst_case(arrays: dict, title: str, path: Path) -> Path:
+    """The worst case's replay (its recorded ``arrays``): the paths in the plane (desired dotted) and each
+    follower's max |x1|."""
+    t, eta, eta_d, x1 = arrays["t"], arrays["eta"], arrays["eta_d"], arrays["x1"]
+    names, roles = [str(n) for n in arrays["names"]], [str(r) for r in arrays["roles"]]
     fig, (ax_xy, ax_e) = plt.subplots(1, 2, figsize=(11.0, 4.4), layout="constrained")
     for i, name in enumerate(names):
         c = vehicle_colour(i)
@@ -87,9 +87,9 @@ def worst_case(run_folder: Path, title: str, path: Path) -> Path:
     return _save(fig, path)
 
 
-def draw(out: Path, problem: Any, summary: dict, worst_folder: Path | None) -> list[Path]:
+def draw(out: Path, problem: Any, summary: dict, worst_arrays: dict | None) -> list[Path]:
     """Both figures into ``out/figures/`` (the worst case's only where it was replayed)."""
     paths = [convergence(summary, problem.objective, out / FIGURES / "convergence.png")]
-    if worst_folder is not None:
-        paths.append(worst_case(worst_folder, summary["verdict"], out / FIGURES / "worst_case.png"))
+    if worst_arrays is not None and len(worst_arrays["t"]):
+        paths.append(worst_case(worst_arrays, summary["verdict"], out / FIGURES / "worst_case.png"))
     return paths
