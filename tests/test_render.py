@@ -439,6 +439,20 @@ def test_overlay_number_and_edge_colours_agree(run_dir):
     assert "max formation error" not in rows
 
 
+def test_overlay_sprites_are_captured_when_first_shown(run_dir):
+    """Set-up draws only what every frame shows (a short clip paid for every fault box and all nine
+    scale figures, two full-frame readbacks each, in each process of a split render)."""
+    with render.Replay(run_dir, render.RenderOptions(width=640, height=480)) as rp:
+        assert rp._fault_sprites == {} and rp._scale_sprites == {}
+        rp.frame(0.0)
+        assert list(rp._fault_sprites) == [rp.faults.entry_at(0.0)] and len(rp._scale_sprites) == 1
+        first = rp.frame(0.5).copy()
+        assert len(rp._fault_sprites) == 1  # the same stretch: nothing captured again
+    with render.Replay(run_dir, render.RenderOptions(width=640, height=480)) as rp:  # captured in another order
+        rp.frame(1.9)
+        np.testing.assert_array_equal(rp.frame(0.5), first)
+
+
 def test_sea_floor_is_one_depth_in_video_scene_and_rerun(run_dir):
     """models/scene.xml's floor (z = -4) is what the video and the Rerun scene both draw."""
     from auvform_mj.outputs import rerun as rerun_out

@@ -294,32 +294,39 @@ class Capture:
 
     Drawing the same thing over black and over white recovers its exact opacity,
     ``alpha = 1 - (white - black) / 255``, and colour (premultiplied: the
-    over-black image itself).
+    over-black image itself). A capture reads back only the rows it is told
+    the drawing lies in (``rows``), so a line of text costs a band of the frame,
+    not all of it; it reads into buffers of its own, so it may run between
+    frames without touching one being composited.
 
     Args:
-        mj: the ``mujoco`` module; con: the ``MjrContext``; viewport: the frame's ``MjrRect``;
-        rgb: a ``(H, W, 3)`` uint8 read-back buffer.
+        mj: the ``mujoco`` module; con: the ``MjrContext``; viewport: the frame's ``MjrRect``.
     """
 
-    def __init__(self, mj, con, viewport, rgb: np.ndarray):
-        self.mj, self.con, self.viewport, self.rgb = mj, con, viewport, rgb
+    def __init__(self, mj, con, viewport):
+        self.mj, self.con, self.viewport = mj, con, viewport
+        self._bufs: dict[tuple[int, int], np.ndarray] = {}
 
-    def __call__(self, draw: Callable[[], None]) -> Sprite:
-        mj = self.mj
+    def __call__(self, draw: Callable[[], None], rows: tuple[int, int] | None = None) -> Sprite:
+        """Capture ``draw``; ``rows``: the frame rows ``[top, bottom)`` (top row 0) it draws in (default all)."""
+        mj, vp = self.mj, self.viewport
+        top, bottom = (0, vp.height) if rows is None else (max(0, rows[0]), min(vp.height, rows[1]))
+        band = mj.MjrRect(vp.left, vp.bottom + vp.height - bottom, vp.width, bottom - top)
+        buf = self._bufs.setdefault((bottom - top, vp.width), np.zeros((bottom - top, vp.width, 3), np.uint8))
         shots = []
         for bg in (0.0, 1.0):
-            mj.mjr_rectangle(self.viewport, bg, bg, bg, 1.0)
+            mj.mjr_rectangle(vp, bg, bg, bg, 1.0)
             draw()
-            mj.mjr_readPixels(self.rgb, None, self.viewport, self.con)
-            shots.append(self.rgb[::-1].astype(np.float32))
+            mj.mjr_readPixels(buf, None, band, self.con)
+            shots.append(buf[::-1].astype(np.float32))
         black, white = shots
         alpha = 1.0 - (white - black).mean(axis=2, keepdims=True) / 255.0
-        rows, cols = np.nonzero(alpha[..., 0] > 1.0 / 255.0)
-        if not len(rows):
+        rows_on, cols = np.nonzero(alpha[..., 0] > 1.0 / 255.0)
+        if not len(rows_on):
             return Sprite.of(np.zeros((0, 0, 3), np.float32), np.zeros((0, 0, 1), np.float32), 0, 0)
-        r0, r1, c0, c1 = rows.min(), rows.max() + 1, cols.min(), cols.max() + 1
+        r0, r1, c0, c1 = rows_on.min(), rows_on.max() + 1, cols.min(), cols.max() + 1
         a = np.clip(alpha[r0:r1, c0:c1], 0.0, 1.0)
-        return Sprite.of(np.minimum(black[r0:r1, c0:c1], 255.0 * a), a, int(c0), int(r0))
+        return Sprite.of(np.minimum(black[r0:r1, c0:c1], 255.0 * a), a, int(c0), int(r0) + top)
 
 
 def sprite_box(sp: Sprite, pad: int = 2) -> np.ndarray:

@@ -43,10 +43,10 @@ from auvform_mj.outputs.render.options import (
     frame_times,
 )
 from auvform_mj.outputs.render.overlay import (
-    SCALE_LENGTHS,
     Capture,
     FaultText,
     HullText,
+    Sprite,
     composite,
     draw_segment,
     fill_rect,
@@ -392,7 +392,7 @@ class Replay:
         boxes = list(self._static_boxes)
         if not self.compact:
             # Fault sets are constant between the schedule's steps; _make_sprites drew each one.
-            sp = self._fault_sprites[self.faults.entry_at(t)]
+            sp = self._fault_sprite(self.faults.entry_at(t))
             composite(img, sp, sp.x0, sp.y0)
             boxes.append(sprite_box(sp))
             for sp in self._static_sprites:
@@ -493,7 +493,7 @@ class Replay:
         fill_rect(img, x0, y, x1 + 1, y + 2, (1.0, 1.0, 1.0), 1.0)  # the bar, 2 px
         for x in (x0, x1):  # end ticks
             fill_rect(img, x, y - 5, x + 1, y + 2, (1.0, 1.0, 1.0), 1.0)
-        sp = self._scale_sprites[L]
+        sp = self._scale_sprite(L)
         w, h = sp.size
         composite(img, sp, int(0.5 * (x0 + x1) - w / 2), y - 6 - h)
         return np.array([x0 - 2, y - 8 - h, x1 + 2, y + 3], dtype=float)
@@ -579,17 +579,36 @@ class Replay:
         view = _CAMERA_NAMES.get(cam, cam + " camera")
         mj.mjr_overlay(mj.mjtFont.mjFONT_NORMAL, mj.mjtGridPos.mjGRID_BOTTOMRIGHT, self.viewport, view, "", self.con)
 
-    def _text_at_centre(self, text: str, font=None):
-        """A drawing of ``text`` with its anchor at the frame centre (for :class:`Capture`)."""
+    def _text_at_centre(self, text: str, font=None) -> Sprite:
+        """A capture of ``text`` drawn with its anchor at the frame centre (hull labels, scale figures):
+        only the band of rows around the centre is read back."""
         mj, o = self.mj, self.options
         font = mj.mjtFont.mjFONT_SHADOW if font is None else font
         cx, cy = o.width // 2, o.height // 2
-        return lambda: mj.mjr_text(font, text, self.con, cx / o.width, 1.0 - cy / o.height, 1, 1, 1)
+        draw = lambda: mj.mjr_text(font, text, self.con, cx / o.width, 1.0 - cy / o.height, 1, 1, 1)  # noqa: E731
+        return self._capture(draw, rows=(cy - 3 * self.font_px, cy + 3 * self.font_px))
+
+    def _fault_sprite(self, entry: int) -> Sprite:
+        """The fault box of stretch ``entry``, captured when first shown (a short clip shows few)."""
+        if entry not in self._fault_sprites:
+            lines = self.faults.lines(entry) or ["none"]
+            self._fault_sprites[entry] = self._capture(partial(self._draw_faults, lines))
+        return self._fault_sprites[entry]
+
+    def _scale_sprite(self, length: float) -> Sprite:
+        """The scale bar's figure for ``length``, m, captured when first shown."""
+        if length not in self._scale_sprites:
+            self._scale_sprites[length] = self._text_at_centre(scale_label(length), self.mj.mjtFont.mjFONT_SHADOW)
+        return self._scale_sprites[length]
 
     def _make_sprites(self) -> None:
-        """Capture the static overlay, the fault boxes, the hull labels and the scale-bar figures."""
-        capture = Capture(self.mj, self.con, self.viewport, self.rgb)
-        self._static_sprites, self._fault_sprites, self._camera_sprite = [], {}, None
+        """Capture the static overlay and the hull labels; the fault boxes and scale-bar figures
+        are captured when a frame first needs them (a frame is drawn, read back and composited
+        before the next one is drawn, so a capture between them touches no frame)."""
+        capture = self._capture = Capture(self.mj, self.con, self.viewport)
+        self._static_sprites, self._camera_sprite = [], None
+        self._fault_sprites: dict[int, Sprite] = {}
+        self._scale_sprites: dict[float, Sprite] = {}
         static_boxes = []
         if not self.compact:
             self._camera_sprite = capture(self._draw_camera_name)
@@ -602,8 +621,6 @@ class Replay:
                 self._camera_sprite,
             ]
             static_boxes = [sprite_box(sp) for sp in self._static_sprites]
-            for j in self.faults.entries:
-                self._fault_sprites[j] = capture(partial(self._draw_faults, self.faults.lines(j) or ["none"]))
         # The per-frame text box (top left), from one frame's text widened for other digits.
         st = self.state_at(float(self.t[0]))
         text = capture(lambda: self._overlay(float(self.t[-1]), st))
@@ -612,13 +629,8 @@ class Replay:
         static_boxes.append(box)
         self._static_boxes = static_boxes
         self._label_sprites = [
-            capture(self._text_at_centre(f"{name} (leader)" if i == self.leader else name))
-            for i, name in enumerate(self.names)
+            self._text_at_centre(f"{name} (leader)" if i == self.leader else name) for i, name in enumerate(self.names)
         ]
-        self._scale_sprites = {}
-        if self.top:
-            font = self.mj.mjtFont.mjFONT_SHADOW
-            self._scale_sprites = {L: capture(self._text_at_centre(scale_label(L), font)) for L in SCALE_LENGTHS}
 
     def project(self, points: np.ndarray) -> np.ndarray:
         """Pixel coordinates ``(K, 2)`` (column, row from the top) of world points ``(K, 3)``
