@@ -9,6 +9,18 @@ SCENARIOS = ROOT / "scenarios"
 HANG_S = 300.0
 
 
+def leaves(node, path: str = ""):
+    """``(key path, value)`` of every scalar of a resolved scenario: ``("vehicles[0].eta0[1]", 3.0)``."""
+    if isinstance(node, dict):
+        for k, v in node.items():
+            yield from leaves(v, f"{path}.{k}" if path else k)
+    elif isinstance(node, list):
+        for i, v in enumerate(node):
+            yield from leaves(v, f"{path}[{i}]")
+    else:
+        yield path, node
+
+
 @pytest.fixture(scope="session")
 def root() -> Path:
     return ROOT

@@ -19,7 +19,7 @@ import re
 
 import pytest
 import tomli_w
-from conftest import SCENARIOS
+from conftest import SCENARIOS, leaves
 from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
@@ -184,19 +184,8 @@ HOSTILE = [0, -1, -0.0, 0.5, 3, 1e10, 1e308, -1e308, 10**400, -(10**400), 2**63 
 HOSTILE += [math.inf, -math.inf, math.nan]
 
 
-def numeric_keys(node, path: str = ""):
-    """Key paths of every number (not bool) in a resolved scenario: ``vehicles[0].eta0[1]``, ``controller.pd.kp``."""
-    if isinstance(node, dict):
-        for k, v in node.items():
-            yield from numeric_keys(v, f"{path}.{k}" if path else k)
-    elif isinstance(node, list):
-        for i, v in enumerate(node):
-            yield from numeric_keys(v, f"{path}[{i}]")
-    elif isinstance(node, (int, float)) and not isinstance(node, bool):
-        yield path
-
-
-KEYS = [(n, k) for n, doc in SHORT.items() for k in numeric_keys(doc)]
+#: ``(scenario, key path)`` of every number (not bool) of each: ``vehicles[0].eta0[1]``, ``controller.pd.kp``.
+KEYS = [(n, k) for n, d in SHORT.items() for k, v in leaves(d) if type(v) in (int, float)]  # bool is no number
 
 
 @settings(

@@ -11,6 +11,7 @@ import tracemalloc
 
 import pytest
 from conftest import SCENARIOS
+from conftest import leaves as _leaves
 
 from auvform_mj import cli
 from auvform_mj.config import scenario
@@ -24,18 +25,6 @@ def base():
     raw, folder = sweep.read_raw(SCENARIOS / "paper_case1.toml")
     raw["scenario"]["duration"] = 1.0
     return sweep.Base.of(raw, folder)
-
-
-def _leaves(node, path=""):
-    """``(key path, value)`` of every scalar of a resolved scenario."""
-    if isinstance(node, dict):
-        for k, v in node.items():
-            yield from _leaves(v, f"{path}.{k}" if path else k)
-    elif isinstance(node, list):
-        for i, v in enumerate(node):
-            yield from _leaves(v, f"{path}[{i}]")
-    else:
-        yield path, node
 
 
 _STRINGS = {
