@@ -191,6 +191,33 @@ def test_scene_follows_the_poses(short_run):
             assert labels[-1] == [f"{met['vehicles'][v]['final_distance_to_leader_m']:.3f} m"]
 
 
+def test_trails_and_formation_edges_vertex_by_vertex(short_run, tmp_path, monkeypatch):
+    """Every trail vertex and formation edge is the run's planar pose in float32, exactly (the strips are
+    built as one Arrow array, not strip by strip); a trail shorter than the run shows its window."""
+    scn, folder, arrays, met = short_run
+    monkeypatch.setattr(senders, "TRAIL_S", 0.5)  # shorter than the 2 s run: the window slides
+    b = read_rrd(rerun_out.save_run(folder, scn, arrays, met))
+    t, eta = arrays["t"], arrays["eta"]
+    names, roles = [str(x) for x in arrays["names"]], [str(x) for x in arrays["roles"]]
+    dt = scn["scenario"]["timestep"] * scn["output"]["log_every"]
+    stride = round(senders.TRAIL_DT / dt)
+    window = stride * round(0.5 / (stride * dt))
+    flat = np.c_[eta[..., :2], np.zeros(eta.shape[:2])[..., None]].astype(np.float32)  # (T, N, 3)
+    for i, v in enumerate(names):
+        ns, strips = column(b, f"world/trails/{v}", "LineStrips3D:strips")
+        np.testing.assert_array_equal(ns, expected_ns(t[::stride]))
+        for k, (strip,) in zip(range(0, len(t), stride), strips, strict=True):
+            want = flat[max(0, k - window) : k + 1 : stride, i]
+            np.testing.assert_array_equal(np.array(strip, dtype=np.float32), want)
+        if roles[i] == "follower":
+            L = roles.index("leader")
+            _, edges = column(b, f"world/formation/{v}", "LineStrips3D:strips")
+            np.testing.assert_array_equal(np.array([e[0] for e in edges], dtype=np.float32), flat[:, [L, i]])
+            _, labels = column(b, f"world/formation/{v}", "LineStrips3D:labels")
+            d = np.hypot(*(eta[:, i, :2] - eta[:, L, :2]).T)
+            assert [x[0] for x in labels] == [f"{x:.3f} m" for x in d]
+
+
 def test_reference_lines_and_text_log(short_run, tmp_path):
     """Settle tolerance, a bound T inside the run, fault onsets and the summary land at their times."""
     scn, folder, arrays, met = short_run

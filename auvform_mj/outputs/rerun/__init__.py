@@ -32,11 +32,20 @@ As in ``script_setup``, the layout goes out as the application's *default*
 blueprint (application id ``auvform_mj``): a layout the user rearranged in
 the viewer is kept, and "reset blueprint" brings this one back.
 
+A live mode never waits for ever: the viewer's port is probed first (nothing
+there: one line, exit 2), each blocking Rerun call is given a timeout
+(:data:`CONNECT_TIMEOUT_S`), and Ctrl-C and SIGTERM end the run at any moment,
+the final flush to a viewer that went away included (:mod:`.live`).
+
 Cost
 ----
 A saved recording is built after the run from the recorded arrays, with one
 ``send_columns`` call per entity at the full recorded rate (``output.log_every``),
-so it costs well under a second for a 100 s run. Live modes buffer each
+each column one Arrow array (line strips too). For the 100 s ``paper_case1``
+(``bench/rerun_save.py``) ``--rerun save`` adds about 1 s of CPU to the run,
+most of it Rerun's own ``import rerun`` (about 0.6 s); writing the 18 MB
+``.rrd`` takes about 0.2 s of CPU, most of that in Rerun's encoder, and the
+scene (the vehicles' compiled MuJoCo model) under 0.1 s. Live modes buffer each
 recorded sample (a copy, the loop's arrays are never touched) and send what
 accumulated through the same column code, at most every
 :data:`LIVE_PERIOD_S` of wall-clock time and with at most

@@ -169,6 +169,29 @@ def _send_static(rr, rec, scene: Scene) -> None:
         )
 
 
+def _trail_rows(ks: np.ndarray, stride: int, window: int) -> tuple[np.ndarray, np.ndarray]:
+    """The samples of the trails ending at samples ``ks`` (multiples of ``stride``), end to end:
+    ``(rows, lengths)``, trail ``j`` being ``max(0, ks[j] - window), ... ks[j]`` every ``stride``."""
+    starts = np.maximum(0, ks - window)
+    lengths = (ks - starts) // stride + 1
+    first = np.repeat(np.cumsum(lengths) - lengths, lengths)  # where each trail begins in rows
+    return np.repeat(starts, lengths) + stride * (np.arange(int(lengths.sum())) - first), lengths
+
+
+def _strips(rr, points: np.ndarray, lengths: np.ndarray):
+    """Line strips as one Arrow array: ``points`` ``(P, 3)`` end to end, strip ``j`` ``lengths[j]`` long.
+
+    The same array ``LineStrips3D.columns(strips=[...])`` builds, without its Python loop over
+    strips (0.07 ms each: 0.2 s for the trails of a 100 s run).
+    """
+    import pyarrow as pa
+
+    kind = rr.components.LineStrip3DBatch([]).as_arrow_array().type
+    flat = pa.array(np.ascontiguousarray(points, dtype=np.float32).reshape(-1))
+    offsets = pa.array(np.r_[0, np.cumsum(lengths)].astype(np.int32))
+    return pa.ListArray.from_arrays(offsets, pa.FixedSizeListArray.from_arrays(flat, type=kind.value_type), type=kind)
+
+
 def _send_rows(rr, rec, scene: Scene, t: np.ndarray, s: dict, lo: int, hi: int) -> None:
     """Send samples ``lo:hi`` of ``t`` ``(T,)`` and ``s[name]`` ``(T, N, 3)``, one call per entity.
 
@@ -206,11 +229,13 @@ def _send_rows(rr, rec, scene: Scene, t: np.ndarray, s: dict, lo: int, hi: int) 
             columns=rr.Transform3D.columns(translation=_planar(eta_d[:, i]), quaternion=_yaw_quat(eta_d[:, i, 2])),
         )
         d = distances(eta, L, i)
-        edge = np.stack([_planar(eta[:, L]), _planar(eta[:, i])], axis=1)
+        edge = np.stack([_planar(eta[:, L]), _planar(eta[:, i])], axis=1).reshape(-1, 3)
         rec.send_columns(
             f"world/formation/{v}",
             indexes=idx,
-            columns=rr.LineStrips3D.columns(strips=edge, labels=[f"{x:.3f} m" for x in d]),
+            columns=rr.LineStrips3D.columns(
+                strips=_strips(rr, edge, np.full(hi - lo, 2)), labels=[f"{x:.3f} m" for x in d.tolist()]
+            ),
         )
         rec.send_columns(f"plots/distance/{v}", indexes=idx, columns=rr.Scalars.columns(scalars=d))
     # Trails: every TRAIL_DT, the positions of the last TRAIL_S at TRAIL_DT spacing.
@@ -219,9 +244,9 @@ def _send_rows(rr, rec, scene: Scene, t: np.ndarray, s: dict, lo: int, hi: int) 
     ks = np.arange(-(-lo // stride) * stride, hi, stride)
     if len(ks):
         tidx = _time(rr, t[ks])
+        rows, lengths = _trail_rows(ks, stride, window)
         for i, v in enumerate(scene.names):
-            xy = _planar(s["eta"][:, i])
-            strips = [xy[max(0, k - window) : k + 1 : stride] for k in ks]
+            strips = _strips(rr, _planar(s["eta"][rows, i]), lengths)
             rec.send_columns(f"world/trails/{v}", indexes=tidx, columns=rr.LineStrips3D.columns(strips=strips))
     for i, v in enumerate(scene.names):
         for j, c in enumerate(AXES):

@@ -44,7 +44,8 @@ def resolve_recording(target: Path, rebuild: bool = False) -> Path:
 
     Raises:
         FileNotFoundError: nothing to open or build.
-        ValueError: the run folder's files cannot be read together.
+        ValueError: the run folder breaks its contract (``runfolder.RunFolderError``, one line
+            naming the file: truncated, tampered, non-finite, of different runs).
     """
     target = Path(target)
     if target.is_dir():
