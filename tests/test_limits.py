@@ -109,6 +109,7 @@ BIG = 10**400  # beyond float range (about 1.8e308)
         # finite, but what the law computes from it before the first step is not (once OverflowError, exit 70)
         ("controller.phi", 1e-320, "controller.phi = 1e-320: too small: sigma1, sigma2 of eq. (33)"),
         ("controller.los.lookahead", 1e200, "controller.los.lookahead = 1e+200: too large: the law squares it"),
+        ("actuation.limit_scale", 1e-320, "actuation.limit_scale = 1e-320: must lie in [1e-06, 1e+06]"),  # SVD failed
     ],
     ids=lambda x: x if isinstance(x, str) and "=" not in x else "",  # pytest cannot print 10**5000 either
 )

@@ -253,6 +253,17 @@ def _model_or(check: str):
     return resolve
 
 
+#: The range of ``actuation.limit_scale``: far beyond it the allocation's weights (1 / an axis's reach) leave
+#: float range and a run could not start; long before that, the thrusters are no longer the vehicle's.
+LIMIT_SCALES = (1e-6, 1e6)
+
+
+def _limit_scale(path: str, v: float) -> None:
+    lo, hi = LIMIT_SCALES
+    if not lo <= v <= hi:
+        fail(path, v, f"must lie in [{lo:g}, {hi:g}]")
+
+
 #: ``[actuation]``: scenario-wide changes to the thrusters and fins of vehicles that have them
 #: (docs/actuation.md); vehicles with ideal actuation ignore it.
 ACTUATION_FIELDS = {
@@ -265,7 +276,7 @@ ACTUATION_FIELDS = {
         doc="every thruster's rate limit, N/s ('none': unlimited); fins keep theirs",
     ),
     "limit_scale": Field(
-        number, 1.0, positive, doc="scales every thruster's forward and reverse limit; fins keep theirs"
+        number, 1.0, _limit_scale, doc="scales every thruster's forward and reverse limit (1e-6 to 1e6); not fins"
     ),
 }
 
