@@ -307,6 +307,13 @@ def spawn_local_viewer(port: int = DEFAULT_PORT) -> str:
     return url
 
 
+def _import_rerun() -> None:
+    try:
+        import rerun  # noqa: F401
+    except Exception:  # noqa: BLE001, S110 - the import in save_run raises it again, in the main thread
+        pass
+
+
 class Output:
     """What ``--rerun MODE [URL]`` does around one run.
 
@@ -319,7 +326,12 @@ class Output:
 
         self.mode, self.url, self.scn = mode, url, scn
         self.live: LiveStream | None = None
+        self._importing: threading.Thread | None = None
         if mode == "save":
+            # Rerun's own import (about 0.6 s, most of what save costs) overlaps the run: the
+            # compiled loop releases the GIL. A failed import fails again, and says so, in finish().
+            self._importing = threading.Thread(target=_import_rerun, name="import rerun", daemon=True)
+            self._importing.start()
             return
         import rerun as rr
 
@@ -361,4 +373,6 @@ class Output:
             except ViewerError as exc:  # the run folder is whole; only the viewer missed the end
                 print(f"auvform: warning: {exc}", file=sys.stderr)
             return None
+        if self._importing is not None:
+            self._importing.join()  # interruptible, unlike waiting on the import's own lock
         return save_run(folder, self.scn, arrays, metrics)
