@@ -592,7 +592,8 @@ class Replay:
         """The fault box of stretch ``entry``, captured when first shown (a short clip shows few)."""
         if entry not in self._fault_sprites:
             lines = self.faults.lines(entry) or ["none"]
-            self._fault_sprites[entry] = self._capture(partial(self._draw_faults, lines))
+            rows = (0, (len(lines) + 3) * self.font_px)  # the title and the lines, top right
+            self._fault_sprites[entry] = self._capture(partial(self._draw_faults, lines), rows)
         return self._fault_sprites[entry]
 
     def _scale_sprite(self, length: float) -> Sprite:
@@ -610,20 +611,23 @@ class Replay:
         self._fault_sprites: dict[int, Sprite] = {}
         self._scale_sprites: dict[float, Sprite] = {}
         static_boxes = []
-        if not self.compact:
-            self._camera_sprite = capture(self._draw_camera_name)
+        H, px = self.options.height, self.font_px
+        if not self.compact:  # each read back as the band of rows it lies in (a line of text is px tall)
+            self._camera_sprite = capture(self._draw_camera_name, (H - 3 * px, H))
             left, right = self.legend_lines()
             # The edge legend stands above the camera name and, in the top views, the scale bar.
-            bottom = self.options.height - self._camera_sprite.y0 + (self.font_px + 16 if self.top else 4)
+            bottom = H - self._camera_sprite.y0 + (px + 16 if self.top else 4)
+            right_rows = (H - bottom - (len(right) + 2) * px, H)
             self._static_sprites = [
-                capture(lambda: self._draw_legend(left)),
-                capture(lambda: self._draw_legend(right, right=True, bottom=bottom)),
+                capture(lambda: self._draw_legend(left), (H - (len(left) + 2) * px, H)),
+                capture(lambda: self._draw_legend(right, right=True, bottom=bottom), right_rows),
                 self._camera_sprite,
             ]
             static_boxes = [sprite_box(sp) for sp in self._static_sprites]
         # The per-frame text box (top left), from one frame's text widened for other digits.
         st = self.state_at(float(self.t[0]))
-        text = capture(lambda: self._overlay(float(self.t[-1]), st))
+        n_rows = len(self.overlay_rows(float(self.t[-1]), st)) + (1 if self.compact else 0)  # compact: + faults
+        text = capture(lambda: self._overlay(float(self.t[-1]), st), (0, (n_rows + 2) * px))
         box = sprite_box(text, pad=4)
         box[2] += 0.15 * (box[2] - box[0])
         static_boxes.append(box)
