@@ -12,6 +12,7 @@ import json
 import os
 import subprocess
 import sys
+from functools import partial
 from pathlib import Path
 
 import imageio.v2 as imageio
@@ -451,6 +452,13 @@ def test_overlay_sprites_are_captured_when_first_shown(run_dir):
     with render.Replay(run_dir, render.RenderOptions(width=640, height=480)) as rp:  # captured in another order
         rp.frame(1.9)
         np.testing.assert_array_equal(rp.frame(0.5), first)
+        # A capture read back as a band of rows is the whole-frame capture, placed the same.
+        H, px = 480, rp.font_px
+        for draw, rows in ((rp._draw_camera_name, (H - 3 * px, H)), (partial(rp._draw_faults, ["x"]), (0, 4 * px))):
+            whole, band = rp._capture(draw), rp._capture(draw, rows)
+            assert (band.x0, band.y0) == (whole.x0, whole.y0) and band.size == whole.size
+            np.testing.assert_array_equal(band.rgb, whole.rgb)
+            np.testing.assert_array_equal(band.alpha, whole.alpha)
 
 
 def test_sea_floor_is_one_depth_in_video_scene_and_rerun(run_dir):
