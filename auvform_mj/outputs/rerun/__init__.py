@@ -44,10 +44,10 @@ A saved recording is built after the run from the recorded arrays, with one
 each column one Arrow array (line strips too). For the 100 s ``paper_case1``
 (``bench/rerun_save.py``) ``--rerun save`` adds about 1 s of CPU to the run,
 most of it Rerun's own ``import rerun`` (about 0.6 s, done in a thread while
-the compiled loop runs without the GIL, so that on a free core it costs no
-wall time); writing the 18 MB
-``.rrd`` takes about 0.2 s of CPU, most of that in Rerun's encoder, and the
-scene (the vehicles' compiled MuJoCo model) under 0.1 s. Live modes buffer each
+the compiled loop runs without the GIL, so that it overlaps the run);
+writing the 18 MB ``.rrd`` takes about 0.2 s of CPU, most of that in Rerun's
+encoder, and the scene (the vehicles' compiled MuJoCo model) under 0.1 s.
+Live modes buffer each
 recorded sample (a copy, the loop's arrays are never touched) and send what
 accumulated through the same column code, at most every
 :data:`LIVE_PERIOD_S` of wall-clock time and with at most
