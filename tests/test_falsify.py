@@ -263,3 +263,6 @@ def test_a_study_runs_its_falsifications_with_the_shared_bounds(tmp_path, capsys
     assert [b["key"] for b in summary["problem"]["bounds"]] == ["vehicles[0].eta0[0]"]
     assert summary["evaluations"] == 8 and not (out / "bad").exists()
     assert capsys.readouterr().out.startswith("ideal: worst settling")
+    # A resumed study finishes what it began and starts what it never did.
+    _, status = study.run(str(spec), tmp_path / "out", workers=1, resume=True)
+    assert status == 0 and json.loads((out / "bad" / "falsify.json").read_text())["evaluations"] == 8

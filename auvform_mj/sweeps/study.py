@@ -197,7 +197,10 @@ def run(
 
     for entry, base, audit, where in audits:
         folder = out / entry["name"]
-        problem, result = falsify_mod.run_entry(audit, base, folder, where, workers=workers, resume=resume)
+        begun = any((folder / name).exists() for name in (sweep_mod.JOURNAL, "falsify.json"))
+        problem, result = falsify_mod.run_entry(  # a resumed study starts the entries it never began
+            audit, base, folder, where, workers=workers, resume=resume and begun
+        )
         log(f"{entry['name']}: {result.verdict}")
         log(f"  {falsify_mod.comparison_line(result.summary, problem.objective)}")
         log(f"  falsification folder: {folder}/")
