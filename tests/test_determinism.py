@@ -61,7 +61,11 @@ def test_series_are_finite_and_named(runs):
     assert set(run.metrics["vehicles"]) == set(run.names)
     for name, v in run.metrics["vehicles"].items():
         assert v["role"] == run.roles[run.names.index(name)]
-    assert all(np.isfinite(list(run.metrics["bounds_s"].values())))
+    # A bound is finite where the run flies the law it bounds, and null where it does not (los: none).
+    bounds = run.metrics["bounds_s"]
+    assert all(v is None or np.isfinite(v) for v in bounds.values())
+    paper = scn.controller.kind == "nfftsm" and scn.observer.kind == "paper"
+    assert (bounds["T"] is not None) == paper
 
 
 def test_the_seed_acts_only_through_the_noisy_sensors(runs):

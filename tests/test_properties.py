@@ -109,7 +109,8 @@ def vec(n, lo, hi):
 #: Key paths with a strategy of valid values, and one of invalid values with the reason's wording.
 VALID = {
     "scenario.description": st.text(max_size=40),
-    "scenario.duration": st.integers(1, 200_000).map(lambda k: k / 1000),  # whole 1 ms steps
+    # whole 1 ms steps, at least output.log_every = 10 of them (a run records more than t = 0)
+    "scenario.duration": st.integers(10, 200_000).map(lambda k: k / 1000),
     "scenario.seed": st.integers(0, 2**62),
     "output.settle_tol": real(1e-5, 0.5),
     "disturbance.current": vec(2, -0.5, 0.5),
