@@ -266,3 +266,10 @@ def test_a_study_runs_its_falsifications_with_the_shared_bounds(tmp_path, capsys
     # A resumed study finishes what it began and starts what it never did.
     _, status = study.run(str(spec), tmp_path / "out", workers=1, resume=True)
     assert status == 0 and json.loads((out / "bad" / "falsify.json").read_text())["evaluations"] == 8
+
+
+def test_the_verdict_says_what_the_worst_cases_own_run_says_of_itself():
+    assert fz.plausibility({"hull_contacts": 2, "warnings": "hull_contact,peak_acceleration"}) == (
+        " [its run: 2 hull contact(s); warnings hull_contact,peak_acceleration]"
+    )
+    assert fz.plausibility({"hull_contacts": 0, "warnings": ""}) == ""

@@ -863,6 +863,20 @@ def verdict(problem: Problem, worst: dict | None, value: float | None, censored:
     return f"worst {shown} at {at}; bound {name} = {bound:.1f} s {'holds' if holds else 'exceeded'} ({stages})"
 
 
+def plausibility(worst: dict | None) -> str:
+    """What the worst case's own run says of itself (sim/plausibility.py, hull contacts): a clause of the
+    verdict, empty where the run raised nothing. A worst case the paper's point-mass model cannot show (hulls
+    touching, thrust beyond the vehicle's) is still the worst case, but the reader must know."""
+    if worst is None:
+        return ""
+    said = []
+    if worst.get("hull_contacts"):
+        said.append(f"{worst['hull_contacts']} hull contact(s)")
+    if worst.get("warnings"):
+        said.append(f"warnings {worst['warnings']}")
+    return f" [its run: {'; '.join(said)}]" if said else ""
+
+
 def _search_lines(hist: dict[str, list[float | None]], objective: Objective) -> dict:
     by_method: dict[str, list[float]] = {}
     for key, values in hist.items():
@@ -905,8 +919,9 @@ def _finish(
                 runfolder.write_run(out / "worst", run.scenario, arrays, run.metrics)
             except runfolder.RunFolderError as exc:  # files of the user's in worst/: kept, and said
                 raise FalsifyError(f"--out {exc}") from None
-            worst = {**worst, **{k: v for k, v in row.items() if k.startswith("bound_")}}
-    line = verdict(problem, worst, value, censored)
+            keep = ("hull_contacts", "warnings", "min_hull_clearance_m", "diverged", "diverged_t")
+            worst = {**worst, **{k: v for k, v in row.items() if k.startswith("bound_") or k in keep}}
+    line = verdict(problem, worst, value, censored) + plausibility(worst)
     summary = {
         "problem": problem.describe(),
         "searches": [f"{m}:{s}" for m, s in plan],

@@ -83,7 +83,9 @@ def worst_case(arrays: dict, title: str, path: Path) -> Path:
     ax_e.grid(alpha=0.3, which="both")
     ax_e.legend(fontsize=8)
     ax_e.axhline(0.01, color=REFERENCE, linewidth=0.8)
-    fig.suptitle(title, fontsize=9)
+    import textwrap
+
+    fig.suptitle("\n".join(textwrap.wrap(title, 190)), fontsize=7)
     return _save(fig, path)
 
 
