@@ -69,7 +69,7 @@ def test_search_finds_a_narrow_worst_case_that_random_sampling_misses(tmp_path):
     for key, c in CENTRE.items():
         assert abs(worst["values"][key] - c) < 0.2 * W, (key, worst["values"][key], c)
     assert re.match(r"worst settling (3\.99\d|4) s at disturbance\.x\[0\]\.omega=0\.62\d+, ", result.verdict)
-    assert result.verdict.endswith("; bound T = 191.4 s holds (T0 = 95.7 s, T1 = 95.7 s, T2 = 95.7 s)")
+    assert result.verdict.endswith("; bound T = 191.4 s holds (T0 = 95.7 s, T1 = 95.7 s, T2 = 95.7 s)")  # no run
 
 
 def test_the_same_seed_gives_the_same_search_and_another_seed_another(tmp_path):
@@ -127,7 +127,8 @@ def test_paper_case1_folder_and_its_worst_case_replays_to_the_reported_value(tmp
     ]  # fmt: skip
     assert cli.main(argv) == 0
     lines = capsys.readouterr().out.splitlines()
-    assert lines[0].startswith("worst settling ") and lines[0].endswith("holds (T0 = 95.7 s, T1 = 95.7 s, T2 = 95.7 s)")
+    assert lines[0].startswith("worst settling ") and "holds (T0 = 95.7 s, T1 = 95.7 s, T2 = 95.7 s)" in lines[0]
+    assert lines[0].endswith("]") and "[its run: warnings " in lines[0]  # the paper's start-up peaks, for one
     assert lines[1].startswith("settling_time_s after 8 evaluations per search: cma: worst ")
     for name in (
         "candidates.parquet",
