@@ -676,6 +676,8 @@ def cmd_falsify(args) -> int:
             entry[opt] = getattr(args, opt)
     if args.waive:
         entry["waive"] = [*entry.get("waive", []), *args.waive]
+    if args.require:
+        entry["require"] = [*entry.get("require", []), *args.require]
     out: Path | None = Path(args.out) if args.out else None
     try:
         base = sweep_mod.Base.load(args.scenario)
@@ -705,6 +707,9 @@ def cmd_falsify(args) -> int:
     print(falsify_mod.comparison_line(result.summary, falsify_mod.Objective.of(**_objective_of(result.summary))))
     for name, text in result.summary["problem"]["assumptions_waived"].items():
         print(f"assumption waived: {name} ({text})")
+    for name, text in result.summary["problem"]["assumptions_required_of_the_run"].items():
+        refused = sum(1 for r in result.rows if name in (r.get("violations") or ""))
+        print(f"required of each run: {name} ({text}); {refused} of {len(result.rows)} candidates broke it")
     print(f"falsification folder: {out}/ (replay the worst case: auvform run {out / 'worst.toml'})")
     return EXIT_OK
 
@@ -719,6 +724,7 @@ def _falsify_resume_command(args, out: Path) -> str:
         if getattr(args, opt) is not None:
             cmd += [f"--{opt.replace('_', '-')}", str(getattr(args, opt))]
     cmd += [a for b in args.bound for a in ("--bound", b)] + [a for w in args.waive for a in ("--waive", w)]
+    cmd += [a for r in args.require for a in ("--require", r)]
     cmd += [a for k, v in args.overrides for a in ("--set", f"{k}={v}")]
     return shlex.join(cmd + ["--out", str(out), "--resume"])
 
@@ -848,6 +854,13 @@ def _add_falsify_parser(sub) -> None:
     f.add_argument("--seed", type=int, help="first search seed (default 0)")
     f.add_argument("--popsize", type=int, help="candidates per generation (default 4 + 3 ln dim, at least 16)")
     f.add_argument("--waive", action="append", default=[], metavar="ASSUMPTION", help="do not check this assumption")
+    f.add_argument(
+        "--require",
+        action="append",
+        default=[],
+        metavar="ASSUMPTION",
+        help="treat a run that breaks this as outside the set (no_contact: no hull touches another)",
+    )
     f.add_argument("--out", type=_path_arg, help="falsification folder (default: renders/falsify/<scenario name>/)")
     f.add_argument("--workers", type=int, help="worker processes for --backend process (default: all cores)")
     f.add_argument("--backend", choices=("serial", "process", "dask"), help="default: process (dask with --cluster)")

@@ -274,3 +274,31 @@ def test_the_verdict_says_what_the_worst_cases_own_run_says_of_itself():
         " [its run: 2 hull contact(s); warnings hull_contact,peak_acceleration]"
     )
     assert fz.plausibility({"hull_contacts": 0, "warnings": ""}) == ""
+
+
+def touching_when_far(scns: list[dict]) -> list[dict]:
+    """The stand-in engine, whose runs touch hulls (and settle late) when auv1 starts beyond x = -5 m."""
+    rows = resonant_settling(scns)
+    for row, scn in zip(rows, scns):
+        far = scn["vehicles"][0]["eta0"][0] > -5.0
+        row["hull_contacts"] = 1 if far else 0
+        row["auv1.settling_time_s"] += 10.0 if far else 0.0
+    return rows
+
+
+def test_a_run_that_breaks_a_required_assumption_is_outside_the_set(tmp_path):
+    base = sweep_mod.Base.load("paper_case1")
+    bounds = (fz.Bound("vehicles[0].eta0[0]", -9.0, -1.0),)
+    kw = dict(budget=16, seeds=1, method="random", backend="serial", run_many=touching_when_far, replay=False)
+    free = fz.Problem(base, bounds, fz.Objective.of("settling_time_s"), require=("no_contact",))
+    result = fz.run_problem(free, tmp_path / "free", **kw)
+    touching = [r for r in result.rows if r["vehicles[0].eta0[0]"] > -5.0]
+    assert touching and all(
+        not r["admissible"] and r["violations"] == "no_contact: 1 hull contact(s)" for r in touching
+    )
+    assert all(r["objective"] is None for r in touching)
+    assert result.summary["worst"]["values"]["vehicles[0].eta0[0]"] <= -5.0  # the worst among runs apart
+    anyway = fz.run_problem(fz.Problem(base, bounds, fz.Objective.of("settling_time_s")), tmp_path / "any", **kw)
+    assert anyway.summary["worst"]["values"]["vehicles[0].eta0[0]"] > -5.0  # without it, a touching run is worst
+    with pytest.raises(fz.FalsifyError, match="no such assumption on a run"):
+        fz.Problem(base, bounds, fz.Objective.of("settling_time_s"), require=("no_collision",))

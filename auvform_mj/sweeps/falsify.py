@@ -340,6 +340,18 @@ ASSUMPTIONS: dict[str, tuple[str, Callable[[Any], str | None]]] = {
 }
 
 
+def _no_contact(row: dict) -> str | None:
+    n = row.get("hull_contacts") or 0
+    return f"{n} hull contact(s)" if n else None
+
+
+#: Assumptions on a candidate's *run*, checked after it (``require``): name -> (in words; the check of its row).
+#: A run that breaks one is recorded, then treated as outside the admissible set.
+OUTCOME_ASSUMPTIONS: dict[str, tuple[str, Callable[[dict], str | None]]] = {
+    "no_contact": ("no hull touches another: the paper's vehicles are points (docs/model.md §10)", _no_contact),
+}
+
+
 def violations(scn: Any, waived: Sequence[str] = ()) -> list[str]:
     """``name: reason`` of each assumption the resolved scenario ``scn`` breaks, the waived ones aside."""
     return [f"{name}: {why}" for name, (_, check) in ASSUMPTIONS.items() if name not in waived and (why := check(scn))]
@@ -355,6 +367,7 @@ class Problem:
     objective: Objective
     waived: tuple[str, ...] = ()
     popsize: int | None = None
+    require: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         if not self.bounds:
@@ -366,6 +379,10 @@ class Problem:
         unknown = sorted(set(self.waived) - set(ASSUMPTIONS))
         if unknown:
             raise FalsifyError(f"waive {unknown[0]!r}: no such assumption; expected one of {', '.join(ASSUMPTIONS)}")
+        unknown = sorted(set(self.require) - set(OUTCOME_ASSUMPTIONS))
+        if unknown:
+            names = ", ".join(OUTCOME_ASSUMPTIONS)
+            raise FalsifyError(f"require {unknown[0]!r}: no such assumption on a run; expected one of {names}")
         if self.popsize is not None and not (isinstance(self.popsize, int) and self.popsize >= 2):
             raise FalsifyError(f"popsize {self.popsize!r}: expected an integer >= 2")
         if self.objective.margin is not None:
@@ -416,6 +433,7 @@ class Problem:
             ],
             "assumptions_checked": {k: ASSUMPTIONS[k][0] for k in ASSUMPTIONS if k not in self.waived},
             "assumptions_waived": {k: ASSUMPTIONS[k][0] for k in self.waived},
+            "assumptions_required_of_the_run": {k: OUTCOME_ASSUMPTIONS[k][0] for k in self.require},
             "generation": self.generation,
         }
 
@@ -764,7 +782,8 @@ def _at(sample: Any, position: int) -> Any:
 
 
 def _global(row: dict, meta: dict, problem: Problem, duration: float) -> dict:
-    full = {**row, **meta, "admissible": True, "violations": ""}
+    broken = [f"{k}: {why}" for k in problem.require if (why := OUTCOME_ASSUMPTIONS[k][1](row))]
+    full = {**row, **meta, "admissible": not broken, "violations": "; ".join(broken)}
     value, censored = problem.objective.value(full, duration)
     return {**full, "objective": value, "censored": censored}
 
@@ -967,7 +986,7 @@ def comparison_line(summary: dict, objective: Objective) -> str:
 # ---------------------------------------------------------------- requests from files
 FALSIFY_KEYS = {
     "name", "scenario", "description", "set", "bounds", "objective", "goal", "margin", "method", "budget",
-    "seeds", "seed", "popsize", "waive",
+    "seeds", "seed", "popsize", "waive", "require",
 }  # fmt: skip
 
 
@@ -980,8 +999,11 @@ def problem_of(entry: Mapping, base: Any, where: str, more: Sequence[Bound] = ()
     waive = entry.get("waive", [])
     if not isinstance(waive, list) or not all(isinstance(w, str) for w in waive):
         raise FalsifyError(f"{where}.waive = {waive!r}: expected a list of assumption names")
+    require = entry.get("require", [])
+    if not isinstance(require, list) or not all(isinstance(w, str) for w in require):
+        raise FalsifyError(f"{where}.require = {require!r}: expected a list of assumption names")
     bounds = (*bounds_table(entry.get("bounds", {}), base, f"{where}.bounds"), *more)
-    return Problem(base, bounds, objective, tuple(waive), entry.get("popsize"))
+    return Problem(base, bounds, objective, tuple(waive), entry.get("popsize"), tuple(require))
 
 
 def run_entry(
@@ -1007,6 +1029,7 @@ def falsify(
     waive: Sequence[str] = (),
     overrides: Mapping[str, Any] | None = None,
     popsize: int | None = None,
+    require: Sequence[str] = (),
     **kw: Any,
 ) -> Result:
     """``af.falsify``: the worst case of ``objective`` over the box ``bounds`` of ``scenario``.
@@ -1017,6 +1040,8 @@ def falsify(
         out: the falsification folder (module docstring).
         objective, goal, margin: see :class:`Objective` (:data:`OBJECTIVES`).
         waive: assumptions (:data:`ASSUMPTIONS`) not checked.
+        require: assumptions on each run (:data:`OUTCOME_ASSUMPTIONS`, e.g. ``"no_contact"``): a run that
+            breaks one counts as outside the set.
         overrides: key path -> value fixed on the scenario first (as ``--set``).
         kw: :func:`run_problem`'s options: ``method``, ``budget``, ``seeds``, ``seed``, ``backend``,
             ``workers``, ``cluster``, ``resume``, ``progress``.
@@ -1039,7 +1064,7 @@ def falsify(
                 raise FalsifyError(f"bounds.{key} = {spec!r}: expected (lo, hi) or (lo, hi, 'log')")
             made.append(_bound_of(key, spec[0], spec[1], log, "given from Python", base))
         bounds = made
-    problem = Problem(base, tuple(bounds), Objective.of(objective, goal, margin), tuple(waive), popsize)
+    problem = Problem(base, tuple(bounds), Objective.of(objective, goal, margin), tuple(waive), popsize, tuple(require))
     return run_problem(problem, Path(out), **kw)
 
 

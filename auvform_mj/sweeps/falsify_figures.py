@@ -5,6 +5,7 @@
 from __future__ import annotations
 
 import io
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -44,9 +45,9 @@ def convergence(summary: dict, objective: Any, path: Path) -> Path:
         y = np.array([c[:n] for c in curves], dtype=float)
         x = np.arange(1, n + 1)
         colour, style = _STYLE.get(method, ("#2ca02c", "-."))
-        with np.errstate(all="ignore"):
-            med = np.nanmedian(y, axis=0) if np.isfinite(y).any() else np.full(n, np.nan)
-            lo, hi = np.nanmin(y, axis=0), np.nanmax(y, axis=0)
+        with warnings.catch_warnings():  # evaluations before a search's first admissible run are NaN: no point
+            warnings.simplefilter("ignore", RuntimeWarning)
+            med, lo, hi = np.nanmedian(y, axis=0), np.nanmin(y, axis=0), np.nanmax(y, axis=0)
         label = f"{method} (median of {len(curves)} seeds; band: their range)" if len(curves) > 1 else method
         ax.plot(x, med, color=colour, linestyle=style, label=label)
         if len(curves) > 1:
