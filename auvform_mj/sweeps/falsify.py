@@ -661,7 +661,9 @@ def run_problem(
         elif header is not None or (out / "falsify.json").exists():
             old = header.get("identity") if header else _old_identity(out)
             if (header or {}).get("fingerprint", _old_fingerprint(out)) != fp:
-                why = identity.what_changed(old, pieces)
+                why = identity.what_changed(old, pieces).replace(
+                    "other --vary/--grid/--samples/--seed options", "another box, objective, assumptions or search"
+                )
                 raise FalsifyError(f"--out {out}: --resume of a different falsification: {why}")
         elif resume:
             raise FalsifyError(f"--out {out}: nothing to resume")
