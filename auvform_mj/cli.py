@@ -758,6 +758,15 @@ _SWEEP_EXITS = (
 )
 
 
+def _add_backend_options(p: argparse.ArgumentParser) -> None:
+    """Where a sweep's or a falsification's runs go: ``--workers``, ``--backend``, ``--cluster``."""
+    p.add_argument("--workers", type=int, help="worker processes for --backend process (default: all cores)")
+    p.add_argument(
+        "--backend", choices=("serial", "process", "dask"), help="default: process, or dask when --cluster is given"
+    )
+    p.add_argument("--cluster", metavar="ADDRESS", help="Dask scheduler address, e.g. tcp://host:8786")
+
+
 def _add_sweep_parsers(sub) -> None:
     """The ``sweep`` and ``study`` subcommands."""
     from auvform_mj.sweeps.options import MAX_SAMPLES
@@ -783,11 +792,7 @@ def _add_sweep_parsers(sub) -> None:
         help="e.g. controller.kind=nfftsm,pd or vehicles[0].eta0[0]=logspace(0.1,100,7) (real units)",
     )
     sw.add_argument("--out", type=_path_arg, help="sweep folder (default: renders/sweeps/<scenario name>/)")
-    sw.add_argument("--workers", type=int, help="worker processes for --backend process (default: all cores)")
-    sw.add_argument(
-        "--backend", choices=("serial", "process", "dask"), help="default: process, or dask when --cluster is given"
-    )
-    sw.add_argument("--cluster", metavar="ADDRESS", help="Dask scheduler address, e.g. tcp://host:8786")
+    _add_backend_options(sw)
     sw.add_argument(
         "--engine",
         choices=("batched", "single"),
@@ -862,9 +867,7 @@ def _add_falsify_parser(sub) -> None:
         help="treat a run that breaks this as outside the set (no_contact: no hull touches another)",
     )
     f.add_argument("--out", type=_path_arg, help="falsification folder (default: renders/falsify/<scenario name>/)")
-    f.add_argument("--workers", type=int, help="worker processes for --backend process (default: all cores)")
-    f.add_argument("--backend", choices=("serial", "process", "dask"), help="default: process (dask with --cluster)")
-    f.add_argument("--cluster", metavar="ADDRESS", help="Dask scheduler address, e.g. tcp://host:8786")
+    _add_backend_options(f)
     f.add_argument("--resume", action="store_true", help="go on with the interrupted falsification in --out")
     f.add_argument(
         "--max-samples", type=int, default=MAX_SAMPLES, metavar="N", help=f"most runs in all (default {MAX_SAMPLES})"
