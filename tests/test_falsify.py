@@ -243,6 +243,7 @@ def test_a_terminated_falsification_keeps_its_runs_and_resumes_to_the_same_rows(
     )
 
 
+@pytest.mark.slow
 def test_a_study_runs_its_falsifications_with_the_shared_bounds(tmp_path, capsys):
     from auvform_mj.sweeps import study
 
