@@ -72,6 +72,7 @@ seeds) and ``figures/worst_case.png`` (the worst case's paths and errors).
 from __future__ import annotations
 
 import copy
+import functools
 import hashlib
 import json
 import math
@@ -283,13 +284,19 @@ def _continuous_control(scn: Any) -> str | None:
     return f"control every {scn.scenario.control_every} steps" if scn.scenario.control_every != 1 else None
 
 
-def _ideal_actuation(scn: Any) -> str | None:
+@functools.lru_cache(maxsize=64)
+def _model_is_ideal(model: str) -> bool:
+    """Whether a vehicle model (a shipped name or a path) has ideal actuation; read once per search's process."""
     from auvform_mj.config.resources import load_vehicle_model, resolve_model_path
 
+    return load_vehicle_model(resolve_model_path(model)).ideal
+
+
+def _ideal_actuation(scn: Any) -> str | None:
     for v in scn.vehicles:
         if v.thrust_limit is not None:
             return f"{v.name}: thrust limits"
-        if not load_vehicle_model(resolve_model_path(v.model)).ideal:
+        if not _model_is_ideal(v.model):
             return f"{v.name}: actuators ({v.model})"
     return None
 
@@ -523,6 +530,7 @@ class _Evaluator:
     workers: int | None
     cluster: Any
     run_many: Callable[[list[dict]], list[dict]]
+    prestart: bool = True  # boot the workers now, while the first generation is made (not for a search all done)
     pool: Any = None
     client: Any = None
 
@@ -530,17 +538,24 @@ class _Evaluator:
         from auvform_mj.sweeps import executors
 
         executors.check_backend(self.backend, self.cluster if self.backend == "dask" else None, self.workers)
-        if self.backend == "process":
-            n = self.workers or executors.default_workers()
-            pool = executors.process_pool(n, executors.run_scenario, self.run_many)
-            pool.prestart()
-            self.pool = _KeptPool(pool)
+        if self.backend == "process" and self.prestart:
+            self._start_pool()
         elif self.backend == "dask":
             from distributed import Client
 
             self.client = self.cluster if isinstance(self.cluster, Client) else executors.connect(self.cluster)
 
+    def _start_pool(self) -> None:
+        from auvform_mj.sweeps import executors
+
+        n = self.workers or executors.default_workers()
+        pool = executors.process_pool(n, executors.run_scenario, self.run_many)
+        pool.prestart()
+        self.pool = _KeptPool(pool)
+
     def __call__(self, samples: list[Any], done: dict[int, dict], keep: Callable[[list], None]) -> list[dict]:
+        if self.backend == "process" and self.pool is None and len(done) < len(samples):
+            self._start_pool()
         run = sweep_mod.run_sweep(
             samples,
             self.backend,
@@ -674,7 +689,7 @@ def run_problem(
         )
         if header is None and (out / "candidates.parquet").exists():  # a finished one, resumed: its rows
             done = {r["index"]: r for r in _read_parquet(out / "candidates.parquet")}
-        evaluator = _Evaluator(backend, workers, cluster, run_many)
+        evaluator = _Evaluator(backend, workers, cluster, run_many, prestart=len(done) < total)
         t0 = time.perf_counter()
         try:
             rows, hist = _run_searches(problem, plan, budget, total, evaluator, done, journal, progress)
