@@ -79,7 +79,7 @@ import math
 import time
 import tomllib
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -577,12 +577,12 @@ class _Evaluator:
 
 @dataclass
 class Result:
-    """What :func:`falsify` returns: every candidate's row, each search's history, the worst case."""
+    """What :func:`falsify` returns: every candidate's row and the summary (``falsify.json``: each search's
+    history and best, the worst case, the verdict)."""
 
     out: Path
     rows: list[dict]
     summary: dict
-    histories: dict[str, list[list[float | None]]] = field(default_factory=dict)
 
     @property
     def verdict(self) -> str:
@@ -674,9 +674,9 @@ def run_problem(
         if header is None and not resume:
             _clear(out)  # a finished falsification is replaced whole, as a finished sweep is
         elif header is not None or (out / "falsify.json").exists():
-            old = header.get("identity") if header else _old_identity(out)
-            if (header or {}).get("fingerprint", _old_fingerprint(out)) != fp:
-                why = identity.what_changed(old, pieces).replace(
+            old = header if header is not None else _finished_summary(out)  # both hold fingerprint and identity
+            if old.get("fingerprint") != fp:
+                why = identity.what_changed(old.get("identity"), pieces).replace(
                     "other --vary/--grid/--samples/--seed options", "another box, objective, assumptions or search"
                 )
                 raise FalsifyError(f"--out {out}: --resume of a different falsification: {why}")
@@ -715,18 +715,13 @@ def _clear(out: Path) -> None:
         shutil.rmtree(out / "worst")
 
 
-def _old_identity(out: Path) -> dict | None:
+def _finished_summary(out: Path) -> dict:
+    """The ``falsify.json`` a finished falsification left in ``out`` (an empty dict where it is unreadable)."""
     try:
-        return json.loads((out / "falsify.json").read_text())["identity"]
-    except (OSError, ValueError, KeyError, TypeError):
-        return None
-
-
-def _old_fingerprint(out: Path) -> str | None:
-    try:
-        return json.loads((out / "falsify.json").read_text())["fingerprint"]
-    except (OSError, ValueError, KeyError, TypeError):
-        return None
+        doc = json.loads((out / "falsify.json").read_text())
+    except (OSError, ValueError):
+        return {}
+    return doc if isinstance(doc, dict) else {}
 
 
 def _read_parquet(path: Path) -> list[dict]:
@@ -984,7 +979,7 @@ def _finish(
         **identity,
     }
     write_text(out / "falsify.json", json.dumps(summary, indent=1, default=str) + "\n")
-    result = Result(out, rows, summary, {k: [list(best_so_far(v, problem.objective))] for k, v in hist.items()})
+    result = Result(out, rows, summary)
     from auvform_mj.sweeps import falsify_figures
 
     falsify_figures.draw(out, problem, summary, arrays)
