@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -95,55 +95,74 @@ def trail_index(t: np.ndarray, eta: np.ndarray) -> list[np.ndarray]:
     return out
 
 
-class Decorations:
-    """Appends one frame's decorative geoms to a scene.
+class SceneHandles(NamedTuple):
+    """The MuJoCo objects the decorations draw with.
 
-    Args:
+    Attributes:
         mj: the ``mujoco`` module; model: the compiled model; ghost: an
             ``MjData`` of it used for the desired poses' kinematics.
         qadr: ``qpos`` addresses of each vehicle's ``(x, y, yaw)`` joints, ``(N, 3)``.
         ghost_geoms: per vehicle, the geom ids drawn as its ghost.
+    """
+
+    mj: Any
+    model: Any
+    ghost: Any
+    qadr: np.ndarray
+    ghost_geoms: Sequence[np.ndarray]
+
+
+class Fleet(NamedTuple):
+    """The vehicles as drawn.
+
+    Attributes:
         colours: per vehicle RGB in ``[0, 1]``.
         roles: per vehicle; leader: its index.
-        t, eta: the recording ``(T,)`` s and ``(T, N, 3)`` (trails).
         radius: hull reach from the body origin, m; nose: each hull's forward reach along body x ``(N,)``, m.
         r_eq: APF equilibrium distance, m, or ``None``.
+    """
+
+    colours: Sequence[tuple[float, float, float]]
+    roles: Sequence[str]
+    leader: int
+    radius: float
+    nose: np.ndarray
+    r_eq: float | None
+
+
+class View(NamedTuple):
+    """What the camera shows around the vehicles.
+
+    Attributes:
         floor_z: sea-floor height, m; grid_rgba: the floor grid colour.
-        top: the camera looks straight down; fixed_grid: the grid spans the
-            fixed camera's whole view (drawn the same every frame).
+        top: the camera looks straight down.
         fovy: vertical field of view, rad; aspect: width / height; trail_s: trail length, s.
     """
 
-    def __init__(
-        self,
-        mj,
-        model,
-        ghost,
-        qadr,
-        ghost_geoms,
-        colours,
-        roles: Sequence[str],
-        leader: int,
-        t,
-        eta,
-        radius: float,
-        nose,
-        r_eq,
-        floor_z: float,
-        grid_rgba,
-        top: bool,
-        fovy: float,
-        aspect: float,
-        trail_s: float,
-    ):
-        self.mj, self.model, self.ghost, self.qadr = mj, model, ghost, qadr
-        self.ghost_geoms, self.colours, self.roles, self.leader = ghost_geoms, colours, list(roles), leader
-        self.t, self.eta, self.radius, self.nose, self.r_eq = t, eta, radius, nose, r_eq
-        self.floor_z, self.grid_rgba, self.top = floor_z, grid_rgba, top
-        self.fovy, self.aspect, self.trail_s = fovy, aspect, trail_s
+    floor_z: float
+    grid_rgba: np.ndarray
+    top: bool
+    fovy: float
+    aspect: float
+    trail_s: float
+
+
+class Decorations:
+    """Appends one frame's decorative geoms to a scene.
+
+    Args:
+        handles: the model and its kinematics; fleet: the vehicles' colours, roles and sizes.
+        t, eta: the recording ``(T,)`` s and ``(T, N, 3)`` (trails).
+        view: floor, grid, camera and trail settings.
+    """
+
+    def __init__(self, handles: SceneHandles, fleet: Fleet, t: np.ndarray, eta: np.ndarray, view: View):
+        self.handles, self.fleet, self.view = handles, fleet, view
+        self.mj = handles.mj
+        self.t, self.eta = t, eta
         self.trail = trail_index(t, eta)
-        n = len(colours)
-        self.followers = [i for i in range(n) if i != leader and self.roles[i] == "follower"]
+        n = len(fleet.colours)
+        self.followers = [i for i in range(n) if i != fleet.leader and fleet.roles[i] == "follower"]
         self.scene: Any = None  # the mjvScene being decorated (set per frame)
 
     # ------------------------------------------------------------ primitives
@@ -179,7 +198,7 @@ class Decorations:
         self.ghosts(eta, eta_d)
         self.trails(t, eta)
         self.edges(eta, eta_d)
-        if self.top:
+        if self.view.top:
             self.heading_arrows(eta)
         else:
             self.depth_cues(eta)
@@ -190,40 +209,40 @@ class Decorations:
         kinematics, 6 % larger so that they never z-fight with the hull. A ghost
         fades out as its vehicle reaches it (fully gone within 2 cm): a shell over
         a settled hull would only wash out its colour."""
-        mj, m = self.mj, self.model
-        self.ghost.qpos[self.qadr] = eta_d
-        mj.mj_kinematics(m, self.ghost)
-        off = np.hypot(eta[:, 0] - eta_d[:, 0], eta[:, 1] - eta_d[:, 1]) + self.radius * np.abs(
+        mj, m, ghost = self.mj, self.handles.model, self.handles.ghost
+        ghost.qpos[self.handles.qadr] = eta_d
+        mj.mj_kinematics(m, ghost)
+        off = np.hypot(eta[:, 0] - eta_d[:, 0], eta[:, 1] - eta_d[:, 1]) + self.fleet.radius * np.abs(
             np.angle(np.exp(1j * (eta[:, 2] - eta_d[:, 2])))
         )
-        for i in range(len(self.colours)):
+        for i in range(len(self.fleet.colours)):
             alpha = 0.32 * min(max((off[i] - 0.02) / 0.3, 0.0), 1.0)
             if alpha <= 0.0:
                 continue
-            r, g_, b = self.colours[i]
+            r, g_, b = self.fleet.colours[i]
             rgba = np.array([0.5 + 0.5 * r, 0.5 + 0.5 * g_, 0.5 + 0.5 * b, alpha], dtype=_f32)
-            for gid in self.ghost_geoms[i]:
+            for gid in self.handles.ghost_geoms[i]:
                 self.geom(
                     m.geom_type[gid],
                     m.geom_size[gid] * 1.06,
-                    self.ghost.geom_xpos[gid],
-                    self.ghost.geom_xmat[gid],
+                    ghost.geom_xpos[gid],
+                    ghost.geom_xmat[gid],
                     rgba,
                     0.4,
                 )
 
     def trails(self, t: float, eta: np.ndarray) -> None:
         """The last ``trail_s`` seconds of recorded path, fading with age."""
-        for i in range(len(self.colours)):
+        for i in range(len(self.fleet.colours)):
             idx = self.trail[i]
-            sel = idx[(self.t[idx] >= t - self.trail_s) & (self.t[idx] <= t)]
+            sel = idx[(self.t[idx] >= t - self.view.trail_s) & (self.t[idx] <= t)]
             pts = np.column_stack([self.eta[sel, i, :2], np.zeros(len(sel))])
             pts = np.vstack([pts, [eta[i, 0], eta[i, 1], 0.0]])
             # Fade by mixing toward the water colour, not by alpha: MuJoCo draws
             # every transparent geom twice (front-to-back and back-to-front).
-            age = np.clip((t - self.t[sel]) / self.trail_s, 0.0, 1.0)[:, None]
+            age = np.clip((t - self.t[sel]) / self.view.trail_s, 0.0, 1.0)[:, None]
             rgba = np.ones((len(sel), 4), dtype=_f32)
-            rgba[:, :3] = (1.0 - 0.75 * age) * np.array(self.colours[i]) + 0.75 * age * WATER
+            rgba[:, :3] = (1.0 - 0.75 * age) * np.array(self.fleet.colours[i]) + 0.75 * age * WATER
             for k in range(len(pts) - 1):
                 self.line(pts[k], pts[k + 1], rgba[k], 2.0)
 
@@ -231,11 +250,11 @@ class Decorations:
         """Formation edges at hull height (hidden inside the hulls near their ends): leader-follower
         by :func:`edge_rgba` of the follower's :func:`shape_errors` (the number the overlay shows),
         follower-follower in :data:`FOLLOWER_EDGE`."""
-        n, L = len(eta), self.leader
+        n, L = len(eta), self.fleet.leader
         p3 = np.column_stack([eta[:, :2], np.zeros(n)])
-        errs = shape_errors(eta, eta_d, L, self.followers, self.r_eq)
+        errs = shape_errors(eta, eta_d, L, self.followers, self.fleet.r_eq)
         for f, e in zip(self.followers, errs):
-            self.line(p3[L], p3[f], edge_rgba(float(e), self.r_eq), 3.0)
+            self.line(p3[L], p3[f], edge_rgba(float(e), self.fleet.r_eq), 3.0)
         for a, b in zip(self.followers[:-1], self.followers[1:]):
             self.line(p3[a], p3[b], FOLLOWER_EDGE, 2.0)
 
@@ -244,11 +263,11 @@ class Decorations:
         (the top view looks along them; there the fog on the floor is the cue). The
         shadow is opaque, a darker sand, for the same reason as the trails."""
         G = self.mj.mjtGeom
-        zf = self.floor_z + 0.01
+        zf = self.view.floor_z + 0.01
         for i in range(len(eta)):
             c, s = math.cos(eta[i, 2]), math.sin(eta[i, 2])
             mat = np.array([c, -s, 0.0, s, c, 0.0, 0.0, 0.0, 1.0])
-            size = np.array([self.radius * 0.65, self.radius * 0.18, 0.005])
+            size = np.array([self.fleet.radius * 0.65, self.fleet.radius * 0.18, 0.005])
             # specular 0: a highlight from the headlight would make it paler than the floor
             self.geom(G.mjGEOM_ELLIPSOID, size, np.array([eta[i, 0], eta[i, 1], zf]), mat, SHADOW, specular=0.0)
             self.line(np.array([eta[i, 0], eta[i, 1], -0.2]), np.array([eta[i, 0], eta[i, 1], zf]), PLUMB, 1.0)
@@ -256,14 +275,14 @@ class Decorations:
     def heading_arrows(self, eta: np.ndarray) -> None:
         """Top views: an arrow ahead of each nose along the heading, in a light tint of the
         vehicle's colour, so the headings read where the hulls are small."""
-        length, z = 0.6 * self.radius, 0.3
+        length, z = 0.6 * self.fleet.radius, 0.3
         for i in range(len(eta)):
             c, s = math.cos(eta[i, 2]), math.sin(eta[i, 2])
             fwd = np.array([c, s, 0.0])
-            base = np.array([eta[i, 0], eta[i, 1], z]) + (float(self.nose[i]) + 0.1) * fwd
+            base = np.array([eta[i, 0], eta[i, 1], z]) + (float(self.fleet.nose[i]) + 0.1) * fwd
             tip = base + length * fwd
             rgba = np.ones(4, dtype=_f32)
-            rgba[:3] = 0.5 + 0.5 * np.array(self.colours[i])
+            rgba[:3] = 0.5 + 0.5 * np.array(self.fleet.colours[i])
             self.line(base, tip, rgba, 3.0)
             for side in (1.0, -1.0):  # the head: two strokes 25 deg off the shaft
                 a = eta[i, 2] + math.pi - side * math.radians(25.0)
@@ -271,8 +290,8 @@ class Decorations:
 
     def beacon(self, eta: np.ndarray) -> None:
         """The leader's gold beacon: a mast and a glowing ball."""
-        x, y = eta[self.leader, 0], eta[self.leader, 1]
-        mast = 1.0 + 0.3 * self.radius
+        x, y = eta[self.fleet.leader, 0], eta[self.fleet.leader, 1]
+        mast = 1.0 + 0.3 * self.fleet.radius
         self.line(np.array([x, y, 0.2]), np.array([x, y, mast]), LEADER_BEACON, 3.0)
         self.geom(
             self.mj.mjtGeom.mjGEOM_SPHERE,
@@ -289,15 +308,15 @@ class Decorations:
         The square covered reaches the frame's corners for the top views and the
         fog's end for the others (beyond it everything is fog colour).
         """
-        z = self.floor_z + 0.005
-        if self.top:
-            hy = (cam.distance - self.floor_z) * math.tan(self.fovy / 2) + spacing
-            hx = hy * self.aspect + spacing
+        z = self.view.floor_z + 0.005
+        if self.view.top:
+            hy = (cam.distance - self.view.floor_z) * math.tan(self.view.fovy / 2) + spacing
+            hx = hy * self.view.aspect + spacing
         else:
             hx = hy = 25.0  # the fog has all but swallowed the floor there
             spacing *= 2.0
         cx, cy = cam.lookat[0], cam.lookat[1]
         for x in np.arange(math.ceil((cx - hx) / spacing), math.floor((cx + hx) / spacing) + 1) * spacing:
-            self.line(np.array([x, cy - hy, z]), np.array([x, cy + hy, z]), self.grid_rgba, 1.0)
+            self.line(np.array([x, cy - hy, z]), np.array([x, cy + hy, z]), self.view.grid_rgba, 1.0)
         for y in np.arange(math.ceil((cy - hy) / spacing), math.floor((cy + hy) / spacing) + 1) * spacing:
-            self.line(np.array([cx - hx, y, z]), np.array([cx + hx, y, z]), self.grid_rgba, 1.0)
+            self.line(np.array([cx - hx, y, z]), np.array([cx + hx, y, z]), self.view.grid_rgba, 1.0)

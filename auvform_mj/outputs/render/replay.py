@@ -30,6 +30,9 @@ from auvform_mj.outputs.render.decorations import (
     FOLLOWER_EDGE,
     LEADER_BEACON,
     Decorations,
+    Fleet,
+    SceneHandles,
+    View,
     edge_rgba,
     shape_errors,
 )
@@ -171,25 +174,18 @@ class Replay:
         self._recolour()
         self._visuals(w, h)
         self.decorations = Decorations(
-            mj,
-            m,
-            self.ghost,
-            self._qadr,
-            ghost_geoms,
-            self.colours,
-            self.roles,
-            self.leader,
+            SceneHandles(mj, m, self.ghost, self._qadr, ghost_geoms),
+            Fleet(
+                self.colours,
+                self.roles,
+                self.leader,
+                self.radius,
+                nose=np.array([hi[0] for _, hi in self._hull_box]),
+                r_eq=self.r_eq,
+            ),
             self.t,
             self.eta,
-            self.radius,
-            np.array([hi[0] for _, hi in self._hull_box]),
-            self.r_eq,
-            self._floor_z,
-            self._grid_rgba,
-            self.top,
-            self.fovy,
-            self.aspect,
-            options.trail_s,
+            View(self._floor_z, self._grid_rgba, self.top, self.fovy, self.aspect, options.trail_s),
         )
         self.rgb = np.zeros((h, w, 3), dtype=np.uint8)
         self._make_sprites()
