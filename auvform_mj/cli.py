@@ -616,11 +616,8 @@ def cmd_sweep(args) -> int:
             args.samples,
             args.seed,
             out,
-            args.backend,
-            args.workers,
-            args.cluster,
+            execution=sweep_mod.Execution(args.backend, args.workers, args.cluster, engine=args.engine),
             progress=True,
-            engine=args.engine,
             resume=args.resume,
             max_samples=args.max_samples,
         )

@@ -404,7 +404,7 @@ def test_sweep_rows_carry_the_link_columns_and_the_report_draws_them(tmp_path):
         base,
         grid=["communication.predict=hold,constant_velocity", "communication.latency=0.0,0.3"],
         out=tmp_path / "sw",
-        backend="serial",
+        execution=sweep.Execution(backend="serial"),
     )
     rows = sweep.read_rows(out)
     assert summary["counts"]["completed"] == 4

@@ -136,8 +136,7 @@ def test_a_varied_fault_changes_the_rows(base, tmp_path):
         2,
         0,
         tmp_path,
-        "serial",
-        engine="single",
+        execution=sweep.Execution("serial", engine="single"),
     )
     a, b = sweep.read_rows(out)
     assert a["faults.effectiveness[0]"] != b["faults.effectiveness[0]"]
@@ -233,7 +232,13 @@ def test_sample_files_are_written_as_samples_finish(base, tmp_path):
         return {"diverged": False, "diverged_t": None, "diverged_vehicle": None, "error": False, "message": None}
 
     sweep.sweep(
-        base, ["controller.lambda4=uniform(1,3)"], [], 4, 0, tmp_path, "serial", run_one=run_one, engine="single"
+        base,
+        ["controller.lambda4=uniform(1,3)"],
+        [],
+        4,
+        0,
+        tmp_path,
+        execution=sweep.Execution("serial", run_one=run_one, engine="single"),
     )
     names = [f"paper_case1_s{j:05d}" for j in range(4)]
     assert seen == [(names[j], [f"{n}.toml" for n in names[:j]]) for j in range(4)]

@@ -37,7 +37,9 @@ def _row(scn):
 
 
 def _sweep(base, out, vary=VARY, **kw):
-    return sweep.sweep(base, vary, [], 4, 1, out, "serial", run_one=_row, engine="single", **kw)
+    return sweep.sweep(
+        base, vary, [], 4, 1, out, execution=sweep.Execution("serial", run_one=_row, engine="single"), **kw
+    )
 
 
 @pytest.fixture
@@ -304,7 +306,13 @@ def test_a_sample_the_check_missed_becomes_an_error_row(tmp_path, monkeypatch, b
     monkeypatch.setattr(samples_mod.SamplePlan, "check", lambda self, note=None, progress=None: None)
     base = sweep.Base.load("paper_case1")
     out, summary = sweep.sweep(
-        base, ["controller.lambda4=normal(0.5,1)"], [], 6, 1, tmp_path, backend, run_one=_row, engine="single"
+        base,
+        ["controller.lambda4=normal(0.5,1)"],
+        [],
+        6,
+        1,
+        tmp_path,
+        execution=sweep.Execution(backend, run_one=_row, engine="single"),
     )
     rows = sweep.read_rows(out)
     bad = [r for r in rows if r["error"]]

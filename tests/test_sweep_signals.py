@@ -9,6 +9,7 @@ hook :data:`auvform_mj.sweeps.workers.CRASH_ENV`, which makes a worker
 ``os._exit`` when it is handed one named sample.
 """
 
+import dataclasses
 import os
 import shlex
 import signal
@@ -179,10 +180,7 @@ def _sweep(tmp_path, **kw):
         6,
         0,
         tmp_path,
-        "process",
-        2,
-        run_one=stand_in,
-        engine="single",
+        execution=sweep.Execution("process", 2, run_one=stand_in, engine="single"),
         **kw,
     )
 
@@ -267,13 +265,14 @@ def test_an_interrupted_batched_sweep_resumes_to_the_same_table(tmp_path, monkey
     """Serial backend in this process, tasks of two samples; Ctrl-C arrives in the second task."""
     base = short("paper_case1", 1.0)
     args = (base, ["vehicles[0].eta0[0]=uniform(-5,-3)", "controller.lambda6=uniform(1.5,2.5)"], [], 6, 1)
-    kw = dict(backend="serial", run_many=batched_until_stopped)
+    serial = sweep.Execution(backend="serial", run_many=batched_until_stopped)
+    in_twos = dataclasses.replace(serial, chunk_size=2)
     monkeypatch.setitem(_STOP, "at", None)
-    whole, _ = sweep.sweep(*args, out=tmp_path / "whole", chunk_size=2, **kw)
+    whole, _ = sweep.sweep(*args, out=tmp_path / "whole", execution=in_twos)
     monkeypatch.setitem(_STOP, "calls", 0)
     monkeypatch.setitem(_STOP, "at", 1)
     with pytest.raises(sweep.SweepInterrupted, match="interrupted: 2 of 6 samples done"):
-        sweep.sweep(*args, out=tmp_path / "cut", chunk_size=2, **kw)
+        sweep.sweep(*args, out=tmp_path / "cut", execution=in_twos)
     partial = sweep.json.loads((tmp_path / "cut" / sweep.SUMMARY).read_text())
     assert not partial["complete"] and partial["counts"]["pending"] == 4
     assert sorted(p.name for p in (tmp_path / "cut" / "samples").iterdir()) == [
@@ -282,11 +281,13 @@ def test_an_interrupted_batched_sweep_resumes_to_the_same_table(tmp_path, monkey
     ]
     monkeypatch.setitem(_STOP, "at", None)
     # Other task sizes on resuming: a batched row does not depend on which samples share its batch.
-    out, summary = sweep.sweep(*args, out=tmp_path / "cut", resume=True, chunk_size=3, **kw)
+    out, summary = sweep.sweep(
+        *args, out=tmp_path / "cut", resume=True, execution=dataclasses.replace(serial, chunk_size=3)
+    )
     assert summary["complete"] and summary["throughput"]["runs"] == 4
     want = pq.read_table(whole / sweep.PARQUET).drop(list(sweep.BATCH_COLUMNS))
     assert pq.read_table(out / sweep.PARQUET).drop(list(sweep.BATCH_COLUMNS)).equals(want)
-    again, summary2 = sweep.sweep(*args, out=out, resume=True, **kw)  # complete: nothing runs
+    again, summary2 = sweep.sweep(*args, out=out, resume=True, execution=serial)  # complete: nothing runs
     assert summary2 == summary
 
 
@@ -296,7 +297,15 @@ def test_a_refused_request_stops_the_workers_started_for_it_at_once(tmp_path, cl
     import multiprocessing
 
     with pytest.raises(sweep.SweepSpecError):
-        sweep.sweep(short("paper_case1", 1.0), ["vehicles[0].eta0[0]=uniform(3,1)"], [], 4, 0, tmp_path, "process", 2)
+        sweep.sweep(
+            short("paper_case1", 1.0),
+            ["vehicles[0].eta0[0]=uniform(3,1)"],
+            [],
+            4,
+            0,
+            tmp_path,
+            execution=sweep.Execution("process", 2),
+        )
     # Terminated, booted or not (a worker told to exit after its boot would end with 0): this, not a
     # wall-clock bound, which a loaded machine could break, shows that nothing waited for a boot.
     assert [p.exitcode for p in closed_workers] == [-signal.SIGTERM] * 2

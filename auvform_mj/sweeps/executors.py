@@ -19,6 +19,8 @@ from auvform_mj.sweeps.rows import error_row, failed, result_row
 from auvform_mj.sweeps.samples import Sample
 
 BACKENDS = ("serial", "process", "dask")
+#: The values of :attr:`Execution.engine` (``auvform sweep --engine``).
+ENGINES = ("batched", "single")
 
 #: The series :func:`result_row` and the run's plausibility warnings (``nu``: a leader swimming backwards,
 #: ``thrust_cmd``: thrusters at a limit) read; a batched sweep records only these (the link ones only over
@@ -248,6 +250,35 @@ def dask_threads(client: Any) -> int:
 
 
 # --------------------------------------------------------------------- sweep
+@dataclass(frozen=True)
+class Execution:
+    """Where and by which engine a sweep's samples run: the ``execution`` of
+    :func:`~auvform_mj.sweeps.sweep.sweep` (``auvform sweep --backend --workers --cluster --engine``).
+
+    Attributes:
+        backend: ``serial``, ``process`` or ``dask``; ``None``: ``dask`` when ``cluster`` is given,
+            else ``process``.
+        workers: processes for ``process`` (default: all cores).
+        cluster: for ``dask``: a scheduler address (``tcp://host:8786``) or a ``distributed.Client``.
+        chunk_size: samples per task (default as :func:`run_sweep`).
+        engine: ``batched`` (:func:`run_batched`, many formations per loop) or ``single``
+            (one ``run_one`` per sample); ignored when ``run_many`` is given.
+        run_one, run_many: the engine hooks, as :func:`run_sweep`.
+    """
+
+    backend: str | None = None
+    workers: int | None = None
+    cluster: Any = None
+    chunk_size: int | None = None
+    engine: str = "batched"
+    run_one: RunOne = run_scenario
+    run_many: RunMany | None = None
+
+
+#: The default :class:`Execution`: the batched engine on a local process pool of all cores.
+DEFAULT_EXECUTION = Execution()
+
+
 @dataclass
 class SweepRun:
     """What :func:`run_sweep` returns: rows in sample order and how they were made.

@@ -179,7 +179,7 @@ def run(
             sw.get("samples"),
             sw.get("seed", 0),
             out / sw["name"],
-            workers=workers,
+            execution=sweep_mod.Execution(workers=workers),
             progress=True,
             resume=resume,
         )

@@ -124,7 +124,9 @@ so that worker processes can unpickle them. Each row says how it was run:
 ``batch_size`` and ``batch_id`` (the index of that batch's first sample). They
 are measured around each call; a ``run_many`` that runs several loops per call
 sets them per loop itself (``batch_id`` the position of the loop's first
-scenario in its list), as :func:`run_batched` does.
+scenario in its list), as :func:`run_batched` does. :func:`sweep` takes the hooks,
+with the backend, in one :class:`Execution`, e.g.
+``sweep(base, vary, out=out, execution=Execution(backend="serial", run_many=my_engine))``.
 
 The pieces live in :mod:`~auvform_mj.sweeps.options` (the option language),
 :mod:`~auvform_mj.sweeps.samples`, :mod:`~auvform_mj.sweeps.executors`
@@ -152,8 +154,11 @@ from auvform_mj.outputs.runfolder import RunFolderError, claim_sweep
 from auvform_mj.sweeps import identity
 from auvform_mj.sweeps.executors import (
     BACKENDS,
+    DEFAULT_EXECUTION,
+    ENGINES,
     MAX_BATCH,
     ROW_SERIES,
+    Execution,
     RunMany,
     RunOne,
     SweepRun,
@@ -224,7 +229,9 @@ __all__ = [
     "BACKENDS",
     "BASE",
     "BATCH_COLUMNS",
+    "DEFAULT_EXECUTION",
     "DISTRIBUTIONS",
+    "ENGINES",
     "FOLLOWER_COLUMNS",
     "JOURNAL",
     "LINK_COLUMNS",
@@ -238,6 +245,7 @@ __all__ = [
     "SUMMARY",
     "Base",
     "Dist",
+    "Execution",
     "Grid",
     "Journal",
     "Sample",
@@ -560,14 +568,9 @@ def sweep(
     samples: int | None = None,
     seed: int = 0,
     out: Path | None = None,
-    backend: str | None = None,
-    workers: int | None = None,
-    cluster: Any = None,
-    run_one: RunOne = run_scenario,
-    run_many: RunMany | None = None,
-    chunk_size: int | None = None,
+    *,
+    execution: Execution = DEFAULT_EXECUTION,
     progress: bool = False,
-    engine: str = "batched",
     resume: bool = False,
     max_samples: int = MAX_SAMPLES,
     base_dir: Path | None = None,
@@ -581,12 +584,9 @@ def sweep(
         vary, grid: option texts ``KEY=DIST`` / ``KEY=VALUES``.
         samples, seed: ``--samples`` and ``--seed``.
         out: the sweep folder (default ``renders/sweeps/<base name>/``).
-        backend: default ``dask`` when ``cluster`` is given, else ``process``.
-        workers, cluster, run_one, run_many, chunk_size: as :func:`run_sweep`.
+        execution: backend, workers, cluster, task size and engine (:class:`Execution`;
+            default :data:`DEFAULT_EXECUTION`: the batched engine on a local process pool of all cores).
         progress: show a progress line on stderr when it is a terminal.
-        engine: ``batched`` (default: :func:`run_batched`, many formations per
-            loop) or ``single`` (one :func:`run_scenario` per sample); ignored
-            when ``run_many`` is given.
         resume: finish the unfinished sweep in ``out`` (same base and options).
         max_samples: the most samples (grid points x draws) to accept.
 
@@ -599,11 +599,12 @@ def sweep(
         SweepIOError: the sweep folder could not be written.
         WorkerPoolError: the worker processes die before taking any task.
     """
-    backend = backend or ("dask" if cluster is not None else "process")
+    workers, cluster, run_one, run_many = execution.workers, execution.cluster, execution.run_one, execution.run_many
+    backend = execution.backend or ("dask" if cluster is not None else "process")
     check_backend(backend, cluster, workers)
-    if engine not in ("batched", "single"):
-        raise SweepSpecError(f"--engine {engine}: expected batched or single")
-    if run_many is None and engine == "batched":
+    if execution.engine not in ENGINES:
+        raise SweepSpecError(f"--engine {execution.engine}: expected " + " or ".join(ENGINES))
+    if run_many is None and execution.engine == "batched":
         run_many = run_batched
     # Local workers start first: they boot (imports, the compiled loop's cache) while the request is checked.
     pool = process_pool(workers or default_workers(), run_one, run_many) if backend == "process" else None
@@ -629,7 +630,7 @@ def sweep(
                     workers=workers,
                     run_one=run_one,
                     run_many=run_many,
-                    chunk_size=chunk_size,
+                    chunk_size=execution.chunk_size,
                     pool=pool,
                 )
                 ran = True
