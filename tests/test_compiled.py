@@ -409,7 +409,7 @@ def test_a_python_law_runs_in_numpy_and_says_so_once(caplog):
     with caplog.at_level(logging.WARNING, logger="auvform_mj"):
         a = simulate(scn, controller=Zero())
         simulate(scn, controller=Zero())
-    said = [r.getMessage() for r in caplog.records if "Python law" in r.getMessage()]
+    said = [r.getMessage() for r in caplog.records if "no compiled kernel" in r.getMessage()]
     assert len(said) == 1 and "Zero" in said[0] and "NumPy" in said[0]
     np.testing.assert_array_equal(a.series["u"], 0.0)
     with pytest.raises(ValueError, match="engine 'compiled': controller Zero"):

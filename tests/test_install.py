@@ -1,5 +1,5 @@
 """Installing, uninstalling and reinstalling leave a working package: the compiled loop's numba cache
-lives in the user's cache folder, never inside the installed package (auvform_mj/sim/compiled/_numba.py).
+lives in the user's cache folder, never inside the installed package (auvform_mj/core/jit.py).
 
 A cache folder inside site-packages outlives ``pip uninstall`` (pip removes only the files it
 installed), and Python then imports the leftover ``auvform_mj/`` as a namespace package that shadows
@@ -24,7 +24,7 @@ pytest.importorskip("numba")
 from conftest import HANG_S, ROOT  # noqa: E402
 
 import auvform_mj  # noqa: E402
-from auvform_mj.sim.compiled import _numba  # noqa: E402
+from auvform_mj.core import jit as _numba  # noqa: E402
 
 PACKAGE = Path(auvform_mj.__file__).resolve().parent
 
@@ -53,14 +53,18 @@ def test_the_cache_key_changes_with_the_version_and_the_sources(monkeypatch, tmp
     key = _numba.cache_key()
     monkeypatch.setattr(_numba, "__version__", "9.9.9")
     assert _numba.cache_key() != key and _numba.cache_key().startswith("numba-9.9.9-")
-    copy = tmp_path / "compiled"
-    copy.mkdir()
-    for src in _numba.HERE.glob("*.py"):
-        (copy / src.name).write_bytes(src.read_bytes())
-    monkeypatch.setattr(_numba, "HERE", copy)
-    same = _numba.cache_key()
-    (copy / "kernels.py").write_bytes((copy / "kernels.py").read_bytes() + b"\n# an edit\n")
-    assert _numba.cache_key() != same
+    before, copy = _numba.cache_key(), tmp_path / "auvform_mj"
+    for pattern in _numba.SOURCES:
+        for src in _numba.PACKAGE.glob(pattern):
+            dst = copy / src.relative_to(_numba.PACKAGE)
+            dst.parent.mkdir(parents=True, exist_ok=True)
+            dst.write_bytes(src.read_bytes())
+    monkeypatch.setattr(_numba, "PACKAGE", copy)
+    assert _numba.cache_key() == before  # the same sources
+    for edited in ("core/kernels.py", "sim/compiled/steps.py", "laws/controllers/pd.py"):
+        same = _numba.cache_key()
+        (copy / edited).write_bytes((copy / edited).read_bytes() + b"\n# an edit\n")
+        assert _numba.cache_key() != same, edited
 
 
 def test_the_cache_folder_follows_the_environment(monkeypatch, tmp_path):
@@ -83,10 +87,10 @@ def test_old_keys_and_in_tree_caches_are_removed(monkeypatch, tmp_path):
     (parent / "notes").mkdir()  # not a cache folder of ours: kept
     _numba._prune(parent, names[-1])  # the oldest is the one in use: it stays, with the 3 newest
     assert sorted(p.name for p in parent.iterdir()) == sorted([*names[:3], names[-1], "notes"])
-    tree = tmp_path / "compiled"
+    tree = tmp_path / "sim" / "compiled"
     (tree / "__pycache__" / "numba-28bf8e076faee273" / "x").mkdir(parents=True)  # an old version's
     (tree / "__pycache__" / "kernels.cpython-311.pyc").write_bytes(b"")
-    monkeypatch.setattr(_numba, "HERE", tree)
+    monkeypatch.setattr(_numba, "PACKAGE", tmp_path)
     _numba._remove_in_tree()
     assert [p.name for p in (tree / "__pycache__").iterdir()] == ["kernels.cpython-311.pyc"]
 

@@ -191,7 +191,7 @@ def test_check_builds_the_loop_that_run_runs(capsys, monkeypatch):
     monkeypatch.delenv("AUVFORM_ENGINE", raising=False)
     assert cli.main(["check", "paper_case1"]) == 0
     assert len(built) == 1 and type(built[0]) is CompiledLoop  # packed for the compiled engine, not compiled
-    assert built[0].rec.t.shape == (10001,) and built[0].fl[2] == 10  # its recording and its packed log_every
+    assert built[0].rec.t.shape == (10001,) and built[0].stages.run.log_every == 10  # recording, packed log_every
 
 
 # ------------------------------------------------------------------ memory

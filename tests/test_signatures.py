@@ -65,12 +65,11 @@ def test_the_count_sees_every_kind_of_parameter(tmp_path):
 @pytest.mark.parametrize("sub", ["outputs", "sweeps"])
 def test_the_subpackages_brought_under_the_limit_stay_there(sub):
     """``Decorations.__init__`` took 20 and ``sweep`` 17 (issue 17); the whole-package test below
-    covers them too, once its ``xfail`` goes with the compiled loop's long lists."""
+    covers them too."""
     found = [f for f in offenders(PACKAGE) if f.startswith(f"auvform_mj/{sub}/")]
     assert not found, "\n".join(found)
 
 
-@pytest.mark.xfail(strict=False, reason="issue 17: sim/compiled is being refactored")
 def test_no_function_takes_more_than_15_parameters():
     found = offenders(PACKAGE)
     assert not found, f"{len(found)} functions take more than {MOST} parameters:\n" + "\n".join(found)

@@ -17,43 +17,13 @@ text only ever names a law; it is never evaluated as code.
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Callable
-from dataclasses import dataclass
 from importlib import metadata
 from typing import Any
 
+from auvform_mj.laws.protocols import ACTUATIONS, LawSpec
+
+__all__ = ["ACTUATIONS", "GROUPS", "LawError", "LawSpec", "as_spec", "get", "names"]
 GROUPS = {"controller": "auvform_mj.controllers", "observer": "auvform_mj.observers"}
-#: A controller's ``actuation`` (:class:`LawSpec`).
-ACTUATIONS = ("full", "underactuated")
-
-
-@dataclass(frozen=True)
-class LawSpec:
-    """A law as the registry knows it.
-
-    Attributes:
-        name: its ``kind`` in scenarios.
-        role: ``"controller"`` or ``"observer"``.
-        build: ``build(gains) -> Controller | Observer``; ``gains`` is an
-            instance of ``gains`` (in a batch, a gain that differs between
-            formations arrives as an ``(n, 1)`` array) or ``None``.
-        gains: the gains dataclass, or ``None`` for a law without gains.
-        inline: the gains sit in the ``[controller]`` / ``[observer]`` table
-            itself (the paper's laws) rather than in ``[controller.<name>]``.
-        summary: one line for listings.
-        actuation: a controller's need: ``"full"`` (it commands all of surge, sway and
-            yaw: an earth-frame acceleration, eq. 37) or ``"underactuated"`` (it asks for a
-            body wrench ``(X, 0, N)`` through ``compute_wrench``, and flies vehicles
-            without a sway actuator; :mod:`auvform_mj.laws.protocols`).
-    """
-
-    name: str
-    role: str
-    build: Callable[[Any], Any]
-    gains: type | None = None
-    inline: bool = False
-    summary: str = ""
-    actuation: str = "full"
 
 
 def as_spec(name: str, obj: Any, role: str) -> LawSpec:

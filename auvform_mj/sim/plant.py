@@ -174,6 +174,21 @@ class FormationPlant:
         ]
         self._thr_rows, self._thr_cols, self._thr_ids = (np.array(c, dtype=np.intp) for c in zip(*ids))
 
+    # -------------------------------------------------------------- addresses (the compiled loop's)
+    def addresses(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(qadr, dadr, ctrl)``, each ``(n, 3)`` int: every vehicle's pose in ``qpos`` and ``qvel``, and its
+        ideal surge, sway and yaw actuators (-1 for a vehicle with thrusters)."""
+        ctrl = np.full((len(self.names), 3), -1, dtype=np.int64)
+        ctrl[self.ideal] = self._act
+        return self._qadr.copy(), self._dadr.copy(), ctrl
+
+    def thruster_actuators(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(rows, cols, ids)``: each thruster's vehicle row, its column in the bank, its MuJoCo actuator."""
+        if self.bank is None:
+            empty = np.zeros(0, dtype=np.intp)
+            return empty, empty, empty
+        return self._thr_rows.copy(), self._thr_cols.copy(), self._thr_ids.copy()
+
     # -------------------------------------------------------------- geometry
     def rigid_inertia(self) -> np.ndarray:
         """``(m, m, I_z)`` per vehicle from MuJoCo's joint-space mass matrix, ``(n, 3)``.
@@ -338,6 +353,11 @@ class HullGeometry:
 
     def in_contact(self) -> bool:
         return self.data.ncon > 0
+
+    def pair_table(self) -> tuple[list[tuple[int, int]], np.ndarray, np.ndarray, np.ndarray]:
+        """``(bounds, g1, g2, rsum)``: each vehicle pair's range ``[a, b)`` of geom pairs ``(g1, g2)``, in the
+        order :meth:`clearance` searches them, and their bounding radii's sums (the compiled loop's copy)."""
+        return list(self._bounds), self._g1.copy(), self._g2.copy(), self._rsum.copy()
 
     def contacts(self) -> list[tuple[int, int, float, float]]:
         """The contacts of the last step: ``(i, j, normal force N, distance m)`` each, rows ``i < j``.
@@ -704,7 +724,7 @@ class PlantGroup:
         cat = lambda attr: np.concatenate([getattr(p.hydro, attr) for p in self.plants])  # noqa: E731
         self.hydro = Hydrodynamics(cat("rigid"), cat("added"), cat("d_lin"), cat("d_quad"))
         self.current = np.concatenate([p.current for p in self.plants])
-        self._has_current = bool(np.any(self.current))
+        self._has_current = self.has_current = bool(np.any(self.current))
         self.ctrl_lo = np.concatenate([p.ctrl_lo for p in self.plants])
         self.ctrl_hi = np.concatenate([p.ctrl_hi for p in self.plants])
         self.ideal = np.concatenate([p.ideal for p in self.plants])

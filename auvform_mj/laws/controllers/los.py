@@ -38,10 +38,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from auvform_mj.core import kernels as kn
+from auvform_mj.core.jit import jit
 from auvform_mj.core.primitives import rotate_t, wrap_angle
 from auvform_mj.laws.gains import gain, nonnegative, positive
-from auvform_mj.laws.protocols import ControlOutput, LawContext, LawInput
-from auvform_mj.laws.registry import LawSpec
+from auvform_mj.laws.kernel import Kernel, columns, controller_kernel
+from auvform_mj.laws.protocols import ControlOutput, LawContext, LawInput, LawSpec
 
 
 @dataclass(frozen=True)
@@ -124,6 +126,72 @@ class LOS:
     def compute_wrench(self, t: float, state: LawInput) -> ControlOutput:
         assert self.m_hat is not None, "reset() first"
         return ControlOutput(*los_control(self.gains, self.m_hat, state))
+
+    def kernel(self, context: LawContext) -> Kernel:
+        """The compiled form (:mod:`auvform_mj.laws.kernel`): :func:`los_kernel`, its gains and ``M_hat``."""
+        return Kernel.of(los_kernel, los_params(self.gains, context.nominal.mass))
+
+
+# ------------------------------------------------------------ compiled form (auvform_mj.laws.kernel)
+@jit
+def _los(P, i, c, s, x):
+    """One vehicle of :func:`los_control`: ``(X, N, u_d - u, |p_e|, e_psi)``.
+
+    ``c, s``: cos and sin of the sensed heading; ``x`` the :class:`LawInput`; ``P[i]``: the row of
+    :func:`los_params` (kappa, Delta**2, max_speed, k_u, omega, zeta, crab, crab_speed, observer,
+    m11, m33).
+    """
+    psi, u, v, r = x.eta[i, 2], x.nu[i, 0], x.nu[i, 1], x.nu[i, 2]
+    m0, m2 = P[i, 9], P[i, 10]
+    pe0, pe1 = x.eta[i, 0] - x.eta_d[i, 0], x.eta[i, 1] - x.eta_d[i, 1]
+    dist = math.hypot(pe0, pe1)
+    root = math.sqrt(dist * dist + P[i, 1])  # dist**2: NumPy's square
+    vd0 = x.eta_d_dot[i, 0] - P[i, 0] * pe0 / root
+    vd1 = x.eta_d_dot[i, 1] - P[i, 0] * pe1 / root
+    speed = math.hypot(vd0, vd1)
+    scale = kn.np_min(speed, P[i, 2]) / (speed if speed > 0 else 1.0)
+    vd0, vd1 = vd0 * scale, vd1 * scale
+    chi_d = math.atan2(vd1, vd0)
+    beta = 0.0
+    if P[i, 6] != 0.0 and math.hypot(u, v) > P[i, 7]:
+        beta = math.atan2(v, u)
+    e_psi = kn.wrap_angle(psi - (chi_d - beta))
+    u_d = kn.np_max(0.0, vd0 * c + vd1 * s)
+    fb0, _, fb2 = kn.rotate_t(c, s, x.F[i, 0], x.F[i, 1], x.F[i, 2])
+    tf0 = m0 * (fb0 + -r * v)
+    tf2 = m2 * (fb2 + 0.0)
+    db0, _, db2 = kn.rotate_t(c, s, x.d_hat[i, 0], x.d_hat[i, 1], x.d_hat[i, 2])
+    X = m0 * (P[i, 3] * (u_d - u) - P[i, 8] * db0) + tf0
+    w = P[i, 4]
+    yaw = -w * w * e_psi - 2.0 * P[i, 5] * w * r - P[i, 8] * db2
+    return X, m2 * yaw + tf2, u_d - u, dist, e_psi
+
+
+@controller_kernel
+def los_kernel(P, S, t, x, u, s):
+    """Every vehicle of the line-of-sight law: the wrench ``(X, 0, N)`` into ``u`` (an underactuated law)."""
+    for i in range(u.shape[0]):
+        sn, cs = kn.sincos(x.eta[i, 2])
+        X, N, s[i, 0], s[i, 1], s[i, 2] = _los(P, i, cs, sn, x)
+        u[i, 0], u[i, 1], u[i, 2] = X, 0.0, N
+
+
+def los_params(p: LOSParams, m_hat: np.ndarray) -> np.ndarray:
+    """The gains and the nominal surge and yaw mass as :func:`los_kernel`'s ``P`` ``(n, 11)``."""
+    return columns(
+        len(m_hat),
+        p.approach_speed,
+        p.lookahead**2,  # the reference's own expression: Python's pow, or NumPy's square per vehicle
+        p.max_speed,
+        p.surge_rate,
+        p.heading_rate,
+        p.heading_damping,
+        p.crab,
+        p.crab_speed,
+        p.observer,
+        m_hat[:, 0],
+        m_hat[:, 2],
+    )
 
 
 SPEC = LawSpec(

@@ -12,10 +12,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from auvform_mj.core import kernels as kn
+from auvform_mj.core.jit import jit
 from auvform_mj.core.primitives import fast_gain, sig, switch_exponent, terminal_coefficients, terminal_smooth
 from auvform_mj.laws.gains import even, fast_gain_rules, gain, odd, positive, unit_open
-from auvform_mj.laws.protocols import ControlOutput, LawContext
-from auvform_mj.laws.registry import LawSpec
+from auvform_mj.laws.kernel import Kernel, columns, controller_kernel
+from auvform_mj.laws.protocols import ControlOutput, LawContext, LawSpec
 
 
 @dataclass(frozen=True)
@@ -113,6 +115,73 @@ class NFFTSM:
 
     def compute(self, t, x1, x2, d_hat, F, eta_d_ddot) -> ControlOutput:
         return ControlOutput(*nfftsm_control(self.gains, x1, x2, d_hat, F, eta_d_ddot))
+
+    def kernel(self, context: LawContext) -> Kernel:
+        """The compiled form (:mod:`auvform_mj.laws.kernel`): :func:`nfftsm_kernel` and its gains."""
+        return Kernel.of(nfftsm_kernel, nfftsm_params(self.gains, len(context.names)))
+
+
+# ------------------------------------------------------------ compiled form (auvform_mj.laws.kernel)
+@jit
+def _nfftsm(P, i, x1, x2, dh, F, edd):
+    """``(u, S)`` of eqs. (32)-(37) (one component of :func:`nfftsm_control`).
+
+    ``P[i]``: the row of :func:`nfftsm_params`.
+    """
+    l3, l4, l5, l6 = P[i, 0], P[i, 1], P[i, 2], P[i, 3]
+    ax1, sg1 = abs(x1), kn.sgn(x1)
+    cp = P[i, 14] if ax1 >= 1.0 else 1.0
+    ex = math.exp(P[i, 12] * kn.apow(ax1, cp))
+    n2 = P[i, 10] + P[i, 11] * ex
+    n2_dot = P[i, 13] * cp * kn.apow(ax1, cp - 1.0) * sg1 * ex * x2
+    k3 = kn.switch_exponent(x1, P[i, 9])
+    pw = kn.apow(ax1, k3 - 1.0)
+    sc, p2 = kn.terminal_smooth(x1, P[i, 5], P[i, 6], P[i, 4], P[i, 7], P[i, 8])
+    g = l3 * pw * ax1 * sg1 + l4 * sc
+    s = x2 + g / n2
+    u1 = -(dh - F - edd + (n2 * (l3 * k3 * pw + l4 * p2) * x2 - n2_dot * g) / (n2 * n2))
+    k5 = kn.switch_exponent(s, P[i, 15])
+    u2 = -(l5 * kn.sig(s, k5) + l6 * kn.sig(s, P[i, 16])) / kn.fast_gain(s, P[i, 17], P[i, 18], P[i, 19], P[i, 20])
+    return u1 + u2, s
+
+
+@controller_kernel
+def nfftsm_kernel(P, S, t, x, u, s):
+    """Every vehicle and axis of the paper's law (eqs. 32-37), ``P`` from :func:`nfftsm_params`."""
+    for i in range(u.shape[0]):
+        for c in range(3):
+            u[i, c], s[i, c] = _nfftsm(P, i, x.x1[i, c], x.x2[i, c], x.d_hat[i, c], x.F[i, c], x.eta_d_ddot[i, c])
+
+
+def nfftsm_params(p, n: int) -> np.ndarray:
+    """The gains as :func:`nfftsm_kernel`'s ``P`` ``(n, 21)``; each derived constant by the NumPy law's own
+    expression, so that both start from the same bits."""
+    k4 = p.p2 / p.q2
+    s1, s2 = terminal_coefficients(k4, p.phi)
+    return columns(
+        n,
+        p.lambda3,
+        p.lambda4,
+        p.lambda5,
+        p.lambda6,
+        p.phi,
+        k4,
+        k4 - 1.0,
+        s1,
+        s2,
+        p.m2 / (2.0 * p.n2),
+        p.a2,
+        1.0 - p.a2,
+        -p.b2,
+        -(1.0 - p.a2) * p.b2,
+        p.c2,
+        p.m3 / (2.0 * p.n3),
+        p.p3 / p.q3,
+        p.a3,
+        1.0 - p.a3,
+        -p.b3,
+        p.c3,
+    )
 
 
 SPEC = LawSpec(

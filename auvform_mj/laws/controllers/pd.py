@@ -11,9 +11,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from auvform_mj.core.jit import jit
 from auvform_mj.laws.gains import gain, positive
-from auvform_mj.laws.protocols import ControlOutput, LawContext
-from auvform_mj.laws.registry import LawSpec
+from auvform_mj.laws.kernel import Kernel, columns, controller_kernel
+from auvform_mj.laws.protocols import ControlOutput, LawContext, LawSpec
 
 
 @dataclass(frozen=True)
@@ -40,6 +41,30 @@ class PD:
 
     def compute(self, t, x1, x2, d_hat, F, eta_d_ddot) -> ControlOutput:
         return ControlOutput(*pd_control(self.gains, x1, x2, d_hat, F, eta_d_ddot))
+
+    def kernel(self, context: LawContext) -> Kernel:
+        """The compiled form (:mod:`auvform_mj.laws.kernel`): :func:`pd_kernel` and its gains."""
+        return Kernel.of(pd_kernel, pd_params(self.gains, len(context.names)))
+
+
+# ------------------------------------------------------------ compiled form (auvform_mj.laws.kernel)
+@jit
+def _pd(P, i, x1, x2, dh, F, edd):
+    """One component of :func:`pd_control`; ``P[i] = (kp, kd, kp/kd)``."""
+    return F + edd - dh - P[i, 0] * x1 - P[i, 1] * x2, x2 + P[i, 2] * x1
+
+
+@controller_kernel
+def pd_kernel(P, S, t, x, u, s):
+    """Every vehicle and axis of the PD law: the law's compiled form, ``P`` from :func:`pd_params`."""
+    for i in range(u.shape[0]):
+        for c in range(3):
+            u[i, c], s[i, c] = _pd(P, i, x.x1[i, c], x.x2[i, c], x.d_hat[i, c], x.F[i, c], x.eta_d_ddot[i, c])
+
+
+def pd_params(p, n: int) -> np.ndarray:
+    """The gains as pd_kernel's ``P`` ``(n, k)`` (kp, kd, kp/kd)."""
+    return columns(n, p.kp, p.kd, p.kp / p.kd)
 
 
 SPEC = LawSpec("pd", "controller", PD, PDParams, summary="PD with model compensation (baseline)")

@@ -11,9 +11,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from auvform_mj.core import kernels as kn
+from auvform_mj.core.jit import jit
 from auvform_mj.laws.gains import gain, positive
-from auvform_mj.laws.protocols import ControlOutput, LawContext
-from auvform_mj.laws.registry import LawSpec
+from auvform_mj.laws.kernel import Kernel, columns, controller_kernel
+from auvform_mj.laws.protocols import ControlOutput, LawContext, LawSpec
 
 
 @dataclass(frozen=True)
@@ -42,6 +44,31 @@ class SMC:
 
     def compute(self, t, x1, x2, d_hat, F, eta_d_ddot) -> ControlOutput:
         return ControlOutput(*smc_control(self.gains, x1, x2, d_hat, F, eta_d_ddot))
+
+    def kernel(self, context: LawContext) -> Kernel:
+        """The compiled form (:mod:`auvform_mj.laws.kernel`): :func:`smc_kernel` and its gains."""
+        return Kernel.of(smc_kernel, smc_params(self.gains, len(context.names)))
+
+
+# ------------------------------------------------------------ compiled form (auvform_mj.laws.kernel)
+@jit
+def _smc(P, i, x1, x2, dh, F, edd):
+    """One component of :func:`smc_control`; ``P[i] = (c, k, eps)``."""
+    s = x2 + P[i, 0] * x1
+    return F + edd - dh - P[i, 0] * x2 - P[i, 1] * kn.clip1(s / P[i, 2]), s
+
+
+@controller_kernel
+def smc_kernel(P, S, t, x, u, s):
+    """Every vehicle and axis of the linear SMC: the law's compiled form, ``P`` from :func:`smc_params`."""
+    for i in range(u.shape[0]):
+        for c in range(3):
+            u[i, c], s[i, c] = _smc(P, i, x.x1[i, c], x.x2[i, c], x.d_hat[i, c], x.F[i, c], x.eta_d_ddot[i, c])
+
+
+def smc_params(p, n: int) -> np.ndarray:
+    """The gains as smc_kernel's ``P`` ``(n, k)`` (c, k, eps)."""
+    return columns(n, p.c, p.k, p.eps)
 
 
 SPEC = LawSpec("smc", "controller", SMC, SMCParams, summary="linear sliding mode with a boundary layer (baseline)")

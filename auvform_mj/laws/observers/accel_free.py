@@ -11,10 +11,12 @@ from typing import NamedTuple
 
 import numpy as np
 
+from auvform_mj.core import kernels as kn
+from auvform_mj.core.jit import jit
 from auvform_mj.core.primitives import sig
 from auvform_mj.laws.gains import above_one, gain, half_open_unit, positive
-from auvform_mj.laws.protocols import LawContext
-from auvform_mj.laws.registry import LawSpec
+from auvform_mj.laws.kernel import Kernel, columns, observer_kernel
+from auvform_mj.laws.protocols import LawContext, LawSpec
 
 # Defaults (docs/model.md §12): critically damped at omega = 10 rad/s for |e| = e_s = 0.02.
 _OMEGA, _ES, _ALPHA, _BETA = 10.0, 0.02, 0.6, 1.2
@@ -95,6 +97,60 @@ class AccelFreeObserver:
         assert self.state is not None, "reset() first"
         d_hat, self.state = accel_free_update(self.gains, self.state, x2, g_prev, dt)
         return d_hat
+
+    def kernel(self, context: LawContext) -> Kernel:
+        """The compiled form (:mod:`auvform_mj.laws.kernel`): :func:`accel_free_kernel`, its gains and state."""
+        n = len(context.names)
+        return Kernel.of(accel_free_kernel, accel_free_params(self.gains, n), np.zeros((3, n, 3)))
+
+
+# ------------------------------------------------------------ compiled form (auvform_mj.laws.kernel)
+@jit
+def _accel_free(P, i, x2h, dh, e, x2, gp, h):
+    """One step of the acceleration-free observer (one component of :func:`accel_free_update`).
+
+    Returns ``(d_hat, x2_hat, e)``; ``P[i]``: the row of :func:`accel_free_params`.
+    """
+    sa, sb = P[i, 8] != 0.0, P[i, 9] != 0.0
+    ae, se = abs(e), kn.sgn(e)
+    x2h = x2h + h * (gp + dh + P[i, 2] * (kn.xpow(ae, P[i, 0], sa) * se) + P[i, 3] * (kn.xpow(ae, P[i, 1], sb) * se))
+    e = x2 - x2h
+    ae, se = abs(e), kn.sgn(e)
+    dh = dh + h * (P[i, 4] * (kn.xpow(ae, P[i, 6], sa) * se) + P[i, 5] * (kn.xpow(ae, P[i, 7], sb) * se))
+    return dh, x2h, e
+
+
+@observer_kernel
+def accel_free_kernel(P, S, first, x2, gp, h, d_hat):
+    """Every vehicle and axis of the observer; its state ``S`` ``(3, n, 3)``: ``x2_hat``, ``d_hat``, ``e``
+    (:class:`AccelFreeState`)."""
+    for i in range(x2.shape[0]):
+        for c in range(3):
+            if first:  # accel_free_init; d_hat = 0 at the first control step
+                S[0, i, c], S[1, i, c], S[2, i, c] = x2[i, c], 0.0, 0.0
+                d_hat[i, c] = 0.0
+                continue
+            dh, S[0, i, c], S[2, i, c] = _accel_free(P, i, S[0, i, c], S[1, i, c], S[2, i, c], x2[i, c], gp[i, c], h)
+            S[1, i, c] = dh
+            d_hat[i, c] = dh
+
+
+def accel_free_params(p: AccelFreeParams, n: int) -> np.ndarray:
+    """The gains as :func:`accel_free_kernel`'s ``P`` ``(n, 10)``: a scalar exponent takes NumPy's shortcuts
+    (alpha = 0.75 gives sqrt, beta = 1.5 a square), a per-vehicle one goes to pow, as in the NumPy update."""
+    return columns(
+        n,
+        p.alpha,
+        p.beta,
+        p.k1,
+        p.k1b,
+        p.k2,
+        p.k2b,
+        2.0 * p.alpha - 1.0,
+        2.0 * p.beta - 1.0,
+        float(np.ndim(p.alpha) == 0),
+        float(np.ndim(p.beta) == 0),
+    )
 
 
 SPEC = LawSpec(

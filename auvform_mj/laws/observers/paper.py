@@ -22,10 +22,12 @@ from typing import NamedTuple, Optional  # noqa: F401
 
 import numpy as np
 
+from auvform_mj.core import kernels as kn
+from auvform_mj.core.jit import jit
 from auvform_mj.core.primitives import fast_gain, sig, switch_exponent
 from auvform_mj.laws.gains import even, fast_gain_rules, gain, odd, positive, unit_open
-from auvform_mj.laws.protocols import LawContext
-from auvform_mj.laws.registry import LawSpec
+from auvform_mj.laws.kernel import Kernel, columns, observer_kernel
+from auvform_mj.laws.protocols import LawContext, LawSpec
 
 
 @dataclass(frozen=True)
@@ -113,6 +115,66 @@ class PaperObserver:
         assert self.state is not None, "reset() first"
         d_hat, self.state = observer_update(self.gains, self.state, x2, g_prev, dt)
         return d_hat
+
+    def kernel(self, context: LawContext) -> Kernel:
+        """The compiled form (:mod:`auvform_mj.laws.kernel`): :func:`paper_kernel`, its gains and state."""
+        n = len(context.names)
+        return Kernel.of(paper_kernel, paper_params(self.gains, n), np.zeros((3, n, 3)))
+
+
+# ------------------------------------------------------------ compiled form (auvform_mj.laws.kernel)
+@jit
+def _paper(P, i, z, xh, x2p, x2, gp, h):
+    """One step of eqs. (20)-(29) (one component of :func:`observer_update`).
+
+    Returns ``(d_hat, z, xh)``; ``P[i]``: the row of :func:`paper_params`.
+    """
+    g1, g32 = P[i, 0], P[i, 1]
+    a_k = (x2 - x2p) / h
+    x_f = z - g1 * x2p
+    zdot = g1 * (gp - x_f)
+    xfdot = zdot - g1 * a_k
+    xt = x_f - xh
+    d_hat = -xfdot / g1 - xh
+    k1 = kn.switch_exponent(xt, P[i, 5])
+    corr = (P[i, 2] * kn.sig(xt, k1) + P[i, 3] * kn.sig(xt, P[i, 4])) / kn.fast_gain(
+        xt, P[i, 6], P[i, 7], P[i, 8], P[i, 9]
+    )
+    xh_new = xh + h * (-g32 * xh + xfdot + g32 * x_f + corr)
+    return d_hat, z + h * zdot, xh_new
+
+
+@observer_kernel
+def paper_kernel(P, S, first, x2, gp, h, d_hat):
+    """Every vehicle and axis of the observer; its state ``S`` ``(3, n, 3)``: ``z``, ``xh``, ``x2_prev``
+    (:class:`ObserverState`)."""
+    for i in range(x2.shape[0]):
+        for c in range(3):
+            if first:  # observer_init; d_hat = 0 at the first control step
+                S[0, i, c], S[1, i, c], S[2, i, c] = 0.0, 0.0, x2[i, c]
+                d_hat[i, c] = 0.0
+                continue
+            d_hat[i, c], S[0, i, c], S[1, i, c] = _paper(
+                P, i, S[0, i, c], S[1, i, c], S[2, i, c], x2[i, c], gp[i, c], h
+            )
+            S[2, i, c] = x2[i, c]
+
+
+def paper_params(p: ObserverParams, n: int) -> np.ndarray:
+    """The gains as :func:`paper_kernel`'s ``P`` ``(n, 10)``, derived ones by the NumPy update's expressions."""
+    return columns(
+        n,
+        p.gamma1,
+        p.gamma3 * p.gamma2,
+        p.lambda1,
+        p.lambda2,
+        p.p1 / p.q1,
+        p.m1 / (2.0 * p.n1),
+        p.a1,
+        1.0 - p.a1,
+        -p.b1,
+        p.c1,
+    )
 
 
 SPEC = LawSpec(

@@ -59,18 +59,6 @@ from __future__ import annotations
 import logging
 import os
 
-from auvform_mj.laws.controllers.los import LOS
-from auvform_mj.laws.controllers.nfftsm import NFFTSM
-from auvform_mj.laws.controllers.ntsm import NTSM
-from auvform_mj.laws.controllers.pd import PD
-from auvform_mj.laws.controllers.smc import SMC
-from auvform_mj.laws.observers.accel_free import AccelFreeObserver
-from auvform_mj.laws.observers.none import NoObserver
-from auvform_mj.laws.observers.paper import PaperObserver
-
-#: Built-in laws the compiled loop runs, by exact type (a subclass may change anything: NumPy loop).
-OBSERVERS = {PaperObserver: "paper", AccelFreeObserver: "accel_free", NoObserver: "none"}
-CONTROLLERS = {NFFTSM: "nfftsm", PD: "pd", SMC: "smc", NTSM: "ntsm", LOS: "los"}
 ENGINES = ("auto", "compiled", "python")
 
 log = logging.getLogger("auvform_mj")
@@ -85,11 +73,13 @@ def say_once(message: str) -> None:
 
 
 def unsupported(controller, observer, setup=None) -> str | None:
-    """``None`` when the compiled loop runs these laws (and this setup), else why not."""
-    if type(controller) not in CONTROLLERS:
-        return f"controller {type(controller).__name__} is a Python law"
-    if type(observer) not in OBSERVERS:
-        return f"observer {type(observer).__name__} is a Python law"
+    """``None`` when the compiled loop runs these laws (and this setup), else why not: a law runs compiled
+    when it has a kernel (:mod:`auvform_mj.laws.kernel`), built-in or plug-in alike."""
+    from auvform_mj.laws.kernel import why_python
+
+    why = why_python(controller, "controller") or why_python(observer, "observer")
+    if why is not None:
+        return why
     if setup is not None and any(s.communication and s.communication.content == "state" for s in setup.scenarios):
         return "a [communication] link with content = 'state' is not compiled yet"
     if setup is not None and (setup.frame != "earth" or setup.heading != "given"):
@@ -112,7 +102,8 @@ def _fin_blas(setup) -> str | None:
 def _toolchain() -> str | None:
     """``None`` when numba and MuJoCo's library are there, else what is missing."""
     try:
-        from auvform_mj.sim.compiled import _numba, mjcall
+        from auvform_mj.core import jit as _numba
+        from auvform_mj.sim.compiled import mjcall
     except ImportError as exc:
         return f"numba is not available ({exc})"
     if _numba.CACHE_NOTE:

@@ -17,31 +17,105 @@ over a strided axis in order. The closed loop amplifies an ulp (the sliding-mode
 chatters, the allocation switches bounds): over paper_case1_thrusters' 100 s an ulp a
 step grows to 6e-5 m, so these are kept bit for bit.
 
-The state (``st``): rows :data:`A_CMD` (the held targets), :data:`A_STATE` (the true
-actuator states), :data:`A_MODEL` (the controller's model of them) and :data:`A_FORCE`
-(the force along each axis); ``held`` ``(2, n, K)``: the bounds the last allocation held,
-its warm start.
+The stage's arrays travel as one named record, :class:`Actuation` (the fins' as :class:`Fins`).
 """
 
 from __future__ import annotations
 
 import functools
 import math
+from typing import NamedTuple
 
 import numpy as np
 from llvmlite import ir
 from numba import types
 from numba.extending import intrinsic
 
-from auvform_mj.sim.compiled._numba import jit
-from auvform_mj.sim.compiled.kernels import clip
+from auvform_mj.core.jit import jit
+from auvform_mj.core.kernels import clip
 from auvform_mj.sim.compiled.mjcall import store_f64
 
-A_CMD, A_STATE, A_MODEL, A_FORCE = range(4)
-# Rows of ``lag``: the true actuators' (gain, max step) over h, then the controller's over a period.
-L_TRUE_GAIN, L_TRUE_STEP, L_MODEL_GAIN, L_MODEL_STEP = range(4)
-# Flags (int64 vector ``afl``).
-AF_ON, AF_ACHIEVABLE, AF_DEAD_ZONE, AF_HINT = range(4)
+
+class Fins(NamedTuple):
+    """The fins' arrays (``K`` actuators per vehicle; a thruster's column is unused).
+
+    Attributes:
+        position (n, K, 2), fin (n, K) (1 for a fin), lift (n, K), priority (n, 3): the bank's fins and the
+            axis weights (sway 0 under an underactuated law).
+        B (n, 3, K): the allocation matrix at the sensed flow, written at each control step.
+        A (3, K), sv, li: scratch of :func:`fin_allocation_matrix`; addresses: ``dgesdd``, ``cblas_dgemm``
+            and ``cblas_dgemv`` (:func:`blas_addresses`).
+    """
+
+    position: np.ndarray
+    fin: np.ndarray
+    lift: np.ndarray
+    priority: np.ndarray
+    B: np.ndarray
+    A: np.ndarray
+    sv: np.ndarray
+    li: np.ndarray
+    addresses: np.ndarray
+
+
+class Actuation(NamedTuple):
+    """The actuation stage of the compiled loop: thrusters and fins, ``observer.input = "achievable"``.
+
+    Attributes:
+        on: thrusters (or fins) are there; achievable: the observer's input is the achievable wrench;
+            dead_zone: the actuators have a dead zone.
+        hint (1,) int64: 1 once an allocation has run: its held bounds are the next one's warm start.
+        geometry (n, 3, K), lo, hi (n, K): the bank; true_gain, true_step (n, K): the true actuators' lag
+            gain and most step over ``h``; model_gain, model_step: the controller's model of them over a
+            control period; dead (n, K): the dead zone.
+        pinv (n, K, 3), gram (n, K, K), w (n, 3): ``A^+``, the Gram matrix and the axis weights.
+        cmd, state, model, force (n, K): the held targets, the true actuator states, the controller's model
+            of them and the force along each axis.
+        held_lo, held_hi (n, K) bool: the bounds the last allocation held, its warm start.
+        ideal (n,) bool: vehicles with ideal actuation; ids (n, K): each thruster's MuJoCo actuator (-1: none);
+            pad (n, K): the recorded series' padding (``nan`` past a vehicle's own actuators).
+        ws, v, li: scratch (:func:`scratch`); row (K,): the delivered wrench's products; wrench (3, 3): the
+            commanded, allocated and delivered body wrench of the vehicle at hand.
+        rec_cmd, rec_state, rec_force (T, n, K), rec_achievable (T, n, 3): the recorded series.
+        gesv: the address of LAPACK's ``dgesv`` (:func:`gesv_address`); fins: :class:`Fins` or ``None``.
+    """
+
+    on: int
+    achievable: int
+    dead_zone: int
+    hint: np.ndarray
+    geometry: np.ndarray
+    lo: np.ndarray
+    hi: np.ndarray
+    true_gain: np.ndarray
+    true_step: np.ndarray
+    model_gain: np.ndarray
+    model_step: np.ndarray
+    dead: np.ndarray
+    pinv: np.ndarray
+    gram: np.ndarray
+    w: np.ndarray
+    cmd: np.ndarray
+    state: np.ndarray
+    model: np.ndarray
+    force: np.ndarray
+    held_lo: np.ndarray
+    held_hi: np.ndarray
+    ideal: np.ndarray
+    ids: np.ndarray
+    pad: np.ndarray
+    ws: np.ndarray
+    v: np.ndarray
+    li: np.ndarray
+    row: np.ndarray
+    wrench: np.ndarray
+    rec_cmd: np.ndarray
+    rec_state: np.ndarray
+    rec_force: np.ndarray
+    rec_achievable: np.ndarray
+    gesv: int
+    fins: Fins | None
+
 
 MAX_SWEEPS = 8  # auvform_mj.core.actuation._MAX_SWEEPS
 
@@ -98,10 +172,17 @@ def lanes(p, K):
         return (p[0] + p[2]) + p[1]
     if K == 4:
         return (p[0] + p[2]) + (p[1] + p[3])
-    acc = np.zeros(8)  # AVX-512: eight lanes, then halves added
-    for k in range(K):
-        acc[k % 8] += p[k]
-    return ((acc[0] + acc[4]) + (acc[2] + acc[6])) + ((acc[1] + acc[5]) + (acc[3] + acc[7]))
+    a0, a1, a2, a3, a4, a5, a6, a7 = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0  # AVX-512: eight lanes, then halves
+    for k in range(0, K, 8):
+        a0 += p[k]
+        a1 += p[k + 1] if k + 1 < K else 0.0
+        a2 += p[k + 2] if k + 2 < K else 0.0
+        a3 += p[k + 3] if k + 3 < K else 0.0
+        a4 += p[k + 4] if k + 4 < K else 0.0
+        a5 += p[k + 5] if k + 5 < K else 0.0
+        a6 += p[k + 6] if k + 6 < K else 0.0
+        a7 += p[k + 7] if k + 7 < K else 0.0
+    return ((a0 + a4) + (a2 + a6)) + ((a1 + a5) + (a3 + a7))
 
 
 @jit
@@ -307,70 +388,72 @@ def lag_step(state, target, gain, max_step, dead_zone, dz_on):
 
 
 @jit
-def allocate(i, tau, afl, geo, lo, hi, lag, dz, pinv, gram, w, st, held, ws, v, li, gesv, out):
-    """:meth:`ThrusterStage.allocate` for vehicle ``i`` (no fins: ``B``, ``w``, ``A^+`` and ``H``
-    constant) of the body wrench ``tau`` (3,); ``tau_achievable`` of its actuator model into ``out``.
+def allocate(i, tau, a, fins, out):
+    """:meth:`ThrusterStage.allocate` for vehicle ``i`` of the body wrench ``tau`` (3,); ``tau_achievable``
+    of its actuator model into ``out``. ``a``: the :class:`Actuation`; its allocation matrix ``B`` is the
+    bank's geometry, or with ``fins`` (``a.fins``) ``B`` at the flow (:func:`fin_allocation_matrix`).
 
     :func:`auvform_mj.core.actuation.allocate`: ``z = A^+ b`` in normalised states; where it
     leaves the box, :func:`box_least_squares`; then the model's lag over one control period."""
+    lo, hi, pinv, w, ws, v = a.lo, a.hi, a.pinv, a.w, a.ws, a.v
+    geo = a.geometry if fins is None else fins.B
     K = lo.shape[1]
     zlo, zhi, rs, A = v[4], v[5], v[6], ws[2 * K + 2 : 2 * K + 5]
     b = out
-    for a in range(3):
-        b[a] = w[i, a] * tau[a]
+    for c in range(3):
+        b[c] = w[i, c] * tau[c]
     sat = False
     for k in range(K):
         r = max(abs(lo[i, k]), abs(hi[i, k]))
         rs[k] = r if r > 0 else 1.0
-        for a in range(3):
-            A[a, k] = w[i, a] * geo[i, a, k] * rs[k]
+        for c in range(3):
+            A[c, k] = w[i, c] * geo[i, c, k] * rs[k]
         z = (pinv[i, k, 0] * b[0] + pinv[i, k, 2] * b[2]) + pinv[i, k, 1] * b[1]  # lanes(), three terms
         zlo[k], zhi[k] = lo[i, k] / rs[k], hi[i, k] / rs[k]
-        st[A_CMD, i, k] = z * rs[k]
+        a.cmd[i, k] = z * rs[k]
         if z < zlo[k] or z > zhi[k]:
             sat = True
     if sat:
-        zb, hl, hh = v[7], held[0, i], held[1, i]
-        box_least_squares(A, b, zlo, zhi, gram[i], afl[AF_HINT] != 0, hl, hh, zb, ws, v, li, gesv)
+        zb, hl, hh = v[7], a.held_lo[i], a.held_hi[i]
+        box_least_squares(A, b, zlo, zhi, a.gram[i], a.hint[0] != 0, hl, hh, zb, ws, v, a.li, a.gesv)
         for k in range(K):
-            st[A_CMD, i, k] = zb[k] * rs[k]
+            a.cmd[i, k] = zb[k] * rs[k]
     else:
         for k in range(K):
-            held[0, i, k], held[1, i, k] = False, False
-    dz_on = afl[AF_DEAD_ZONE] != 0
+            a.held_lo[i, k], a.held_hi[i, k] = False, False
+    dz_on = a.dead_zone != 0
     for k in range(K):
-        st[A_MODEL, i, k] = lag_step(
-            st[A_MODEL, i, k], st[A_CMD, i, k], lag[L_MODEL_GAIN, i, k], lag[L_MODEL_STEP, i, k], dz[i, k], dz_on
+        a.model[i, k] = lag_step(
+            a.model[i, k], a.cmd[i, k], a.model_gain[i, k], a.model_step[i, k], a.dead[i, k], dz_on
         )
-    p = ws[2 * K + 6]
-    for a in range(3):
+    p = a.row
+    for c in range(3):
         for k in range(K):
-            p[k] = geo[i, a, k] * st[A_MODEL, i, k]
-        out[a] = lanes(p, K)
+            p[k] = geo[i, c, k] * a.model[i, k]
+        out[c] = lanes(p, K)
 
 
 @jit
-def deliver(i, afl, geo, lag, dz, st, p, out, fins, nr0, nr1, nr2):
-    """:meth:`ThrusterStage.deliver` for vehicle ``i``: the true actuators one physics step on; their body
-    wrench into ``out`` (3,). A thruster's force is its state. ``fins`` (the fin tuple, rows ``FN_*``):
+def deliver(i, a, fins, out, nr0, nr1, nr2):
+    """:meth:`ThrusterStage.deliver` for vehicle ``i`` (``a``: the :class:`Actuation`): the true actuators one
+    physics step on; their body wrench into ``out`` (3,). A thruster's force is its state. ``fins`` (``a.fins``):
     a fin's force is its lift at the flow relative to the water ``nu_r = (nr0, nr1, nr2)``
     (:meth:`ActuatorBank.force`), ``c (U |U| delta - |U| w)``; ``None``: no fins, and numba compiles
     none of their code."""
-    K = st.shape[2]
-    dz_on = afl[AF_DEAD_ZONE] != 0
+    geo, p = a.geometry, a.row
+    K = a.state.shape[1]
+    dz_on = a.dead_zone != 0
     for k in range(K):
-        s = lag_step(
-            st[A_STATE, i, k], st[A_CMD, i, k], lag[L_TRUE_GAIN, i, k], lag[L_TRUE_STEP, i, k], dz[i, k], dz_on
-        )
-        st[A_STATE, i, k] = s
+        s = lag_step(a.state[i, k], a.cmd[i, k], a.true_gain[i, k], a.true_step[i, k], a.dead[i, k], dz_on)
+        a.state[i, k] = s
         if fins is None:
-            st[A_FORCE, i, k] = s
+            a.force[i, k] = s
         else:
-            st[A_FORCE, i, k] = fin_force(i, k, s, geo, fins, nr0, nr1, nr2)
-    for a in range(3):
+            a.force[i, k] = fin_force(i, k, s, geo, fins, nr0, nr1, nr2)
+    for c in range(3):
         for k in range(K):
-            p[k] = geo[i, a, k] * st[A_FORCE, i, k]
-        out[a] = lanes(p, K)
+            p[k] = geo[i, c, k] * a.force[i, k]
+        out[c] = lanes(p, K)
 
 
 def scratch(K: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -568,8 +651,6 @@ def gram_matrix(A, H, eps):
             H[k, m] = H[k, m] + e * (1.0 if k == m else 0.0)
 
 
-# Rows of the fin tuple ``fins`` (CompiledLoop.fins): the bank's fin arrays, the matrix at the flow, scratch.
-FN_POS, FN_FIN, FN_LIFT, FN_PRIO, FN_B, FN_A, FN_SV, FN_LI, FN_ADDR = range(9)
 REGULARISATION = 1e-9  # auvform_mj.core.actuation.REGULARISATION
 
 
@@ -577,11 +658,11 @@ REGULARISATION = 1e-9  # auvform_mj.core.actuation.REGULARISATION
 def fin_allocation_matrix(i, nu0, nu1, nu2, geo, lo, hi, fins, pinv_out, gram_out, w_out):
     """The fins' part of :meth:`ThrusterStage.allocate` for vehicle ``i`` at the sensed body velocity
     ``nu``: ``B`` at the chord inflow (:meth:`ActuatorBank.flow`, :meth:`ActuatorBank.matrix`) into
-    ``fins[FN_B][i]``, its weights, and ``A^+`` and ``H`` of ``A = diag(w) B diag(r)``
+    ``fins.B[i]``, its weights, and ``A^+`` and ``H`` of ``A = diag(w) B diag(r)``
     (:func:`auvform_mj.core.actuation.allocate` with neither given), into ``pinv_out``, ``gram_out``, ``w_out``."""
     K = lo.shape[1]
-    pos, fin, lift, B, A = fins[FN_POS], fins[FN_FIN], fins[FN_LIFT], fins[FN_B][i], fins[FN_A]
-    addr = fins[FN_ADDR]
+    pos, fin, lift, B, A = fins.position, fins.fin, fins.lift, fins.B[i], fins.A
+    addr = fins.addresses
     for k in range(K):
         vx = nu0 - pos[i, k, 1] * nu2
         vy = nu1 + pos[i, k, 0] * nu2
@@ -589,13 +670,13 @@ def fin_allocation_matrix(i, nu0, nu1, nu2, geo, lo, hi, fins, pinv_out, gram_ou
         g = lift[i, k] * U * abs(U) if fin[i, k] != 0.0 else 1.0
         for a in range(3):
             B[a, k] = geo[i, a, k] * g
-    fin_weights(B, lo[i], hi[i], fins[FN_PRIO][i], w_out, fins[FN_SV], addr[2])
+    fin_weights(B, lo[i], hi[i], fins.priority[i], w_out, fins.sv, addr[2])
     for k in range(K):
         r = max(abs(lo[i, k]), abs(hi[i, k]))
         rs = r if r > 0 else 1.0
         for a in range(3):
             A[a, k] = w_out[a] * B[a, k] * rs
-    pinv(A, pinv_out, fins[FN_SV], fins[FN_LI], addr[0], addr[1])
+    pinv(A, pinv_out, fins.sv, fins.li, addr[0], addr[1])
     gram_matrix(A, gram_out, REGULARISATION)
 
 
@@ -603,11 +684,11 @@ def fin_allocation_matrix(i, nu0, nu1, nu2, geo, lo, hi, fins, pinv_out, gram_ou
 def fin_force(i, k, s, geo, fins, nr0, nr1, nr2):
     """Actuator ``k`` of vehicle ``i``'s force at state ``s``: a fin's lift at the flow relative to the water
     ``nu_r`` (:meth:`ActuatorBank.force`), ``c (U |U| delta - |U| w)``; a thruster's state itself."""
-    if fins[FN_FIN][i, k] == 0.0:
+    if fins.fin[i, k] == 0.0:
         return s
-    pos = fins[FN_POS]
+    pos = fins.position
     vx = nr0 - pos[i, k, 1] * nr2
     vy = nr1 + pos[i, k, 0] * nr2
     dx, dy = geo[i, 0, k], geo[i, 1, k]
     U, w = dy * vx - dx * vy, dx * vx + dy * vy
-    return fins[FN_LIFT][i, k] * (U * abs(U) * s - abs(U) * w)
+    return fins.lift[i, k] * (U * abs(U) * s - abs(U) * w)

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from auvform_mj.sim.compiled._numba import cfunc
+from auvform_mj.core.jit import cfunc
 
 
 @cfunc("float64()")

@@ -18,11 +18,12 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from auvform_mj.laws.kernel import CONTROLLER, OBSERVER, Address, kernel_of
+from auvform_mj.laws.protocols import LawInput
 from auvform_mj.sim import loop as reference
-from auvform_mj.sim.compiled import actuate, mjcall, pack, steps
+from auvform_mj.sim.compiled import actuate, mjcall, pack, records, steps
+from auvform_mj.sim.compiled.actuate import Actuation, Fins
 from auvform_mj.sim.recording import ACTUATION_SERIES, LINK_SERIES, SERIES, Recording, Sink
-
-assert tuple(SERIES) == steps.SERIES_ORDER, "the compiled record must follow recording.SERIES"
 
 #: Physics steps per call when sensor noise is drawn ahead: bounds the buffer to about
 #: ``NOISE_VALUES`` doubles whatever the batch size.
@@ -31,140 +32,230 @@ NOISE_VALUES = 1 << 20
 LINK_STEPS = 1 << 14
 
 
+def _f64(a) -> np.ndarray:
+    return np.ascontiguousarray(a, dtype=np.float64)
+
+
+def _i64(a) -> np.ndarray:
+    return np.ascontiguousarray(a, dtype=np.int64)
+
+
+def _one() -> np.ndarray:
+    return np.zeros(1, dtype=np.int64)
+
+
 class CompiledLoop(reference.Loop):
     """One run (or batch) of the closed loop, its steps in compiled code (:mod:`.steps`)."""
 
     def __init__(self, setup, controller, observer, keys: Sequence[str]):
         super().__init__(setup, controller, observer, keys)
         n, F = len(setup.names), len(setup.scenarios)
-        plant = setup.plant
         # One block for every recorded series: the kernel writes samples, the Recording views them.
         # The actuation series (tau_achievable; the thrusters' K-wide ones) have blocks of their own.
         every = list(self.rec.series)  # what the NumPy loop records
         keys = [k for k in every if k not in ACTUATION_SERIES and k not in LINK_SERIES]
         T = self.rec.t.shape[0]
-        self.rec_all = np.zeros((max(1, len(keys)), T, n, 3))
+        rec = records.Rec(
+            self.rec.t,
+            np.zeros((max(1, len(keys)), T, n, 3)),
+            _i64([keys.index(k) if k in keys else -1 for k in SERIES]),
+            records.Sample(*(np.zeros((n, 3)) for _ in SERIES)),
+            np.zeros((n, 3)),
+        )
         self.act = self._actuation(n, T)
-        blocks = {k: self.rec_all[i] for i, k in enumerate(keys)}
-        blocks["tau_achievable"] = self.act[steps.X_REC_ACH]
-        self.lnk = self._link_arrays(n, T)
-        blocks.update({k: self.lnk[steps.K_REC][q] for q, k in enumerate(LINK_SERIES)})
-        blocks.update({k: self.act[steps.X_REC][q] for q, k in enumerate(("thrust_cmd", "thrust", "actuator_force"))})
+        self.lnk = self._link_record(n, T)
+        blocks = {k: rec.blocks[i] for i, k in enumerate(keys)}
+        blocks["tau_achievable"] = self.act.rec_achievable
+        blocks.update(thrust_cmd=self.act.rec_cmd, thrust=self.act.rec_state, actuator_force=self.act.rec_force)
+        blocks.update(link_age=self.lnk.rec_age, link_lost=self.lnk.rec_lost, formation_error=self.lnk.rec_error)
         self.rec.series = {k: blocks[k] for k in every}
-        self.slot = np.array([keys.index(k) if k in keys else -1 for k in SERIES], dtype=np.int64)
-        self.cur = np.zeros((len(SERIES) + 1, n, 3))
-        sens = self.sensors
-        obs_kind, self.obs_p = pack.observer_params(self.observe.observer, n)
-        ctl_kind, self.ctl_p = pack.controller_params(self.control.controller, n)
-        lp_mode, self.lp, self.lp_tgt, lp_index, U = pack.harmonic_arrays(setup.leader_path)
-        ds_mode, self.ds, self.ds_tgt, ds_index, Ud = pack.harmonic_arrays(setup.disturbance)
-        self.lp_u = np.ascontiguousarray(lp_index[setup.form])
-        self.ds_u = np.ascontiguousarray(ds_index[setup.form])
-        self.lead, self.dist = np.zeros((U, 3, 3)), np.zeros((Ud, 1, 3))
-        self.fl = np.array(
-            [
-                setup.n_steps,
-                setup.control_every,
-                setup.log_every,
-                sens.vel_every,
-                sens.active,
-                sens.pose_on,
-                sens.vel_on,
-                obs_kind,
-                ctl_kind,
-                lp_mode,
-                ds_mode,
-                self.disturbance.active,
-                bool(setup.apf.follower_repulsion),
-                plant._has_current,
-            ],
-            dtype=np.int64,
+        context = reference.law_context(setup)
+        self.stages = records.Stages(
+            self._run_record(n, F),
+            records.Body(*(np.zeros((n, 3)) for _ in range(5)), *(np.zeros(n) for _ in range(4))),
+            self._sense_record(n),
+            self._reference_record(),
+            self._model_record(n),
+            self._laws_record(context),
+            self._held_record(n),
+            rec,
+            self._hulls_record(len(self.rec.t)),
         )
-        self.ist = np.zeros(7, dtype=np.int64)
-        self.alive = np.ones(n, dtype=np.uint8)
-        self.alive_f = np.ones(F, dtype=np.uint8)
-        self.counts_k = np.zeros(F, dtype=np.int64)
-        self.stp = np.zeros((5, n, 3))
-        self.trig = np.zeros((n, 4))
-        self.sens = np.ascontiguousarray(
-            np.stack([np.broadcast_to(sens.sigma_pose, (n, 3)), np.broadcast_to(sens.sigma_vel, (n, 3))]),
-            dtype=np.float64,
-        )
-        self.noise = np.zeros((0, n, 3))
-        self.delta = np.ascontiguousarray(self.reference.delta, dtype=np.float64)
-        nf = len(self.delta)
-        self.fol = np.ascontiguousarray(setup.followers, dtype=np.int64)
-        apf = setup.apf
-        self.apf = tuple(
-            np.ascontiguousarray(np.broadcast_to(np.asarray(x, dtype=float).reshape(-1), (nf,)))
-            for x in (apf.a, apf.b, apf.c)
-        )
-        self.apf_d1, self.apf_d2 = np.zeros((nf, 2)), np.zeros((nf, 2))
-        self.apf_H = np.zeros((nf, 2, nf, 2)) if apf.follower_repulsion else np.zeros((0, 2, 0, 2))
-        self.apf_rex = np.zeros((nf, 3))
-        nom, hyd = setup.nominal, plant.hydro
-        self.nom = np.ascontiguousarray(
-            np.stack([np.broadcast_to(a, (n, 3)) for a in (nom.mass, nom.d_lin, nom.d_quad, self.control.m_hat)])
-        )
-        self.tru = np.ascontiguousarray(np.stack([hyd.rigid, hyd.mass, hyd.d_lin, hyd.d_quad]))
-        self.current = np.ascontiguousarray(plant.current, dtype=np.float64)
-        self.lim = np.ascontiguousarray(np.stack([plant.ctrl_lo, plant.ctrl_hi]))
-        fs = setup.faults
-        self.f_steps = np.ascontiguousarray(fs.steps, dtype=np.int64)
-        self.f_eff, self.f_bias = np.ascontiguousarray(fs.effectiveness), np.ascontiguousarray(fs.bias)
-        self.obs = np.zeros((3, n, 3))
-        self.held = np.zeros((15, n, 3))  # the control step's values (rows C_*), held in between
+
+    # ------------------------------------------------------------------ records
+    def _run_record(self, n: int, F: int) -> records.Run:
+        setup, plant = self.setup, self.setup.plant
         # MuJoCo by address; self.plant keeps every model and data alive while the kernel holds their addresses.
-        self.mj = mjcall.model_table(plant.plants)
-        vt = []
+        where, q, d, c = [], [], [], []
         for p, fp in enumerate(plant.plants):
-            ideal = [int(q) for q in np.nonzero(fp.ideal)[0]]  # fp._act: the ideal vehicles' actuators, in order
-            for q in range(len(fp.names)):
-                act = fp._act[ideal.index(q)] if fp.ideal[q] else (-1, -1, -1)
-                vt.append([p, *fp._qadr[q], *fp._dadr[q], *act])
-        self.veh = np.array(vt, dtype=np.int64).reshape(n, 10)
-        self.badw = mjcall.bad_warning_indices()
-        self.step_fn = mjcall.mj_step_address()
-        # The hull monitor (self.hulls, auvform_mj.sim.hulls): its peak acceleration and clearance arrays
-        # are written here; its contact record is its own, read where two hulls may touch.
-        self.hull_R, self.hull_c = mjcall.hull_reach(plant.plants)
-        self.hull_vp = np.ascontiguousarray(plant.hull_pairs, dtype=np.int64).reshape(-1, 2)
-        self.touch = np.zeros(len(plant.plants), dtype=np.uint8)  # per model: may a hull contact be found
-        self.dist_fn = mjcall.function_address("mj_geomDistance")
+            qadr, dadr, ctrl = fp.addresses()
+            where += [p] * len(fp.names)
+            q.append(qadr)
+            d.append(dadr)
+            c.append(ctrl)
+        vehicles = records.Vehicles(
+            _i64(where), _i64(np.concatenate(q)), _i64(np.concatenate(d)), _i64(np.concatenate(c))
+        )
+        return records.Run(
+            setup.h,
+            self.period,
+            setup.n_steps,
+            setup.control_every,
+            setup.log_every,
+            mjcall.mj_step_address(),
+            mjcall.function_address("mj_geomDistance"),
+            mjcall.model_table(plant.plants),
+            vehicles,
+            mjcall.bad_warning_indices(),
+            np.ones(n, dtype=np.uint8),
+            np.ones(F, dtype=np.uint8),
+            np.zeros(F, dtype=np.int64),
+            records.Counters(*(_one() for _ in records.Counters._fields)),
+        )
+
+    def _sense_record(self, n: int) -> records.Sense:
+        s = self.sensors
+        return records.Sense(
+            int(s.active),
+            int(s.pose_on),
+            int(s.vel_on),
+            int(s.vel_every),
+            _f64(np.broadcast_to(s.sigma_pose, (n, 3))),
+            _f64(np.broadcast_to(s.sigma_vel, (n, 3))),
+            np.zeros((0, n, 3)),
+        )
+
+    def _reference_record(self) -> records.Reference:
+        setup = self.setup
+        delta = _f64(self.reference.delta)
+        nf = len(delta)
+        apf = setup.apf
+        a, b, c = (_f64(np.broadcast_to(np.asarray(x, dtype=float).reshape(-1), (nf,))) for x in (apf.a, apf.b, apf.c))
+        H = np.zeros((nf, 2, nf, 2)) if apf.follower_repulsion else np.zeros((0, 2, 0, 2))
+        return records.Reference(
+            pack.series(setup.leader_path, setup.form, order=2),
+            pack.series(setup.disturbance, setup.form, order=0),
+            int(self.disturbance.active),
+            records.Apf(
+                delta,
+                _i64(setup.followers),
+                a,
+                b,
+                c,
+                int(bool(apf.follower_repulsion)),
+                np.zeros((nf, 2)),
+                np.zeros((nf, 2)),
+                H,
+                np.zeros((nf, 3)),
+            ),
+        )
+
+    def _model_record(self, n: int) -> records.Model:
+        setup, plant = self.setup, self.setup.plant
+        nom, hyd, fs = setup.nominal, plant.hydro, setup.faults
+        b = lambda a: _f64(np.broadcast_to(a, (n, 3)))  # noqa: E731
+        return records.Model(
+            b(nom.mass),
+            b(nom.d_lin),
+            b(nom.d_quad),
+            b(self.control.m_hat),
+            _f64(hyd.rigid),
+            _f64(hyd.mass),
+            _f64(hyd.d_lin),
+            _f64(hyd.d_quad),
+            _f64(plant.current),
+            int(plant.has_current),
+            _f64(plant.ctrl_lo),
+            _f64(plant.ctrl_hi),
+            _i64(fs.steps),
+            _f64(fs.effectiveness),
+            _f64(fs.bias),
+        )
+
+    def _laws_record(self, context) -> records.Laws:
+        obs = kernel_of(self.observe.observer, context, "observer")
+        ctl = kernel_of(self.control.controller, context, "controller")
+        assert obs is not None and ctl is not None, "compiled.select sends a law without a kernel to the NumPy loop"
+        return records.Laws(
+            Address(obs.function, OBSERVER),
+            obs.params,
+            obs.state.copy(),
+            Address(ctl.function, CONTROLLER),
+            ctl.params,
+            ctl.state.copy(),
+            int(self.control.underactuated),
+        )
+
+    @staticmethod
+    def _held_record(n: int) -> records.Held:
+        arrays = {name: np.zeros((n, 3)) for name in records.Held._fields if name != "law_in"}
+        law_in = LawInput(
+            arrays["eta_s"],
+            arrays["eta_dot_s"],
+            arrays["nu_s"],
+            arrays["eta_d"],
+            arrays["eta_d_dot"],
+            arrays["eta_d_ddot"],
+            arrays["x1"],
+            arrays["x2"],
+            arrays["d_hat"],
+            arrays["F"],
+        )
+        return records.Held(law_in=law_in, **arrays)
+
+    def _hulls_record(self, T: int) -> records.Hulls:
+        """The hull monitor (self.hulls, auvform_mj.sim.hulls): its peak acceleration and clearance arrays are
+        written by the kernel; its contact record is its own, read where two hulls may touch."""
+        plant = self.setup.plant
+        R, centre = mjcall.hull_reach(plant.plants)
         lo, hi, where, g1, g2, rsum, caps, caprow, base, cbase = [], [], [], [], [], [], [], [], 0, 0
         for p, fp in enumerate(plant.plants):
             hg = fp.hulls
-            for a, b in hg._bounds:  # each pair's geom pairs, in clearance() order
+            bounds, a1, a2, rs = hg.pair_table()
+            for a, b in bounds:  # each pair's geom pairs, in clearance() order
                 lo.append(base + a)
                 hi.append(base + b)
                 where.append(p)
-            g1.append(hg._g1)
-            g2.append(hg._g2)
-            rsum.append(hg._rsum)
+            g1.append(a1)
+            g2.append(a2)
+            rsum.append(rs)
             caps.append(np.column_stack([hg.cap_centre, hg.cap_axis, hg.cap_radius]))
-            caprow.append(np.column_stack([hg._g1, hg._g2]) + cbase)
-            base += len(hg._g1)
+            caprow.append(np.column_stack([a1, a2]) + cbase)
+            base += len(a1)
             cbase += len(hg.cap_radius)
-        i64 = lambda x: np.ascontiguousarray(np.concatenate(x) if x else [], dtype=np.int64)  # noqa: E731
-        self.cl_plant = np.array(where, dtype=np.int64)
-        self.cl_lo, self.cl_hi = np.array(lo, dtype=np.int64), np.array(hi, dtype=np.int64)
-        self.cl_g1, self.cl_g2 = i64(g1), i64(g2)
-        self.cl_rsum = np.ascontiguousarray(np.concatenate(rsum) if rsum else [], dtype=np.float64)
-        self.cl_cap = np.ascontiguousarray(np.concatenate(caps) if caps else np.zeros((0, 7)), dtype=np.float64)
-        self.cl_caprow = np.ascontiguousarray(np.concatenate(caprow) if caprow else np.zeros((0, 2)), dtype=np.int64)
-        self.cl_warm = np.full(len(where), -1, dtype=np.int64)  # per pair, the nearest geom pair last time
-        self.cl_cen = np.zeros(len(self.cl_g1))  # scratch of clearance(): centre distances,
-        self.cl_capw = np.zeros((len(self.cl_cap), 6))  # capsule ends in the world,
-        self.cl_stamp = np.zeros(len(self.cl_cap), dtype=np.int64)  # and the sample they are of
+        cat = lambda x, shape, dt: np.ascontiguousarray(np.concatenate(x) if x else np.zeros(shape), dtype=dt)  # noqa: E731
+        cap = cat(caps, (0, 7), np.float64)
+        clear = records.Clearance(
+            _i64(where),
+            _i64(lo),
+            _i64(hi),
+            cat(g1, 0, np.int64),
+            cat(g2, 0, np.int64),
+            cat(rsum, 0, np.float64),
+            cap,
+            cat(caprow, (0, 2), np.int64),
+            np.full(len(where), -1, dtype=np.int64),  # per pair, the nearest geom pair last time
+            np.zeros(sum(len(x) for x in g1)),  # scratch of clearance(): centre distances,
+            np.zeros((len(cap), 6)),  # capsule ends in the world,
+            np.zeros(len(cap), dtype=np.int64),  # and the sample they are of
+            self.hulls.clearance,
+        )
+        return records.Hulls(
+            R,
+            centre,
+            _i64(np.asarray(plant.hull_pairs).reshape(-1, 2)),
+            np.zeros(len(plant.plants), dtype=np.uint8),  # per model: may a hull contact be found
+            self.hulls.peak,
+            self.hulls.peak_t,
+            clear,
+        )
 
-    def _actuation(self, n: int, T: int) -> tuple:
-        """The tuple ``act`` of :func:`~.steps.run_steps` (rows ``steps.X_*``): the thruster stage's
-        arrays (:mod:`.actuate`; ``K = 0`` without thrusters) and the actuation records."""
+    def _actuation(self, n: int, T: int) -> Actuation:
+        """The actuation record (:class:`~.actuate.Actuation`; ``K = 0`` without thrusters)."""
         thr, plant = self.thrusters, self.setup.plant
         K = 0 if thr is None else thr.bank.width
-        f64 = lambda a: np.ascontiguousarray(a, dtype=np.float64)  # noqa: E731
-        fl = np.array([thr is not None, self.achievable, 0, 0], dtype=np.int64)
         ids = np.full((n, K), -1, dtype=np.int64)
+        dead_zone = False
         if thr is None:
             geo, lo, hi, lag, dz = np.zeros((n, 3, 0)), np.zeros((n, 0)), np.zeros((n, 0)), np.zeros((4, n, 0)), None
             pinv, gram, w, pad, ideal = np.zeros((n, 0, 3)), np.zeros((n, 0, 0)), np.zeros((n, 3)), None, None
@@ -177,41 +268,57 @@ class CompiledLoop(reference.Loop):
                 pinv, gram, w = thr.pinv, thr.gram, thr.w
             geo, lo, hi, dz, pad = bank.geometry, bank.lo, bank.hi, thr.dead_zone, thr.pad
             lag = np.stack([*thr.true_lag, *thr.model_lag])
-            fl[actuate.AF_DEAD_ZONE] = dz is not None
+            dead_zone = dz is not None
             ideal = thr.ideal
             base = 0
             for fp in plant.plants:
-                if fp.bank is not None:
-                    ids[base + fp._thr_rows, fp._thr_cols] = fp._thr_ids
+                rows, cols, act_ids = fp.thruster_actuators()
+                ids[base + rows, cols] = act_ids
                 base += len(fp.names)
         ws, v, li = actuate.scratch(K)
-        return (
-            fl,
-            f64(geo),
-            f64(lo),
-            f64(hi),
-            f64(np.broadcast_to(lag, (4, n, K))),
-            f64(np.zeros((n, K)) if dz is None else dz),
-            f64(pinv),
-            f64(gram),
-            f64(w),
-            np.zeros((4, n, K)),
-            np.zeros((2, n, K), dtype=np.bool_),
+        true_gain, true_step, model_gain, model_step = (
+            np.ascontiguousarray(x) for x in _f64(np.broadcast_to(lag, (4, n, K)))
+        )
+        return Actuation(
+            int(thr is not None),
+            int(self.achievable),
+            int(dead_zone),
+            _one(),
+            _f64(geo),
+            _f64(lo),
+            _f64(hi),
+            true_gain,
+            true_step,
+            model_gain,
+            model_step,
+            _f64(np.zeros((n, K)) if dz is None else dz),
+            _f64(pinv),
+            _f64(gram),
+            _f64(w),
+            np.zeros((n, K)),
+            np.zeros((n, K)),
+            np.zeros((n, K)),
+            np.zeros((n, K)),
+            np.zeros((n, K), dtype=np.bool_),
+            np.zeros((n, K), dtype=np.bool_),
             np.ascontiguousarray(np.zeros(n, dtype=np.bool_) if ideal is None else ideal, dtype=np.bool_),
             ids,
-            f64(np.zeros((n, K)) if pad is None else pad),
+            _f64(np.zeros((n, K)) if pad is None else pad),
             ws,
             v,
-            np.zeros((3, 3)),
-            np.zeros((3, T, n, K)),
-            np.zeros((T, n, 3)),
             li,
+            ws[2 * K + 6],
+            np.zeros((3, 3)),
+            np.zeros((T, n, K)),
+            np.zeros((T, n, K)),
+            np.zeros((T, n, K)),
+            np.zeros((T, n, 3)),
             actuate.gesv_address() if thr is not None else 0,
             self._fins(n),
         )
 
-    def _fins(self, n: int) -> tuple | None:
-        """The fins' tuple, ``act[steps.X_FINS]`` (rows ``actuate.FN_*``), ``None`` without fins."""
+    def _fins(self, n: int) -> Fins | None:
+        """The fins' record (:class:`~.actuate.Fins`), ``None`` without fins."""
         thr = self.thrusters
         if thr is None or not thr.bank.has_fins:
             return None
@@ -219,12 +326,11 @@ class CompiledLoop(reference.Loop):
         addr = actuate.blas_addresses()
         assert addr[0] != 0, "compiled.unsupported sends fins without NumPy's OpenBLAS to the NumPy loop"
         sv, li = actuate.fin_scratch(K, actuate.gesdd_lwork(addr[0], K))
-        f64 = lambda a: np.ascontiguousarray(a, dtype=np.float64)  # noqa: E731
-        return (
-            f64(bank.position),
-            f64(bank.fin),
-            f64(bank.lift),
-            f64(thr.priority),  # the sway weight 0 under an underactuated law
+        return Fins(
+            _f64(bank.position),
+            _f64(bank.fin),
+            _f64(bank.lift),
+            _f64(thr.priority),  # the sway weight 0 under an underactuated law
             np.zeros((n, 3, K)),
             np.zeros((3, K)),
             sv,
@@ -232,21 +338,23 @@ class CompiledLoop(reference.Loop):
             np.array(addr, dtype=np.int64),
         )
 
-    def _link_arrays(self, n: int, T: int) -> tuple:
-        """The tuple ``lnk`` of :func:`~.steps.run_steps` (rows ``steps.K_*``); :meth:`_link_ahead` fills it."""
+    def _link_record(self, n: int, T: int) -> records.Link:
+        """The link's record (:class:`~.records.Link`); :meth:`_link_ahead` fills it."""
         link = self.link
-        fol = np.zeros(0, dtype=np.int64) if link is None else np.ascontiguousarray(link.followers, dtype=np.int64)
-        leader = np.zeros(n, dtype=np.int64) if link is None else np.ascontiguousarray(link.leader_of, dtype=np.int64)
-        assert tuple(LINK_SERIES) == ("link_age", "link_lost", "formation_error")
-        return (
-            np.array([link is not None, 0, 0], dtype=np.int64),
+        fol = np.zeros(0, dtype=np.int64) if link is None else _i64(link.followers)
+        leader = np.zeros(n, dtype=np.int64) if link is None else _i64(link.leader_of)
+        Tl = T if link is not None else 0
+        return records.Link(
+            _one(),
+            _one(),
             np.zeros((1, 3, len(fol), 3)),
             np.zeros((1, n)),
             np.zeros((1, n)),
             fol,
             leader,
-            np.zeros((2, n)),  # the latest age, the lost messages since the last sample
-            np.zeros((3, T if link is not None else 0, n)),
+            np.zeros(n),
+            np.zeros(n),
+            *(np.zeros((Tl, n)) for _ in range(3)),
         )
 
     def _link_ahead(self, k0: int, k1: int) -> None:
@@ -254,23 +362,22 @@ class CompiledLoop(reference.Loop):
         messages with ``content = "reference"`` depend on the path and its own draws only): each
         follower's estimate, each vehicle's age and lost messages, after row 0, the latest control
         step before ``k0`` (a sample between ``k0`` and the first control step reads it)."""
-        link, ce = self.link, self.setup.control_every
+        link, ce, lnk = self.link, self.setup.control_every, self.lnk
         assert link is not None and not link.state_content.any()  # compiled.unsupported
         first = -(-k0 // ce)
         js = range(first, -(-k1 // ce))
-        est, age = self.lnk[steps.K_EST], self.lnk[steps.K_AGE]
-        e, a = np.empty((len(js) + 1, *est.shape[1:])), np.empty((len(js) + 1, age.shape[1]))
-        q = int(self.lnk[steps.K_FL][steps.LK_Q])
-        e[0], a[0] = est[q], age[q]
+        e, a = np.empty((len(js) + 1, *lnk.estimate.shape[1:])), np.empty((len(js) + 1, lnk.age.shape[1]))
+        q = int(lnk.q[0])
+        e[0], a[0] = lnk.estimate[q], lnk.age[q]
         lo = np.zeros_like(a)
         h = self.setup.h
         for r, j in enumerate(js, start=1):
             e[r] = link.receive(j, j * ce * h, None, None, {})  # type: ignore[arg-type]
             a[r], lo[r] = link.age, link.lost
             link.lost[:] = 0
-        self.lnk = (self.lnk[0], e, a, lo, *self.lnk[4:])
-        self.lnk[steps.K_FL][steps.LK_J0] = first - 1
-        self.lnk[steps.K_FL][steps.LK_Q] = 0
+        self.lnk = lnk._replace(estimate=e, age=a, lost=lo)
+        self.lnk.j0[0] = first - 1
+        self.lnk.q[0] = 0
 
     # ------------------------------------------------------------------ noise
     def _blocks(self, k0: int, k1: int) -> int:
@@ -284,103 +391,34 @@ class CompiledLoop(reference.Loop):
         """The normal samples of ``[k0, k1)`` from each formation's generator, as ``Sensors._normal`` draws them."""
         s = self.sensors
         nb = self._blocks(k0, k1)
-        self.noise = np.ascontiguousarray(
+        noise = np.ascontiguousarray(
             np.concatenate([g.standard_normal((nb, c, 3)) for g, c in zip(s.rngs, s.counts)], axis=1)
         )
-        self.ist[steps.I_NOISE] = 0
+        self.stages = self.stages._replace(sense=self.stages.sense._replace(noise=noise))
+        self.stages.run.counters.noise[0] = 0
 
     # ------------------------------------------------------------------ steps
     def _steps(self, k0: int, k1: int, resume: int) -> tuple[int, int]:
-        return steps.run_steps(
-            k0,
-            k1,
-            resume,
-            self.setup.h,
-            self.period,
-            self.step_fn,
-            self.fl,
-            self.ist,
-            self.mj,
-            self.veh,
-            self.badw,
-            self.alive,
-            self.alive_f,
-            self.counts_k,
-            self.stp,
-            self.trig,
-            self.noise,
-            self.sens,
-            self.lp,
-            self.lp_tgt,
-            self.lp_u,
-            self.lead,
-            self.ds,
-            self.ds_tgt,
-            self.ds_u,
-            self.dist,
-            self.delta,
-            self.fol,
-            self.apf,
-            self.apf_d1,
-            self.apf_d2,
-            self.apf_H,
-            self.apf_rex,
-            self.nom,
-            self.tru,
-            self.current,
-            self.lim,
-            self.f_steps,
-            self.f_eff,
-            self.f_bias,
-            self.obs_p,
-            self.ctl_p,
-            self.obs,
-            self.held,
-            self.rec.t,
-            self.rec_all,
-            self.slot,
-            self.cur,
-            self.hull_R,
-            self.hull_c,
-            self.hull_vp,
-            self.touch,
-            self.hulls.peak,
-            self.hulls.peak_t,
-            self.dist_fn,
-            self.cl_plant,
-            self.cl_lo,
-            self.cl_hi,
-            self.cl_g1,
-            self.cl_g2,
-            self.cl_rsum,
-            self.cl_cap,
-            self.cl_caprow,
-            self.cl_warm,
-            self.cl_cen,
-            self.cl_capw,
-            self.cl_stamp,
-            self.hulls.clearance,
-            # None where a stage is off: numba then compiles a kernel without it (half the compile time)
-            self.act if self.act[steps.X_FL][actuate.AF_ON] or self.act[steps.X_FL][actuate.AF_ACHIEVABLE] else None,
-            self.lnk if self.lnk[steps.K_FL][steps.LK_ON] else None,
-        )
+        # None where a stage is off: numba then compiles a kernel without it (half the compile time)
+        act = self.act if self.act.on or self.act.achievable else None
+        return steps.run_steps(k0, k1, resume, self.stages, act, self.lnk if self.link is not None else None)
 
     def _emit(self, t: float, sinks: Sequence[Sequence[Sink]]) -> None:
         """The sinks of the sample just recorded, as :meth:`Loop.record` calls them."""
-        j = int(self.ist[steps.I_COUNT]) - 1
-        sample = {key: self.cur[i].copy() for i, key in enumerate(SERIES)}
+        st = self.stages
+        j = int(st.run.counters.samples[0]) - 1
+        sample = {key: getattr(st.rec.sample, key).copy() for key in SERIES}
         if self.link is not None:
-            sample.update({key: self.lnk[steps.K_REC][q, j].copy() for q, key in enumerate(LINK_SERIES)})
+            sample.update(
+                link_age=self.lnk.rec_age[j].copy(),
+                link_lost=self.lnk.rec_lost[j].copy(),
+                formation_error=self.lnk.rec_error[j].copy(),
+            )
         if "tau_achievable" in self.rec.series:
-            sample["tau_achievable"] = self.held[steps.C_TAU_ACH].copy()
+            sample["tau_achievable"] = st.held.tau_ach.copy()
         if self.thrusters is not None:
-            st, pad = self.act[steps.X_ST], self.act[steps.X_PAD]
-            for q, key in (
-                (actuate.A_CMD, "thrust_cmd"),
-                (actuate.A_STATE, "thrust"),
-                (actuate.A_FORCE, "actuator_force"),
-            ):
-                sample[key] = st[q] + pad
+            a = self.act
+            sample.update(thrust_cmd=a.cmd + a.pad, thrust=a.state + a.pad, actuator_force=a.force + a.pad)
         if len(sinks) == 1:
             for sink in sinks[0]:
                 sink(j, t, sample)
@@ -390,7 +428,7 @@ class CompiledLoop(reference.Loop):
                 rows = self.setup.members(f)
                 part = {key: v[rows] for key, v in sample.items()}
                 for sink in own:
-                    sink(int(self.counts_k[f]) - 1, t, part)
+                    sink(int(st.run.counts[f]) - 1, t, part)
 
     def run(self, progress: reference.Progress | None, sinks: Sequence[Sequence[Sink]]) -> list[Recording]:
         setup, h, n_steps, le = self.setup, self.setup.h, self.setup.n_steps, self.setup.log_every
@@ -398,6 +436,7 @@ class CompiledLoop(reference.Loop):
         emit = any(len(s) for s in sinks)
         noisy = self.sensors.pose_on or self.sensors.vel_on
         span = max(1, NOISE_VALUES // (3 * len(setup.names) * (self.sensors.pose_on + self.sensors.vel_on) or 1))
+        run, body = self.stages.run, self.stages.body
         self.plant.set_state(*setup.initial_state())
         k, end, resume = 0, 0, steps.FRESH
         while k <= n_steps:
@@ -417,24 +456,24 @@ class CompiledLoop(reference.Loop):
             resume = steps.FRESH
             t = kk * h
             if status == steps.GUARD:
-                self.guard.check(t, self.stp[3].copy(), self.stp[4].copy())
+                self.guard.check(t, body.tau.copy(), body.force.copy())
                 if self.guard.all_ended:
                     break
-                eta, eta_dot = self.stp[0].copy(), self.stp[1].copy()
+                eta, eta_dot = body.eta.copy(), body.eta_dot.copy()
                 self.plant.set_state(self.guard.mask(eta), self.guard.mask(eta_dot))  # freeze the ended ones
                 self.plant.retire_hulls(self.guard.alive)  # ... whose hulls collide no more
-                self.alive[:] = self.guard.alive
-                self.alive_f[:] = [e is None for e in self.guard.ended]
-                self.ist[steps.I_ANY_ENDED] = 1
+                run.alive[:] = self.guard.alive
+                run.alive_f[:] = [e is None for e in self.guard.ended]
+                run.counters.any_ended[0] = 1
                 k, resume = kk, steps.AT_PHYSICS
                 continue
             if status == steps.HULLS:  # two hulls may touch: the monitor reads MuJoCo's contacts
                 self.hulls.after_step(kk)
-                self.ist[steps.I_HULL_OPEN] = bool(self.hulls.open)
+                run.counters.hull_open[0] = bool(self.hulls.open)
                 k, resume = kk, steps.AFTER_PHYSICS
                 continue
             if status == steps.REJECTED:
-                self.rejected(t, self.stp[0].copy(), self.stp[1].copy())  # named from the state before the step
+                self.rejected(t, body.eta.copy(), body.eta_dot.copy())  # named from the state before the step
                 break
             last = end - 1
             if emit and last % le == 0:
@@ -444,6 +483,6 @@ class CompiledLoop(reference.Loop):
             k = end
         if progress is not None:
             progress(1.0)
-        self.rec.count = int(self.ist[steps.I_COUNT])
-        self.counts = [int(c) for c in self.counts_k]
+        self.rec.count = int(run.counters.samples[0])
+        self.counts = [int(c) for c in run.counts]
         return self.split()

@@ -27,6 +27,7 @@ import ctypes
 import sys
 from functools import lru_cache
 from pathlib import Path
+from typing import NamedTuple
 
 import mujoco
 import numpy as np
@@ -73,23 +74,34 @@ def mj_step_address() -> int:
     return function_address("mj_step")
 
 
-#: Columns of the per-model address table (:func:`model_table`).
-(
-    M_MODEL,
-    M_DATA,
-    M_QPOS,
-    M_QVEL,
-    M_QACC,
-    M_CTRL,
-    M_QFRC,
-    M_WARN,
-    M_WARN_STRIDE,
-    M_GEOM_XPOS,
-    M_GEOM_XMAT,
-    M_DISABLE,
-    M_DISABLE_ON,
-    M_DISABLE_OFF,
-) = range(14)
+class Models(NamedTuple):
+    """Each MuJoCo model's addresses, one int64 entry per model (:func:`model_table`).
+
+    Attributes:
+        model, data: the ``mjModel*`` and ``mjData*``.
+        qpos, qvel, qacc, ctrl, qfrc: the data's arrays (``qfrc``: ``qfrc_applied``).
+        warn, warn_stride: ``mjData.warning[i].number`` and its stride in int32s.
+        geom_xpos, geom_xmat: the geoms' world poses.
+        disable: the address of ``opt.disableflags`` (:func:`disableflags_address`), 0 where other
+            geoms than hulls collide; disable_on, disable_off: its value with hull contacts on (the
+            model's own) and off.
+    """
+
+    model: np.ndarray
+    data: np.ndarray
+    qpos: np.ndarray
+    qvel: np.ndarray
+    qacc: np.ndarray
+    ctrl: np.ndarray
+    qfrc: np.ndarray
+    warn: np.ndarray
+    warn_stride: np.ndarray
+    geom_xpos: np.ndarray
+    geom_xmat: np.ndarray
+    disable: np.ndarray
+    disable_on: np.ndarray
+    disable_off: np.ndarray
+
 
 #: MuJoCo's warnings that void a state (it zeroes the control or resets the data).
 BAD_WARNINGS = (
@@ -105,12 +117,8 @@ BAD_WARNINGS = (
 OPTION_SPAN = 4096
 
 
-def model_table(plants) -> np.ndarray:
-    """``(P, 14)`` int64 addresses of each plant's model, data and arrays (columns ``M_*``).
-
-    ``M_DISABLE``: the address of the model's ``opt.disableflags`` (:func:`disableflags_address`);
-    ``M_DISABLE_ON`` / ``M_DISABLE_OFF``: its value with hull contacts on (the model's own) and off.
-    """
+def model_table(plants) -> Models:
+    """The addresses of each plant's model, data and arrays (:class:`Models`)."""
     rows = []
     for p in plants:
         m, d = p.model, p.data
@@ -134,7 +142,8 @@ def model_table(plants) -> np.ndarray:
                 m.opt.disableflags | int(mujoco.mjtDisableBit.mjDSBL_CONTACT),
             ]
         )
-    return np.array(rows, dtype=np.int64).reshape(-1, 14)
+    table = np.array(rows, dtype=np.int64).reshape(-1, len(Models._fields))
+    return Models(*(np.ascontiguousarray(table[:, j]) for j in range(len(Models._fields))))
 
 
 def _only_hulls_collide(plant) -> bool:

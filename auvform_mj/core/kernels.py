@@ -1,4 +1,5 @@
-"""Scalar kernels of the closed loop: the NumPy reference, one vehicle and one component at a time.
+"""Scalar kernels of the compiled loop and the laws' kernels: the NumPy reference, one vehicle and one
+component at a time.
 
 Each function here transcribes a readable NumPy function of the package
 (named in its docstring) operation for operation: the same operands in the
@@ -26,7 +27,7 @@ from numba.core import cgutils
 from numba.extending import intrinsic
 
 from auvform_mj.core import geometry
-from auvform_mj.sim.compiled._numba import jit
+from auvform_mj.core.jit import jit
 
 PI = math.pi
 TWO_PI = 2.0 * math.pi
@@ -212,50 +213,6 @@ def body_acceleration(m0, m1, m2, l0, l1, l2, q0, q1, q2, u, v, r, f0, f1, f2):
     )
 
 
-# ------------------------------------------------------------ controllers (one component)
-@jit
-def nfftsm(P, i, x1, x2, dh, F, edd):
-    """``(u, S)`` of eqs. (32)-(37) (:func:`auvform_mj.laws.controllers.nfftsm.nfftsm_control`).
-
-    ``P[i]``: the row of :func:`auvform_mj.sim.compiled.pack.controller_params`.
-    """
-    l3, l4, l5, l6 = P[i, 0], P[i, 1], P[i, 2], P[i, 3]
-    ax1, sg1 = abs(x1), sgn(x1)
-    cp = P[i, 14] if ax1 >= 1.0 else 1.0
-    ex = math.exp(P[i, 12] * apow(ax1, cp))
-    n2 = P[i, 10] + P[i, 11] * ex
-    n2_dot = P[i, 13] * cp * apow(ax1, cp - 1.0) * sg1 * ex * x2
-    k3 = switch_exponent(x1, P[i, 9])
-    pw = apow(ax1, k3 - 1.0)
-    sc, p2 = terminal_smooth(x1, P[i, 5], P[i, 6], P[i, 4], P[i, 7], P[i, 8])
-    g = l3 * pw * ax1 * sg1 + l4 * sc
-    s = x2 + g / n2
-    u1 = -(dh - F - edd + (n2 * (l3 * k3 * pw + l4 * p2) * x2 - n2_dot * g) / (n2 * n2))
-    k5 = switch_exponent(s, P[i, 15])
-    u2 = -(l5 * sig(s, k5) + l6 * sig(s, P[i, 16])) / fast_gain(s, P[i, 17], P[i, 18], P[i, 19], P[i, 20])
-    return u1 + u2, s
-
-
-@jit
-def pd(P, i, x1, x2, dh, F, edd):
-    """(:func:`auvform_mj.laws.controllers.pd.pd_control`); ``P[i] = (kp, kd, kp/kd)``."""
-    return F + edd - dh - P[i, 0] * x1 - P[i, 1] * x2, x2 + P[i, 2] * x1
-
-
-@jit
-def smc(P, i, x1, x2, dh, F, edd):
-    """(:func:`auvform_mj.laws.controllers.smc.smc_control`); ``P[i] = (c, k, eps)``."""
-    s = x2 + P[i, 0] * x1
-    return F + edd - dh - P[i, 0] * x2 - P[i, 1] * clip1(s / P[i, 2]), s
-
-
-@jit
-def ntsm(P, i, x1, x2, dh, F, edd):
-    """(:func:`auvform_mj.laws.controllers.ntsm.ntsm_control`); ``P[i] = (g, beta, beta/g, 2-g, k, eps)``."""
-    s = x1 + sig(x2, P[i, 0]) / P[i, 1]
-    return F + edd - dh - P[i, 2] * sig(x2, P[i, 3]) - P[i, 4] * clip1(s / P[i, 5]), s
-
-
 @jit
 def np_min(a, b):
     """``np.minimum(a, b)``: ``nan`` if either is."""
@@ -270,75 +227,6 @@ def np_max(a, b):
     if a != a or b != b:
         return a + b
     return a if a >= b else b
-
-
-@jit
-def los(P, i, c, s, psi, x, y, xd, yd, vxd, vyd, u, v, r, m0, m2, F0, F1, F2, D0, D1, D2):
-    """One vehicle of :func:`auvform_mj.laws.controllers.los.los_control`: ``(X, N, u_d - u, |p_e|, e_psi)``.
-
-    ``c, s``: cos and sin of the sensed heading ``psi``; ``(x, y)`` the sensed position, ``(xd, yd)`` and
-    ``(vxd, vyd)`` the desired point and its velocity; ``(u, v, r)`` the sensed body velocity; ``m0, m2``
-    the nominal surge and yaw mass; ``F`` the earth-frame drift and ``D`` the observer's estimate.
-    ``P[i]``: the row of :func:`auvform_mj.sim.compiled.pack.controller_params` (kappa, Delta**2, max_speed,
-    k_u, omega, zeta, crab, crab_speed, observer).
-    """
-    pe0, pe1 = x - xd, y - yd
-    dist = math.hypot(pe0, pe1)
-    root = math.sqrt(dist * dist + P[i, 1])  # dist**2: NumPy's square
-    vd0 = vxd - P[i, 0] * pe0 / root
-    vd1 = vyd - P[i, 0] * pe1 / root
-    speed = math.hypot(vd0, vd1)
-    scale = np_min(speed, P[i, 2]) / (speed if speed > 0 else 1.0)
-    vd0, vd1 = vd0 * scale, vd1 * scale
-    chi_d = math.atan2(vd1, vd0)
-    beta = 0.0
-    if P[i, 6] != 0.0 and math.hypot(u, v) > P[i, 7]:
-        beta = math.atan2(v, u)
-    e_psi = wrap_angle(psi - (chi_d - beta))
-    u_d = np_max(0.0, vd0 * c + vd1 * s)
-    fb0, _, fb2 = rotate_t(c, s, F0, F1, F2)
-    tf0 = m0 * (fb0 + -r * v)
-    tf2 = m2 * (fb2 + 0.0)
-    db0, _, db2 = rotate_t(c, s, D0, D1, D2)
-    X = m0 * (P[i, 3] * (u_d - u) - P[i, 8] * db0) + tf0
-    w = P[i, 4]
-    yaw = -w * w * e_psi - 2.0 * P[i, 5] * w * r - P[i, 8] * db2
-    return X, m2 * yaw + tf2, u_d - u, dist, e_psi
-
-
-# ------------------------------------------------------------ observers (one component)
-@jit
-def paper_observer(P, i, z, xh, x2p, x2, gp, h):
-    """One step of eqs. (20)-(29) (:func:`auvform_mj.laws.observers.paper.observer_update`).
-
-    Returns ``(d_hat, z, xh)``; ``P[i]``: the row of :func:`auvform_mj.sim.compiled.pack.observer_params`.
-    """
-    g1, g32 = P[i, 0], P[i, 1]
-    a_k = (x2 - x2p) / h
-    x_f = z - g1 * x2p
-    zdot = g1 * (gp - x_f)
-    xfdot = zdot - g1 * a_k
-    xt = x_f - xh
-    d_hat = -xfdot / g1 - xh
-    k1 = switch_exponent(xt, P[i, 5])
-    corr = (P[i, 2] * sig(xt, k1) + P[i, 3] * sig(xt, P[i, 4])) / fast_gain(xt, P[i, 6], P[i, 7], P[i, 8], P[i, 9])
-    xh_new = xh + h * (-g32 * xh + xfdot + g32 * x_f + corr)
-    return d_hat, z + h * zdot, xh_new
-
-
-@jit
-def accel_free_observer(P, i, x2h, dh, e, x2, gp, h):
-    """One step of the acceleration-free observer (:func:`auvform_mj.laws.observers.accel_free.accel_free_update`).
-
-    Returns ``(d_hat, x2_hat, e)``; ``P[i]``: the row of :func:`auvform_mj.sim.compiled.pack.observer_params`.
-    """
-    sa, sb = P[i, 8] != 0.0, P[i, 9] != 0.0
-    ae, se = abs(e), sgn(e)
-    x2h = x2h + h * (gp + dh + P[i, 2] * (xpow(ae, P[i, 0], sa) * se) + P[i, 3] * (xpow(ae, P[i, 1], sb) * se))
-    e = x2 - x2h
-    ae, se = abs(e), sgn(e)
-    dh = dh + h * (P[i, 4] * (xpow(ae, P[i, 6], sa) * se) + P[i, 5] * (xpow(ae, P[i, 7], sb) * se))
-    return dh, x2h, e
 
 
 @jit

@@ -7,7 +7,7 @@ a variant with thrusters, fins or a link, compiled where one is first used,
 point (:func:`~.steps.run_steps`) and the zero clock are cached, with every
 kernel the entry point calls compiled into it. numba checks a cached function
 against its own source file only, so the cache folder is keyed by
-:func:`cache_key`: this package's version, a hash of all this folder's sources,
+:func:`cache_key`: this package's version, a hash of every source numba compiles (:data:`SOURCES`),
 and the versions of Python, numba, NumPy and MuJoCo. Editing any kernel, or
 upgrading any of those, starts a fresh cache.
 
@@ -50,6 +50,9 @@ import numpy as np
 from auvform_mj import __version__
 
 HERE = Path(__file__).resolve().parent
+PACKAGE = HERE.parent
+#: The sources whose functions numba compiles: the loop, its scalar kernels, the laws' kernels and this module.
+SOURCES = ("sim/compiled/*.py", "core/jit.py", "core/kernels.py", "laws/kernel.py", "laws/*/*.py")
 ENV = "AUVFORM_CACHE_DIR"
 #: How many cache keys are kept in one cache folder (the one in use among them).
 KEEP = 4
@@ -57,11 +60,11 @@ PREFIX = "numba-"
 
 
 def source_hash() -> str:
-    """Hash of this folder's sources and of the versions their machine code depends on."""
+    """Hash of the compiled sources (:data:`SOURCES`) and of the versions their machine code depends on."""
     versions = f"{__version__} {sys.version} {numba.__version__} {np.__version__} {mujoco.__version__}"
     h = hashlib.sha1(versions.encode())
-    for path in sorted(HERE.glob("*.py")):
-        h.update(path.name.encode())
+    for path in sorted({p for pattern in SOURCES for p in PACKAGE.glob(pattern)}):
+        h.update(path.relative_to(PACKAGE).as_posix().encode())
         h.update(path.read_bytes())
     return h.hexdigest()[:16]
 
@@ -126,7 +129,7 @@ def _mtime(path: Path) -> float:
 def _remove_in_tree() -> None:
     """Remove the caches that earlier versions of this module kept beside these sources, so that the
     next ``pip uninstall`` leaves no folder behind."""
-    for old in _ours(HERE / "__pycache__"):
+    for old in _ours(PACKAGE / "sim" / "compiled" / "__pycache__"):
         shutil.rmtree(old, ignore_errors=True)
 
 
@@ -167,13 +170,20 @@ def _cache_dir_for_decorating() -> Iterator[None]:
 
 def jit(fn):
     """``numba.njit`` for a kernel called from compiled code (compiled into its caller)."""
-    return numba.njit(nogil=True, error_model="numpy")(fn)
+    return numba.njit(nogil=True, error_model="numpy", _nrt=False, no_cpython_wrapper=True, no_cfunc_wrapper=True)(fn)
+
+
+def kernel_jit(fn):
+    """``numba.njit`` for a law's kernel (:mod:`auvform_mj.laws.kernel`), which the loop calls by address:
+    compiled on first use for the role's signature, cached on disk."""
+    with _cache_dir_for_decorating():
+        return numba.njit(cache=CACHE, nogil=True, error_model="numpy")(fn)
 
 
 def entry(fn):
     """``numba.njit`` for the entry point Python calls: cached on disk (module docstring)."""
     with _cache_dir_for_decorating():
-        return numba.njit(cache=CACHE, nogil=True, error_model="numpy")(fn)
+        return numba.njit(cache=CACHE, nogil=True, error_model="numpy", _nrt=False)(fn)
 
 
 def cfunc(signature: str):
