@@ -1,18 +1,21 @@
 """The compiled closed loop: the NumPy loop's stages as numba kernels, stepping MuJoCo by address.
 
-:func:`auvform_mj.sim.loop.run_setup` (so :func:`~auvform_mj.simulate` and
-:func:`~auvform_mj.simulate_many`) runs a setup here when its controller and
-observer are built-in laws (``engine="auto"``, the default), and in the NumPy
-loop otherwise, saying once per process why. ``engine="python"`` (or the
+:func:`~auvform_mj.simulate` and :func:`~auvform_mj.simulate_many` run a setup
+here when its controller and observer are laws with a kernel
+(:mod:`auvform_mj.laws.kernel`: every built-in law, and any plug-in law that
+brings one; ``engine="auto"``, the default), and in the NumPy loop otherwise,
+saying once per process why. ``engine="python"`` (or the
 environment variable ``AUVFORM_ENGINE=python``) always takes the NumPy loop;
 ``engine="compiled"`` refuses to fall back.
 
-What is compiled (each a transcription of its NumPy reference, which stays
-the documented one; offsets in the leader's frame, a course heading and a
+What is compiled (each stage a transcription of its NumPy reference, which
+stays the documented one; offsets in the leader's frame, a course heading and a
 ``[communication]`` link with ``content = "state"`` run in NumPy):
-the paper's observer, the acceleration-free one and ``none``; the paper's
+the controller and the observer, each by its own kernel, written beside its
+NumPy equations in its module and called by address (the built-ins: the
+paper's observer, the acceleration-free one and ``none``; the paper's
 controller, the ``pd``, ``smc`` and ``ntsm`` baselines and the line-of-sight
-law ``los`` (its wrench ``(X, 0, N)`` itself); the leader path and
+law ``los``, which writes its wrench ``(X, 0, N)`` itself); the leader path and
 the APF offsets (with follower repulsion); sensor noise (drawn by NumPy from
 each formation's generator, in the same order) and the velocity
 sample-and-hold; the fault timeline and thrust limits; thrusters (:mod:`.actuate`: the
@@ -49,9 +52,12 @@ ulps grow to ~2e-4 m, so there the two loops agree to 1e-9 m over short runs
 and to the bit, over the whole run, with SIMD off. remus_current (fins, ``los``)
 agrees to the bit over its 60 s with SIMD off and to 9e-16 m with it on.
 
-Modules: :mod:`.kernels` (scalar math), :mod:`.steps` (the step loop), :mod:`.actuate` (thrusters),
-:mod:`.pack` (a setup as arrays), :mod:`.loop` (the Python driver),
-:mod:`.mjcall` (MuJoCo by address), :mod:`._numba` (the decorator and its cache).
+Modules: :mod:`.steps` (the step loop), :mod:`.actuate` (thrusters and fins), :mod:`.records` (the
+loop's state and parameters as named records, one per stage), :mod:`.pack` (the reference path as a
+record), :mod:`.loop` (the Python driver), :mod:`.mjcall` (MuJoCo by address), :mod:`.clock` (a zero
+clock for MuJoCo's timers); beside them :mod:`auvform_mj.core.kernels` (the scalar math),
+:mod:`auvform_mj.core.jit` (the decorators and their cache) and :mod:`auvform_mj.laws.kernel` (a
+law's compiled form).
 """
 
 from __future__ import annotations
