@@ -516,9 +516,7 @@ BIT_EXACT = textwrap.dedent("""
     from test_compiled import CRASH, NOISE, load, remus_variants, thruster_variants, variants
     from auvform_mj.config import scenario
     from auvform_mj.sim.simulate import simulate, simulate_many
-
-    def differing(a, b):
-        return [k for k in a.series if not np.array_equal(a.series[k], b.series[k], equal_nan=True)]
+    from test_compiled import differing
 
     def bound_switches(cmd, hi, lo):  # how often the set of commands at a bound changes
         at = (cmd >= hi - 1e-9) | (cmd <= lo + 1e-9)
@@ -556,8 +554,40 @@ BIT_EXACT = textwrap.dedent("""
 """)
 
 
+def differing(a, b) -> list[str]:
+    """The series in which runs ``a`` and ``b`` differ by a bit or more (NaN equal to NaN)."""
+    return [k for k in a.series if not np.array_equal(a.series[k], b.series[k], equal_nan=True)]
+
+
+#: For a test that turns NumPy's SIMD off by its x86 feature names (:func:`without_numpy_simd`).
+X86_ONLY = pytest.mark.skipif(
+    platform.machine().lower() not in ("x86_64", "amd64"), reason="NumPy's x86 dispatch names"
+)
+
+
+def without_numpy_simd(script: str, path) -> dict:
+    """Run ``script`` (written to ``path``; its ``argv[1]`` is the tests folder) in a fresh Python with
+    every NumPy SIMD dispatch target off (``NPY_DISABLE_CPU_FEATURES``): NumPy's exp, pow, sin, ... are
+    then the C library's, as in the compiled code. Returns its last line of output, read as JSON."""
+    from numpy._core import _multiarray_umath as mu
+
+    off = [f for f in mu.__cpu_dispatch__ if mu.__cpu_features__.get(f)]
+    env = dict(os.environ, NPY_DISABLE_CPU_FEATURES=" ".join(off))
+    path.write_text(script)
+    done = subprocess.run(
+        [sys.executable, str(path), str(ROOT / "tests")],
+        env=env,
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        timeout=HANG_S,
+    )
+    assert done.returncode == 0, done.stderr[-3000:]
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
 @pytest.mark.slow
-@pytest.mark.skipif(platform.machine().lower() not in ("x86_64", "amd64"), reason="NumPy's x86 dispatch names")
+@X86_ONLY
 def test_bit_identical_without_numpy_simd(tmp_path):
     """With NumPy's SIMD loops off, NumPy's exp and pow are the C library's, which the compiled
     code calls: then the two loops agree to the last bit, which pins every operation's order.
@@ -570,22 +600,7 @@ def test_bit_identical_without_numpy_simd(tmp_path):
     each, and the test holds it. Measured with SIMD off (load 8): the full 100 s of
     paper_case1_thrusters and remus_current's first 20 s agree to the bit too, at 278 s and 46 s of
     the NumPy loop, which this test spent before."""
-    from numpy._core import _multiarray_umath as mu
-
-    off = [f for f in mu.__cpu_dispatch__ if mu.__cpu_features__.get(f)]
-    env = dict(os.environ, NPY_DISABLE_CPU_FEATURES=" ".join(off))
-    script = tmp_path / "bit_exact.py"
-    script.write_text(BIT_EXACT)
-    done = subprocess.run(
-        [sys.executable, str(script), str(ROOT / "tests")],
-        env=env,
-        capture_output=True,
-        text=True,
-        cwd=ROOT,
-        timeout=HANG_S,
-    )
-    assert done.returncode == 0, done.stderr[-2000:]
-    report = json.loads(done.stdout.strip().splitlines()[-1])
+    report = without_numpy_simd(BIT_EXACT, tmp_path / "bit_exact.py")
     differing, covered = report["differing"], report["covered"]
     assert len(differing) == 19 and all(v == [] for v in differing.values()), differing
     assert covered["thruster bound switches"] >= 4 and covered["propeller bound switches"] >= 1, covered
