@@ -58,6 +58,7 @@ from auvform_mj.laws.kernel import (  # noqa: E402
 from auvform_mj.laws.observers.accel_free import accel_free_init, accel_free_update  # noqa: E402
 from auvform_mj.laws.observers.paper import observer_init, observer_update  # noqa: E402
 from auvform_mj.laws.protocols import LawContext, LawInput  # noqa: E402
+from auvform_mj.sim.setup import stack_gains  # noqa: E402
 
 ROLES = ("controller", "observer")
 
@@ -189,6 +190,13 @@ def gains_of(cls):
     return st.builds(cls, **{f.name: _field(f) for f in dataclasses.fields(cls)}).filter(valid)
 
 
+def law_gains(cls, n: int):
+    """Gains of one formation, or of a batch with a formation per vehicle: ``n`` valid gains stacked as a
+    batch stacks them (a field that differs becomes a per-vehicle ``(n, 1)`` column)."""
+    one = gains_of(cls)
+    return one | st.lists(one, min_size=n, max_size=n).map(lambda gs: stack_gains(gs, np.arange(n)))
+
+
 def assert_same(got: np.ndarray, want: np.ndarray, exact: bool, *inputs: np.ndarray, what: str = "") -> None:
     """To the bit where ``exact``, else within :data:`RTOL` of the largest input or output."""
     if exact:
@@ -203,8 +211,8 @@ def assert_same(got: np.ndarray, want: np.ndarray, exact: bool, *inputs: np.ndar
 @given(data=st.data())
 def test_controller_kernel_is_its_numpy_function(name, data):
     spec = registry.get("controller", name)
-    g = data.draw(gains_of(spec.gains), label="gains")
     n = data.draw(st.integers(1, 4), label="n")
+    g = data.draw(law_gains(spec.gains, n), label="gains")
     x = LawInput(*(data.draw(vectors(n), label=f) for f in LawInput._fields))
     m_hat = data.draw(arrays(np.float64, (n, 3), elements=real(1.0, 500.0)), label="m_hat")
     ctx = context(n, m_hat)
@@ -222,8 +230,8 @@ def test_controller_kernel_is_its_numpy_function(name, data):
 @given(data=st.data())
 def test_observer_kernel_is_its_numpy_function_step_after_step(name, data):
     spec = registry.get("observer", name)
-    g = data.draw(gains_of(spec.gains), label="gains")
     n = data.draw(st.integers(1, 4), label="n")
+    g = data.draw(law_gains(spec.gains, n), label="gains")
     h = data.draw(st.sampled_from([1e-3, 2e-3, 0.01]) | real(1e-4, 0.05), label="dt")
     init, update = ORACLES["observer"][name]
     law = spec.build(g)
