@@ -16,10 +16,12 @@ imports it for you.
 
 Any scenario works (default ``paper_case1``). One follower (default the first)
 takes its body-frame wrench from the agent; every other vehicle runs the
-scenario's own controller and observer, through the very stages of
-:class:`auvform_mj.sim.loop.Loop` (the loop is subclassed, not rewritten), so
-their trajectories are bit-identical to :func:`auvform_mj.simulate` of the
-same scenario as long as the controlled follower touches no other hull (the
+scenario's own controller and observer, in the very loop :func:`auvform_mj.simulate`
+runs (the compiled one by default, ``engine=`` as for ``simulate``: the loop's
+:meth:`~auvform_mj.sim.loop.Loop.advance` with the agent's wrench given by
+:meth:`~auvform_mj.sim.loop.Loop.drive`), so their trajectories are
+bit-identical to :func:`auvform_mj.simulate` of the same scenario on the same
+engine as long as the controlled follower touches no other hull (the
 formation's reference depends on the APF offsets, never on the followers'
 actual poses; a contact pushes the vehicle touched).
 
@@ -115,7 +117,8 @@ from gymnasium import spaces
 
 from auvform_mj.config.resources import load_vehicle_model, resolve_model_path
 from auvform_mj.config.scenario import Scenario, load
-from auvform_mj.core.primitives import rotate, rotate_t, wrap_angle
+from auvform_mj.core.primitives import rotate_t, wrap_angle
+from auvform_mj.sim.engine import prepare
 from auvform_mj.sim.loop import Loop, errors
 from auvform_mj.sim.plant import JOINTS, HullGeometry
 from auvform_mj.sim.recording import SERIES
@@ -198,38 +201,6 @@ class Clearance:
         return float(self.hulls.clearance()[self.cols].min())
 
 
-class AgentLoop(Loop):
-    """The closed loop with one vehicle's wrench given from outside.
-
-    Every stage runs as in :class:`~auvform_mj.sim.loop.Loop`; before each
-    physics step the command of row ``row`` is replaced by :attr:`tau_agent`
-    (body frame, N, N, N m), which then passes the actuate stage (faults and
-    limits) like any command. On a control step the recorded ``u`` of that row
-    and the known input its observer receives are those of the agent's wrench,
-    ``u = R(psi_sensed) tau_agent / M_hat``, so the row's ``d_true`` and
-    ``d_hat`` stay meaningful.
-    """
-
-    def __init__(self, setup: Setup, controller: Any, observer: Any, row: int):
-        super().__init__(setup, controller, observer, tuple(SERIES))
-        self.row = row
-        self.tau_agent = np.zeros(3)
-
-    def physics_step(self, k: int, t: float, eta: np.ndarray, eta_dot: np.ndarray, nu: np.ndarray):
-        r = self.row
-        if k % self.setup.control_every == 0:  # control_step(k) has just run
-            c = self.ctl
-            psi = c["eta_sensed"][r : r + 1, 2]
-            u_row = rotate(psi, (self.tau_agent / self.nominal.mass[r])[None])[0]
-            u = c["u"].copy()  # the law's own array stays untouched
-            u[r] = u_row
-            c["u"] = u
-            assert self.observe.g_prev is not None
-            self.observe.g_prev[r] = u_row - c["F"][r] - c["eta_d_ddot"][r]
-        self.tau_cmd[r] = self.tau_agent
-        return super().physics_step(k, t, eta, eta_dot, nu)
-
-
 def full_action_scale(scn: Scenario, setup: Setup, row: int) -> np.ndarray:
     """Wrench of a full action ``(3,)``: ``thrust_limit``, else the model's ``max_thrust``.
 
@@ -263,6 +234,8 @@ class FormationFollowerEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         action_scale: wrench of a full action ``(X, Y, N)``, N, N, N m
             (default: the thrust limit, else the model's ``max_thrust``).
         width, height: frame size of ``rgb_array`` renders, pixels.
+        engine: the loop that runs the episode, as for :func:`auvform_mj.simulate` (``"auto"``: the
+            compiled loop, or the NumPy loop for a law without a kernel; ``"python"``; ``"compiled"``).
 
     Attributes:
         scenario: the scenario of the current episode (its ``scenario.seed`` is the episode's).
@@ -285,8 +258,10 @@ class FormationFollowerEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         height: int = 480,
         contact_penalty: float = DEFAULT_CONTACT_PENALTY,
         terminate_on_contact: bool = False,
+        engine: str = "auto",
     ):
         self.scenario = load(scenario, overrides)
+        self.engine = engine
         self._setup = build(self.scenario)
         names, roles = self._setup.names, self._setup.roles
         followers = [n for n, r in zip(names, roles) if r == "follower"]
@@ -327,7 +302,10 @@ class FormationFollowerEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         self.observation_space = spaces.Box(-OBS_HIGH, OBS_HIGH, dtype=np.float64)
         self._clearance = Clearance(self._setup, self.row)
         self._renderer: FrameRenderer | None = None
-        self.loop: AgentLoop | None = None
+        self.loop: Loop | None = None
+        from auvform_mj.sim.engine import select
+
+        select(*default_laws(self._setup), engine, self._setup)  # a bad engine fails here, in one line
 
     # ------------------------------------------------------------- episode
     def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[np.ndarray, dict]:
@@ -336,12 +314,12 @@ class FormationFollowerEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         if episode_seed != self.scenario.scenario.seed:
             self.scenario = self.scenario.replace("scenario.seed", episode_seed)
         setup = dataclasses.replace(self._setup, scenarios=[self.scenario])  # same plant, the new seed
-        controller, observer = default_laws(setup)
-        self.loop = AgentLoop(setup, controller, observer, self.row)
-        setup.plant.set_state(*setup.initial_state())
+        self.loop = prepare(setup, *default_laws(setup), tuple(SERIES), self.engine)
+        self.loop.drive([self.row], np.zeros((1, 3)))
+        self.loop.start()
         self.k, self._done, self._tau_applied = 0, False, np.zeros(3)
         self._touched: set[int] = set()
-        self._sense()
+        self.loop.advance(0, 0, pause=True)  # step 0's control laws: the reference the first observation reads
         obs, clipped = self._observation()
         return obs, self._info(clipped)
 
@@ -351,23 +329,20 @@ class FormationFollowerEnv(gymnasium.Env[np.ndarray, np.ndarray]):
             raise RuntimeError("the episode has ended (or never started): call reset()")
         raw = np.asarray(action, dtype=float).reshape(3)
         a = np.clip(np.nan_to_num(raw, nan=1.0), -1.0, 1.0)  # the penalty counts a non-finite entry as full thrust
-        self._touched = set()
+        loop.touched.clear()
         ok = bool(np.all(np.isfinite(raw)))
         if ok:
-            loop.tau_agent = self.scale * a
+            loop.drive([self.row], (self.scale * a)[None])
             end = min(self.k + self.control_every, self.n_steps)
-            while ok and self.k < end:
-                ok = self._physics()
-                if ok:
-                    self.k += 1
-                    self._sense()
+            ok = loop.advance(self.k, end, pause=True)
+            self.k = end
         else:  # not applied: MuJoCo would zero it, and a clip would turn it into full thrust
             loop.guard.end_all(self.k * self.h, f"the agent's action {raw.tolist()} is non-finite", [self.follower])
         truncated = ok and self.k == self.n_steps
         if truncated:  # the loop's last step, at t = duration: records the final sample as Loop.run does
-            ok = self._physics()
-        if ok and loop.rejected(self.k * self.h, *self._state[:2]):
-            ok = False
+            ok = loop.advance(self.n_steps, self.n_steps + 1)
+        self._tau_applied = np.array(loop.applied[self.row])
+        self._touched = {j for pair in loop.touched if self.row in pair for j in pair if j != self.row}
         obs, clipped = self._observation()
         if ok and clipped:
             what = ", ".join(f"{n} = {v:.4g}" for n, v in clipped.items())
@@ -382,40 +357,14 @@ class FormationFollowerEnv(gymnasium.Env[np.ndarray, np.ndarray]):
             info["diverged"] = loop.guard.ended[0]
         return obs, reward, terminated, truncated and not terminated, info
 
-    def _sense(self) -> None:
-        """The state at step ``k`` and, on a control step, the scenario laws' control step."""
-        loop = self.loop
-        assert loop is not None
-        eta, eta_dot = loop.plant.state()
-        self._state = (eta, eta_dot, rotate_t(eta[:, 2], eta_dot))
-        if self.k % self._setup.control_every == 0:
-            loop.control_step(self.k, self.k * self.h, *self._state)
-
-    def _physics(self) -> bool:
-        """Physics step ``k`` with its divergence checks and record, as in ``Loop.run``; ``False`` when it stopped."""
-        loop = self.loop
-        assert loop is not None
-        k, t = self.k, self.k * self.h
-        eta, eta_dot, nu = self._state
-        tau = loop.physics_step(k, t, eta, eta_dot, nu)
-        if tau is None:
-            return False
-        recording = k % loop.setup.log_every == 0
-        if (recording or k == self.n_steps) and loop.rejected(t, eta, eta_dot):
-            return False
-        if recording:
-            loop.record(t, eta, eta_dot, nu, tau, [[]])
-        self._tau_applied = tau[self.row].copy()
-        self._touched.update(j for pair in loop.hulls.open if self.row in pair for j in pair if j != self.row)
-        return True
-
     def _observation(self) -> tuple[np.ndarray, dict[str, float]]:
         """The observation, within its bounds, and the entries that were not (name -> value)."""
         assert self.loop is not None
-        eta, eta_dot, _ = self._state
-        c, r, lead = self.loop.ctl, self.row, self.leader
+        eta, eta_dot = self.loop.plant.state()
+        eta_d, eta_d_dot = self.loop.desired()
+        r, lead = self.row, self.leader
         rows = [r]
-        x1, x2 = errors(eta[rows], eta_dot[rows], c["eta_d"][rows], c["eta_d_dot"][rows])
+        x1, x2 = errors(eta[rows], eta_dot[rows], eta_d[rows], eta_d_dot[rows])
         rel = eta[rows] - eta[[lead]]
         rel = rotate_t(eta[[lead], 2], rel)  # position into the leader's body frame; third entry stays psi - psi_l
         rel[:, 2] = wrap_angle(rel[:, 2])
@@ -429,11 +378,11 @@ class FormationFollowerEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         names = self._setup.names
         return {
             "t": self.k * self.h,
-            "tau_cmd": self.loop.tau_agent.copy(),
+            "tau_cmd": self.loop.agent_tau[0].copy(),
             "tau_applied": self._tau_applied.copy(),
             "contact": bool(self._touched),
             "contact_with": tuple(names[j] for j in sorted(self._touched)),
-            "min_hull_clearance_m": self._clearance(self._state[0]),
+            "min_hull_clearance_m": self._clearance(self.loop.plant.state()[0]),
             "observation_clipped": tuple(clipped),
         }
 
@@ -455,8 +404,8 @@ class FormationFollowerEnv(gymnasium.Env[np.ndarray, np.ndarray]):
             raise RuntimeError("call reset() before render()")
         if self._renderer is None:
             self._renderer = FrameRenderer(self._setup, *self.size)
-        eta = self._state[0]
-        return self._renderer.frame(eta, self.loop.ctl["eta_d"][self.row], (self.row, self.leader))
+        eta = self.loop.plant.state()[0]
+        return self._renderer.frame(eta, self.loop.desired()[0][self.row], (self.row, self.leader))
 
     def close(self) -> None:
         if self._renderer is not None:

@@ -28,7 +28,7 @@ import time
 import mujoco
 
 from auvform_mj.config import scenario
-from auvform_mj.sim.loop import run_setup
+from auvform_mj.sim.engine import run_setup
 from auvform_mj.sim.setup import build
 from auvform_mj.sim.simulate import default_laws
 

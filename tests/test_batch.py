@@ -52,7 +52,7 @@ def test_a_diverging_formation_stops_alone():
 
 
 def test_an_ended_formations_hulls_collide_again_in_the_next_run_of_the_same_setup():
-    from auvform_mj.sim.loop import run_setup
+    from auvform_mj.sim.engine import run_setup
     from auvform_mj.sim.setup import build
     from auvform_mj.sim.simulate import default_laws
 

@@ -37,6 +37,8 @@ from conftest import HANG_S, ROOT, batch_variants, short  # noqa: E402
 
 from auvform_mj.config import scenario  # noqa: E402
 from auvform_mj.sim import compiled  # noqa: E402
+from auvform_mj.sim import engine as engines  # noqa: E402
+from auvform_mj.sim.loop import Loop  # noqa: E402
 from auvform_mj.sim.recording import SERIES  # noqa: E402
 from auvform_mj.sim.simulate import simulate, simulate_many  # noqa: E402
 
@@ -156,7 +158,7 @@ def test_thrusters_match_the_numpy_loop():
 def test_mixed_actuation_dead_zone_and_commanded_input_match():
     """One ideal vehicle among thruster ones (its rows padded), a dead zone, the commanded observer
     input, a 2 ms control period with sensor noise (the controller's actuator model runs over a period)."""
-    from auvform_mj.sim.loop import run_setup
+    from auvform_mj.sim.engine import run_setup
     from auvform_mj.sim.simulate import build, default_laws
 
     over = {"vehicles[2].model": "default_auv", "observer.input": "commanded", "scenario.control_every": 2, **NOISE}
@@ -274,11 +276,11 @@ def test_fins_without_numpys_openblas_run_in_numpy(monkeypatch):
 
     setup = build(load("remus_current", 0.01))
     laws = default_laws(setup)
-    assert compiled.select(*laws, "compiled", setup) is not None
+    assert engines.select(*laws, "compiled", setup) is not Loop
     monkeypatch.setattr(actuate, "blas_addresses", lambda: (0, 0, 0))
-    assert compiled.select(*laws, "auto", setup) is None
+    assert engines.select(*laws, "auto", setup) is Loop
     with pytest.raises(ValueError, match="engine 'compiled': fin actuation calls NumPy's scipy-openblas"):
-        compiled.select(*laws, "compiled", setup)
+        engines.select(*laws, "compiled", setup)
 
 
 @pytest.mark.parametrize("case", ["paper_case1", "paper_case1_thrusters"])
@@ -404,7 +406,7 @@ class Zero:
 
 
 def test_a_python_law_runs_in_numpy_and_says_so_once(caplog):
-    compiled._said.clear()
+    engines._said.clear()
     scn = load("paper_case1", 0.05)
     with caplog.at_level(logging.WARNING, logger="auvform_mj"):
         a = simulate(scn, controller=Zero())
@@ -479,7 +481,7 @@ def test_link_sinks_with_a_control_period_see_what_the_numpy_loop_shows():
 
 
 def test_a_state_link_runs_in_numpy_and_says_so_once(caplog):
-    compiled._said.clear()
+    engines._said.clear()
     scn = scenario.load("paper_case1_link", {"scenario.duration": 0.1, "communication.content": "state"})
     with caplog.at_level(logging.WARNING, logger="auvform_mj"):
         a = simulate(scn)
@@ -498,13 +500,13 @@ def test_engine_choice(monkeypatch):
     from auvform_mj.sim.compiled.loop import CompiledLoop
 
     law, obs = PD(PDParams()), NoObserver()
-    assert compiled.select(law, obs, "auto") is CompiledLoop
-    assert compiled.select(law, obs, "python") is None
+    assert engines.select(law, obs, "auto") is CompiledLoop
+    assert engines.select(law, obs, "python") is Loop
     monkeypatch.setenv("AUVFORM_ENGINE", "python")
-    assert compiled.select(law, obs, "auto") is None
-    assert compiled.select(law, obs, "compiled") is CompiledLoop
+    assert engines.select(law, obs, "auto") is Loop
+    assert engines.select(law, obs, "compiled") is CompiledLoop
     with pytest.raises(ValueError, match="engine 'fast'"):
-        compiled.select(law, obs, "fast")
+        engines.select(law, obs, "fast")
 
 
 # Each case runs in both loops with NumPy's SIMD off; the script prints, per case, the series that differ
@@ -617,5 +619,5 @@ def test_the_shipped_scenarios_default_to_the_compiled_loop():
         ctl = registry.get("controller", scn.controller.kind).build(scn.controller.params)
         obs = registry.get("observer", scn.observer.kind).build(scn.observer.params)
         assert compiled.unsupported(ctl, obs, build(scn)) is None, name
-        assert compiled.select(ctl, obs, "auto", build(scn)) is not None, name
+        assert engines.select(ctl, obs, "auto", build(scn)) is not Loop, name
     assert copy.deepcopy(FAULTS) == FAULTS  # the shared fault list stays as written

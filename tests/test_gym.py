@@ -123,18 +123,57 @@ def test_action_is_scaled_held_and_passes_the_faults():
     np.testing.assert_array_equal(run.series["tau_applied"][:10, 0], np.tile([1000.3, -499.6, 400.2], (10, 1)))
 
 
-def test_other_vehicles_follow_simulate_exactly():
+@pytest.mark.parametrize("engine", ["compiled", "python"])
+def test_other_vehicles_follow_simulate_exactly(engine):
     """The agent's follower is decoupled from the rest (reference from APF offsets, no contacts),
-    so the leader and auv2 under their laws are bit-identical to a plain simulate()."""
-    env = make()
+    so the leader and auv2 under their laws are bit-identical to a plain simulate() on the same engine."""
+    env = make(engine=engine)
     rng = np.random.default_rng(1)
     rollout(env, 7, rng.uniform(-1, 1, (env.max_episode_steps, 3)))
     ep = env.episode()
-    ref = af.simulate(env.scenario, engine="python")  # the environment steps the NumPy loop
+    ref = af.simulate(env.scenario, engine=engine)
     assert ep.scenario.scenario.seed == 7 and ep.t.shape == ref.t.shape
     for key in ("eta", "eta_dot", "x1", "u", "tau_applied", "d_hat"):
         np.testing.assert_array_equal(ep.series[key][:, 1:], ref.series[key][:, 1:], err_msg=key)
     assert not np.array_equal(ep.series["eta"][:, 0], ref.series["eta"][:, 0])
+
+
+@pytest.mark.parametrize(
+    "over",
+    [
+        {},
+        {"sensors.pose_noise": [1e-5] * 3, "sensors.velocity_noise": [3e-5] * 3},
+        {"scenario.duration": 0.205, "output.log_every": 3},
+    ],
+)
+def test_the_compiled_environment_is_the_numpy_one(over):
+    """The environment steps the compiled loop (engine "auto"; "compiled" would refuse a fallback), and an
+    episode there is the NumPy loop's: the same observations, rewards and series, within test_compiled's
+    tolerances (the same operations; NumPy's own SIMD exp/pow may differ by an ulp). With sensor noise
+    (the draws ahead of each kernel call must resume after a paused step's own) and with a duration that
+    is not a whole number of agent steps (a shorter last step, then the final sample)."""
+    from test_compiled import assert_same_run
+
+    from auvform_mj.sim.compiled.loop import CompiledLoop
+
+    actions = np.random.default_rng(3).uniform(-1, 1, (400, 3))
+    out = {}
+    for engine in ("compiled", "python"):
+        env = make(overrides={**SHORT, **over}, engine=engine)
+        obs, rewards = [env.reset(seed=5)[0]], []
+        for a in actions:
+            o, r, terminated, truncated, _ = env.step(a)
+            obs.append(o)
+            rewards.append(r)
+            if terminated or truncated:
+                break
+        assert truncated and not terminated
+        assert isinstance(env.loop, CompiledLoop) == (engine == "compiled")
+        out[engine] = np.array(obs), np.array(rewards), env.episode()
+    (oa, ra, a), (ob, rb, b) = out["compiled"], out["python"]
+    np.testing.assert_allclose(oa, ob, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(ra, rb, rtol=1e-9, atol=0)
+    assert_same_run(a, b)
 
 
 def test_random_rollout_stays_finite_and_truncates_at_duration():

@@ -177,17 +177,17 @@ def test_a_leader_alone_with_a_link_is_one_line(tmp_path, capsys):
 
 # ------------------------------------------------------------------ check builds what run builds
 def test_check_builds_the_loop_that_run_runs(capsys, monkeypatch):
-    from auvform_mj.sim import loop
+    from auvform_mj.sim import engine
     from auvform_mj.sim.compiled.loop import CompiledLoop
 
     built = []
-    real = loop.prepare
+    real = engine.prepare
 
     def spy(*args, **kwargs):
         built.append(real(*args, **kwargs))
         return built[-1]
 
-    monkeypatch.setattr(loop, "prepare", spy)
+    monkeypatch.setattr(engine, "prepare", spy)
     monkeypatch.delenv("AUVFORM_ENGINE", raising=False)
     assert cli.main(["check", "paper_case1"]) == 0
     assert len(built) == 1 and type(built[0]) is CompiledLoop  # packed for the compiled engine, not compiled
@@ -228,7 +228,7 @@ def test_the_rlimit_headroom_is_read_from_the_process(tmp_path):
     code = f"""
 import resource, sys
 from auvform_mj import cli
-from auvform_mj.sim import budget, simulate, preflight, loop, compiled
+from auvform_mj.sim import budget, simulate, preflight, loop, compiled, engine
 from auvform_mj.sim.compiled import loop as _
 mapped = budget._status_bytes("VmSize")
 assert mapped > 0

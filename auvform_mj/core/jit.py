@@ -41,9 +41,9 @@ import shutil
 import sys
 import tempfile
 from collections.abc import Iterator
+from importlib import metadata
 from pathlib import Path
 
-import mujoco
 import numba
 import numpy as np
 
@@ -59,9 +59,17 @@ KEEP = 4
 PREFIX = "numba-"
 
 
+def mujoco_version() -> str:
+    """MuJoCo's version, read from its installed metadata (importing it here would load it for every law)."""
+    try:
+        return metadata.version("mujoco")
+    except metadata.PackageNotFoundError:
+        return "none"
+
+
 def source_hash() -> str:
     """Hash of the compiled sources (:data:`SOURCES`) and of the versions their machine code depends on."""
-    versions = f"{__version__} {sys.version} {numba.__version__} {np.__version__} {mujoco.__version__}"
+    versions = f"{__version__} {sys.version} {numba.__version__} {np.__version__} {mujoco_version()}"
     h = hashlib.sha1(versions.encode())
     for path in sorted({p for pattern in SOURCES for p in PACKAGE.glob(pattern)}):
         h.update(path.relative_to(PACKAGE).as_posix().encode())

@@ -53,10 +53,11 @@ def _libm_sincos(typingctx, x):
     return sig, codegen
 
 
-# Copied, not imported into the kernels: the machine-code cache is keyed to this folder's sources only.
+# Copied, not imported into the kernels: the machine-code cache is keyed to the compiled sources only
+# (auvform_mj.core.jit.SOURCES).
 TINY = 1e-30
 if geometry.TINY != TINY:
-    raise RuntimeError("update TINY in sim/compiled/kernels.py with core/geometry.py's")
+    raise RuntimeError("update TINY in core/kernels.py with core/geometry.py's")
 
 
 @jit

@@ -32,9 +32,12 @@ plug-in law needs no change to this package. Write it with
 project's options: NumPy's error model, no fast-math, the on-disk cache), or
 with any ``numba.njit`` function that compiles for the signature.
 
-Debugging: with ``NUMBA_DISABLE_JIT=1`` every kernel is plain Python. The
-NumPy loop (``engine="python"``) then runs the laws' kernels line by line
-(:meth:`call_controller` / :meth:`call_observer`), under ``pdb`` or prints.
+Debugging: with ``NUMBA_DISABLE_JIT=1`` every kernel is plain Python, and
+:func:`call_controller` / :func:`call_observer` run it line by line (``pdb``,
+prints) on arrays you give it; the compiled loop itself cannot run then (it
+reaches MuJoCo by address), so ``engine="auto"`` takes the NumPy loop, which
+runs the laws' NumPy ``compute``/``update``: the independent oracle the
+kernels are tested against (docs/contributing.md).
 """
 
 from __future__ import annotations

@@ -124,9 +124,20 @@ class Loop:
         self.counts = [0] * len(setup.scenarios)  # samples recorded per formation
         self.tau_cmd = np.zeros((len(setup.names), 3))
         self.ctl: dict = {}  # the latest control step's values, held between control steps
+        self.nu_sensed = np.zeros((len(setup.names), 3))
+        self.agent_rows: np.ndarray | None = None  # drive(): vehicles under a wrench from outside
+        self.agent_tau = np.zeros((0, 3))
+        self.touched: set[tuple[int, int]] = set()  # hull pairs in contact at some step (the agents' signal)
+        self.paused: int | None = None  # advance(pause=True): the step whose control laws have run
+        self.applied = np.zeros((len(setup.names), 3))  # tau_applied of the latest physics step
 
     def control_step(self, k: int, t: float, eta: np.ndarray, eta_dot: np.ndarray, nu: np.ndarray) -> None:
-        """Sense, reference, observe and control at physics step ``k``."""
+        """Sense, reference, observe and control at physics step ``k``, then the actuation's allocation."""
+        self.control_laws(k, t, eta, eta_dot, nu)
+        self.control_actuation()
+
+    def control_laws(self, k: int, t: float, eta: np.ndarray, eta_dot: np.ndarray, nu: np.ndarray) -> None:
+        """The first part of a control step: sense, reference, errors, drift, observe and control."""
         eta_s, eta_dot_s = self.sensors.read(k, eta, eta_dot)
         psi_s = eta_s[:, 2]
         lead = (
@@ -145,13 +156,7 @@ class Loop:
             else None
         )
         u, s, self.tau_cmd = self.control.command(t, x1, x2, d_hat, F, eta_d_ddot, psi_s, state)
-        if self.thrusters is not None:
-            self.tau_ach = self.thrusters.allocate(self.tau_cmd, nu_s)
-        elif self.achievable:
-            self.tau_ach = np.clip(self.tau_cmd, self.plant.ctrl_lo, self.plant.ctrl_hi)
-        # The observer's known input: the command (the paper's), or what the actuators can deliver.
-        u_known = rotate(psi_s, self.tau_ach / self.nominal.mass) if self.achievable else u  # type: ignore[operator]
-        self.observe.known_input(u_known, F, eta_d_ddot)
+        self.nu_sensed = nu_s
         self.ctl = dict(
             eta_sensed=eta_s,
             eta_dot_sensed=eta_dot_s,
@@ -164,8 +169,36 @@ class Loop:
             d_hat=d_hat,
             u=u,
             s=s,
-            u_known=u_known,
         )
+
+    def control_actuation(self) -> None:
+        """The second part of a control step: the agents' wrenches in place of their laws' (:meth:`drive`),
+        the thrusters' allocation, and the observer's known input."""
+        c = self.ctl
+        psi_s = c["eta_sensed"][:, 2]
+        if self.agent_rows is not None:
+            r = self.agent_rows
+            u = c["u"].copy()  # the law's own arrays stay untouched
+            u[r] = rotate(psi_s[r], self.agent_tau / self.nominal.mass[r])
+            c["u"], self.tau_cmd = u, self.tau_cmd.copy()
+            self.tau_cmd[r] = self.agent_tau
+        if self.thrusters is not None:
+            self.tau_ach = self.thrusters.allocate(self.tau_cmd, self.nu_sensed)
+        elif self.achievable:
+            self.tau_ach = np.clip(self.tau_cmd, self.plant.ctrl_lo, self.plant.ctrl_hi)
+        # The observer's known input: the command (the paper's), or what the actuators can deliver.
+        u_known = rotate(psi_s, self.tau_ach / self.nominal.mass) if self.achievable else c["u"]  # type: ignore[operator]
+        self.observe.known_input(u_known, c["F"], c["eta_d_ddot"])
+        c["u_known"] = u_known
+
+    def drive(self, rows: Sequence[int], tau: np.ndarray) -> None:
+        """From the next control step on, vehicles ``rows`` take the body wrench ``tau`` ``(len(rows), 3)``
+        (N, N, N m) in place of their law's command (a learner's action: :mod:`auvform_mj.gym`). It then
+        passes the actuation like any command; their recorded ``u`` and their observer's known input are
+        those of that wrench, ``u = R(psi_sensed) tau / M_hat``, so their ``d_true`` and ``d_hat`` stay
+        meaningful."""
+        self.agent_rows = np.asarray(rows, dtype=np.intp)
+        self.agent_tau = np.array(tau, dtype=float).reshape(len(self.agent_rows), 3)
 
     def physics_step(self, k: int, t: float, eta: np.ndarray, eta_dot: np.ndarray, nu: np.ndarray):
         """Actuate, disturb and step MuJoCo; returns ``tau_applied``, or ``None`` when every formation has ended."""
@@ -191,6 +224,7 @@ class Loop:
                 ctrl = np.where(self.guard.alive[:, None], ctrl, 0.0)
         self.plant.advance(tau, force, ctrl)
         self.hulls.after_step(k)
+        self.touched.update(self.hulls.open)
         return tau
 
     def rejected(self, t: float, eta: np.ndarray, eta_dot: np.ndarray) -> bool:
@@ -256,28 +290,66 @@ class Loop:
                 for sink in own:
                     sink(self.counts[f] - 1, t, part)
 
-    def run(self, progress: Progress | None, sinks: Sequence[Sequence[Sink]]) -> list[Recording]:
-        """Step to the end or until every formation has ended; one recording per formation."""
-        setup, h, n_steps = self.setup, self.setup.h, self.setup.n_steps
-        ce, le = setup.control_every, setup.log_every
-        every = max(1, (n_steps + 1) // 200)
-        self.plant.set_state(*setup.initial_state())
-        for k in range(n_steps + 1):
+    def start(self) -> None:
+        """The initial state of every formation into MuJoCo (a run starts here)."""
+        self.plant.set_state(*self.setup.initial_state())
+
+    def advance(self, k0: int, k1: int, sinks: Sequence[Sequence[Sink]] = (), pause: bool = False) -> bool:
+        """Physics steps ``k0 <= k < k1``, in the step order of the module docstring; ``False`` when the run
+        has ended (every formation diverged, or MuJoCo rejected a state).
+
+        ``pause``: then step ``k1`` up to its actuation (its control laws run, on a control step), so that
+        what they computed can be read, or an agent's wrench set (:meth:`drive`), before the next call
+        (from ``k1``) goes on with it. ``sinks``: one list per formation (or none)."""
+        h, ce, le, n_steps = self.setup.h, self.setup.control_every, self.setup.log_every, self.setup.n_steps
+        sinks = list(sinks) or [[] for _ in self.setup.scenarios]
+        for k in range(k0, k1):
             t = k * h
-            eta, eta_dot = self.plant.state()
-            nu = rotate_t(eta[:, 2], eta_dot)  # body-frame velocity: drift, forcing and record share it
+            if self.paused != k:
+                self._sense(k, t)
+            self.paused = None
+            eta, eta_dot, nu = self._state
             if k % ce == 0:
-                self.control_step(k, t, eta, eta_dot, nu)
+                self.control_actuation()
             tau = self.physics_step(k, t, eta, eta_dot, nu)
             if tau is None:
-                break
+                return False
+            self.applied = tau
             recording = k % le == 0
             if (recording or k == n_steps) and self.rejected(t, eta, eta_dot):
-                break
+                return False
             if recording:
                 self.record(t, eta, eta_dot, nu, tau, sinks)
-            if progress is not None and k % every == 0:
-                progress(k / n_steps)
+        if pause and k1 <= n_steps:
+            self._sense(k1, k1 * h)
+            self.paused = k1
+        return True
+
+    def _sense(self, k: int, t: float) -> None:
+        """The true state at step ``k`` and, on a control step, its control laws."""
+        eta, eta_dot = self.plant.state()
+        nu = rotate_t(eta[:, 2], eta_dot)  # body-frame velocity: drift, forcing and record share it
+        self._state = (eta, eta_dot, nu)
+        if k % self.setup.control_every == 0:
+            self.control_laws(k, t, eta, eta_dot, nu)
+
+    def desired(self) -> tuple[np.ndarray, np.ndarray]:
+        """The latest control step's ``eta_d`` and ``eta_d_dot`` ``(n, 3)``."""
+        return self.ctl["eta_d"], self.ctl["eta_d_dot"]
+
+    def run(self, progress: Progress | None, sinks: Sequence[Sequence[Sink]]) -> list[Recording]:
+        """Step to the end or until every formation has ended; one recording per formation."""
+        n_steps = self.setup.n_steps
+        every = max(1, (n_steps + 1) // 200)
+        self.start()
+        k = 0
+        while k <= n_steps:
+            end = n_steps + 1 if progress is None else min(n_steps + 1, -(-k // every) * every + 1)
+            if not self.advance(k, end, sinks):
+                break
+            if progress is not None and (end - 1) % every == 0:
+                progress((end - 1) / n_steps)
+            k = end
         if progress is not None:
             progress(1.0)
         return self.split()
@@ -296,35 +368,3 @@ class Loop:
                     for key in ("thrust_cmd", "thrust", "actuator_force"):
                         part.series.pop(key, None)
         return parts
-
-
-def run_setup(
-    setup: Setup,
-    controller: Controller,
-    observer: Observer,
-    progress: Progress | None = None,
-    sinks: Sequence[Sequence[Sink]] = (),
-    keys: Sequence[str] = ALL_SERIES,
-    engine: str = "auto",
-) -> list[Recording]:
-    """Run a built setup with the given laws; one :class:`Recording` per formation.
-
-    ``sinks`` holds one list of sinks per formation (or is empty). ``engine``:
-    ``"auto"`` runs the compiled loop (:mod:`auvform_mj.sim.compiled`, the
-    same stages in numba) when both laws are built-in and this loop otherwise,
-    saying once why; ``"python"`` always runs this loop; ``"compiled"`` never falls back.
-    """
-    sinks = list(sinks) or [[] for _ in setup.scenarios]
-    return prepare(setup, controller, observer, keys, engine).run(progress, sinks)
-
-
-def prepare(
-    setup: Setup, controller: Controller, observer: Observer, keys: Sequence[str] = ALL_SERIES, engine: str = "auto"
-) -> Loop:
-    """The loop :func:`run_setup` runs, built and not stepped: the engine chosen, every stage made,
-    the recording allocated and (compiled) the setup packed, nothing compiled.
-    ``auvform check`` builds it too (:mod:`auvform_mj.sim.preflight`), so it fails where a run would."""
-    from auvform_mj.sim.compiled import select
-
-    loop_class = select(controller, observer, engine, setup) or Loop
-    return loop_class(setup, controller, observer, keys)

@@ -16,7 +16,7 @@ would otherwise fail minutes into a run or as a traceback:
 It then builds what the run builds before its first step, with the run's own
 code: the :class:`~auvform_mj.sim.setup.Setup` (the whole plant compiled, the
 fault timeline converted to steps), the scenario's laws, and the loop
-(:func:`auvform_mj.sim.loop.prepare`: the engine chosen, every stage, the link
+(:func:`auvform_mj.sim.engine.prepare`: the engine chosen, every stage, the link
 included, the recording allocated, the compiled loop's arrays packed; nothing
 is compiled or stepped). So ``auvform check`` passes only what would start to
 run, and meets an allocation that fails (``MemoryError``: the CLI's one line,
@@ -98,8 +98,7 @@ def preflight(scn: Any, max_memory: int | None = None, max_steps: int | None = N
     check_state(scn)
     check_models(scn)
     from auvform_mj.config.fields import ScenarioError
-    from auvform_mj.sim.compiled import select
-    from auvform_mj.sim.loop import prepare
+    from auvform_mj.sim.engine import prepare, select
     from auvform_mj.sim.setup import build, check_actuation
     from auvform_mj.sim.simulate import default_laws
 

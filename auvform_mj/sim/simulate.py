@@ -11,7 +11,8 @@ from auvform_mj.config.scenario import Scenario, as_scenario, load
 from auvform_mj.laws import registry
 from auvform_mj.laws.bounds import scenario_bounds
 from auvform_mj.laws.protocols import Controller, Observer
-from auvform_mj.sim.loop import Progress, run_setup
+from auvform_mj.sim.engine import run_setup
+from auvform_mj.sim.loop import Progress
 from auvform_mj.sim.recording import ACTUATION_SERIES, ALL_SERIES, Sink
 from auvform_mj.sim.run import Run
 from auvform_mj.sim.setup import Setup, batch_key, build
@@ -74,7 +75,7 @@ def simulate(
             (``sample`` maps each series name to an ``(N, 3)`` array; do not modify it).
         progress: called with the fraction done, about 200 times a run.
         engine: ``"auto"`` (the compiled loop for built-in laws, else NumPy),
-            ``"compiled"`` or ``"python"`` (:func:`~auvform_mj.sim.loop.run_setup`).
+            ``"compiled"`` or ``"python"`` (:func:`~auvform_mj.sim.engine.select`).
 
     Returns:
         The :class:`Run`; ``run.diverged`` says where it stopped, if it did.

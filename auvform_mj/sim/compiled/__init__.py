@@ -62,20 +62,7 @@ law's compiled form).
 
 from __future__ import annotations
 
-import logging
 import os
-
-ENGINES = ("auto", "compiled", "python")
-
-log = logging.getLogger("auvform_mj")
-_said: set[str] = set()
-
-
-def say_once(message: str) -> None:
-    """Log ``message`` as a warning the first time this process sees it."""
-    if message not in _said:
-        _said.add(message)
-        log.warning(message)
 
 
 def unsupported(controller, observer, setup=None) -> str | None:
@@ -93,7 +80,7 @@ def unsupported(controller, observer, setup=None) -> str | None:
     return None
 
 
-def _fin_blas(setup) -> str | None:
+def fin_blas(setup) -> str | None:
     """``None`` unless ``setup`` has fins and NumPy's OpenBLAS (whose SVD and products the fins'
     allocation calls by address, :mod:`.actuate`) cannot be found."""
     if setup is None or setup.actuators is None or not setup.actuators.has_fins:
@@ -105,42 +92,17 @@ def _fin_blas(setup) -> str | None:
     return None
 
 
-def _toolchain() -> str | None:
+def toolchain() -> str | None:
     """``None`` when numba and MuJoCo's library are there, else what is missing."""
+    if os.environ.get("NUMBA_DISABLE_JIT", "0") not in ("", "0"):
+        return "NUMBA_DISABLE_JIT is set (the compiled loop reaches MuJoCo by address, in compiled code only)"
     try:
-        from auvform_mj.core import jit as _numba
+        from auvform_mj.core import jit  # noqa: F401 (numba itself)
         from auvform_mj.sim.compiled import mjcall
     except ImportError as exc:
         return f"numba is not available ({exc})"
-    if _numba.CACHE_NOTE:
-        say_once(_numba.CACHE_NOTE)
     try:
         mjcall.mj_step_address()
     except mjcall.MujocoLibraryError as exc:
         return str(exc)
     return None
-
-
-def select(controller, observer, engine: str | None = "auto", setup=None):
-    """The loop class to run ``setup`` with these laws: :class:`.loop.CompiledLoop`, or ``None``
-    for the NumPy loop.
-
-    Raises:
-        ValueError: an unknown ``engine``, or ``"compiled"`` where it cannot run.
-    """
-    engine = engine or "auto"
-    if engine == "auto":
-        engine = os.environ.get("AUVFORM_ENGINE", "auto") or "auto"
-    if engine not in ENGINES:
-        raise ValueError(f"engine {engine!r}: expected one of {', '.join(ENGINES)}")
-    if engine == "python":
-        return None
-    why = unsupported(controller, observer, setup) or _toolchain() or _fin_blas(setup)
-    if why is not None:
-        if engine == "compiled":
-            raise ValueError(f"engine 'compiled': {why}")
-        say_once(f"auvform_mj: {why}: this loop runs in NumPy (the same results, about 50x slower)")
-        return None
-    from auvform_mj.sim.compiled.loop import CompiledLoop
-
-    return CompiledLoop

@@ -23,7 +23,7 @@ from auvform_mj.laws.protocols import LawInput
 from auvform_mj.sim import loop as reference
 from auvform_mj.sim.compiled import actuate, mjcall, pack, records, steps
 from auvform_mj.sim.compiled.actuate import Actuation, Fins
-from auvform_mj.sim.recording import ACTUATION_SERIES, LINK_SERIES, SERIES, Recording, Sink
+from auvform_mj.sim.recording import ACTUATION_SERIES, LINK_SERIES, SERIES, Sink
 
 #: Physics steps per call when sensor noise is drawn ahead: bounds the buffer to about
 #: ``NOISE_VALUES`` doubles whatever the batch size.
@@ -64,6 +64,7 @@ class CompiledLoop(reference.Loop):
         )
         self.act = self._actuation(n, T)
         self.lnk = self._link_record(n, T)
+        self.agent: records.Agent | None = None
         blocks = {k: rec.blocks[i] for i, k in enumerate(keys)}
         blocks["tau_achievable"] = self.act.rec_achievable
         blocks.update(thrust_cmd=self.act.rec_cmd, thrust=self.act.rec_state, actuator_force=self.act.rec_force)
@@ -398,10 +399,19 @@ class CompiledLoop(reference.Loop):
         self.stages.run.counters.noise[0] = 0
 
     # ------------------------------------------------------------------ steps
-    def _steps(self, k0: int, k1: int, resume: int) -> tuple[int, int]:
+    def drive(self, rows: Sequence[int], tau: np.ndarray) -> None:
+        super().drive(rows, tau)
+        self.agent = records.Agent(_i64(self.agent_rows), _f64(self.agent_tau))
+
+    def _steps(self, k0: int, k1: int, resume: int, pause_at: int) -> tuple[int, int]:
         # None where a stage is off: numba then compiles a kernel without it (half the compile time)
-        act = self.act if self.act.on or self.act.achievable else None
-        return steps.run_steps(k0, k1, resume, self.stages, act, self.lnk if self.link is not None else None)
+        ext = records.Extra(
+            self.act if self.act.on or self.act.achievable else None,
+            self.lnk if self.link is not None else None,
+            self.agent,
+            pause_at,
+        )
+        return steps.run_steps(k0, k1, resume, self.stages, ext)
 
     def _emit(self, t: float, sinks: Sequence[Sequence[Sink]]) -> None:
         """The sinks of the sample just recorded, as :meth:`Loop.record` calls them."""
@@ -430,59 +440,70 @@ class CompiledLoop(reference.Loop):
                 for sink in own:
                     sink(int(st.run.counts[f]) - 1, t, part)
 
-    def run(self, progress: reference.Progress | None, sinks: Sequence[Sequence[Sink]]) -> list[Recording]:
+    def advance(self, k0: int, k1: int, sinks: Sequence[Sequence[Sink]] = (), pause: bool = False) -> bool:
+        """:meth:`Loop.advance` in as few kernel calls as the outputs allow: one for the whole range without
+        sinks; with sinks, one per recorded sample, after which the sinks get the sample dict the NumPy loop
+        would give them; with sensor noise, the normal samples drawn ahead of each call; a guard trip, a
+        possible hull contact and MuJoCo's rejection come back here and are handled by the NumPy stages."""
         setup, h, n_steps, le = self.setup, self.setup.h, self.setup.n_steps, self.setup.log_every
-        every = max(1, (n_steps + 1) // 200)
         emit = any(len(s) for s in sinks)
         noisy = self.sensors.pose_on or self.sensors.vel_on
         span = max(1, NOISE_VALUES // (3 * len(setup.names) * (self.sensors.pose_on + self.sensors.vel_on) or 1))
         run, body = self.stages.run, self.stages.body
-        self.plant.set_state(*setup.initial_state())
-        k, end, resume = 0, 0, steps.FRESH
-        while k <= n_steps:
-            if resume == steps.FRESH:
-                end = n_steps + 1
-                if progress is not None:
-                    end = min(end, -(-k // every) * every + 1)
-                if emit:
-                    end = min(end, -(-k // le) * le + 1)
-                if noisy:
-                    end = min(end, k + span)
-                    self._draw(k, end)
-                if self.link is not None:
-                    end = min(end, k + LINK_STEPS * setup.control_every)
-                    self._link_ahead(k, end)
-            status, kk = self._steps(k, end, resume)
-            resume = steps.FRESH
-            t = kk * h
-            if status == steps.GUARD:
-                self.guard.check(t, body.tau.copy(), body.force.copy())
-                if self.guard.all_ended:
-                    break
-                eta, eta_dot = body.eta.copy(), body.eta_dot.copy()
-                self.plant.set_state(self.guard.mask(eta), self.guard.mask(eta_dot))  # freeze the ended ones
-                self.plant.retire_hulls(self.guard.alive)  # ... whose hulls collide no more
-                run.alive[:] = self.guard.alive
-                run.alive_f[:] = [e is None for e in self.guard.ended]
-                run.counters.any_ended[0] = 1
-                k, resume = kk, steps.AT_PHYSICS
-                continue
-            if status == steps.HULLS:  # two hulls may touch: the monitor reads MuJoCo's contacts
-                self.hulls.after_step(kk)
-                run.counters.hull_open[0] = bool(self.hulls.open)
-                k, resume = kk, steps.AFTER_PHYSICS
-                continue
-            if status == steps.REJECTED:
-                self.rejected(t, body.eta.copy(), body.eta_dot.copy())  # named from the state before the step
-                break
-            last = end - 1
-            if emit and last % le == 0:
-                self._emit(last * h, sinks)
-            if progress is not None and last % every == 0:
-                progress(last / n_steps)
-            k = end
-        if progress is not None:
-            progress(1.0)
-        self.rec.count = int(run.counters.samples[0])
-        self.counts = [int(c) for c in run.counts]
-        return self.split()
+        stop = k1 + 1 if pause and k1 <= n_steps else k1  # pause: step k1 up to its actuation
+        pause_at = k1 if stop > k1 else -1
+        k, resume = k0, (steps.AT_ACTUATION if self.paused == k0 else steps.FRESH)
+        self.paused = None
+        try:
+            while k < stop:
+                if resume in (steps.FRESH, steps.AT_ACTUATION):
+                    first = k + (resume == steps.AT_ACTUATION)  # a paused step's control laws have drawn theirs
+                    end = stop
+                    if emit:
+                        end = min(end, -(-k // le) * le + 1)
+                    if noisy:
+                        end = min(end, k + span)
+                        self._draw(first, end)
+                    if self.link is not None:
+                        end = min(end, k + LINK_STEPS * setup.control_every)
+                        self._link_ahead(first, end)
+                status, kk = self._steps(k, end, resume, pause_at)
+                resume = steps.FRESH
+                t = kk * h
+                if status == steps.PAUSED:
+                    self.paused = kk
+                    return True
+                if status == steps.GUARD:
+                    self.guard.check(t, body.tau.copy(), body.force.copy())
+                    if self.guard.all_ended:
+                        return False
+                    eta, eta_dot = body.eta.copy(), body.eta_dot.copy()
+                    self.plant.set_state(self.guard.mask(eta), self.guard.mask(eta_dot))  # freeze the ended ones
+                    self.plant.retire_hulls(self.guard.alive)  # ... whose hulls collide no more
+                    run.alive[:] = self.guard.alive
+                    run.alive_f[:] = [e is None for e in self.guard.ended]
+                    run.counters.any_ended[0] = 1
+                    k, resume = kk, steps.AT_PHYSICS
+                    continue
+                if status == steps.HULLS:  # two hulls may touch: the monitor reads MuJoCo's contacts
+                    self.hulls.after_step(kk)
+                    self.touched.update(self.hulls.open)
+                    run.counters.hull_open[0] = bool(self.hulls.open)
+                    k, resume = kk, steps.AFTER_PHYSICS
+                    continue
+                if status == steps.REJECTED:
+                    self.rejected(t, body.eta.copy(), body.eta_dot.copy())  # named from the state before the step
+                    return False
+                last = end - 1
+                if emit and last % le == 0:
+                    self._emit(last * h, sinks)
+                k = end
+            return True
+        finally:
+            self.rec.count = int(run.counters.samples[0])
+            self.counts = [int(c) for c in run.counts]
+            self.applied = body.tau
+
+    def desired(self) -> tuple[np.ndarray, np.ndarray]:
+        held = self.stages.held
+        return held.eta_d, held.eta_d_dot

@@ -318,3 +318,21 @@ class Stages(NamedTuple):
     held: Held
     rec: Rec
     hulls: Hulls
+
+
+class Agent(NamedTuple):
+    """Vehicles ``rows`` (m,) under a body wrench ``tau`` (m, 3) from outside (:meth:`Loop.drive`)."""
+
+    rows: np.ndarray
+    tau: np.ndarray
+
+
+class Extra(NamedTuple):
+    """The stages a run may not have, each ``None`` where off: the actuation (:class:`~.actuate.Actuation`),
+    the link (:class:`Link`) and the agents (:class:`Agent`); ``pause_at``: the step that stops after its
+    control laws (-1: none)."""
+
+    act: Any
+    link: Any
+    agent: Any
+    pause_at: int

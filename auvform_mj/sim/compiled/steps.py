@@ -43,10 +43,11 @@ from auvform_mj.sim.compiled.mjcall import (
     store_i32,
 )
 
-DONE, GUARD, REJECTED, HULLS = 0, 1, 2, 3
-# How a call resumes at its first step: from the start, at the physics (a guard trip was
-# handled), or after the physics (the hull monitor read the step).
-FRESH, AT_PHYSICS, AFTER_PHYSICS = 0, 1, 2
+DONE, GUARD, REJECTED, HULLS, PAUSED = 0, 1, 2, 3, 4
+# How a call resumes at its first step: from the start, at the actuation (the call before paused after
+# the step's control laws), at the physics (a guard trip was handled), or after the physics (the hull
+# monitor read the step).
+FRESH, AT_ACTUATION, AT_PHYSICS, AFTER_PHYSICS = 0, 1, 2, 3
 HUGE = 1e10  # mjMAXVAL, as auvform_mj.sim.stages.guard
 # Constants of other modules are copied here: the machine-code cache is keyed to the compiled sources only
 # (auvform_mj.core.jit.source_hash), so a change elsewhere must fail here rather than run stale code.
@@ -365,14 +366,39 @@ def achievable(body, model, held, act):
 
 
 @jit
-def control_step(k, t, run, body, sense, ref, model, laws, held, act, lnk):
-    """Sense, reference, errors, drift, observe and control at physics step ``k`` (:meth:`Loop.control_step`),
-    then the thrusters' allocation and ``tau_achievable`` (:meth:`ThrusterStage.allocate`)."""
+def control_laws(k, t, run, body, sense, ref, model, laws, held, lnk):
+    """The first part of control step ``k`` (:meth:`Loop.control_laws`): sense, reference, errors, drift,
+    observe and control."""
     read_sensors(k, run, body, sense, held)
     reference(k, t, run, ref, held, lnk)
     errors_and_drift(body, sense, model, held)
     observe_and_control(t, run, laws, held)
     command(body, model, laws, held)
+
+
+@jit
+def drive(body, model, held, agent):
+    """The agents' body wrenches in place of their laws' commands (:meth:`Loop.drive`): ``tau_A``, ``u =
+    R(psi_sensed) tau / M_hat`` and the observer's next ``g``. ``agent`` ``None``: numba compiles none of it."""
+    if agent is None:
+        return
+    nm = model.nom_mass
+    for q in range(agent.rows.shape[0]):
+        r, tau = agent.rows[q], agent.tau
+        for c in range(3):
+            held.tau_cmd[r, c] = tau[q, c]
+        held.u[r, 0], held.u[r, 1], held.u[r, 2] = rotate(
+            body.cos_s[r], body.sin_s[r], tau[q, 0] / nm[r, 0], tau[q, 1] / nm[r, 1], tau[q, 2] / nm[r, 2]
+        )
+        for c in range(3):
+            held.g_prev[r, c] = held.u[r, c] - held.F[r, c] - held.eta_d_ddot[r, c]
+
+
+@jit
+def control_actuation(run, body, model, held, act, agent):
+    """The second part of a control step (:meth:`Loop.control_actuation`): the agents' wrenches, the
+    thrusters' allocation and ``tau_achievable`` (:meth:`ThrusterStage.allocate`)."""
+    drive(body, model, held, agent)
     achievable(body, model, held, act)
     run.counters.obs_started[0] = 1
 
@@ -655,21 +681,29 @@ def rejected(run):
 
 
 @entry
-def run_steps(k0, k1, resume, st, act, lnk):
+def run_steps(k0, k1, resume, st, ext):
     """Physics steps ``k0 <= k < k1``; returns ``(status, k)`` (module docstring).
 
-    ``resume``: where step ``k0`` starts (:data:`FRESH`, :data:`AT_PHYSICS`, :data:`AFTER_PHYSICS`);
-    ``st``: the :class:`~.records.Stages`; ``act``, ``lnk``: the actuation and the link, ``None`` where off
-    (numba then compiles a loop without them).
+    ``resume``: where step ``k0`` starts (:data:`FRESH`, :data:`AT_ACTUATION`, :data:`AT_PHYSICS`,
+    :data:`AFTER_PHYSICS`); ``st``: the :class:`~.records.Stages`; ``ext``: the :class:`~.records.Extra`
+    stages (actuation, link, agents), each ``None`` where off (numba then compiles a loop without it).
+    With ``ext.pause_at = k``, step ``k`` stops after its control laws: :data:`PAUSED`.
     """
     run, body, sense, ref, model, laws, held, rec, hulls = st
+    act, lnk, agent = ext.act, ext.link, ext.agent
     for k in range(k0, k1):
         t = k * run.h
         start = resume if k == k0 else FRESH
-        if start == FRESH:
-            read_state(run, body)
-            if k % run.control_every == 0:
-                control_step(k, t, run, body, sense, ref, model, laws, held, act, lnk)
+        if start == FRESH or start == AT_ACTUATION:
+            control = k % run.control_every == 0
+            if start == FRESH:
+                read_state(run, body)
+                if control:
+                    control_laws(k, t, run, body, sense, ref, model, laws, held, lnk)
+                if k == ext.pause_at:
+                    return PAUSED, k
+            if control:
+                control_actuation(run, body, model, held, act, agent)
             if forcing(k, t, run, body, model, ref, held, act):
                 return GUARD, k
         if start != AFTER_PHYSICS:
