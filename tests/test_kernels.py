@@ -125,20 +125,46 @@ def context(n: int, m_hat: np.ndarray, dt: float = 0.001) -> LawContext:
     return LawContext(SimpleNamespace(mass=m_hat), inf, dt, tuple(f"v{i}" for i in range(n)), roles)  # type: ignore[arg-type]
 
 
-@pytest.mark.parametrize("role", ROLES)
-def test_every_builtin_has_a_kernel_an_oracle_and_a_parity_case(role):
-    """A built-in added to the registry without a kernel, or without its place in this file's checks,
-    fails here (the lists below must name exactly the registry's built-ins)."""
+def check_builtins(role: str) -> None:
+    """Every built-in of ``role`` has a kernel that compiles for its role, and :data:`ORACLES` and
+    :data:`SCENARIO_OF` name exactly the registry's built-ins."""
     names = registry.builtin_names(role)
-    assert set(ORACLES[role]) == set(names), "ORACLES must name every built-in (and nothing else)"
-    assert set(SCENARIO_OF[role]) == set(names), "SCENARIO_OF must name every built-in (and nothing else)"
     for name in names:
         law = build(role, name)
-        assert why_python(law, role) is None, name
+        assert why_python(law, role) is None, f"{role} {name!r}: {why_python(law, role)}"
         n = 3
         k = kernel_of(law, context(n, np.full((n, 3), 50.0)), role)
         assert isinstance(k, Kernel) and k.params.shape[0] == n and k.state.shape[1:] == (n, 3), name
         assert Address(k.function, SIGNATURES[role]).__wrapper_address__() != 0, name  # compiles for its role
+    assert set(ORACLES[role]) == set(names), f"ORACLES[{role!r}] must name every built-in (and nothing else)"
+    assert set(SCENARIO_OF[role]) == set(names), f"SCENARIO_OF[{role!r}] must name every built-in (and nothing else)"
+
+
+@pytest.mark.parametrize("role", ROLES)
+def test_every_builtin_has_a_kernel_an_oracle_and_a_parity_case(role):
+    """A built-in added to the registry without a kernel, or without its place in this file's checks,
+    fails here, and so in every test below, which enumerate the registry too."""
+    check_builtins(role)
+
+
+class _PythonOnly:
+    """A law with no kernel."""
+
+    def reset(self, context, x2=None):
+        pass
+
+
+def test_the_registry_check_fails_for_a_builtin_without_a_kernel_or_a_parity_case(monkeypatch):
+    from auvform_mj.laws.controllers.pd import SPEC as PD_SPEC
+
+    builtins = registry._builtins
+    extra = {"python_only": dataclasses.replace(PD_SPEC, name="python_only", build=lambda g: _PythonOnly())}
+    monkeypatch.setattr(registry, "_builtins", lambda role: builtins(role) | (extra if role == "controller" else {}))
+    with pytest.raises(AssertionError, match="controller 'python_only': controller _PythonOnly has no compiled kernel"):
+        check_builtins("controller")
+    extra["python_only"] = dataclasses.replace(PD_SPEC, name="python_only")  # a kernel, but no oracle or case
+    with pytest.raises(AssertionError, match=r"ORACLES\['controller'\] must name every built-in"):
+        check_builtins("controller")
 
 
 # ------------------------------------------------------------------ kernel level: hypothesis
@@ -206,13 +232,19 @@ def assert_same(got: np.ndarray, want: np.ndarray, exact: bool, *inputs: np.ndar
     np.testing.assert_allclose(got, want, rtol=RTOL, atol=RTOL * scale, err_msg=what)
 
 
+def draw_law(role: str, name: str, data) -> tuple:
+    """``(spec, n, gains, exact)``: a built-in law's spec, a number of vehicles, random valid gains (of
+    one formation or of a batch) and whether this comparison is to the bit (module docstring)."""
+    spec = registry.get(role, name)
+    n = data.draw(st.integers(1, 4), label="n")
+    return spec, n, data.draw(law_gains(spec.gains, n), label="gains"), EXACT or name in BASIC
+
+
 @pytest.mark.parametrize("name", registry.builtin_names("controller"))
 @PROPERTY
 @given(data=st.data())
 def test_controller_kernel_is_its_numpy_function(name, data):
-    spec = registry.get("controller", name)
-    n = data.draw(st.integers(1, 4), label="n")
-    g = data.draw(law_gains(spec.gains, n), label="gains")
+    spec, n, g, exact = draw_law("controller", name, data)
     x = LawInput(*(data.draw(vectors(n), label=f) for f in LawInput._fields))
     m_hat = data.draw(arrays(np.float64, (n, 3), elements=real(1.0, 500.0)), label="m_hat")
     ctx = context(n, m_hat)
@@ -220,7 +252,6 @@ def test_controller_kernel_is_its_numpy_function(name, data):
     law.reset(ctx)
     u, s = call_controller(law.kernel(ctx), data.draw(real(0.0, 100.0), label="t"), x)
     want_u, want_s = ORACLES["controller"][name](g, x, m_hat)
-    exact = EXACT or name in BASIC
     assert_same(u, want_u, exact, *x, m_hat, what=f"{name} u")
     assert_same(s, want_s, exact, *x, m_hat, what=f"{name} s")
 
@@ -229,14 +260,11 @@ def test_controller_kernel_is_its_numpy_function(name, data):
 @PROPERTY
 @given(data=st.data())
 def test_observer_kernel_is_its_numpy_function_step_after_step(name, data):
-    spec = registry.get("observer", name)
-    n = data.draw(st.integers(1, 4), label="n")
-    g = data.draw(law_gains(spec.gains, n), label="gains")
+    spec, n, g, exact = draw_law("observer", name, data)
     h = data.draw(st.sampled_from([1e-3, 2e-3, 0.01]) | real(1e-4, 0.05), label="dt")
     init, update = ORACLES["observer"][name]
     law = spec.build(g)
     k = law.kernel(context(n, np.ones((n, 3)), h))
-    exact = EXACT or name in BASIC
     x2 = data.draw(vectors(n, -10.0, 10.0), label="x2 at the first step")
     state = init(x2)
     np.testing.assert_array_equal(call_observer(k, True, x2, np.zeros((n, 3)), h), 0.0)  # d_hat = 0 at first
@@ -286,7 +314,8 @@ def test_a_reordered_pd_kernel_is_caught():
     np.testing.assert_array_equal(call_controller(PD(g).kernel(ctx), 0.0, x)[0], want)
     got, _ = call_controller(ReorderedPD(g).kernel(ctx), 0.0, x)
     assert not np.array_equal(got, want)
-    assert np.abs(got - want).max() <= 8 * math.ulp(np.abs(want).max() + 300.0)  # an ulp or so, no more
+    # Another rounding of each of four partial sums, all below 512 (|F|, |edd|, |dh|, |x| <= 10; kp, kd 27, 10).
+    assert np.abs(got - want).max() <= 4 * math.ulp(512.0)
 
 
 # ------------------------------------------------------------------ run level: every built-in, to the bit
@@ -295,8 +324,9 @@ DURATION = 1.5
 
 def parity_cases() -> dict:
     """``{case: (scenario, controller, observer)}``: each built-in law of each role by name (built from its
-    LawSpec with the scenario's gains table: the defaults) on its scenario (:data:`SCENARIO_OF`), with the
-    scenario's law of the other role (``None``), sensor noise, the scenario's disturbance and faults."""
+    LawSpec with the scenario's gains table, the defaults unless it sets them) on its scenario
+    (:data:`SCENARIO_OF`), with the scenario's law of the other role (``None``), sensor noise, the
+    scenario's disturbance and faults."""
     out = {}
     for role in ROLES:
         for name in registry.builtin_names(role):
