@@ -104,9 +104,14 @@ class Address(types.WrapperAddressProtocol):
 
     def __init__(self, function: Any, signature: Any):
         self.function, self.sig = function, signature
+        self.address = 0
 
     def __wrapper_address__(self) -> int:
-        return _get_wrapper_address(self.function, self.sig)
+        # numba asks at every call of a compiled function that takes this one (looking it up costs
+        # ~60 us): the address is found once, after which the kernel stays compiled in this process.
+        if not self.address:
+            self.address = _get_wrapper_address(self.function, self.sig)
+        return self.address
 
     def signature(self) -> Any:
         return self.sig

@@ -15,11 +15,11 @@ NumPy guard itself and resumes.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 
 from auvform_mj.laws.kernel import CONTROLLER, OBSERVER, Address, kernel_of
-from auvform_mj.laws.protocols import LawInput
 from auvform_mj.sim import loop as reference
 from auvform_mj.sim.compiled import actuate, mjcall, pack, records, steps
 from auvform_mj.sim.compiled.actuate import Actuation, Fins
@@ -65,6 +65,7 @@ class CompiledLoop(reference.Loop):
         self.act = self._actuation(n, T)
         self.lnk = self._link_record(n, T)
         self.agent: records.Agent | None = None
+        self._entries: dict[tuple[bool, bool, bool], Any] = {}  # compiled entry points (_steps)
         blocks = {k: rec.blocks[i] for i, k in enumerate(keys)}
         blocks["tau_achievable"] = self.act.rec_achievable
         blocks.update(thrust_cmd=self.act.rec_cmd, thrust=self.act.rec_state, actuator_force=self.act.rec_force)
@@ -189,20 +190,7 @@ class CompiledLoop(reference.Loop):
 
     @staticmethod
     def _held_record(n: int) -> records.Held:
-        arrays = {name: np.zeros((n, 3)) for name in records.Held._fields if name != "law_in"}
-        law_in = LawInput(
-            arrays["eta_s"],
-            arrays["eta_dot_s"],
-            arrays["nu_s"],
-            arrays["eta_d"],
-            arrays["eta_d_dot"],
-            arrays["eta_d_ddot"],
-            arrays["x1"],
-            arrays["x2"],
-            arrays["d_hat"],
-            arrays["F"],
-        )
-        return records.Held(law_in=law_in, **arrays)
+        return records.Held(*(np.zeros((n, 3)) for _ in records.Held._fields))
 
     def _hulls_record(self, T: int) -> records.Hulls:
         """The hull monitor (self.hulls, auvform_mj.sim.hulls): its peak acceleration and clearance arrays are
@@ -411,7 +399,18 @@ class CompiledLoop(reference.Loop):
             self.agent,
             pause_at,
         )
-        return steps.run_steps(k0, k1, resume, self.stages, ext)
+        args = (k0, k1, resume, self.stages, ext)
+        # numba's dispatcher types every argument at each call (for these records several ms, far more than
+        # a short call's steps): the first call of each kind of record picks the compiled entry point, which
+        # later calls reach directly. Every record keeps its types for the loop's life (arrays are made once,
+        # the noise and the link's blocks again of the same kinds), so the key is what may be None.
+        key = (ext.act is None, ext.link is None, ext.agent is None)
+        entry = self._entries.get(key)
+        if entry is not None:
+            return entry(*args)
+        out = steps.run_steps(*args)
+        self._entries[key] = steps.run_steps.overloads[tuple(map(steps.run_steps.typeof_pyval, args))].entry_point
+        return out
 
     def _emit(self, t: float, sinks: Sequence[Sequence[Sink]]) -> None:
         """The sinks of the sample just recorded, as :meth:`Loop.record` calls them."""

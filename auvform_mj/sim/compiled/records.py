@@ -19,7 +19,6 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from auvform_mj.laws.protocols import LawInput
 from auvform_mj.sim.compiled.mjcall import Models
 from auvform_mj.sim.recording import SERIES
 
@@ -200,7 +199,6 @@ class Held(NamedTuple):
     """The latest control step's values (n, 3), held until the next one (:meth:`Loop.control_step`).
 
     Attributes:
-        law_in: the :class:`LawInput` the controller reads, views of the arrays below.
         eta_s, eta_dot_s, nu_s: the sensed pose, velocity (held between samples) and body velocity.
         eta_d, eta_d_dot, eta_d_ddot: the reference; x1, x2: the errors (eq. 19); F: the drift (eq. 13);
         d_hat: the observer's estimate; u, s: the control and its sliding variable; tau_cmd: the wrench
@@ -208,7 +206,6 @@ class Held(NamedTuple):
         observer's known input; out: the controller's raw output (``u``, or an underactuated law's wrench).
     """
 
-    law_in: LawInput
     eta_s: np.ndarray
     eta_dot_s: np.ndarray
     nu_s: np.ndarray

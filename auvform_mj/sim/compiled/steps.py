@@ -32,6 +32,7 @@ from auvform_mj.core.kernels import (
     sincos,
     wrap_angle,
 )
+from auvform_mj.laws.protocols import LawInput
 from auvform_mj.sim import plant
 from auvform_mj.sim.compiled.actuate import allocate, deliver, fin_allocation_matrix
 from auvform_mj.sim.compiled.mjcall import (
@@ -301,7 +302,11 @@ def observe_and_control(t, run, laws, held):
     """The observer's and the controller's kernels (:mod:`auvform_mj.laws.kernel`), called by address."""
     first = 0 if run.counters.obs_started[0] != 0 else 1
     laws.observer(laws.obs_params, laws.obs_state, first, held.x2, held.g_prev, run.period, held.d_hat)
-    laws.controller(laws.ctl_params, laws.ctl_state, t, held.law_in, held.out, held.s)
+    x = LawInput(
+        held.eta_s, held.eta_dot_s, held.nu_s, held.eta_d, held.eta_d_dot, held.eta_d_ddot,
+        held.x1, held.x2, held.d_hat, held.F,
+    )  # fmt: skip
+    laws.controller(laws.ctl_params, laws.ctl_state, t, x, held.out, held.s)
 
 
 @jit

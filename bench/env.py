@@ -1,0 +1,94 @@
+"""Benchmark: the Gymnasium environment's steps per second, against raw ``mj_step`` on the same model.
+
+``FormationFollower-v0`` on paper case 1: random actions (fixed seed), one
+episode per round after a warm-up episode, for each agent rate
+(``--control-every``: physics steps per agent step) and each engine
+(``engine="compiled"``, the default, and ``engine="python"``, the NumPy
+loop). Reported per engine and rate: agent steps per second, physics steps
+per second, and the cost per physics step as a ratio to raw ``mj_step`` on
+the env's own MuJoCo model over the same number of physics steps (called from
+a Python loop, as ``bench/closed_loop.py`` does), all interleaved in one
+process, best of ``--repeat`` (these machines are noisy: compare the ratios).
+``reset()`` is timed apart (it builds the episode's loop).
+
+With ``PYTHONPATH`` at an older checkout whose environment has no ``engine``
+argument, it measures that version's environment alone (the "before" figure).
+
+Usage: ``python bench/env.py [--seconds S] [--control-every 1,10,100] [--repeat R]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import inspect
+import os
+import time
+
+import mujoco
+import numpy as np
+
+from auvform_mj.gym import FormationFollowerEnv
+
+
+def episode(env: FormationFollowerEnv, actions: np.ndarray) -> tuple[int, int, float, float]:
+    """One episode: ``(agent steps, physics steps, reset s, stepping s)``."""
+    t0 = time.perf_counter()
+    env.reset(seed=0)
+    t1 = time.perf_counter()
+    n = 0
+    for a in actions:
+        _, _, terminated, truncated, _ = env.step(a)
+        n += 1
+        if terminated or truncated:
+            break
+    t2 = time.perf_counter()
+    return n, env.n_steps + 1, t1 - t0, t2 - t1
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--scenario", default="paper_case1")
+    ap.add_argument("--seconds", type=float, default=5.0, help="simulated seconds per episode")
+    ap.add_argument("--python-seconds", type=float, default=1.0, help="... for the NumPy loop (0: skip it)")
+    ap.add_argument("--control-every", default="1,10,100", help="physics steps per agent step, comma-separated")
+    ap.add_argument("--repeat", type=int, default=3)
+    args = ap.parse_args()
+    has_engine = "engine" in inspect.signature(FormationFollowerEnv).parameters
+    engines = ["compiled", "python"] if has_engine else ["(this version's)"]
+    rates = [int(x) for x in args.control_every.split(",")]
+    print(
+        f"scenario {args.scenario}, best of {args.repeat}; load average {os.getloadavg()[0]:.1f} "
+        f"on {os.cpu_count()} cores"
+    )
+    print(f"{'engine':>17} {'every':>5} {'agent steps/s':>14} {'physics steps/s':>16} {'/ raw mj_step':>14} {'reset':>8}")
+    for ce in rates:
+        for engine in engines:
+            seconds = args.python_seconds if engine == "python" else args.seconds
+            if seconds <= 0:
+                continue
+            kw = {"engine": engine} if has_engine else {}
+            env = FormationFollowerEnv(args.scenario, {"scenario.duration": seconds}, control_every=ce, **kw)
+            actions = np.random.default_rng(0).uniform(-1, 1, (env.max_episode_steps, 3)).astype(np.float32)
+            episode(env, actions)  # warm-up: loads (or compiles) the machine code
+            model, data = env._setup.plant.model, env._setup.plant.data
+            best = None
+            for _ in range(args.repeat):
+                n, k, reset, stepping = episode(env, actions)
+                t0 = time.perf_counter()
+                for _ in range(k):  # raw mj_step on the same model, as many physics steps, interleaved
+                    mujoco.mj_step(model, data)
+                raw = (time.perf_counter() - t0) / k
+                row = (stepping, n, k, raw, reset)
+                best = row if best is None or stepping < best[0] else best
+            assert best is not None
+            stepping, n, k, raw, reset = best
+            per_physics = stepping / k
+            print(
+                f"{engine:>17} {ce:>5} {n / stepping:>14.0f} {k / stepping:>16.0f} {per_physics / raw:>14.2f}"
+                f" {reset * 1e3:>6.0f} ms"
+            )
+            env.close()
+
+
+if __name__ == "__main__":
+    main()
