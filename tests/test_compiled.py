@@ -621,3 +621,119 @@ def test_the_shipped_scenarios_default_to_the_compiled_loop():
         assert compiled.unsupported(ctl, obs, build(scn)) is None, name
         assert engines.select(ctl, obs, "auto", build(scn)) is not Loop, name
     assert copy.deepcopy(FAULTS) == FAULTS  # the shared fault list stays as written
+
+
+# ------------------------------------------------------------------ the reference's geometry options
+# formation.frame = "leader" (each offset turned by its leader reference's heading: leader_frame_offsets)
+# and leader_path.heading = "course" (psi_l = atan2 of the path's velocity, its rates from the path's third
+# derivative, unwrapped from one control step to the next: CourseHeading) run compiled, each operation the
+# NumPy reference's (core/kernels.py: course_heading, leader_frame); over a link the NumPy link stage, run
+# ahead, carries its own CourseHeading.
+GEOMETRY = {"formation.frame": "leader", "leader_path.heading": "course"}
+
+
+def turning(duration: float) -> scenario.Scenario:
+    """Both options on a 10 m circle at 0.3 rad/s whose course, 2.87 rad at t = 0, passes pi at t = 0.9 s
+    (the unwrapped heading goes on past it); two followers, starting on their places."""
+    path = {"omega": 0.3, "phase": 1.3}
+    return scenario.load(
+        {
+            "scenario": {"name": "turning", "duration": duration},
+            "leader_path": {"x": [{"cos": 10.0, **path}], "y": [{"sin": 10.0, **path}], "heading": "course"},
+            "formation": {"frame": "leader"},
+            "vehicles": [
+                {"name": "lead", "role": "leader"},
+                {"name": "f1", "role": "follower", "offset": [-4.0, 3.0]},
+                {"name": "f2", "role": "follower", "offset": [-4.0, -3.0]},
+            ],
+        }
+    )
+
+
+def geometry_cases(duration: float = 1.0) -> dict:
+    """Each option alone on a paper case (the paper path's course is near 0, its given heading 2.5 rad), both
+    over a link (1 Hz, 0.5 s latency, 30 % loss), and both on the turning circle."""
+    return {
+        "leader_frame": load("paper_case1", duration, **{"formation.frame": "leader"}),
+        "course": load("paper_case2", duration, **{"leader_path.heading": "course"}),
+        "link": load("paper_case1_link", 2.0 * duration, **GEOMETRY),
+        "turning": turning(2.0 * duration),
+    }
+
+
+def geometry_variants(duration: float = 0.6) -> list:
+    """The batch of :func:`variants` (two distinct leader paths: the paths' batch form) with both options, the
+    fourth path's x at 0.15 rad/s (its third derivative's ``0.15**3``: NumPy's ``pow``, one ulp from ``x*x*x``)."""
+    out = [scenario.load(s, GEOMETRY) for s in variants(duration)]
+    return out[:3] + [out[3].replace("leader_path.x", [{"cos": 15.0, "omega": 0.15}])]
+
+
+def test_leader_frame_offsets_and_a_course_heading_choose_the_compiled_loop():
+    from auvform_mj.laws import registry
+    from auvform_mj.sim.compiled.loop import CompiledLoop
+    from auvform_mj.sim.simulate import build
+
+    for name, scn in geometry_cases(0.1).items():
+        ctl = registry.get("controller", scn.controller.kind).build(scn.controller.params)
+        obs = registry.get("observer", scn.observer.kind).build(scn.observer.params)
+        assert compiled.unsupported(ctl, obs, build(scn)) is None, name
+        assert engines.select(ctl, obs, "auto", build(scn)) is CompiledLoop, name
+
+
+@pytest.mark.parametrize("name", ["leader_frame", "course", "link", "turning"])
+def test_leader_frame_offsets_and_a_course_heading_match_the_numpy_loop(name):
+    scn = geometry_cases()[name]
+    a, b = both(scn)
+    assert_same_run(a, b)
+    eta_d, rate = a.series["eta_d"], a.series["eta_d_dot"]
+    lead = [v.role for v in scn.vehicles].index("leader")
+    if scn.leader_path.heading == "course":  # the leader's heading is its path's course (not psi), unwrapped
+        course = np.arctan2(rate[:, lead, 1], rate[:, lead, 0])
+        np.testing.assert_allclose(np.unwrap(course), eta_d[:, lead, 2], rtol=0, atol=1e-12)
+    if name != "link" and scn.formation.frame == "leader":  # (over the link: turned by its estimate's heading)
+        # the offsets (the same APF flow in either frame) turned by the leader's heading
+        earth = simulate(scn.replace("formation.frame", "earth"), engine="compiled").series["eta_d"]
+        rel, psi = eta_d[:, :, :2] - eta_d[:, lead, None, :2], eta_d[:, lead, 2, None]
+        back = np.stack([np.cos(psi) * rel[..., 0] + np.sin(psi) * rel[..., 1],
+                         -np.sin(psi) * rel[..., 0] + np.cos(psi) * rel[..., 1]], axis=-1)  # fmt: skip
+        np.testing.assert_allclose(back, earth[:, :, :2] - earth[:, lead, None, :2], rtol=0, atol=1e-12)
+        assert np.abs(rel - back).max() > 1.0
+    if name == "link":
+        for key in ("link_age", "link_lost", "formation_error"):
+            np.testing.assert_array_equal(a.series[key], b.series[key], err_msg=key)
+        assert b.series["link_lost"].sum() >= 1
+    if name == "turning":
+        assert eta_d[-1, lead, 2] > np.pi + 0.1  # past pi, unwrapped
+
+
+def test_batched_leader_frame_offsets_and_course_headings_match():
+    """Not bit for bit each formation alone, as other batches are: alone, a path is one series, whose third
+    derivative multiplies ``omega`` up, where the batch's form takes NumPy's power (an ulp apart at 0.15 rad/s,
+    in the NumPy loop as here). The second formation's leader chatters from t = 0.2 s (module docstring)."""
+    scns = geometry_variants()
+    fast = simulate_many(scns, chunk_bodies=6, engine="compiled")
+    for a, b in zip(fast, simulate_many(scns, chunk_bodies=6, engine="python")):
+        assert_same_run(a, b, chatter=1e-6)
+
+
+GEOMETRY_BIT_EXACT = textwrap.dedent("""
+    import json, sys
+    sys.path.insert(0, sys.argv[1])
+    from test_compiled import differing, geometry_cases, geometry_variants
+    from auvform_mj.sim.simulate import simulate, simulate_many
+
+    out = {n: differing(simulate(s, engine="compiled"), simulate(s, engine="python"))
+           for n, s in geometry_cases().items()}
+    scns = geometry_variants()
+    for i, (a, b) in enumerate(zip(simulate_many(scns, engine="compiled"), simulate_many(scns, engine="python"))):
+        out[f"batch{i}"] = differing(a, b)
+    print(json.dumps(out))
+""")
+
+
+@pytest.mark.slow
+@X86_ONLY
+def test_leader_frame_offsets_and_course_headings_are_bit_identical_without_numpy_simd(tmp_path):
+    """As test_bit_identical_without_numpy_simd: every geometry case and the batch, to the last bit."""
+    report = without_numpy_simd(GEOMETRY_BIT_EXACT, tmp_path / "geometry_bit_exact.py")
+    assert len(report) == 8 and all(v == [] for v in report.values()), report

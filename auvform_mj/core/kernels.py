@@ -26,7 +26,7 @@ from numba import types
 from numba.core import cgutils
 from numba.extending import intrinsic
 
-from auvform_mj.core import geometry
+from auvform_mj.core import geometry, reference
 from auvform_mj.core.jit import jit
 
 PI = math.pi
@@ -58,6 +58,9 @@ def _libm_sincos(typingctx, x):
 TINY = 1e-30
 if geometry.TINY != TINY:
     raise RuntimeError("update TINY in core/kernels.py with core/geometry.py's")
+COURSE_MIN_SPEED2 = 1e-12
+if reference.COURSE_MIN_SPEED2 != COURSE_MIN_SPEED2:
+    raise RuntimeError("update COURSE_MIN_SPEED2 in core/kernels.py with core/reference.py's")
 
 
 @jit
@@ -263,3 +266,31 @@ def segment_distance(p, q, u, v):
     g1 = r1 + s * d11 - t * d21
     g2 = r2 + s * d12 - t * d22
     return math.sqrt(g0 * g0 + g1 * g1 + g2 * g2)
+
+
+# ------------------------------------------------------------ the formation reference's options
+@jit
+def course_heading(x1, y1, x2, y2, x3, y3, prev, unwrap):
+    """``(psi, psi', psi'')`` of the course (:func:`~auvform_mj.core.reference.course_heading`) from the
+    path's first three derivatives of ``x`` and ``y``; ``unwrap``: against the previous heading ``prev``
+    (else ``atan2``'s)."""
+    s = x1 * x1 + y1 * y1
+    n = x1 * y2 - y1 * x2
+    psi = math.atan2(y1, x1)
+    if not s > COURSE_MIN_SPEED2:  # the path stops: the heading held, its rates 0
+        return (prev if unwrap else psi), 0.0, 0.0
+    if unwrap:
+        psi = prev + wrap_angle(psi - prev)  # pi - mod(pi - (psi - prev), 2 pi)
+    return psi, n / s, ((x1 * y3 - y1 * x3) * s - 2.0 * n * (x1 * x2 + y1 * y2)) / (s * s)
+
+
+@jit
+def leader_frame(psi, r, rd, dx, dy, d1x, d1y, d2x, d2y):
+    """An offset ``delta`` in the leader's frame, its rates ``d1``, ``d2``, in the earth frame with their
+    derivatives (:func:`~auvform_mj.core.reference.leader_frame_offsets`), ``psi, r, rd`` the leader's
+    heading and its rates: ``R delta``, ``R (d1 + r S delta)``, ``R (d2 + 2 r S d1 + rd S delta - r^2 delta)``."""
+    s, c = sincos(psi)
+    w0, w1 = d1x + r * -dy, d1y + r * dx
+    v0 = d2x + 2.0 * r * -d1y + rd * -dy - r * r * dx
+    v1 = d2y + 2.0 * r * d1x + rd * dx - r * r * dy
+    return c * dx - s * dy, s * dx + c * dy, c * w0 - s * w1, s * w0 + c * w1, c * v0 - s * v1, s * v0 + c * v1

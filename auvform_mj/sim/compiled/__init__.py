@@ -9,14 +9,16 @@ environment variable ``AUVFORM_ENGINE=python``) always takes the NumPy loop;
 ``engine="compiled"`` refuses to fall back.
 
 What is compiled (each stage a transcription of its NumPy reference, which
-stays the documented one; offsets in the leader's frame, a course heading and a
-``[communication]`` link with ``content = "state"`` run in NumPy):
+stays the documented one; a ``[communication]`` link with ``content = "state"``
+runs in NumPy):
 the controller and the observer, each by its own kernel, written beside its
 NumPy equations in its module and called by address (the built-ins: the
 paper's observer, the acceleration-free one and ``none``; the paper's
 controller, the ``pd``, ``smc`` and ``ntsm`` baselines and the line-of-sight
-law ``los``, which writes its wrench ``(X, 0, N)`` itself); the leader path and
-the APF offsets (with follower repulsion); sensor noise (drawn by NumPy from
+law ``los``, which writes its wrench ``(X, 0, N)`` itself); the leader path
+(with ``leader_path.heading = "course"``, its unwrapped course) and the APF
+offsets (with follower repulsion; with ``formation.frame = "leader"``, in the
+leader's frame); sensor noise (drawn by NumPy from
 each formation's generator, in the same order) and the velocity
 sample-and-hold; the fault timeline and thrust limits; thrusters (:mod:`.actuate`: the
 allocation at each control step, exact or the box-constrained least squares,
@@ -75,8 +77,6 @@ def unsupported(controller, observer, setup=None) -> str | None:
         return why
     if setup is not None and any(s.communication and s.communication.content == "state" for s in setup.scenarios):
         return "a [communication] link with content = 'state' is not compiled yet"
-    if setup is not None and (setup.frame != "earth" or setup.heading != "given"):
-        return "formation.frame = 'leader' and leader_path.heading = 'course' are not compiled yet"
     return None
 
 

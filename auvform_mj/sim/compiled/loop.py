@@ -134,8 +134,10 @@ class CompiledLoop(reference.Loop):
         apf = setup.apf
         a, b, c = (_f64(np.broadcast_to(np.asarray(x, dtype=float).reshape(-1), (nf,))) for x in (apf.a, apf.b, apf.c))
         H = np.zeros((nf, 2, nf, 2)) if apf.follower_repulsion else np.zeros((0, 2, 0, 2))
+        course = setup.heading == "course"  # the path's third derivative gives psi_l''
+        path = pack.series(setup.leader_path, setup.form, order=3 if course else 2)
         return records.Reference(
-            pack.series(setup.leader_path, setup.form, order=2),
+            path,
             pack.series(setup.disturbance, setup.form, order=0),
             int(self.disturbance.active),
             records.Apf(
@@ -150,6 +152,10 @@ class CompiledLoop(reference.Loop):
                 H,
                 np.zeros((nf, 3)),
             ),
+            int(setup.frame == "leader"),
+            int(course),
+            np.zeros(path.c0.shape[0]),
+            _one(),
         )
 
     def _model_record(self, n: int) -> records.Model:

@@ -146,13 +146,21 @@ class Apf(NamedTuple):
 
 
 class Reference(NamedTuple):
-    """The reference stage: the leader ``path`` (order 2), the ``disturbance`` (order 0, with flag
-    ``disturbed``) and the :class:`Apf` offsets."""
+    """The reference stage (:class:`~auvform_mj.sim.stages.reference.FormationReference`): the leader
+    ``path`` (order 2; 3 with ``course``), the ``disturbance`` (order 0, with flag ``disturbed``), the
+    :class:`Apf` offsets, and the options: ``leader_frame`` (``formation.frame = "leader"``), ``course``
+    (``leader_path.heading = "course"``: :class:`~auvform_mj.core.reference.CourseHeading`) with its state,
+    ``heading`` (U,) each unique series' heading at the previous control step and ``headed`` (1,) int64,
+    whether there was one."""
 
     path: Series
     disturbance: Series
     disturbed: int
     apf: Apf
+    leader_frame: int
+    course: int
+    heading: np.ndarray
+    headed: np.ndarray
 
 
 class Model(NamedTuple):

@@ -25,7 +25,9 @@ from auvform_mj.core.jit import entry, jit
 from auvform_mj.core.kernels import (
     body_acceleration,
     clip,
+    course_heading,
     drift,
+    leader_frame,
     rotate,
     rotate_t,
     segment_distance,
@@ -101,7 +103,8 @@ def harmonic(series, order, t):
                 out[0, j, a] += wj * (ca[k] * cj + sa[k] * sj)
                 wj *= wk
             else:
-                wp = 1.0 if j == 0 else (wk if j == 1 else wk * wk)  # omega**j: NumPy's ones/positive/square
+                # omega**j: NumPy's ones/positive/square, then (j = 3, the course heading's) the C library's pow
+                wp = 1.0 if j == 0 else (wk if j == 1 else (wk * wk if j == 2 else math.pow(wk, float(j))))
                 out[u, j, a] += wp * (ca[k] * cj + sa[k] * sj)
     if mode != 0:
         for u in range(U):
@@ -235,11 +238,28 @@ def read_sensors(k, run, body, sense, held):
 
 
 @jit
+def course(ref):
+    """The course heading of each unique path (:class:`~auvform_mj.core.reference.CourseHeading`): ``psi_l``
+    and its rates in place of the path's heading column, unwrapped against the previous control step's."""
+    out, prev = ref.path.out, ref.heading
+    for u in range(out.shape[0]):
+        psi, r, rd = course_heading(
+            out[u, 1, 0], out[u, 1, 1], out[u, 2, 0], out[u, 2, 1], out[u, 3, 0], out[u, 3, 1], prev[u], ref.headed[0]
+        )
+        out[u, 0, 2], out[u, 1, 2], out[u, 2, 2] = psi, r, rd
+        prev[u] = psi
+    ref.headed[0] = 1
+
+
+@jit
 def reference(k, t, run, ref, held, lnk):
-    """The reference of control step ``k``: the leader path, over a link each follower's estimate of its
-    leader (:meth:`Link.receive`, run ahead), and the APF offsets, then their Euler step."""
+    """The reference of control step ``k``: the leader path (with ``course``, its heading the course), over a
+    link each follower's estimate of its leader (:meth:`Link.receive`, run ahead), and the APF offsets
+    (with ``leader_frame``, turned by the leader's heading), then their Euler step."""
     n = held.eta_d.shape[0]
-    harmonic(ref.path, 2, t)
+    harmonic(ref.path, 3 if ref.course else 2, t)
+    if ref.course:
+        course(ref)
     apf = ref.apf
     nf, lead, unique = apf.delta.shape[0], ref.path.out, ref.path.unique
     if nf:
@@ -264,6 +284,18 @@ def reference(k, t, run, ref, held, lnk):
     fol, delta, d1, d2 = apf.followers, apf.delta, apf.d1, apf.d2
     for q in range(nf):
         i = fol[q]
+        if ref.leader_frame:  # R(psi_l) delta and its rates, psi_l this follower's leader reference
+            e00, e01, e10, e11, e20, e21 = leader_frame(
+                held.eta_d[i, 2], held.eta_d_dot[i, 2], held.eta_d_ddot[i, 2],
+                delta[q, 0], delta[q, 1], d1[q, 0], d1[q, 1], d2[q, 0], d2[q, 1],
+            )  # fmt: skip
+            held.eta_d[i, 0] += e00
+            held.eta_d[i, 1] += e01
+            held.eta_d_dot[i, 0] += e10
+            held.eta_d_dot[i, 1] += e11
+            held.eta_d_ddot[i, 0] += e20
+            held.eta_d_ddot[i, 1] += e21
+            continue
         for c in range(2):
             held.eta_d[i, c] += delta[q, c]
             held.eta_d_dot[i, c] += d1[q, c]
