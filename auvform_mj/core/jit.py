@@ -191,7 +191,7 @@ def kernel_jit(fn):
 def entry(fn):
     """``numba.njit`` for the entry point Python calls: cached on disk (module docstring)."""
     with _cache_dir_for_decorating():
-        return numba.njit(cache=CACHE, nogil=True, error_model="numpy", _nrt=False)(fn)
+        return numba.njit(cache=CACHE, nogil=True, error_model="numpy", _nrt=False, no_cfunc_wrapper=True)(fn)
 
 
 def cfunc(signature: str):
