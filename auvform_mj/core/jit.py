@@ -181,6 +181,14 @@ def jit(fn):
     return numba.njit(nogil=True, error_model="numpy", _nrt=False, no_cpython_wrapper=True, no_cfunc_wrapper=True)(fn)
 
 
+def inline(fn):
+    """:func:`jit`, inlined into its caller in numba's own IR (``inline="always"``): a stage of the loop
+    called at every step, whose records would otherwise be passed as thousands of machine arguments."""
+    return numba.njit(
+        nogil=True, error_model="numpy", _nrt=False, no_cpython_wrapper=True, no_cfunc_wrapper=True, inline="always"
+    )(fn)
+
+
 def kernel_jit(fn):
     """``numba.njit`` for a law's kernel (:mod:`auvform_mj.laws.kernel`), which the loop calls by address:
     compiled on first use for the role's signature, cached on disk."""

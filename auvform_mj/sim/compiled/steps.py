@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import math
 
-from auvform_mj.core.jit import entry, jit
+from auvform_mj.core.jit import entry, inline, jit
 from auvform_mj.core.kernels import (
     body_acceleration,
     clip,
@@ -209,7 +209,7 @@ def deliver_any(i, body, current, act, fins, out):
     deliver(i, act, fins, out, nu[i, 0] - w0, nu[i, 1] - w1, nu[i, 2] - w2)
 
 
-@jit
+@inline
 def read_sensors(k, run, body, sense, held):
     """The sensed state of control step ``k`` (:meth:`Sensors.read`): the noise blocks of this step, in the
     order it draws them, and the sample-and-hold of the velocity; the sensed heading's cos and sin."""
@@ -252,6 +252,25 @@ def course(ref):
 
 
 @jit
+def link_reference(k, run, held, lnk):
+    """Over a link, each follower's leader is its estimate (:meth:`Link.receive`, run ahead), and each
+    vehicle's message age and lost messages are taken in. ``lnk`` ``None``: numba compiles none of it."""
+    if lnk is None:
+        return
+    q = k // run.control_every - lnk.j0[0]
+    lnk.q[0] = q
+    est, lf = lnk.estimate, lnk.followers
+    for f in range(lf.shape[0]):
+        for c in range(3):
+            held.eta_d[lf[f], c] = est[q, 0, f, c]
+            held.eta_d_dot[lf[f], c] = est[q, 1, f, c]
+            held.eta_d_ddot[lf[f], c] = est[q, 2, f, c]
+    for i in range(held.eta_d.shape[0]):
+        lnk.latest_age[i] = lnk.age[q, i]
+        lnk.lost_since[i] += lnk.lost[q, i]
+
+
+@inline
 def reference(k, t, run, ref, held, lnk):
     """The reference of control step ``k``: the leader path (with ``course``, its heading the course), over a
     link each follower's estimate of its leader (:meth:`Link.receive`, run ahead), and the APF offsets
@@ -269,18 +288,7 @@ def reference(k, t, run, ref, held, lnk):
             held.eta_d[i, c] = lead[unique[i], 0, c]
             held.eta_d_dot[i, c] = lead[unique[i], 1, c]
             held.eta_d_ddot[i, c] = lead[unique[i], 2, c]
-    if lnk is not None:  # (None: no link; numba then compiles none of this)
-        q = k // run.control_every - lnk.j0[0]
-        lnk.q[0] = q
-        est, lf = lnk.estimate, lnk.followers
-        for f in range(lf.shape[0]):
-            for c in range(3):
-                held.eta_d[lf[f], c] = est[q, 0, f, c]
-                held.eta_d_dot[lf[f], c] = est[q, 1, f, c]
-                held.eta_d_ddot[lf[f], c] = est[q, 2, f, c]
-        for i in range(n):
-            lnk.latest_age[i] = lnk.age[q, i]
-            lnk.lost_since[i] += lnk.lost[q, i]
+    link_reference(k, run, held, lnk)
     fol, delta, d1, d2 = apf.followers, apf.delta, apf.d1, apf.d2
     for q in range(nf):
         i = fol[q]
@@ -305,7 +313,7 @@ def reference(k, t, run, ref, held, lnk):
             delta[q, c] = delta[q, c] + run.period * d1[q, c]
 
 
-@jit
+@inline
 def errors_and_drift(body, sense, model, held):
     """The errors (eq. 19) and the nominal drift ``F`` (eq. 13) at the sensed state, and the sensed body
     velocity ``nu_s`` (the true one without sensor noise)."""
@@ -329,7 +337,7 @@ def errors_and_drift(body, sense, model, held):
         )  # fmt: skip
 
 
-@jit
+@inline
 def observe_and_control(t, run, laws, held):
     """The observer's and the controller's kernels (:mod:`auvform_mj.laws.kernel`), called by address."""
     first = 0 if run.counters.obs_started[0] != 0 else 1
@@ -341,7 +349,7 @@ def observe_and_control(t, run, laws, held):
     laws.controller(laws.ctl_params, laws.ctl_state, t, x, held.out, held.s)
 
 
-@jit
+@inline
 def command(body, model, laws, held):
     """``u`` and ``tau_A`` from the controller's output, and the observer's next known input ``g``."""
     mh = model.m_hat
@@ -402,7 +410,7 @@ def achievable(body, model, held, act):
     act.hint[0] = 1  # the allocation's held bounds are its next warm start
 
 
-@jit
+@inline
 def control_laws(k, t, run, body, sense, ref, model, laws, held, lnk):
     """The first part of control step ``k`` (:meth:`Loop.control_laws`): sense, reference, errors, drift,
     observe and control."""
@@ -431,7 +439,7 @@ def drive(body, model, held, agent):
             held.g_prev[r, c] = held.u[r, c] - held.F[r, c] - held.eta_d_ddot[r, c]
 
 
-@jit
+@inline
 def control_actuation(run, body, model, held, act, agent):
     """The second part of a control step (:meth:`Loop.control_actuation`): the agents' wrenches, the
     thrusters' allocation and ``tau_achievable`` (:meth:`ThrusterStage.allocate`)."""
@@ -441,6 +449,42 @@ def control_actuation(run, body, model, held, act, agent):
 
 
 @jit
+def record_actuation(j, held, act):
+    """Sample ``j`` of ``tau_achievable`` and the actuators' targets, states and forces. ``act`` ``None``:
+    none of it compiled."""
+    if act is None:
+        return
+    if not (act.on or act.achievable):
+        return
+    pad = act.pad
+    for i in range(held.tau_ach.shape[0]):
+        for c in range(3):
+            act.rec_achievable[j, i, c] = held.tau_ach[i, c]
+        if act.on:
+            for k in range(pad.shape[1]):
+                act.rec_cmd[j, i, k] = act.cmd[i, k] + pad[i, k]
+                act.rec_state[j, i, k] = act.state[i, k] + pad[i, k]
+                act.rec_force[j, i, k] = act.force[i, k] + pad[i, k]
+
+
+@jit
+def record_link(j, eta, held, lnk):
+    """Sample ``j`` of the link (:meth:`Link.sample`): age, lost since the last sample, distance from the
+    place around the true leader. ``lnk`` ``None``: none of it compiled."""
+    if lnk is None:
+        return
+    est, lf, L, q = lnk.estimate, lnk.followers, lnk.leader, lnk.q[0]
+    for i in range(eta.shape[0]):
+        lnk.rec_age[j, i], lnk.rec_lost[j, i], lnk.rec_error[j, i] = lnk.latest_age[i], lnk.lost_since[i], 0.0
+        lnk.lost_since[i] = 0.0
+    for f in range(lf.shape[0]):
+        i = lf[f]
+        dx = eta[i, 0] - eta[L[i], 0] - (held.eta_d[i, 0] - est[q, 0, f, 0])
+        dy = eta[i, 1] - eta[L[i], 1] - (held.eta_d[i, 1] - est[q, 0, f, 1])
+        lnk.rec_error[j, i] = math.sqrt(dx * dx + dy * dy)
+
+
+@inline
 def record(j, t, run, body, sense, model, held, rec, act, lnk):
     """Sample ``j``: the true state before the step, the held control values and ``d_true`` (:meth:`Loop.record`)."""
     eta, eta_dot, nu, cur, veh = body.eta, body.eta_dot, body.nu, rec.sample, run.vehicles
@@ -486,27 +530,8 @@ def record(j, t, run, body, sense, model, held, rec, act, lnk):
             for i in range(n):
                 for c in range(3):
                     blocks[q, j, i, c] = x[i, c]
-    if act is not None:
-        if act.on or act.achievable:  # tau_achievable; the actuators' targets, states and forces
-            pad = act.pad
-            for i in range(n):
-                for c in range(3):
-                    act.rec_achievable[j, i, c] = held.tau_ach[i, c]
-                if act.on:
-                    for k in range(pad.shape[1]):
-                        act.rec_cmd[j, i, k] = act.cmd[i, k] + pad[i, k]
-                        act.rec_state[j, i, k] = act.state[i, k] + pad[i, k]
-                        act.rec_force[j, i, k] = act.force[i, k] + pad[i, k]
-    if lnk is not None:  # Link.sample: age, lost since the last sample, distance from the place around the true leader
-        est, lf, L, q = lnk.estimate, lnk.followers, lnk.leader, lnk.q[0]
-        for i in range(n):
-            lnk.rec_age[j, i], lnk.rec_lost[j, i], lnk.rec_error[j, i] = lnk.latest_age[i], lnk.lost_since[i], 0.0
-            lnk.lost_since[i] = 0.0
-        for f in range(lf.shape[0]):
-            i = lf[f]
-            dx = eta[i, 0] - eta[L[i], 0] - (held.eta_d[i, 0] - est[q, 0, f, 0])
-            dy = eta[i, 1] - eta[L[i], 1] - (held.eta_d[i, 1] - est[q, 0, f, 1])
-            lnk.rec_error[j, i] = math.sqrt(dx * dx + dy * dy)
+    record_actuation(j, held, act)
+    record_link(j, eta, held, lnk)
     run.counters.samples[0] = j + 1
     for f in range(run.counts.shape[0]):
         if run.alive_f[f]:
@@ -526,7 +551,7 @@ def capsule_ends(xpos, xmat, g, cap, row, out):
         out[row, i], out[row, 3 + i] = c - u, c + u
 
 
-@jit
+@inline
 def clearance(j, run, cl):
     """Row ``j`` of the hull clearance, as :meth:`auvform_mj.sim.plant.HullGeometry.clearance`: per vehicle
     pair, the smallest centre distance, then ``mj_geomDistance`` of last time's nearest geom pair, then of
@@ -571,7 +596,7 @@ def clearance(j, run, cl):
         cl.out[j, p] = best
 
 
-@jit
+@inline
 def read_state(run, body):
     """The true state from MuJoCo: ``eta``, ``eta_dot``, the heading's cos and sin and ``nu = R^T eta'``."""
     mj, veh = run.models, run.vehicles
@@ -587,6 +612,18 @@ def read_state(run, body):
 
 
 @jit
+def thruster_wrench(i, body, current, act):
+    """``(on, X, Y, N)``: with thrusters (not ideal), vehicle ``i``'s delivered wrench (:func:`deliver_any`,
+    the actuators one physics step on); else ``(False, 0, 0, 0)``. ``act`` ``None``: none of it compiled."""
+    if act is None:
+        return False, 0.0, 0.0, 0.0
+    thr = act.wrench[2]
+    if act.on:
+        deliver_any(i, body, current, act, act.fins, thr)
+    return act.on != 0 and not act.ideal[i], thr[0], thr[1], thr[2]
+
+
+@inline
 def forcing(k, t, run, body, model, ref, held, act):
     """Actuate (eq. 12 and the limits), disturb, the exact hydrodynamic forces (eq. 11) and the divergence
     guard at step ``k``; ``True`` when a running formation's wrench or force is non-finite or huge."""
@@ -602,20 +639,16 @@ def forcing(k, t, run, body, model, ref, held, act):
     for i in range(body.eta.shape[0]):
         cs, sn = body.cos[i], body.sin[i]
         # thrusters deliver their wrench (ThrusterStage.deliver); eq. (12) acts on it
-        thr, on = force[i], False  # (force[i]: a stand-in, read only where on)
-        if act is not None:
-            thr = act.wrench[2]
-            on = act.on != 0 and not act.ideal[i]
-            if act.on:
-                deliver_any(i, body, current, act, act.fins, thr)
+        on, th0, th1, th2 = thruster_wrench(i, body, current, act)
         for c in range(3):
+            thr = th0 if c == 0 else (th1 if c == 1 else th2)
             tau[i, c] = clip(
-                model.effectiveness[e, i, c] * (thr[c] if on else held.tau_cmd[i, c]) + model.bias[e, i, c],
+                model.effectiveness[e, i, c] * (thr if on else held.tau_cmd[i, c]) + model.bias[e, i, c],
                 model.lo[i, c],
                 model.hi[i, c],
             )
         # the wrench MuJoCo's actuators apply: the thrusters' own (their sites carry their forces)
-        ta0, ta1, ta2 = (thr[0], thr[1], thr[2]) if on else (tau[i, 0], tau[i, 1], tau[i, 2])
+        ta0, ta1, ta2 = (th0, th1, th2) if on else (tau[i, 0], tau[i, 1], tau[i, 2])
         if ref.disturbed:
             du, mh = dist.unique[i], model.m_hat
             w0, w1, w2 = rotate_t(cs, sn, dist.out[du, 0, 0], dist.out[du, 0, 1], dist.out[du, 0, 2])
@@ -649,6 +682,18 @@ def forcing(k, t, run, body, model, ref, held, act):
 
 
 @jit
+def thruster_controls(i, ctrl, off, act):
+    """Vehicle ``i``'s thrusters: the force along each axis into MuJoCo's ``ctrl`` (0 for an ended formation,
+    ``off``). ``act`` ``None``: none of it compiled."""
+    if act is None:
+        return
+    ids = act.ids
+    for q in range(ids.shape[1]):
+        if ids[i, q] >= 0:
+            store_f64(ctrl, ids[i, q], 0.0 if off else act.force[i, q])
+
+
+@inline
 def physics(k, run, body, hulls, act):
     """Ended formations frozen (no forces), then ``mj_step`` of every model, with MuJoCo's contact search
     switched off for a model in which no two hulls can touch; the hull monitor's peak acceleration.
@@ -665,11 +710,7 @@ def physics(k, run, body, hulls, act):
             if veh.ctrl[i, c] >= 0:  # ideal actuation: the wrench itself
                 store_f64(ctrl, veh.ctrl[i, c], tau[i, c])
             store_f64(qfrc, veh.dadr[i, c], force[i, c])
-        if act is not None:
-            ids = act.ids
-            for q in range(ids.shape[1]):  # thrusters: the force along each axis
-                if ids[i, q] >= 0:
-                    store_f64(ctrl, ids[i, q], 0.0 if masked and not alive[i] else act.force[i, q])
+        thruster_controls(i, ctrl, masked and not alive[i], act)
     # ... hull contacts: MuJoCo can only find one where two hulls' reach overlaps (in the state this
     # step starts from, which its collision reads): elsewhere its contact search is switched off for the
     # step (no contact is lost, the step is bit-identical and cheaper); then (or while an event is
@@ -706,7 +747,7 @@ def physics(k, run, body, hulls, act):
     return near
 
 
-@jit
+@inline
 def rejected(run):
     """MuJoCo flagged a state it voids (a bad control, position, velocity or acceleration)."""
     mj = run.models
