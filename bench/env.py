@@ -60,7 +60,8 @@ def main() -> None:
         f"scenario {args.scenario}, best of {args.repeat}; load average {os.getloadavg()[0]:.1f} "
         f"on {os.cpu_count()} cores"
     )
-    print(f"{'engine':>17} {'every':>5} {'agent steps/s':>14} {'physics steps/s':>16} {'/ raw mj_step':>14} {'reset':>8}")
+    head = ("engine", 17), ("every", 5), ("agent steps/s", 14), ("physics steps/s", 16), ("/ raw mj_step", 14)
+    print(" ".join(f"{name:>{width}}" for name, width in head), f"{'reset':>8}")
     for ce in rates:
         for engine in engines:
             seconds = args.python_seconds if engine == "python" else args.seconds
