@@ -64,8 +64,10 @@ class CompiledLoop(reference.Loop):
         )
         self.act = self._actuation(n, T)
         self.lnk = self._link_record(n, T)
-        self.agent: records.Agent | None = None
-        self._entries: dict[tuple[bool, bool, bool], Any] = {}  # compiled entry points (_steps)
+        # No agent: an empty record rather than None, so that a Gymnasium episode runs the very machine code
+        # a plain run does (no variant of its own to compile).
+        self.agent = records.Agent(np.zeros(0, dtype=np.int64), np.zeros((0, 3)))
+        self._entries: dict[tuple[bool, bool], Any] = {}  # compiled entry points (_steps)
         blocks = {k: rec.blocks[i] for i, k in enumerate(keys)}
         blocks["tau_achievable"] = self.act.rec_achievable
         blocks.update(thrust_cmd=self.act.rec_cmd, thrust=self.act.rec_state, actuator_force=self.act.rec_force)
@@ -410,7 +412,7 @@ class CompiledLoop(reference.Loop):
         # a short call's steps): the first call of each kind of record picks the compiled entry point, which
         # later calls reach directly. Every record keeps its types for the loop's life (arrays are made once,
         # the noise and the link's blocks again of the same kinds), so the key is what may be None.
-        key = (ext.act is None, ext.link is None, ext.agent is None)
+        key = (ext.act is None, ext.link is None)
         entry = self._entries.get(key)
         if entry is not None:
             return entry(*args)
