@@ -333,11 +333,12 @@ class Agent(NamedTuple):
 
 
 class Extra(NamedTuple):
-    """The stages a run may not have, each ``None`` where off: the actuation (:class:`~.actuate.Actuation`),
-    the link (:class:`Link`) and the agents (:class:`Agent`); ``pause_at``: the step that stops after its
-    control laws (-1: none)."""
+    """The stages a run may not have: the actuation (:class:`~.actuate.Actuation`) and the link
+    (:class:`Link`), each ``None`` where off; the agents (:class:`Agent`, no rows where none: a Gymnasium
+    episode runs the machine code of a plain run); ``pause_at``: the step that stops after its control
+    laws (-1: none)."""
 
     act: Any
     link: Any
-    agent: Any
+    agent: Agent
     pause_at: int

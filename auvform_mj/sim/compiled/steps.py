@@ -424,9 +424,7 @@ def control_laws(k, t, run, body, sense, ref, model, laws, held, lnk):
 @jit
 def drive(body, model, held, agent):
     """The agents' body wrenches in place of their laws' commands (:meth:`Loop.drive`): ``tau_A``, ``u =
-    R(psi_sensed) tau / M_hat`` and the observer's next ``g``. ``agent`` ``None``: numba compiles none of it."""
-    if agent is None:
-        return
+    R(psi_sensed) tau / M_hat`` and the observer's next ``g`` (no rows: no agent)."""
     nm = model.nom_mass
     for q in range(agent.rows.shape[0]):
         r, tau = agent.rows[q], agent.tau
@@ -764,7 +762,7 @@ def run_steps(k0, k1, resume, st, ext):
 
     ``resume``: where step ``k0`` starts (:data:`FRESH`, :data:`AT_ACTUATION`, :data:`AT_PHYSICS`,
     :data:`AFTER_PHYSICS`); ``st``: the :class:`~.records.Stages`; ``ext``: the :class:`~.records.Extra`
-    stages (actuation, link, agents), each ``None`` where off (numba then compiles a loop without it).
+    stages (actuation and link, each ``None`` where off: numba then compiles a loop without it; agents).
     With ``ext.pause_at = k``, step ``k`` stops after its control laws: :data:`PAUSED`.
     """
     run, body, sense, ref, model, laws, held, rec, hulls = st
