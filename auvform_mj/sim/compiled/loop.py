@@ -23,6 +23,7 @@ from auvform_mj.laws.kernel import CONTROLLER, OBSERVER, Address, kernel_of
 from auvform_mj.sim import loop as reference
 from auvform_mj.sim.compiled import actuate, mjcall, pack, records, steps
 from auvform_mj.sim.compiled.actuate import Actuation, Fins
+from auvform_mj.sim.compiled.pack import f64, i64
 from auvform_mj.sim.recording import ACTUATION_SERIES, LINK_SERIES, SERIES, Sink
 
 #: Physics steps per call when sensor noise is drawn ahead: bounds the buffer to about
@@ -30,14 +31,6 @@ from auvform_mj.sim.recording import ACTUATION_SERIES, LINK_SERIES, SERIES, Sink
 NOISE_VALUES = 1 << 20
 #: Control steps of the link run ahead per call.
 LINK_STEPS = 1 << 14
-
-
-def _f64(a) -> np.ndarray:
-    return np.ascontiguousarray(a, dtype=np.float64)
-
-
-def _i64(a) -> np.ndarray:
-    return np.ascontiguousarray(a, dtype=np.int64)
 
 
 def _one() -> np.ndarray:
@@ -58,7 +51,7 @@ class CompiledLoop(reference.Loop):
         rec = records.Rec(
             self.rec.t,
             np.zeros((max(1, len(keys)), T, n, 3)),
-            _i64([keys.index(k) if k in keys else -1 for k in SERIES]),
+            i64([keys.index(k) if k in keys else -1 for k in SERIES]),
             records.Sample(*(np.zeros((n, 3)) for _ in SERIES)),
             np.zeros((n, 3)),
         )
@@ -97,9 +90,7 @@ class CompiledLoop(reference.Loop):
             q.append(qadr)
             d.append(dadr)
             c.append(ctrl)
-        vehicles = records.Vehicles(
-            _i64(where), _i64(np.concatenate(q)), _i64(np.concatenate(d)), _i64(np.concatenate(c))
-        )
+        vehicles = records.Vehicles(i64(where), i64(np.concatenate(q)), i64(np.concatenate(d)), i64(np.concatenate(c)))
         return records.Run(
             setup.h,
             self.period,
@@ -124,17 +115,17 @@ class CompiledLoop(reference.Loop):
             int(s.pose_on),
             int(s.vel_on),
             int(s.vel_every),
-            _f64(np.broadcast_to(s.sigma_pose, (n, 3))),
-            _f64(np.broadcast_to(s.sigma_vel, (n, 3))),
+            f64(np.broadcast_to(s.sigma_pose, (n, 3))),
+            f64(np.broadcast_to(s.sigma_vel, (n, 3))),
             np.zeros((0, n, 3)),
         )
 
     def _reference_record(self) -> records.Reference:
         setup = self.setup
-        delta = _f64(self.reference.delta)
+        delta = f64(self.reference.delta)
         nf = len(delta)
         apf = setup.apf
-        a, b, c = (_f64(np.broadcast_to(np.asarray(x, dtype=float).reshape(-1), (nf,))) for x in (apf.a, apf.b, apf.c))
+        a, b, c = (f64(np.broadcast_to(np.asarray(x, dtype=float).reshape(-1), (nf,))) for x in (apf.a, apf.b, apf.c))
         H = np.zeros((nf, 2, nf, 2)) if apf.follower_repulsion else np.zeros((0, 2, 0, 2))
         course = setup.heading == "course"  # the path's third derivative gives psi_l''
         path = pack.series(setup.leader_path, setup.form, order=3 if course else 2)
@@ -144,7 +135,7 @@ class CompiledLoop(reference.Loop):
             int(self.disturbance.active),
             records.Apf(
                 delta,
-                _i64(setup.followers),
+                i64(setup.followers),
                 a,
                 b,
                 c,
@@ -163,23 +154,23 @@ class CompiledLoop(reference.Loop):
     def _model_record(self, n: int) -> records.Model:
         setup, plant = self.setup, self.setup.plant
         nom, hyd, fs = setup.nominal, plant.hydro, setup.faults
-        b = lambda a: _f64(np.broadcast_to(a, (n, 3)))  # noqa: E731
+        b = lambda a: f64(np.broadcast_to(a, (n, 3)))  # noqa: E731
         return records.Model(
             b(nom.mass),
             b(nom.d_lin),
             b(nom.d_quad),
             b(self.control.m_hat),
-            _f64(hyd.rigid),
-            _f64(hyd.mass),
-            _f64(hyd.d_lin),
-            _f64(hyd.d_quad),
-            _f64(plant.current),
+            f64(hyd.rigid),
+            f64(hyd.mass),
+            f64(hyd.d_lin),
+            f64(hyd.d_quad),
+            f64(plant.current),
             int(plant.has_current),
-            _f64(plant.ctrl_lo),
-            _f64(plant.ctrl_hi),
-            _i64(fs.steps),
-            _f64(fs.effectiveness),
-            _f64(fs.bias),
+            f64(plant.ctrl_lo),
+            f64(plant.ctrl_hi),
+            i64(fs.steps),
+            f64(fs.effectiveness),
+            f64(fs.bias),
         )
 
     def _laws_record(self, context) -> records.Laws:
@@ -223,9 +214,9 @@ class CompiledLoop(reference.Loop):
         cat = lambda x, shape, dt: np.ascontiguousarray(np.concatenate(x) if x else np.zeros(shape), dtype=dt)  # noqa: E731
         cap = cat(caps, (0, 7), np.float64)
         clear = records.Clearance(
-            _i64(where),
-            _i64(lo),
-            _i64(hi),
+            i64(where),
+            i64(lo),
+            i64(hi),
             cat(g1, 0, np.int64),
             cat(g2, 0, np.int64),
             cat(rsum, 0, np.float64),
@@ -240,7 +231,7 @@ class CompiledLoop(reference.Loop):
         return records.Hulls(
             R,
             centre,
-            _i64(np.asarray(plant.hull_pairs).reshape(-1, 2)),
+            i64(np.asarray(plant.hull_pairs).reshape(-1, 2)),
             np.zeros(len(plant.plants), dtype=np.uint8),  # per model: may a hull contact be found
             self.hulls.peak,
             self.hulls.peak_t,
@@ -274,24 +265,24 @@ class CompiledLoop(reference.Loop):
                 base += len(fp.names)
         ws, v, li = actuate.scratch(K)
         true_gain, true_step, model_gain, model_step = (
-            np.ascontiguousarray(x) for x in _f64(np.broadcast_to(lag, (4, n, K)))
+            np.ascontiguousarray(x) for x in f64(np.broadcast_to(lag, (4, n, K)))
         )
         return Actuation(
             int(thr is not None),
             int(self.achievable),
             int(dead_zone),
             _one(),
-            _f64(geo),
-            _f64(lo),
-            _f64(hi),
+            f64(geo),
+            f64(lo),
+            f64(hi),
             true_gain,
             true_step,
             model_gain,
             model_step,
-            _f64(np.zeros((n, K)) if dz is None else dz),
-            _f64(pinv),
-            _f64(gram),
-            _f64(w),
+            f64(np.zeros((n, K)) if dz is None else dz),
+            f64(pinv),
+            f64(gram),
+            f64(w),
             np.zeros((n, K)),
             np.zeros((n, K)),
             np.zeros((n, K)),
@@ -300,7 +291,7 @@ class CompiledLoop(reference.Loop):
             np.zeros((n, K), dtype=np.bool_),
             np.ascontiguousarray(np.zeros(n, dtype=np.bool_) if ideal is None else ideal, dtype=np.bool_),
             ids,
-            _f64(np.zeros((n, K)) if pad is None else pad),
+            f64(np.zeros((n, K)) if pad is None else pad),
             ws,
             v,
             li,
@@ -324,10 +315,10 @@ class CompiledLoop(reference.Loop):
         assert addr[0] != 0, "compiled.unsupported sends fins without NumPy's OpenBLAS to the NumPy loop"
         sv, li = actuate.fin_scratch(K, actuate.gesdd_lwork(addr[0], K))
         return Fins(
-            _f64(bank.position),
-            _f64(bank.fin),
-            _f64(bank.lift),
-            _f64(thr.priority),  # the sway weight 0 under an underactuated law
+            f64(bank.position),
+            f64(bank.fin),
+            f64(bank.lift),
+            f64(thr.priority),  # the sway weight 0 under an underactuated law
             np.zeros((n, 3, K)),
             np.zeros((3, K)),
             sv,
@@ -338,8 +329,8 @@ class CompiledLoop(reference.Loop):
     def _link_record(self, n: int, T: int) -> records.Link:
         """The link's record (:class:`~.records.Link`); :meth:`_link_ahead` fills it."""
         link = self.link
-        fol = np.zeros(0, dtype=np.int64) if link is None else _i64(link.followers)
-        leader = np.zeros(n, dtype=np.int64) if link is None else _i64(link.leader_of)
+        fol = np.zeros(0, dtype=np.int64) if link is None else i64(link.followers)
+        leader = np.zeros(n, dtype=np.int64) if link is None else i64(link.leader_of)
         Tl = T if link is not None else 0
         return records.Link(
             _one(),
@@ -397,7 +388,7 @@ class CompiledLoop(reference.Loop):
     # ------------------------------------------------------------------ steps
     def drive(self, rows: Sequence[int], tau: np.ndarray) -> None:
         super().drive(rows, tau)
-        self.agent = records.Agent(_i64(self.agent_rows), _f64(self.agent_tau))
+        self.agent = records.Agent(i64(self.agent_rows), f64(self.agent_tau))
 
     def _steps(self, k0: int, k1: int, resume: int, pause_at: int) -> tuple[int, int]:
         # None where a stage is off: numba then compiles a kernel without it (half the compile time)

@@ -12,6 +12,16 @@ from auvform_mj.core.reference import HarmonicBatch
 from auvform_mj.sim.compiled.records import Series
 
 
+def f64(a) -> np.ndarray:
+    """``a`` as a C-contiguous float64 array (a copy only where it is not one)."""
+    return np.ascontiguousarray(a, dtype=np.float64)
+
+
+def i64(a) -> np.ndarray:
+    """``a`` as a C-contiguous int64 array (a copy only where it is not one)."""
+    return np.ascontiguousarray(a, dtype=np.int64)
+
+
 def series(batch: HarmonicBatch, form: np.ndarray, order: int) -> Series:
     """The :class:`~.records.Series` of a :class:`HarmonicBatch`, evaluated up to derivative ``order``;
     ``form`` maps each vehicle to its formation."""
@@ -25,7 +35,6 @@ def series(batch: HarmonicBatch, form: np.ndarray, order: int) -> Series:
         c0, c1 = batch.c0, batch.c1
         terms = (batch.omega, batch.phase, batch.cos, batch.sin)
         target = batch.target
-    f64 = lambda a: np.ascontiguousarray(a, dtype=np.float64)  # noqa: E731
     index = np.asarray(batch.index, dtype=np.int64)
     return Series(
         0 if U == 1 else 1,
@@ -35,7 +44,7 @@ def series(batch: HarmonicBatch, form: np.ndarray, order: int) -> Series:
         f64(terms[1]).reshape(-1),
         f64(terms[2]).reshape(-1),
         f64(terms[3]).reshape(-1),
-        np.ascontiguousarray(target, dtype=np.int64).reshape(-1),
+        i64(target).reshape(-1),
         np.ascontiguousarray(index[form]),
         np.zeros((U, order + 1, 3)),
     )
