@@ -118,7 +118,7 @@ from gymnasium import spaces
 from auvform_mj.config.resources import load_vehicle_model, resolve_model_path
 from auvform_mj.config.scenario import Scenario, load
 from auvform_mj.core.primitives import rotate_t, wrap_angle
-from auvform_mj.sim.engine import prepare
+from auvform_mj.sim.engine import prepare, select
 from auvform_mj.sim.loop import Loop, errors
 from auvform_mj.sim.plant import JOINTS, HullGeometry
 from auvform_mj.sim.recording import SERIES
@@ -303,8 +303,6 @@ class FormationFollowerEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         self._clearance = Clearance(self._setup, self.row)
         self._renderer: FrameRenderer | None = None
         self.loop: Loop | None = None
-        from auvform_mj.sim.engine import select
-
         select(*default_laws(self._setup), engine, self._setup)  # a bad engine fails here, in one line
 
     # ------------------------------------------------------------- episode
